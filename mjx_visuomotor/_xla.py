@@ -1,0 +1,32 @@
+"""XLA flags the project needs on CPU, set before JAX creates its backend.
+
+`--xla_cpu_use_fusion_emitters=false`: with XLA's new CPU fusion emitters MJX steps ~35x slower on the Panda
+(compile and run time grow with kinematic-chain depth; upstream mujoco#2957, jax#33761). Users who set the
+flag themselves keep their value. Set MJXV_KEEP_XLA_FLAGS=1 to leave XLA_FLAGS untouched.
+
+A persistent compilation cache (`JAX_COMPILATION_CACHE_DIR`, default `~/.cache/mjx_visuomotor/jax`) keeps MJX's
+20-30 s compiles from being paid again by the next process; set the variable to "" to disable it.
+"""
+
+import os
+
+_FLAGS = ("--xla_cpu_use_fusion_emitters=false",)
+
+
+def apply() -> None:
+    if os.environ.get("MJXV_KEEP_XLA_FLAGS"):
+        return
+    flags = os.environ.get("XLA_FLAGS", "")
+    for flag in _FLAGS:
+        name = flag.split("=")[0]
+        if name not in flags:
+            flags = f"{flags} {flag}".strip()
+    os.environ["XLA_FLAGS"] = flags
+    cache = os.environ.get("JAX_COMPILATION_CACHE_DIR",
+                           os.path.join(os.path.expanduser("~"), ".cache", "mjx_visuomotor", "jax"))
+    if cache:
+        import jax  # importing does not start the backend, so XLA_FLAGS above still take effect
+
+        if jax.config.jax_compilation_cache_dir is None:
+            jax.config.update("jax_compilation_cache_dir", cache)
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
