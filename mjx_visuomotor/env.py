@@ -35,6 +35,7 @@ from mjx_visuomotor import controller, objects, scene
 # What datasets store per step: the full physics state plus the mocap target (mocap is "user" state in MuJoCo).
 STATE_SPEC = (mujoco.mjtState.mjSTATE_FULLPHYSICS | mujoco.mjtState.mjSTATE_MOCAP_POS
               | mujoco.mjtState.mjSTATE_MOCAP_QUAT)
+STATE_SPEC_NAME = "mjSTATE_FULLPHYSICS|mjSTATE_MOCAP_POS|mjSTATE_MOCAP_QUAT"  # as stored in dataset attributes
 _PHYSICS_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS  # what `mujoco.rollout` takes as its initial state
 _CONTROL_SPEC = mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_MOCAP_POS | mujoco.mjtState.mjSTATE_MOCAP_QUAT
 

@@ -17,7 +17,10 @@ from mjx_visuomotor import scene
 # pointing down), metres in the robot base frame.
 SPAWN_LOW = np.array([0.38, -0.20])
 SPAWN_HIGH = np.array([0.62, 0.20])
-YAW_RANGE = np.pi / 4  # cube yaw sampled in [-YAW_RANGE, YAW_RANGE]; the cube is 4-fold symmetric
+# Cube yaw is sampled in [-YAW_RANGE, YAW_RANGE]. The 4-DoF action cannot turn the hand, so the fingers close
+# across a yawed cube and meet its edges first. Measured with the expert (canonical 20 + 200 random): at
+# +-45 deg MJX reached 19/20 and 94.5%; at +-30 deg 20/20 and 98% (C MuJoCo: 20/20 and >= 99.5% for both).
+YAW_RANGE = np.pi / 6
 MIN_SEPARATION = 0.15  # cube centre to target centre, metres (sampling); validation rejects actual overlap
 CANONICAL_SEED = 20240
 N_CANONICAL = 20

@@ -40,6 +40,7 @@ TCP_OFFSET = 0.1034
 HOME_QPOS = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 1.9, np.pi / 4])
 GRIPPER_OPEN = 0.04  # per-finger opening (m) at the joint limit
 CONTROL_TIMESTEP = 0.005
+PLANE_GRID = 0.5  # rendering grid spacing of the table plane (m); the floor's is 3x
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,6 +98,19 @@ def _quat_mul(a, b) -> np.ndarray:
 
 
 HAND_QUAT_IN_LINK7 = _quat_from_axis_angle([0, 0, 1], HAND_YAW)
+# Eye-in-hand camera in the hand frame (x: away from the fingers' plane, z: along the fingers): position (m) and
+# pitch toward the fingers (deg).
+HAND_CAMERA_POS = (0.06, 0.0, 0.02)
+HAND_CAMERA_PITCH = 8.0
+
+
+def _hand_camera_quat() -> np.ndarray:
+    """Camera-to-link7 rotation: camera -z = hand +z pitched toward -x, camera +x = hand +y."""
+    t = np.deg2rad(HAND_CAMERA_PITCH)
+    cols = np.array([[0.0, 1.0, 0.0], [np.cos(t), 0.0, np.sin(t)], [np.sin(t), 0.0, -np.cos(t)]]).T
+    in_hand = np.zeros(4)
+    mujoco.mju_mat2Quat(in_hand, cols.flatten())
+    return _quat_mul(HAND_QUAT_IN_LINK7, in_hand)
 
 
 def _hand_point(xyz) -> np.ndarray:
@@ -123,14 +137,22 @@ def build_spec(config: SceneConfig = SceneConfig(), external: "cameras.CameraCon
     spec.visual.global_.offheight = 480
     spec.visual.quality.shadowsize = 0
     spec.visual.quality.offsamples = 0
+    # Lighting is fixed in the world (no headlight), so an image depends only on the state and the camera pose.
+    spec.visual.headlight.active = 0
+    # Fixed rendering scale (the walls would make the computed extent ~13 m and push the near clipping plane,
+    # znear * extent, to 13 cm, in front of the hand camera's fingertips): near plane 1 cm, far plane 100 m.
+    spec.stat.extent = 2.0
+    spec.stat.center = [0.4, 0.0, 0.2]
+    spec.visual.map.znear = 0.005
 
-    # Materials.
-    spec.add_material(name="robot_white", rgba=[0.92, 0.92, 0.92, 1])
-    spec.add_material(name="robot_dark", rgba=[0.25, 0.25, 0.27, 1])
-    spec.add_material(name="table_wood", rgba=[0.62, 0.48, 0.34, 1])
-    spec.add_material(name="floor_grey", rgba=[0.35, 0.37, 0.40, 1])
-    spec.add_material(name="cube_red", rgba=[0.85, 0.12, 0.10, 1])
-    spec.add_material(name="target_green", rgba=[0.15, 0.7, 0.25, 1])
+    # Materials: flat colours, no textures; low specularity (Gouraud-shaded highlights look like blotches).
+    spec.add_material(name="robot_white", rgba=[0.9, 0.9, 0.9, 1], specular=0.25, shininess=0.3)
+    spec.add_material(name="robot_dark", rgba=[0.22, 0.22, 0.24, 1], specular=0.1, shininess=0.2)
+    spec.add_material(name="table_wood", rgba=[0.72, 0.64, 0.54, 1], specular=0.0, shininess=0.0)
+    spec.add_material(name="floor_grey", rgba=[0.36, 0.37, 0.39, 1], specular=0.0, shininess=0.0)
+    spec.add_material(name="wall_grey", rgba=[0.62, 0.65, 0.68, 1], specular=0.0, shininess=0.0)
+    spec.add_material(name="cube_red", rgba=[0.85, 0.12, 0.10, 1], specular=0.15, shininess=0.3)
+    spec.add_material(name="target_green", rgba=[0.15, 0.7, 0.25, 1], specular=0.0, shininess=0.0)
 
     # Robot: meshes are visuals, the URDF finger boxes are dropped except the rubber tips (collision).
     for geom in spec.geoms:
@@ -155,11 +177,9 @@ def build_spec(config: SceneConfig = SceneConfig(), external: "cameras.CameraCon
                    group=3, rgba=[0, 0, 0, 0])
     link7.add_site(name=TCP_SITE, pos=_hand_point([0, 0, TCP_OFFSET]), quat=HAND_QUAT_IN_LINK7, size=[0.005, 0, 0],
                    group=4)
-    # Eye-in-hand camera: behind the fingers, looking along them (camera -z = hand +z), image up = hand +x.
-    cam_rot_in_hand = _quat_mul(_quat_from_axis_angle([0, 0, 1], -np.pi / 2), _quat_from_axis_angle([1, 0, 0], np.pi))
-    cam_rot_in_hand = _quat_mul(_quat_from_axis_angle([0, 1, 0], 0.0), cam_rot_in_hand)
-    link7.add_camera(name=HAND_CAMERA, pos=_hand_point([0.055, 0, 0.03]),
-                     quat=_quat_mul(HAND_QUAT_IN_LINK7, _quat_mul(_quat_from_axis_angle([0, 1, 0], 0.25), cam_rot_in_hand)),
+    # Eye-in-hand camera (as robomimic's): beside the hand, looking along the fingers, tilted toward them so
+    # that the fingertips sit at the image bottom; image right = hand +y (the fingers' opening direction).
+    link7.add_camera(name=HAND_CAMERA, pos=_hand_point(HAND_CAMERA_POS), quat=_hand_camera_quat(),
                      fovy=config.hand_camera_fovy)
     for link in ARM_LINKS:
         body = spec.body(link)
@@ -202,7 +222,9 @@ def build_spec(config: SceneConfig = SceneConfig(), external: "cameras.CameraCon
     # Table: the collision surface is the plane z = 0; a box below it and legs are visual only.
     x0, x1, y0, y1 = config.table_extent
     world = spec.worldbody
-    world.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[(x1 - x0) / 2, (y1 - y0) / 2, 0.01],
+    # A plane's third size is its rendering grid spacing: a fine grid costs thousands of quads per frame on a
+    # software rasteriser (~10x the rest of the scene), and with directional lights it adds nothing.
+    world.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[(x1 - x0) / 2, (y1 - y0) / 2, PLANE_GRID],
                    pos=[(x0 + x1) / 2, (y0 + y1) / 2, 0], material="table_wood", contype=0, conaffinity=0)
     world.add_geom(name="table_body", type=mujoco.mjtGeom.mjGEOM_BOX, size=[(x1 - x0) / 2, (y1 - y0) / 2, 0.025],
                    pos=[(x0 + x1) / 2, (y0 + y1) / 2, -0.0255], material="table_wood", contype=0, conaffinity=0,
@@ -211,10 +233,18 @@ def build_spec(config: SceneConfig = SceneConfig(), external: "cameras.CameraCon
         for ly in (y0 + 0.05, y1 - 0.05):
             world.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.025, 0.025, 0.36], pos=[lx, ly, -0.41],
                            material="table_wood", contype=0, conaffinity=0, group=1)
-    world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[3, 3, 0.01], pos=[0, 0, -0.77],
+    world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[3, 3, 3 * PLANE_GRID], pos=[0, 0, -0.77],
                    material="floor_grey", contype=0, conaffinity=0, group=1)
-    world.add_light(name="sun", pos=[0.5, 0.0, 2.0], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, castshadow=0,
-                    diffuse=[0.7, 0.7, 0.7], ambient=[0.35, 0.35, 0.35], specular=[0.1, 0.1, 0.1])
+    # Walls of a 6 m x 6 m room (visual only): a neutral background instead of the renderer's black clear colour.
+    for i, (px, py, sx, sy) in enumerate([(3.0, 0, 0.02, 3.0), (-3.0, 0, 0.02, 3.0), (0, 3.0, 3.0, 0.02),
+                                          (0, -3.0, 3.0, 0.02)]):
+        world.add_geom(name=f"wall{i}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[sx, sy, 1.5], pos=[px, py, 0.73],
+                       material="wall_grey", contype=0, conaffinity=0, group=1)
+    # Two directional lights (key from above the front-left, fill from the back-right), no shadows.
+    world.add_light(name="key", pos=[1.2, 0.8, 2.0], dir=[-0.35, -0.25, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+                    castshadow=0, diffuse=[0.6, 0.6, 0.6], ambient=[0.3, 0.3, 0.3], specular=[0.25, 0.25, 0.25])
+    world.add_light(name="fill", pos=[-0.5, -1.0, 2.0], dir=[0.3, 0.4, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+                    castshadow=0, diffuse=[0.3, 0.3, 0.3], ambient=[0.0, 0.0, 0.0], specular=[0.0, 0.0, 0.0])
 
     # Cube (free body) and the target region (a mocap body, so each environment can place its own).
     cube = world.add_body(name=CUBE_BODY, pos=[0.5, 0, config.cube_half_size])
@@ -269,10 +299,25 @@ def model_hash(model: mujoco.MjModel) -> str:
 
 
 def write_mjcf(path: str | pathlib.Path, config: SceneConfig = SceneConfig()) -> pathlib.Path:
-    """Write the scene as MJCF (mesh paths point at the installed wheel) for inspection in a viewer."""
+    """Write the scene as MJCF for inspection in a viewer (`python -m mujoco.viewer --mjcf PATH`).
+
+    The wheel's meshes (Apache-2.0, license copied alongside) go to `meshes/` next to the file, so the
+    folder is self-contained and portable. Written atomically.
+    """
+    import shutil
+
     path = pathlib.Path(path)
-    xml = build_spec(config).to_xml()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    root = panda_description_dir()
+    mesh_src = root / "meshes" / "collision"
+    mesh_dst = path.parent / "meshes"
+    mesh_dst.mkdir(exist_ok=True)
+    for stl in sorted(mesh_src.glob("*.stl")):
+        shutil.copyfile(stl, mesh_dst / stl.name)
+    shutil.copyfile(root / "LICENSE", mesh_dst / "LICENSE.example-robot-data")
+    xml = build_spec(config).to_xml().replace(f"{mesh_src}/", "meshes/")
+    header = "<!-- Generated by `mjxv scene` (mjx_visuomotor.scene.build_spec); do not edit by hand. -->\n"
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(xml)
+    tmp.write_text(header + xml)
     tmp.replace(path)
     return path

@@ -1,0 +1,72 @@
+"""Collection end to end: expert episodes -> rendered HDF5 -> validated, re-rendered, loaded."""
+
+import numpy as np
+import pytest
+
+from mjx_visuomotor import cameras, collect, data, env as envm, objects
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory, c_env):
+    path = tmp_path_factory.mktemp("demos") / "demos.hdf5"
+    oc = objects.canonical_object_configs()[:3]
+    summary = collect.collect(path, oc, cameras.CANONICAL[:3], c_env.cfg,
+                              collect.CollectConfig(image_size=64, render_workers=1, action_noise=0.01, seed=3),
+                              progress=False, env=c_env)
+    return path, summary
+
+
+def test_collect_writes_a_valid_dataset(dataset):
+    path, summary = dataset
+    info = data.validate_dataset(path)
+    assert info.num_episodes == 3 and summary["frames"] == 3 * 80 * 4
+    assert set(info.cameras) == {"external_0", "external_1", "external_2", "hand"}
+    ep = data.read_episode(path, 0)
+    assert ep.images["external_0"].shape == (80, 64, 64, 3) and ep.images["hand"].dtype == np.uint8
+    assert ep.states.shape == (80, 39) and info.state_spec == envm.STATE_SPEC_NAME
+    # Executed actions carry the noise; labels are the clean expert actions (never identical to executed).
+    assert not np.allclose(ep.actions[:, :3], ep.executed_actions[:, :3])
+    assert np.abs(ep.actions[:, :3] - ep.executed_actions[:, :3]).max() < 0.06
+    assert summary["success_rate"] == 1.0  # small noise; the expert corrects from any state
+    cfgs = info.camera_configs
+    assert cameras.CameraConfig.from_dict({k: v for k, v in cfgs["external_1"].items()
+                                           if k not in ("height", "width")}) == cameras.CANONICAL[1]
+
+
+def test_rerender_with_the_original_cameras_reproduces_the_images(dataset, tmp_path):
+    path, _ = dataset
+    out = tmp_path / "rerendered.hdf5"
+    collect.rerender(path, out, cameras.CANONICAL[:3], render_workers=1, progress=False)
+    for i in range(3):
+        a, b = data.read_episode(path, i), data.read_episode(out, i)
+        for cam in a.images:
+            np.testing.assert_array_equal(a.images[cam], b.images[cam])
+        np.testing.assert_array_equal(a.states, b.states)
+
+
+def test_rerender_from_new_cameras_changes_only_the_external_views(dataset, tmp_path):
+    path, _ = dataset
+    out = tmp_path / "moved.hdf5"
+    new = cameras.sample_camera_configs(0, 2)
+    collect.rerender(path, out, new, render_workers=1, progress=False)
+    a, b = data.read_episode(path, 1), data.read_episode(out, 1)
+    assert set(b.images) == {"external_0", "external_1", "hand"}
+    assert not np.array_equal(a.images["external_0"], b.images["external_0"])
+    np.testing.assert_array_equal(a.images["hand"], b.images["hand"])
+    np.testing.assert_array_equal(a.actions, b.actions)
+
+
+def test_loader_serves_collected_minibatches(dataset):
+    path, _ = dataset
+    with data.DemoLoader([path], ["external_0", "hand"], batch_size=50, seed=0) as loader:
+        batch = next(iter(loader.epoch(0)))
+    assert batch["images"]["external_0"].shape == (50, 64, 64, 3)
+    assert batch["actions"].shape == (50, 4) and batch["ee_pos"].shape == (50, 3)
+
+
+def test_collect_validates_its_inputs(tmp_path):
+    with pytest.raises(ValueError, match="image_size=8"):
+        collect.CollectConfig(image_size=8)
+    with pytest.raises(ValueError, match="not finite"):
+        collect.collect(tmp_path / "x.hdf5", np.array([[np.nan, 0, 0, 0.5, 0.2]]), progress=False)
+    assert not (tmp_path / "x.hdf5").exists()
