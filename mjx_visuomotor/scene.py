@@ -4,7 +4,7 @@ Built deterministically with `mujoco.MjSpec`; `write_mjcf` saves it to `assets/`
 
 World frame: metres, z up; the table top is the plane z = 0 and the robot base (panda_link0) stands at the
 origin facing +x. Collision is primitives only and restricted to explicit contact pairs (cube-table,
-cube-fingertips, cube-palm, fingertips-table), so MJX evaluates a handful of cheap box/plane tests per step.
+cube-fingertips, fingertips-table), so MJX evaluates a handful of cheap box/plane tests per step.
 The robot's meshes (the wheel's low-poly collision STLs) are visual only.
 """
 
@@ -54,8 +54,11 @@ class SceneConfig:
     target_half_size: float = 0.06
     table_extent: tuple[float, float, float, float] = (-0.3, 1.0, -0.7, 0.7)  # x_min, x_max, y_min, y_max
     timestep: float = CONTROL_TIMESTEP
+    # Newton solver budget (MuJoCo's defaults are 100 / 50). MJX's step cost scales with it: at batch 64,
+    # 3 / 4 was 1.6x faster than 6 / 8, but at 4 / 4 the MJX expert dropped to 19/20 canonical and 96% random
+    # (6 / 6: 20/20 and 97.5%).
     solver_iterations: int = 6
-    solver_ls_iterations: int = 8
+    solver_ls_iterations: int = 6
     hand_camera_fovy: float = 75.0
 
     def __post_init__(self):
@@ -171,10 +174,6 @@ def build_spec(config: SceneConfig = SceneConfig(), external: "cameras.CameraCon
                       pos=[0, sign * 0.00758, 0.04525], material="robot_dark", contype=0, conaffinity=0,
                       friction=[1.0, 0.01, 0.001], condim=3)
     link7 = spec.body(HAND_BODY)
-    # A palm box spanning the hand's underside (the fingers' carriage) so the cube cannot pass through it.
-    link7.add_geom(name="palm", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.02, 0.09, 0.012],
-                   pos=_hand_point([0, 0, 0.045]), quat=HAND_QUAT_IN_LINK7, contype=0, conaffinity=0,
-                   group=3, rgba=[0, 0, 0, 0])
     link7.add_site(name=TCP_SITE, pos=_hand_point([0, 0, TCP_OFFSET]), quat=HAND_QUAT_IN_LINK7, size=[0.005, 0, 0],
                    group=4)
     # Eye-in-hand camera (as robomimic's): beside the hand, looking along the fingers, tilted toward them so
@@ -264,8 +263,9 @@ def build_spec(config: SceneConfig = SceneConfig(), external: "cameras.CameraCon
 
     # Explicit contact pairs: the only collisions simulated.
     tips = ("panda_leftfinger_tip", "panda_rightfinger_tip")
-    for a, b in [("cube", "table"), ("cube", tips[0]), ("cube", tips[1]), ("cube", "palm"),
-                 (tips[0], "table"), (tips[1], "table")]:
+    # No palm-cube pair: with the fingertips stopped by the table the palm cannot reach a cube lying on it,
+    # and dropping that box-box test made MJX's step 1.35x faster.
+    for a, b in [("cube", "table"), ("cube", tips[0]), ("cube", tips[1]), (tips[0], "table"), (tips[1], "table")]:
         spec.add_pair(geomname1=a, geomname2=b, condim=3,
                       friction=[config.tip_friction if "tip" in a + b else config.cube_friction] * 2 + [0.01, 0.001, 0.001])
 

@@ -17,7 +17,7 @@ def test_model_builds_with_named_parts():
 def test_collisions_are_explicit_primitive_pairs():
     m = scene.build_model()
     assert np.all(m.geom_contype == 0) and np.all(m.geom_conaffinity == 0)  # no implicit pairs
-    assert m.npair == 6
+    assert m.npair == 5
     for g in np.concatenate([m.pair_geom1, m.pair_geom2]):
         assert int(m.geom_type[g]) in (int(mujoco.mjtGeom.mjGEOM_BOX), int(mujoco.mjtGeom.mjGEOM_PLANE))
     assert m.nmesh > 0  # the robot's meshes remain as visuals
