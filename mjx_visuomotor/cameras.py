@@ -494,11 +494,12 @@ def stack_configs(configs: Sequence[CameraConfig]) -> np.ndarray:
 # --------------------------------------------------------------------------
 # Named configurations and sampling
 # --------------------------------------------------------------------------
-BASELINE = CameraConfig(target=WORKSPACE_CENTER, distance=0.9, azimuth=50.0, elevation=30.0, roll=0.0, fovy=45.0)
+BASELINE = CameraConfig(target=WORKSPACE_CENTER, distance=0.9, azimuth=50.0, elevation=30.0, roll=0.0, fovy=50.0)
 """Third-person view of the workspace from the front-left (+x, +y side) of the robot.
 
-At 0.9 m with fovy 45 the whole cube/target box (x 0.3-0.7, y +-0.25, z 0-0.3)
-fits a 4:3 image and the robot base is in view.
+At 0.9 m with fovy 50 the whole cube/target box (x 0.3-0.7, y +-0.25, z 0-0.3),
+i.e. the gripper while it works, fits a square image (>= 1 px to spare at
+84 x 84; fovy 45 cut its near corner off) and the robot base is in view.
 """
 
 CANONICAL: tuple[CameraConfig, ...] = (

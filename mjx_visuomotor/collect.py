@@ -34,7 +34,9 @@ def external_name(k: int) -> str:
 @dataclasses.dataclass(frozen=True)
 class CollectConfig:
     image_size: int = 84
-    action_noise: float = 0.0  # std (m) of Gaussian noise added to the executed xyz (labels stay clean)
+    # Std (m) of Gaussian noise added to the executed xyz each step (labels stay clean). Measured expert success
+    # (100 configs, C backend): 0 -> 100%, 5 mm -> 99%, 1 cm -> 61%, 2 cm -> 6% (its phases use ~1 cm tolerances).
+    action_noise: float = 0.0
     gripper_flip_prob: float = 0.0  # probability of flipping the executed gripper command
     seed: int = 0
     render_workers: int | str = "auto"

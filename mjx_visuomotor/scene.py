@@ -153,7 +153,7 @@ def build_spec(config: SceneConfig = SceneConfig(), external: "cameras.CameraCon
     spec.add_material(name="robot_dark", rgba=[0.22, 0.22, 0.24, 1], specular=0.1, shininess=0.2)
     spec.add_material(name="table_wood", rgba=[0.72, 0.64, 0.54, 1], specular=0.0, shininess=0.0)
     spec.add_material(name="floor_grey", rgba=[0.36, 0.37, 0.39, 1], specular=0.0, shininess=0.0)
-    spec.add_material(name="wall_grey", rgba=[0.62, 0.65, 0.68, 1], specular=0.0, shininess=0.0)
+    spec.add_material(name="wall_grey", rgba=[0.72, 0.74, 0.77, 1], specular=0.0, shininess=0.0, emission=0.35)
     spec.add_material(name="cube_red", rgba=[0.85, 0.12, 0.10, 1], specular=0.15, shininess=0.3)
     spec.add_material(name="target_green", rgba=[0.15, 0.7, 0.25, 1], specular=0.0, shininess=0.0)
 
@@ -212,7 +212,7 @@ def build_spec(config: SceneConfig = SceneConfig(), external: "cameras.CameraCon
     spec.add_equality(type=mujoco.mjtEq.mjEQ_JOINT, name1=FINGER_JOINTS[0], name2=FINGER_JOINTS[1],
                       objtype=mujoco.mjtObj.mjOBJ_JOINT, solref=[0.005, 1], solimp=[0.95, 0.99, 0.001, 0.5, 2])
     grip = spec.add_actuator(name="act_gripper", target="gripper", trntype=mujoco.mjtTrn.mjTRN_TENDON)
-    grip.set_to_position(kp=300, kv=20)
+    grip.set_to_position(kp=800, kv=30)
     grip.ctrlrange = [0.0, GRIPPER_OPEN]
     grip.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
     grip.forcerange = [-40, 40]

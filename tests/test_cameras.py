@@ -4,10 +4,6 @@ import dataclasses
 import functools
 import json
 import math
-import os
-
-os.environ.setdefault("MUJOCO_GL", "egl")  # only used by the optional render test
-
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -285,38 +281,6 @@ def test_set_model_camera_moves_compiled_camera():
         set_model_camera(model, "wrist", BASELINE)
     with pytest.raises(ValueError, match="no camera"):
         set_model_camera(model, "nope", BASELINE)
-
-
-def test_projection_matches_rendered_image():
-    """Centroids of small rendered spheres vs project(); skipped without OpenGL."""
-    width, height = 160, 120
-    points = np.array([[0.5, 0.0, 0.0], [0.32, -0.2, 0.0], [0.62, 0.18, 0.2]])
-    colors = np.eye(3)
-    spheres = "".join(
-        f'<geom type="sphere" size="0.012" pos="{" ".join(map(repr, p.tolist()))}" '
-        f'rgba="{" ".join(map(str, c))} 1" contype="0" conaffinity="0"/>'
-        for p, c in zip(points, colors)
-    )
-    configs = [BASELINE, CANONICAL[1], CANONICAL[5]]
-    model = mujoco.MjModel.from_xml_string(_mjcf(configs, spheres))
-    data = mujoco.MjData(model)
-    mujoco.mj_forward(model, data)
-    try:
-        renderer = mujoco.Renderer(model, height, width)
-    except Exception as e:  # no usable OpenGL backend here
-        pytest.skip(f"no OpenGL rendering: {e}")
-    try:
-        for i, cfg in enumerate(configs):
-            renderer.update_scene(data, f"cam{i}")
-            img = renderer.render().astype(np.float64) / 255.0
-            px, depth = project(points, intrinsics(cfg.fovy, width, height), extrinsics(*cfg.pose()))
-            for j, color in enumerate(colors):
-                rows, cols = np.nonzero(np.all(np.abs(img - color) < 0.3, axis=-1))
-                assert len(rows) > 3, (i, j)
-                centroid = np.array([cols.mean() + 0.5, rows.mean() + 0.5])  # pixel centres at +0.5
-                np.testing.assert_allclose(centroid, np.asarray(px)[j], atol=0.5)
-    finally:
-        renderer.close()
 
 
 # --------------------------------------------------------------------------

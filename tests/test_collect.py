@@ -11,7 +11,7 @@ def dataset(tmp_path_factory, c_env):
     path = tmp_path_factory.mktemp("demos") / "demos.hdf5"
     oc = objects.canonical_object_configs()[:3]
     summary = collect.collect(path, oc, cameras.CANONICAL[:3], c_env.cfg,
-                              collect.CollectConfig(image_size=64, render_workers=1, action_noise=0.01, seed=3),
+                              collect.CollectConfig(image_size=64, render_workers=1, action_noise=0.005, seed=3),
                               progress=False, env=c_env)
     return path, summary
 
@@ -26,7 +26,7 @@ def test_collect_writes_a_valid_dataset(dataset):
     assert ep.states.shape == (80, 39) and info.state_spec == envm.STATE_SPEC_NAME
     # Executed actions carry the noise; labels are the clean expert actions (never identical to executed).
     assert not np.allclose(ep.actions[:, :3], ep.executed_actions[:, :3])
-    assert np.abs(ep.actions[:, :3] - ep.executed_actions[:, :3]).max() < 0.06
+    assert np.abs(ep.actions[:, :3] - ep.executed_actions[:, :3]).max() < 0.03
     assert summary["success_rate"] == 1.0  # small noise; the expert corrects from any state
     cfgs = info.camera_configs
     assert cameras.CameraConfig.from_dict({k: v for k, v in cfgs["external_1"].items()

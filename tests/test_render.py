@@ -1,0 +1,312 @@
+"""Tests for mjx_visuomotor.render: shapes, determinism, orientation, projection, depth, workers, errors."""
+
+import copy
+import dataclasses
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported (mujoco.Renderer reads it once)
+
+import mujoco
+import numpy as np
+import pytest
+from PIL import Image
+
+from mjx_visuomotor import cameras, render, scene
+from mjx_visuomotor.cameras import BASELINE, CANONICAL
+
+SIZES = [(64, 64), (84, 84), (128, 128)]
+
+
+def _home_state(model, cube_xy=(0.5, 0.0)) -> np.ndarray:
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, 0)
+    data.qpos[9:11] = cube_xy
+    out = np.empty(mujoco.mj_stateSize(model, render.STATE_SPEC))
+    mujoco.mj_getState(model, data, out, render.STATE_SPEC)
+    return out
+
+
+def _states(model, n=3) -> np.ndarray:
+    """n distinct states: the arm bent differently and the cube moved."""
+    base = _home_state(model)
+    out = np.repeat(base[None], n, axis=0)
+    for i in range(n):
+        out[i, 1:8] += 0.15 * np.sin(np.arange(7) + i)  # arm joints (state = [time, qpos, ...])
+        out[i, 10:12] = [0.45 + 0.05 * i, -0.1 + 0.1 * i]  # cube xy
+    return out
+
+
+@pytest.fixture(scope="module")
+def model():
+    return scene.build_model()
+
+
+@pytest.fixture(scope="module")
+def renderer(model):
+    with render.Renderer(model, 84, 84, depth=True, max_batch=8) as r:
+        yield r
+
+
+def test_env_state_spec_matches():
+    from mjx_visuomotor import env
+
+    assert render.STATE_SPEC == int(env.STATE_SPEC)
+
+
+def test_shapes_dtypes_and_hand(renderer, model):
+    states = _states(model, 3)
+    out = renderer.render(states, CANONICAL[:2])
+    assert out["external"].shape == (3, 2, 84, 84, 3) and out["external"].dtype == np.uint8
+    assert out["hand"].shape == (3, 84, 84, 3) and out["hand"].dtype == np.uint8
+    assert out["external_depth"].shape == (3, 2, 84, 84) and out["external_depth"].dtype == np.float32
+    assert out["hand_depth"].shape == (3, 84, 84)
+    assert out["external"].flags.c_contiguous and out["hand"].flags.c_contiguous
+    no_hand = renderer.render(states, cameras.stack_configs(CANONICAL[:2]), include_hand=False)  # (C, 8)
+    assert set(no_hand) == {"external", "external_depth"}
+    np.testing.assert_array_equal(no_hand["external"][0, 0], out["external"][0, 0])  # same first tile
+    assert len({out["external"][i, 0].tobytes() for i in range(3)}) == 3  # the states differ
+    hand_only = renderer.render(states[0], [])
+    assert hand_only["external"].shape == (1, 0, 84, 84, 3) and hand_only["hand"].shape == (1, 84, 84, 3)
+    one = renderer.render(states[:1], BASELINE)  # a single config is accepted too
+    assert one["external"].shape == (1, 1, 84, 84, 3)
+
+
+@pytest.mark.parametrize("size", SIZES[::2])
+def test_resolutions(model, size):
+    h, w = size
+    with render.Renderer(model, h, w, max_batch=2, max_cameras=6) as r:
+        out = r.render(_states(model, 2), CANONICAL)
+    assert out["external"].shape == (2, 6, h, w, 3) and out["hand"].shape == (2, h, w, 3)
+    assert out["external"].std() > 10  # not blank
+
+
+def test_same_state_and_camera_give_identical_pixels(renderer, model):
+    states = _states(model, 4)
+    a = renderer.render(states, CANONICAL)
+    b = renderer.render(states, CANONICAL)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
+    # Another batch layout (order, cameras) moves the tiles in the sheet; llvmpipe then differs by at most a
+    # grey level on a few edge pixels.
+    c = renderer.render(states[::-1], [CANONICAL[3], CANONICAL[0]])
+    diff = np.abs(c["external"][::-1, 1].astype(int) - a["external"][:, 0])
+    assert (diff > 1).mean() < 1e-3 and (diff > 0).mean() < 5e-3
+    diff = np.abs(c["hand"][::-1].astype(int) - a["hand"])
+    assert (diff > 1).mean() < 1e-3 and (diff > 0).mean() < 5e-3
+
+
+def test_matches_mujoco_renderer_and_rows_top_down(renderer, model):
+    """Same pixels as mujoco.Renderer (which flips rows) with the model camera moved to the config."""
+    m = copy.deepcopy(scene.build_model())
+    state = _states(model, 1)[0]
+    data = mujoco.MjData(m)
+    mujoco.mj_setState(m, data, state, render.STATE_SPEC)
+    configs = [BASELINE, CANONICAL[5]]  # CANONICAL[5] has roll 3 deg
+    out = renderer.render(state, configs)
+    try:
+        ref = mujoco.Renderer(m, 84, 84)
+    except Exception as e:  # noqa: BLE001
+        pytest.skip(f"mujoco.Renderer unavailable with MUJOCO_GL={os.environ.get('MUJOCO_GL')}: {e}")
+    with ref:
+        for i, cfg in enumerate(configs):
+            cameras.set_model_camera(m, scene.EXTERNAL_CAMERA, cfg)
+            mujoco.mj_forward(m, data)
+            ref.update_scene(data, scene.EXTERNAL_CAMERA)
+            for flag in render._OFF_FLAGS:
+                ref.scene.flags[flag] = 0
+            expected = ref.render()
+            diff = np.abs(expected.astype(int) - out["external"][0, i])
+            assert (diff > 1).mean() < 2e-3, (i, (diff > 1).mean())
+        ref.update_scene(data, scene.HAND_CAMERA)
+        for flag in render._OFF_FLAGS:
+            ref.scene.flags[flag] = 0
+        assert (np.abs(ref.render().astype(int) - out["hand"][0]) > 1).mean() < 2e-3
+    # Row 0 is the top: from a camera above the table the top rows see farther than the bottom rows.
+    depth = out["external_depth"][0, 0]
+    assert depth[:10].mean() > depth[-10:].mean() + 0.2
+
+
+def _sphere_model(points, colors, radius):
+    spheres = "".join(
+        f'<geom type="sphere" size="{radius}" pos="{" ".join(map(repr, p.tolist()))}" '
+        f'rgba="{" ".join(map(str, c))} 1" contype="0" conaffinity="0"/>'
+        for p, c in zip(points, colors))
+    xml = ('<mujoco><visual><headlight ambient="1 1 1" diffuse="0 0 0" specular="0 0 0"/></visual><worldbody>'
+           f'{spheres}<body name="arm" pos="0.5 0 0.7"><camera name="hand" quat="1 0 0 0" fovy="75"/></body>'
+           '</worldbody></mujoco>')
+    return mujoco.MjModel.from_xml_string(xml)
+
+
+@pytest.mark.parametrize("size", [(64, 64), (84, 84), (96, 128)])
+def test_projection_matches_rendered_blobs(size):
+    """Centroids of small rendered spheres equal cameras.project() pixels within 1 px, for several external
+    configs and the hand camera; the depth at the blob equals the projected depth minus the radius."""
+    height, width = size
+    radius = 0.02
+    points = np.array([[0.5, 0.0, 0.0], [0.35, -0.15, 0.05], [0.62, 0.16, 0.2]])
+    colors = np.eye(3)
+    m = _sphere_model(points, colors, radius)
+    state = np.zeros((1, mujoco.mj_stateSize(m, render.STATE_SPEC)))
+    configs = [BASELINE, CANONICAL[1], CANONICAL[5], *cameras.sample_camera_configs(3, 2)]
+    with render.Renderer(m, height, width, depth=True, max_batch=1, max_cameras=len(configs)) as r:
+        out = r.render(state, configs)
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    hand = m.camera("hand").id
+    hand_quat = np.zeros(4)
+    mujoco.mju_mat2Quat(hand_quat, d.cam_xmat[hand])
+    hand_pose = (d.cam_xpos[hand], hand_quat)
+    views = [(out["external"][0, i], out["external_depth"][0, i], cfg.fovy, cfg.pose()) for i, cfg in
+             enumerate(configs)] + [(out["hand"][0], out["hand_depth"][0], 75.0, hand_pose)]
+    checked = 0
+    for v, (img, depth, fovy, pose) in enumerate(views):
+        px, dep = (np.asarray(a) for a in cameras.project(points, cameras.intrinsics(fovy, width, height),
+                                                            cameras.extrinsics(*pose)))
+        for j, color in enumerate(colors):
+            if not (dep[j] > 0 and 3 <= px[j, 0] <= width - 3 and 3 <= px[j, 1] <= height - 3):
+                continue  # (partly) outside the image
+            f = 0.5 * height / np.tan(np.radians(fovy) / 2)
+            reach = f * radius / dep
+            if any(0 < dep[k] < dep[j] and np.linalg.norm(px[k] - px[j]) < reach[j] + reach[k] + 1
+                   for k in range(len(points)) if k != j):
+                continue  # partly hidden behind a nearer sphere
+            rows, cols = np.nonzero(np.all(np.abs(img / 255.0 - color) < 0.3, axis=-1))
+            assert len(rows) >= 1, (v, j, size)
+            centroid = np.array([cols.mean() + 0.5, rows.mean() + 0.5])  # pixel centres at +0.5
+            np.testing.assert_allclose(centroid, px[j], atol=1.0, err_msg=f"view {v} sphere {j} size {size}")
+            c, rr = int(px[j, 0]), int(px[j, 1])
+            assert abs(depth[rr, c] - (dep[j] - radius)) < 0.01, (v, j, depth[rr, c], dep[j])
+            checked += 1
+    assert checked >= 12
+
+
+def test_workers_give_the_same_pixels(model, renderer):
+    states = _states(model, 5)
+    expected = renderer.render(states, CANONICAL[:3])
+    with render.Renderer(model, 84, 84, depth=True, max_batch=8, max_cameras=8, workers=2) as r:
+        assert r.workers == 2
+        out = r.render(states, CANONICAL[:3])
+        bigger = r.render(np.concatenate([states, states]), CANONICAL[:3])  # > max_batch: two rounds
+    for k in expected:
+        np.testing.assert_array_equal(out[k], expected[k])
+    assert bigger["external"].shape == (10, 3, 84, 84, 3)
+    np.testing.assert_array_equal(bigger["external"], renderer.render(np.concatenate([states, states]),
+                                                                      CANONICAL[:3])["external"])
+
+
+def test_render_batch_convenience(model, renderer):
+    states = _states(model, 2)
+    out = render.render_batch(states, CANONICAL[:2], model=model)
+    ref = renderer.render(states, CANONICAL[:2])
+    np.testing.assert_array_equal(out["external"], ref["external"])
+    assert render.render_batch(states, CANONICAL[:2], model=model)["hand"].shape == (2, 84, 84, 3)
+
+
+def test_hand_view_shows_fingertips_at_the_bottom(model, renderer):
+    """Like robomimic's eye-in-hand view: the fingertips (dark pads) are in the bottom quarter, left and right."""
+    state = _home_state(model, cube_xy=(0.62, 0.15))
+    out = renderer.render(state, [])
+    d = mujoco.MjData(model)
+    mujoco.mj_setState(model, d, state, render.STATE_SPEC)
+    mujoco.mj_forward(model, d)
+    cam = model.camera(scene.HAND_CAMERA).id
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, d.cam_xmat[cam])
+    tips = d.geom_xpos[[model.geom(f"panda_{s}finger_tip").id for s in ("left", "right")]]
+    px, _ = cameras.project(tips, cameras.intrinsics(model.cam_fovy[cam], 84, 84),
+                            cameras.extrinsics(d.cam_xpos[cam], quat))
+    px = np.asarray(px)
+    assert np.all((px[:, 1] > 0.75 * 84) & (px[:, 1] < 84)), px
+    assert px[:, 0].min() < 30 and px[:, 0].max() > 54, px  # one on each side
+    img = out["hand"][0].astype(int)
+    for u, v in px.astype(int):
+        assert img[min(v, 83), u].max() < 90, img[min(v, 83), u]  # dark pad, no highlight
+    # Most of the view is evenly lit table (no specular blotch as with a headlight).
+    table = np.median(img.reshape(-1, 3), axis=0)
+    assert (np.abs(img - table).max(-1) <= 6).mean() > 0.5
+
+
+def test_baseline_view_holds_the_workspace():
+    corners = np.array([[x, y, z] for x in (0.3, 0.7) for y in (-0.25, 0.25) for z in (0.0, 0.3)])
+    px, depth = cameras.project(corners, cameras.intrinsics(BASELINE.fovy, 84, 84),
+                                cameras.extrinsics(*BASELINE.pose()))
+    assert np.all(np.asarray(depth) > 0)
+    assert np.all((np.asarray(px) >= 0.5) & (np.asarray(px) <= 83.5))
+
+
+def test_write_render_grid(tmp_path, model):
+    path = render.write_render_grid(tmp_path / "grid.png", _home_state(model), size=48)
+    img = np.asarray(Image.open(path))
+    assert img.shape == (2 * 52 + 4, 4 * 52 + 4, 3)
+    tiles = [img[4 + r * 52: 52 + r * 52, 4 + c * 52: 52 + c * 52] for r in range(2) for c in range(4)]
+    assert all(t.std() > 5 for t in tiles[:7]) and len({t.tobytes() for t in tiles[:7]}) == 7
+
+
+def test_errors(renderer, model):
+    good = _states(model, 2)
+    with pytest.raises(ValueError, match=r"\(B, 39\)"):
+        renderer.render(good[:, :10], CANONICAL[:1])
+    bad = good.copy()
+    bad[1, 3] = np.nan
+    with pytest.raises(ValueError, match="state vector 1"):
+        renderer.render(bad, CANONICAL[:1])
+    arr = np.stack([c.as_array() for c in CANONICAL[:2]])
+    arr[1, 5] = 95.0  # elevation out of range
+    with pytest.raises(ValueError, match="camera config 1.*elevation"):
+        renderer.render(good, arr)
+    with pytest.raises(ValueError, match=r"\(C, 8\)"):
+        renderer.render(good, np.zeros((2, 7)))
+    with pytest.raises(ValueError, match="not a CameraConfig"):
+        renderer.render(good, [BASELINE, "front"])
+    with pytest.raises(NotImplementedError, match="mujoco-warp"):
+        render.Renderer(model, backend="warp")
+    with pytest.raises(ValueError, match="workers"):
+        render.Renderer(model, workers=0)
+    assert 1 <= render._resolve_workers("auto") <= 8
+    r = render.Renderer(model, 32, 32, max_batch=1)
+    r.close()
+    r.close()
+    with pytest.raises(RuntimeError, match="after close"):
+        r.render(good, CANONICAL[:1])
+    with render.Renderer(model, 32, 32, max_batch=1, max_cameras=1, workers=2) as r2:
+        with pytest.raises(ValueError, match="max_cameras"):
+            r2.render(good, CANONICAL[:2])
+
+
+def test_gl_backend_choice_and_install_hint(monkeypatch):
+    render.gl_backend.cache_clear()
+    try:
+        monkeypatch.setenv("MUJOCO_GL", "osmesa")
+        assert render.gl_backend() == "osmesa"  # a preset MUJOCO_GL is respected, not probed
+        render.gl_backend.cache_clear()
+        monkeypatch.delenv("MUJOCO_GL")
+        monkeypatch.setattr(render, "_probe", lambda platform: f"{platform} missing")
+        with pytest.raises(RuntimeError) as info:
+            render.gl_backend()
+        for pkg in render.DEBIAN_PACKAGES["egl"] + render.DEBIAN_PACKAGES["osmesa"]:
+            assert pkg in str(info.value)
+        render.gl_backend.cache_clear()
+        monkeypatch.setattr(render, "_probe", lambda platform: None if platform == "osmesa" else "no EGL")
+        assert render.gl_backend() == "osmesa"
+        assert os.environ["MUJOCO_GL"] == "osmesa"
+    finally:
+        render.gl_backend.cache_clear()
+        monkeypatch.setenv("MUJOCO_GL", "egl")
+        render.gl_backend()
+
+
+def test_probe_finds_a_working_platform():
+    errors = {p: render._probe(p) for p in ("egl", "osmesa")}
+    assert None in errors.values(), errors
+
+
+def test_camera_config_changes_need_no_recompile(renderer, model):
+    """Moving a camera is a parameter of the call: the model is untouched."""
+    before = model.cam_pos.copy(), model.cam_quat.copy()
+    state = _states(model, 1)
+    moved = dataclasses.replace(BASELINE, azimuth=70.0)
+    a = renderer.render(state, [BASELINE])["external"]
+    b = renderer.render(state, [moved])["external"]
+    assert not np.array_equal(a, b)
+    np.testing.assert_array_equal(model.cam_pos, before[0])
+    np.testing.assert_array_equal(model.cam_quat, before[1])
