@@ -13,15 +13,30 @@ import os
 _FLAGS = ("--xla_cpu_use_fusion_emitters=false",)
 
 
+def _warn_if_backend_started(missing) -> None:
+    """XLA reads XLA_FLAGS once, when JAX starts its backend: say so if that already happened."""
+    try:
+        from jax._src import xla_bridge
+
+        started = bool(xla_bridge._backends)
+    except Exception:  # noqa: BLE001 - private API; never fail an import over a warning
+        started = False
+    if started:
+        import warnings
+
+        warnings.warn(f"JAX's backend started before mjx_visuomotor was imported, so XLA_FLAGS {missing} cannot "
+                      "take effect (MJX on CPU runs ~35x slower without them): import mjx_visuomotor first or set "
+                      "XLA_FLAGS yourself", RuntimeWarning, stacklevel=3)
+
+
 def apply() -> None:
     if os.environ.get("MJXV_KEEP_XLA_FLAGS"):
         return
     flags = os.environ.get("XLA_FLAGS", "")
-    for flag in _FLAGS:
-        name = flag.split("=")[0]
-        if name not in flags:
-            flags = f"{flags} {flag}".strip()
-    os.environ["XLA_FLAGS"] = flags
+    missing = [flag for flag in _FLAGS if flag.split("=")[0] not in flags]
+    if missing:
+        _warn_if_backend_started(missing)
+        os.environ["XLA_FLAGS"] = " ".join([flags, *missing]).strip()
     cache = os.environ.get("JAX_COMPILATION_CACHE_DIR",
                            os.path.join(os.path.expanduser("~"), ".cache", "mjx_visuomotor", "jax"))
     if cache:
