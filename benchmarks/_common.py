@@ -3,38 +3,24 @@
 from __future__ import annotations
 
 import json
-import os
 import pathlib
-import platform
 import statistics
 import time
+
+from mjx_visuomotor.sysinfo import machine_info
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 
 
 def machine() -> dict:
-    cpu = platform.processor() or "unknown"
-    try:
-        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    info = {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()}
+    """The machine (CPU model, cores, versions) plus JAX's backend, for every benchmark JSON."""
+    info = machine_info()
     try:
         import jax
 
-        info["jax"] = jax.__version__
         info["jax_backend"] = jax.default_backend()
         info["jax_devices"] = [str(d) for d in jax.devices()]
     except Exception:  # noqa: BLE001 - informational only
-        pass
-    try:
-        import mujoco
-
-        info["mujoco"] = mujoco.__version__
-    except Exception:  # noqa: BLE001
         pass
     return info
 

@@ -17,9 +17,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
-import os
 import pathlib
-import platform
 import shlex
 import subprocess
 import sys
@@ -36,28 +34,9 @@ KNOWN = ("sim_throughput", "render_throughput", "collect_throughput")  # reporte
 
 
 def machine() -> dict:
-    cpu, mem = platform.processor() or "unknown", None
-    try:
-        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-        for line in pathlib.Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemTotal"):
-                mem = int(line.split()[1]) / 2**20  # GiB
-    except OSError:
-        pass
-    versions = {}
-    for dist in ("mujoco", "mujoco-mjx", "jax", "pybullet"):
-        try:
-            import importlib.metadata
+    from mjx_visuomotor.sysinfo import machine_info
 
-            versions[dist] = importlib.metadata.version(dist)
-        except Exception:  # noqa: BLE001 - informational
-            versions[dist] = None
-    load = os.getloadavg() if hasattr(os, "getloadavg") else None
-    return {"cpu": cpu, "cores": os.cpu_count(), "memory_gib": mem, "load_avg": load,
-            "python": platform.python_version(), "platform": platform.platform(), "versions": versions}
+    return machine_info()
 
 
 # ------------------------------------------------------------------------------------------ running

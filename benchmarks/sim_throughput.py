@@ -99,8 +99,8 @@ def main(argv=None):
     args = p.parse_args(argv)
 
     info = machine()
-    print(f"machine: {info['cpu']} x{info['cores']}, jax {info.get('jax')} ({info.get('jax_backend')}), "
-          f"mujoco {info.get('mujoco')}")
+    print(f"machine: {info['cpu']} x{info['cores']}, jax {info['versions'].get('jax')} ({info.get('jax_backend')}), "
+          f"mujoco {info['versions'].get('mujoco')}")
     rows = bench_backend("mujoco", args.batches, args.steps)
     substeps = envm.EnvConfig().substeps
     rows.append(bench_raw_rollout(64, substeps, args.steps))

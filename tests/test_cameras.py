@@ -5,7 +5,6 @@ import functools
 import json
 import math
 import jax
-import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest

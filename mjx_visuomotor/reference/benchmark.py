@@ -15,9 +15,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
 import pathlib
-import platform
 import time
 
 import jax
@@ -121,27 +119,9 @@ def collection(episodes: int = 4, size: int = 84, n_cameras: int = 6, with_image
 
 
 def machine() -> dict:
-    cpu = platform.processor() or "unknown"
-    try:
-        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    import pybullet  # noqa: F401
+    from mjx_visuomotor.sysinfo import machine_info
 
-    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
-            "pybullet": getattr(pbs.p, "__version__", None) or _pybullet_version()}
-
-
-def _pybullet_version() -> str | None:
-    try:
-        import importlib.metadata
-
-        return importlib.metadata.version("pybullet")
-    except Exception:  # noqa: BLE001 - informational
-        return None
+    return machine_info()
 
 
 def main(argv=None) -> dict:
