@@ -59,6 +59,10 @@ class SceneConfig:
     # (6 / 6: 20/20 and 97.5%).
     solver_iterations: int = 6
     solver_ls_iterations: int = 6
+    # The solver stops early below this tolerance (MuJoCo's default 1e-8 kept every MJX step at the iteration
+    # cap). 1e-5: MJX env step at batch 64 9.4k -> 14.6k physics steps/s, C 1.6x faster, expert unchanged
+    # (100% on canonical + 200 random on both backends).
+    solver_tolerance: float = 1e-5
     hand_camera_fovy: float = 75.0
 
     def __post_init__(self):
@@ -134,6 +138,7 @@ def build_spec(config: SceneConfig = SceneConfig(), external: "cameras.CameraCon
     opt.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
     opt.iterations = config.solver_iterations
     opt.ls_iterations = config.solver_ls_iterations
+    opt.tolerance = config.solver_tolerance
     spec.compiler.autolimits = True
     spec.compiler.discardvisual = False  # the URDF default would drop every contype=0 geom
     spec.visual.global_.offwidth = 640
