@@ -344,15 +344,22 @@ class MjxEnv(_EnvBase):
 
     def state_vector(self, state: State) -> np.ndarray:
         d = state.physics
-        b = d.qpos.shape[0]
-        parts = [np.asarray(d.time, np.float64).reshape(b, 1), np.asarray(d.qpos, np.float64),
-                 np.asarray(d.qvel, np.float64), np.asarray(d.act, np.float64).reshape(b, -1),
-                 np.zeros((b, mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_HISTORY))),
-                 np.asarray(d.mocap_pos, np.float64).reshape(b, -1),
-                 np.asarray(d.mocap_quat, np.float64).reshape(b, -1)]
-        out = np.concatenate(parts, axis=1)
-        assert out.shape[1] == self.state_size, (out.shape, self.state_size)
-        return out
+        return mjx_state_vector(self.model, d.time, d.qpos, d.qvel, d.mocap_pos, d.mocap_quat)
+
+
+def mjx_state_vector(model: mujoco.MjModel, time, qpos, qvel, mocap_pos, mocap_quat) -> np.ndarray:
+    """`STATE_SPEC` vectors (..., S) float64 from MJX arrays with any leading dims (no actuator activations
+    or history in this scene: those slots are zero)."""
+    lead = np.shape(qpos)[:-1]
+    extra = (mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_ACT)
+             + mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_HISTORY))
+    parts = [np.asarray(time, np.float64).reshape(lead + (1,)), np.asarray(qpos, np.float64),
+             np.asarray(qvel, np.float64), np.zeros(lead + (extra,)),
+             np.asarray(mocap_pos, np.float64).reshape(lead + (-1,)),
+             np.asarray(mocap_quat, np.float64).reshape(lead + (-1,))]
+    out = np.concatenate(parts, axis=-1)
+    assert out.shape[-1] == mujoco.mj_stateSize(model, STATE_SPEC), out.shape
+    return out
 
 
 def chunked_vmap(fn: Callable, chunk: int) -> Callable:
@@ -429,16 +436,10 @@ def _rollout_mjx(env: MjxEnv, policy, n_steps: int):
 
     def wrapped(state):
         final, rec = run(state)
-        t, b = rec["qpos"].shape[:2]
-        parts = [np.asarray(rec["time"], np.float64).reshape(t, b, 1), np.asarray(rec["qpos"], np.float64),
-                 np.asarray(rec["qvel"], np.float64),
-                 np.zeros((t, b, mujoco.mj_stateSize(env.model, mujoco.mjtState.mjSTATE_ACT)
-                           + mujoco.mj_stateSize(env.model, mujoco.mjtState.mjSTATE_HISTORY))),
-                 np.asarray(rec["mocap_pos"], np.float64).reshape(t, b, -1),
-                 np.asarray(rec["mocap_quat"], np.float64).reshape(t, b, -1)]
         traj = {k: np.asarray(rec[k]) for k in ("ee_pos", "gripper", "cube_pos", "target_pos", "action",
                                                  "success", "lifted")}
-        traj["state_vector"] = np.concatenate(parts, axis=-1)
+        traj["state_vector"] = mjx_state_vector(env.model, rec["time"], rec["qpos"], rec["qvel"], rec["mocap_pos"],
+                                                rec["mocap_quat"])
         return final, traj
 
     return wrapped

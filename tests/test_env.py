@@ -130,6 +130,13 @@ def test_mjx_batch_equals_per_env_and_does_not_recompile(mjx_env):
         si = jax.tree_util.tree_map(lambda x: x[i], s)
         np.testing.assert_allclose(one(si, a[i]).qpos, s1.qpos[i], atol=1e-5)
     assert np.asarray(s2.step).tolist() == [2, 2, 2]
+    import mujoco
+
+    vec = mjx_env.state_vector(s2)  # restores the same simulator state in C MuJoCo (e.g. to re-render)
+    d = mujoco.MjData(mjx_env.model)
+    mujoco.mj_setState(mjx_env.model, d, vec[2], envm.STATE_SPEC)
+    np.testing.assert_allclose(d.qpos, s2.qpos[2], atol=1e-6)
+    np.testing.assert_allclose(d.mocap_pos[0], s2.target_pos[2], atol=1e-6)
 
 
 @pytest.mark.slow
@@ -157,11 +164,10 @@ def test_mjx_expert_success_and_parity_with_c(c_env, mjx_env):
     np.testing.assert_array_equal(np.asarray(fin_m.success), np.asarray(fin_c.success))
     cube = np.linalg.norm(np.asarray(fin_m.cube_pos) - np.asarray(fin_c.cube_pos), axis=1)
     ee = np.linalg.norm(np.asarray(fin_m.ee_pos) - np.asarray(fin_c.ee_pos), axis=1)
-    # Contact-rich grasps diverge chaotically between the engines (float32 MJX vs float64 C, different box-box
-    # contact generation), so a few episodes end a couple of cm apart inside the target (measured: median
-    # ~2 mm, max ~3 cm); most agree within a few mm.
+    # Contact-rich grasps can diverge between the engines (float32 MJX vs float64 C, different box-box contact
+    # generation). Measured on the canonical 20: final positions median 0.3 mm, 80% within 0.8 mm, max 8.9 mm.
     for dev in (cube, ee):
-        assert np.median(dev) < 0.005 and np.quantile(dev, 0.8) < 0.01 and dev.max() < 0.04, np.round(dev, 4)
+        assert np.median(dev) < 0.003 and np.quantile(dev, 0.8) < 0.005 and dev.max() < 0.02, np.round(dev, 4)
     # Before the first grasp both follow the same path (no contact yet): within a few mm.
     early = np.linalg.norm(traj_m["ee_pos"][:10] - traj_c["ee_pos"][:10], axis=-1)
-    assert early.max() < 0.005, early.max()
+    assert early.max() < 0.002, early.max()
