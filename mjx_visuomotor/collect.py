@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import os
 import time
 from typing import Callable, Sequence
@@ -223,7 +222,3 @@ def rerender(src_path, out_path, camera_configs: Sequence[cameras.CameraConfig],
             bar.close()
     return {"path": str(out_path), "episodes": info.num_episodes, "cameras": len(external),
             "seconds": round(time.perf_counter() - t0, 2)}
-
-
-def summary_line(summary: dict) -> str:
-    return json.dumps(summary, indent=2)

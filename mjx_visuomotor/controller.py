@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -100,5 +99,3 @@ def joint_targets(sensordata, q_arm, action, joint_low, joint_high, config: Cont
     grip = jnp.where(action[..., 3:4] > 0.5, 0.0, scene.GRIPPER_OPEN)
     return jnp.concatenate([q_des, grip.astype(q_des.dtype)], axis=-1)
 
-
-joint_targets_jit = jax.jit(joint_targets, static_argnames="config")

@@ -43,8 +43,7 @@ _CONTROL_SPEC = mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_MOCAP_POS
 def state_layout(model: mujoco.MjModel, spec: int) -> dict[str, slice]:
     """Slices of each component (e.g. "QPOS", "MOCAP_POS") inside a flattened MuJoCo state of `spec`."""
     out, offset = {}, 0
-    for i in range(mujoco.mjtState.mjNSTATE.value if hasattr(mujoco.mjtState.mjNSTATE, "value")
-                   else int(mujoco.mjtState.mjNSTATE)):
+    for i in range(int(mujoco.mjtState.mjNSTATE)):
         bit = mujoco.mjtState(1 << i)
         if int(spec) & int(bit):
             size = mujoco.mj_stateSize(model, bit)
@@ -202,7 +201,7 @@ class _EnvBase:
                                         self.joint_low, self.joint_high, self.cfg.controller)
 
     def state_vector(self, state: State) -> np.ndarray:
-        """(B, nstate) float64 `mjSTATE_FULLPHYSICS` vectors: enough to re-render or restart any step."""
+        """(B, S) float64 `STATE_SPEC` vectors (full physics + mocap): enough to re-render or restart any step."""
         raise NotImplementedError
 
     @property
