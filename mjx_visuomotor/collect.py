@@ -86,6 +86,27 @@ def camera_configs_attr(external: Sequence[cameras.CameraConfig], image_size: in
     return out
 
 
+RENDER_CHUNK = 64  # states per render call; collect and rerender must use the same tile layout
+
+
+def render_episode(renderer, states, external) -> dict[str, np.ndarray]:
+    """Images {camera name: (T, H, W, 3)} of one episode's state vectors (T, S), external views + hand.
+
+    Always rendered in chunks of RENDER_CHUNK states with the hand view included, so re-rendering with the
+    original cameras reproduces the stored pixels exactly (llvmpipe's edge pixels depend on tile position).
+    """
+    states = np.ascontiguousarray(states, np.float64)
+    ext, hand = [], []
+    for s0 in range(0, len(states), RENDER_CHUNK):
+        out = renderer.render(states[s0:s0 + RENDER_CHUNK], external, include_hand=True)
+        ext.append(out["external"])
+        hand.append(out["hand"])
+    ext = np.concatenate(ext)
+    images = {external_name(k): ext[:, k] for k in range(len(external))}
+    images[HAND] = np.concatenate(hand)
+    return images
+
+
 def _progress(total: int, desc: str, enabled: bool):
     if not enabled:
         return None
@@ -124,17 +145,7 @@ def collect(out_path, object_configs, camera_configs: Sequence[cameras.CameraCon
 
     def episodes():
         for i in range(len(oc)):
-            states = np.ascontiguousarray(traj["state_vector"][:, i])
-            images = {}
-            ext, hand = [], []
-            for s0 in range(0, len(states), 64):
-                out = renderer.render(states[s0:s0 + 64], external, include_hand=True)
-                ext.append(out["external"])
-                hand.append(out["hand"])
-            ext = np.concatenate(ext)
-            for k in range(len(external)):
-                images[external_name(k)] = ext[:, k]
-            images[HAND] = np.concatenate(hand)
+            images = render_episode(renderer, traj["state_vector"][:, i], external)
             ep = data.Episode(
                 images=images, ee_pos=traj["ee_pos"][:, i].astype(np.float32),
                 gripper=traj["gripper"][:, i, None].astype(np.float32), actions=labels[:, i],
@@ -197,18 +208,9 @@ def rerender(src_path, out_path, camera_configs: Sequence[cameras.CameraConfig],
     def episodes():
         for i in range(info.num_episodes):
             ep = data.read_episode(src_path, i)
-            out = {"external": [], "hand": []}
-            for s0 in range(0, ep.num_samples, 64):
-                # Always with the hand view: the same tile layout as `collect`, so re-rendering with the
-                # original cameras reproduces the stored pixels exactly.
-                r = renderer.render(ep.states[s0:s0 + 64], external, include_hand=True)
-                out["external"].append(r["external"])
-                if "hand" in r:
-                    out["hand"].append(r["hand"])
-            ext = np.concatenate(out["external"])
-            images = {external_name(k): ext[:, k] for k in range(len(external))}
-            images[HAND] = (ep.images[HAND] if HAND in ep.images and ep.images[HAND].shape[1] == size
-                            else np.concatenate(out["hand"]))
+            images = render_episode(renderer, ep.states, external)
+            if HAND in ep.images and ep.images[HAND].shape[1] == size:
+                images[HAND] = ep.images[HAND]  # identical anyway; keep the recorded bytes
             if bar is not None:
                 bar.update(1)
             yield dataclasses.replace(ep, images=images)

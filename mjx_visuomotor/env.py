@@ -263,10 +263,10 @@ class MujocoEnv(_EnvBase):
         b = state.qpos.shape[0]
         actions = check_actions(actions, b)
         ctrl = np.asarray(self._targets_jit(state.sensordata, state.qpos, actions), np.float64)
-        mocap = np.asarray(state.mocap_pos).reshape(b, -1)
-        quat = np.tile([1.0, 0.0, 0.0, 0.0], (b, self.model.nmocap))
         buf = self._buffers(b)
-        buf["control"][:] = np.concatenate([ctrl, mocap, quat], 1)[:, None, :]
+        nu = self.model.nu  # control rows: [ctrl (nu), mocap_pos (3 nmocap), mocap_quat (identity, prefilled)]
+        buf["control"][:, :, :nu] = ctrl[:, None, :]
+        buf["control"][:, :, nu:nu + 3 * self.model.nmocap] = np.asarray(state.mocap_pos).reshape(b, 1, -1)
         buf["initial"][:] = state.physics
         # skip_checks: shapes are fixed by `_buffers`, so the C call gets contiguous float64 arrays directly.
         self._rollout.rollout(buf["models"], self._datas, buf["initial"], buf["control"],
@@ -281,7 +281,8 @@ class MujocoEnv(_EnvBase):
             self._buf[b] = {
                 "models": [m] * b, "chunk": max(1, b // (self.nthread * 4)),
                 "initial": np.zeros((b, self._physics_size)),
-                "control": np.zeros((b, n, m.nu + 7 * m.nmocap)),
+                "control": np.concatenate([np.zeros((b, n, m.nu + 3 * m.nmocap)),
+                                           np.tile([1.0, 0.0, 0.0, 0.0], (b, n, m.nmocap))], axis=-1),
                 "state": np.zeros((b, n, self._physics_size)), "sensordata": np.zeros((b, n, m.nsensordata))}
         return self._buf[b]
 
