@@ -20,7 +20,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine, print_table, write_json  # noqa: E402
 
-from mjx_visuomotor import cameras, collect, data, env as envm, objects  # noqa: E402
+from mjx_visuomotor import cameras, collect, data  # noqa: E402
+from mjx_visuomotor.sim import env as envm, objects
 
 
 def main(argv=None):

@@ -37,7 +37,8 @@ from _common import machine, print_table, write_json  # noqa: E402
 
 import mujoco  # noqa: E402
 
-from mjx_visuomotor import cameras, render, scene  # noqa: E402
+from mjx_visuomotor import cameras, render  # noqa: E402
+from mjx_visuomotor.sim import scene
 
 SIZES = (64, 84, 128)
 BATCH = 64
@@ -47,8 +48,8 @@ def expert_states(n: int = BATCH) -> np.ndarray:
     """n state vectors spread over expert episodes (8 object configs x 8 time steps)."""
     import jax
 
-    from mjx_visuomotor import env as envm
-    from mjx_visuomotor import expert, objects
+    from mjx_visuomotor.sim import env as envm
+    from mjx_visuomotor.sim import expert, objects
 
     e = envm.make_env(envm.EnvConfig(backend="mujoco"))
     try:
@@ -107,7 +108,7 @@ def naive(model, states, configs, size, default_quality=False):
         ext = m.camera(scene.EXTERNAL_CAMERA).id
         r = mujoco.Renderer(m, size, size)
         if not default_quality:
-            for flag in render._OFF_FLAGS:  # the same flags as the batched renderer
+            for flag in render.OFF_FLAGS:  # the same flags as the batched renderer
                 r.scene.flags[flag] = 0
 
         def run():

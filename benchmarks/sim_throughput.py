@@ -21,7 +21,7 @@ import numpy as np
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
 from _common import machine, median_time, print_table, write_json  # noqa: E402
 
-from mjx_visuomotor import env as envm, expert, objects  # noqa: E402
+from mjx_visuomotor.sim import env as envm, expert, objects  # noqa: E402
 
 
 def bench_backend(backend: str, batches, steps: int) -> list[dict]:

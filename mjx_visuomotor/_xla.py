@@ -15,6 +15,10 @@ _FLAGS = ("--xla_cpu_use_fusion_emitters=false",)
 
 def _warn_if_backend_started(missing) -> None:
     """XLA reads XLA_FLAGS once, when JAX starts its backend: say so if that already happened."""
+    import sys
+
+    if "jax" not in sys.modules:  # JAX not imported yet: its backend cannot have started
+        return
     try:
         from jax._src import xla_bridge
 

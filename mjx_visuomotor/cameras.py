@@ -53,6 +53,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_visuomotor.geometry import BASE_HEIGHT, BASE_RADIUS, FLOOR_Z, TABLE_EXTENT, TABLE_TOP_Z, WORKSPACE_CENTER
+
 __all__ = [
     "BASELINE",
     "CANONICAL",
@@ -76,16 +78,10 @@ __all__ = [
     "stack_configs",
 ]
 
-# --------------------------------------------------------------------------
-# Scene geometry assumed for validation (must agree with scene.py).
-# --------------------------------------------------------------------------
-WORKSPACE_CENTER = (0.5, 0.0, 0.0)
-TABLE_X = (-0.3, 1.0)  # table top footprint, x range (m)
-TABLE_Y = (-0.7, 0.7)  # table top footprint, y range (m)
-TABLE_TOP_Z = 0.0
-FLOOR_Z = -0.75
-BASE_RADIUS = 0.12  # robot base cylinder around the z axis
-BASE_HEIGHT = 0.35  # ... from z = 0 to z = BASE_HEIGHT
+# Scene geometry cameras are validated against: defined once, in `geometry` (the scene builds from it).
+
+TABLE_X = TABLE_EXTENT[0:2]  # table top footprint, x range (m)
+TABLE_Y = TABLE_EXTENT[2:4]  # table top footprint, y range (m)
 CLEARANCE = 0.02  # minimum camera distance from table top / base surface (m)
 
 FOVY_RANGE = (20.0, 100.0)  # degrees, inclusive

@@ -10,7 +10,7 @@ import time
 
 
 def _cmd_scene(args) -> int:
-    from mjx_visuomotor import scene
+    from mjx_visuomotor.sim import scene
 
     path = scene.write_mjcf(args.out)
     m = scene.build_model()
@@ -22,7 +22,7 @@ def _cmd_expert(args) -> int:
     import jax
     import numpy as np
 
-    from mjx_visuomotor import env as envm, expert, objects
+    from mjx_visuomotor.sim import env as envm, expert, objects
 
     if args.episodes < 1:
         raise SystemExit(f"--episodes must be >= 1, got {args.episodes}")
@@ -58,7 +58,8 @@ def _camera_set(name: str, n: int, seed: int):
 
 
 def _cmd_collect(args) -> int:
-    from mjx_visuomotor import collect, env as envm, objects
+    from mjx_visuomotor import collect
+    from mjx_visuomotor.sim import env as envm, objects
 
     if args.episodes < 1:
         raise SystemExit(f"--episodes must be >= 1, got {args.episodes}")
@@ -83,9 +84,9 @@ def _cmd_rerender(args) -> int:
 
 
 def _cmd_render_grid(args) -> int:
-    from mjx_visuomotor import render
+    from mjx_visuomotor.figures import render_grid
 
-    path = render.write_render_grid(args.out, size=args.size)
+    path = render_grid.write_render_grid(args.out, size=args.size)
     print(f"wrote {path}")
     return 0
 

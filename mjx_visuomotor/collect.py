@@ -21,7 +21,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_visuomotor import cameras, data, env as envm, expert, objects, scene
+from mjx_visuomotor import cameras, data, interrupt
+from mjx_visuomotor.sim import env as envm, expert, objects, scene
 
 HAND = "hand"
 
@@ -118,12 +119,14 @@ def _progress(total: int, desc: str, enabled: bool):
 def collect(out_path, object_configs, camera_configs: Sequence[cameras.CameraConfig] = cameras.CANONICAL,
             env_cfg: envm.EnvConfig = envm.EnvConfig(), cfg: CollectConfig = CollectConfig(),
             object_config_ids: Sequence[int] | None = None, dagger_round: int = 0, append: bool = False,
-            progress: bool = True, env=None) -> dict:
+            overwrite: bool = False, progress: bool = True, env=None) -> dict:
     """Run the expert on every object configuration, render, and write (or append) an HDF5 dataset.
 
-    object_configs: (N, 5). Returns a summary dict (episodes, success rate, frames, bytes, seconds).
+    object_configs: (N, 5). Returns a summary dict (episodes, success rate, frames, bytes, seconds). An existing
+    `out_path` is replaced only with `overwrite` (checked before simulating); `append` needs an existing file.
     """
     t0 = time.perf_counter()
+    _check_output(out_path, append, overwrite)
     oc = objects.validate_object_configs(object_configs)
     ids = list(range(len(oc))) if object_config_ids is None else [int(i) for i in object_config_ids]
     if len(ids) != len(oc):
@@ -156,13 +159,14 @@ def collect(out_path, object_configs, camera_configs: Sequence[cameras.CameraCon
                 episode_success=bool(success[-1, i]), round=dagger_round)
             if bar is not None:
                 bar.update(1)
+            interrupt.check()  # Ctrl-C stops here; the writer then deletes its temp file
             yield ep
 
     try:
         if append:
             data.append_episodes(out_path, episodes(), round=dagger_round)
         else:
-            data.write_dataset(out_path, episodes(), env_args=_env_args(env), overwrite=True,
+            data.write_dataset(out_path, episodes(), env_args=_env_args(env), overwrite=overwrite,
                                camera_configs=camera_configs_attr(external, cfg.image_size),
                                state_spec=envm.STATE_SPEC_NAME)
     finally:
@@ -179,18 +183,32 @@ def collect(out_path, object_configs, camera_configs: Sequence[cameras.CameraCon
             "episodes_per_s": len(oc) / dt, "frames_per_s": frames / dt}
 
 
+def _check_output(out_path, append: bool, overwrite: bool) -> None:
+    """Refuse, before any work, to replace an existing output without `overwrite` or to append to a missing one."""
+    exists = os.path.exists(out_path)
+    if append and overwrite:
+        raise ValueError("append and overwrite contradict each other: choose one")
+    if append and not exists:
+        raise FileNotFoundError(f"{out_path}: no such dataset to append to")
+    if not append and exists and not overwrite:
+        raise FileExistsError(f"{out_path} exists; pass overwrite=True (--overwrite) to replace it")
+
+
 def _env_args(env) -> dict:
     return {**env.cfg.to_dict(), "model_hash": scene.model_hash(env.model), "state_spec": envm.STATE_SPEC_NAME}
 
 
 def rerender(src_path, out_path, camera_configs: Sequence[cameras.CameraConfig], image_size: int | None = None,
-             render_workers: int | str = "auto", progress: bool = True) -> dict:
+             render_workers: int | str = "auto", overwrite: bool = False, progress: bool = True) -> dict:
     """Write a copy of `src_path` whose external images are re-rendered from `camera_configs`.
 
     Low-dimensional data, actions, states and the hand view are copied unchanged (the hand camera moves with
     the robot); the external images are rendered from the stored simulator states, without re-simulating.
     """
     t0 = time.perf_counter()
+    _check_output(out_path, False, overwrite)
+    if os.path.exists(out_path) and os.path.samefile(src_path, out_path):
+        raise ValueError(f"rerender: the output {out_path} is the source file; write to another path")
     info = data.validate_dataset(src_path)
     hand_size = info.image_shapes.get(HAND)
     size = image_size or (hand_size[0] if hand_size else 84)
@@ -213,10 +231,11 @@ def rerender(src_path, out_path, camera_configs: Sequence[cameras.CameraConfig],
                 images[HAND] = ep.images[HAND]  # identical anyway; keep the recorded bytes
             if bar is not None:
                 bar.update(1)
+            interrupt.check()
             yield dataclasses.replace(ep, images=images)
 
     try:
-        data.write_dataset(out_path, episodes(), env_args=info.env_args, overwrite=True,
+        data.write_dataset(out_path, episodes(), env_args=info.env_args, overwrite=overwrite,
                            camera_configs=camera_configs_attr(external, size), state_spec=info.state_spec)
     finally:
         renderer.close()

@@ -7,7 +7,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import jax
 import pytest
 
-from mjx_visuomotor import env as envm
+from mjx_visuomotor.sim import env as envm
 
 
 @pytest.fixture(scope="session")

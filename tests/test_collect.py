@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from mjx_visuomotor import cameras, collect, data, env as envm, objects
+from mjx_visuomotor import cameras, collect, data
+from mjx_visuomotor.sim import env as envm, objects
 
 
 @pytest.fixture(scope="module")

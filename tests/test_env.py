@@ -4,7 +4,7 @@ import jax
 import numpy as np
 import pytest
 
-from mjx_visuomotor import controller, env as envm, expert, objects
+from mjx_visuomotor.sim import controller, env as envm, expert, objects
 
 
 def _configs(n, seed=0):

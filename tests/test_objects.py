@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from mjx_visuomotor import objects
+from mjx_visuomotor.sim import objects
 
 
 def test_sampler_is_reproducible_and_valid():

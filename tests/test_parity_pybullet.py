@@ -30,7 +30,7 @@ EE_RMS_M = 0.02
 
 
 def test_main_package_never_imports_pybullet():
-    code = ("import sys; import mjx_visuomotor, mjx_visuomotor.env, mjx_visuomotor.scene, mjx_visuomotor.expert, "
+    code = ("import sys; import mjx_visuomotor, mjx_visuomotor.sim.env, mjx_visuomotor.sim.scene, mjx_visuomotor.sim.expert, "
             "mjx_visuomotor.reference; assert 'pybullet' not in sys.modules, 'pybullet imported'")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
 
@@ -99,7 +99,7 @@ def test_cube_silhouettes_overlap_with_raw_tinyrenderer_output():
 def test_pybullet_env_starts_where_mujoco_does(c_env):
     import jax
 
-    from mjx_visuomotor import objects
+    from mjx_visuomotor.sim import objects
 
     oc = objects.canonical_object_configs()[:3]
     mj = c_env.reset(jax.random.PRNGKey(4), oc)

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from mjx_visuomotor import cameras, render, scene
+from mjx_visuomotor import cameras, render
+from mjx_visuomotor.sim import scene
 from mjx_visuomotor.cameras import BASELINE, CANONICAL
 
 SIZES = [(64, 64), (84, 84), (128, 128)]
@@ -48,7 +49,7 @@ def renderer(model):
 
 
 def test_env_state_spec_matches():
-    from mjx_visuomotor import env
+    from mjx_visuomotor.sim import env
 
     assert render.STATE_SPEC == int(env.STATE_SPEC)
 
@@ -112,13 +113,13 @@ def test_matches_mujoco_renderer_and_rows_top_down(renderer, model):
             cameras.set_model_camera(m, scene.EXTERNAL_CAMERA, cfg)
             mujoco.mj_forward(m, data)
             ref.update_scene(data, scene.EXTERNAL_CAMERA)
-            for flag in render._OFF_FLAGS:
+            for flag in render.OFF_FLAGS:
                 ref.scene.flags[flag] = 0
             expected = ref.render()
             diff = np.abs(expected.astype(int) - out["external"][0, i])
             assert (diff > 1).mean() < 2e-3, (i, (diff > 1).mean())
         ref.update_scene(data, scene.HAND_CAMERA)
-        for flag in render._OFF_FLAGS:
+        for flag in render.OFF_FLAGS:
             ref.scene.flags[flag] = 0
         assert (np.abs(ref.render().astype(int) - out["hand"][0]) > 1).mean() < 2e-3
     # Row 0 is the top: from a camera above the table the top rows see farther than the bottom rows.
@@ -235,7 +236,9 @@ def test_baseline_view_holds_the_workspace():
 
 
 def test_write_render_grid(tmp_path, model):
-    path = render.write_render_grid(tmp_path / "grid.png", _home_state(model), size=48)
+    from mjx_visuomotor.figures import render_grid
+
+    path = render_grid.write_render_grid(tmp_path / "grid.png", _home_state(model), size=48)
     img = np.asarray(Image.open(path))
     assert img.shape == (2 * 52 + 4, 4 * 52 + 4, 3)
     tiles = [img[4 + r * 52: 52 + r * 52, 4 + c * 52: 52 + c * 52] for r in range(2) for c in range(4)]
@@ -262,7 +265,7 @@ def test_errors(renderer, model):
         render.Renderer(model, backend="warp")
     with pytest.raises(ValueError, match="workers"):
         render.Renderer(model, workers=0)
-    assert 1 <= render._resolve_workers("auto") <= 8
+    assert 1 <= render.renderer._resolve_workers("auto") <= 8
     r = render.Renderer(model, 32, 32, max_batch=1)
     r.close()
     r.close()
@@ -280,13 +283,13 @@ def test_gl_backend_choice_and_install_hint(monkeypatch):
         assert render.gl_backend() == "osmesa"  # a preset MUJOCO_GL is respected, not probed
         render.gl_backend.cache_clear()
         monkeypatch.delenv("MUJOCO_GL")
-        monkeypatch.setattr(render, "_probe", lambda platform: f"{platform} missing")
+        monkeypatch.setattr(render.platform, "_probe", lambda platform: f"{platform} missing")
         with pytest.raises(RuntimeError) as info:
             render.gl_backend()
         for pkg in render.DEBIAN_PACKAGES["egl"] + render.DEBIAN_PACKAGES["osmesa"]:
             assert pkg in str(info.value)
         render.gl_backend.cache_clear()
-        monkeypatch.setattr(render, "_probe", lambda platform: None if platform == "osmesa" else "no EGL")
+        monkeypatch.setattr(render.platform, "_probe", lambda platform: None if platform == "osmesa" else "no EGL")
         assert render.gl_backend() == "osmesa"
         assert os.environ["MUJOCO_GL"] == "osmesa"
     finally:
@@ -296,7 +299,7 @@ def test_gl_backend_choice_and_install_hint(monkeypatch):
 
 
 def test_probe_finds_a_working_platform():
-    errors = {p: render._probe(p) for p in ("egl", "osmesa")}
+    errors = {p: render.platform._probe(p) for p in ("egl", "osmesa")}
     assert None in errors.values(), errors
 
 

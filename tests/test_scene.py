@@ -2,7 +2,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_visuomotor import scene
+from mjx_visuomotor.sim import scene
 
 
 def test_model_builds_with_named_parts():

@@ -21,7 +21,8 @@ import time
 import jax
 import numpy as np
 
-from mjx_visuomotor import cameras, env as envm, expert, objects, scene
+from mjx_visuomotor import cameras
+from mjx_visuomotor.sim import env as envm, expert, objects, scene
 from mjx_visuomotor.reference import pybullet_scene as pbs
 
 

@@ -17,7 +17,8 @@ import os
 import jax
 import numpy as np
 
-from mjx_visuomotor import cameras, controller, env as envm, expert as expertm, objects, scene
+from mjx_visuomotor import cameras
+from mjx_visuomotor.sim import controller, env as envm, expert as expertm, objects, scene
 from mjx_visuomotor.reference import pybullet_scene as pbs
 
 

@@ -40,8 +40,9 @@ import xml.etree.ElementTree as ET
 import jax
 import numpy as np
 
-from mjx_visuomotor import cameras, controller, scene
-from mjx_visuomotor import env as envm
+from mjx_visuomotor import cameras
+from mjx_visuomotor.sim import controller, scene
+from mjx_visuomotor.sim import env as envm
 from mjx_visuomotor.reference import require_pybullet
 
 p = require_pybullet()

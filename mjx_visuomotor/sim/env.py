@@ -30,26 +30,11 @@ import mujoco
 import mujoco.rollout
 import numpy as np
 
-from mjx_visuomotor import controller, objects, scene
+from mjx_visuomotor.sim import controller, objects, scene
 
-# What datasets store per step: the full physics state plus the mocap target (mocap is "user" state in MuJoCo).
-STATE_SPEC = (mujoco.mjtState.mjSTATE_FULLPHYSICS | mujoco.mjtState.mjSTATE_MOCAP_POS
-              | mujoco.mjtState.mjSTATE_MOCAP_QUAT)
-STATE_SPEC_NAME = "mjSTATE_FULLPHYSICS|mjSTATE_MOCAP_POS|mjSTATE_MOCAP_QUAT"  # as stored in dataset attributes
-_PHYSICS_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS  # what `mujoco.rollout` takes as its initial state
-_CONTROL_SPEC = mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_MOCAP_POS | mujoco.mjtState.mjSTATE_MOCAP_QUAT
+from mjx_visuomotor.sim.state import (CONTROL_SPEC, PHYSICS_SPEC, STATE_SPEC, STATE_SPEC_NAME,  # noqa: F401
+                                       mjx_state_vector, state_layout, state_vector_from_physics)
 
-
-def state_layout(model: mujoco.MjModel, spec: int) -> dict[str, slice]:
-    """Slices of each component (e.g. "QPOS", "MOCAP_POS") inside a flattened MuJoCo state of `spec`."""
-    out, offset = {}, 0
-    for i in range(int(mujoco.mjtState.mjNSTATE)):
-        bit = mujoco.mjtState(1 << i)
-        if int(spec) & int(bit):
-            size = mujoco.mj_stateSize(model, bit)
-            out[bit.name.removeprefix("mjSTATE_")] = slice(offset, offset + size)
-            offset += size
-    return out
 LIFT_HEIGHT = 0.10  # cube bottom at least this far above the table counts as lifted
 SUCCESS_MAX_SPEED = 0.05  # m/s: the cube must be resting
 SUCCESS_MIN_OPENING = 0.03  # per-finger opening (m): the gripper must be open
@@ -223,8 +208,8 @@ class MujocoEnv(_EnvBase):
         self.nthread = cfg.nthread or max(1, min(os.cpu_count() or 1, 8))
         self._datas = [mujoco.MjData(self.model) for _ in range(self.nthread)]
         self._rollout = mujoco.rollout.Rollout(nthread=self.nthread)
-        self._physics_layout = state_layout(self.model, _PHYSICS_SPEC)
-        self._physics_size = mujoco.mj_stateSize(self.model, _PHYSICS_SPEC)
+        self._physics_layout = state_layout(self.model, PHYSICS_SPEC)
+        self._physics_size = mujoco.mj_stateSize(self.model, PHYSICS_SPEC)
         self._buf: dict[int, dict] = {}
         self._targets_jit = jax.jit(self._targets)
         self._observe_jit = jax.jit(functools.partial(observe, cfg=cfg))
@@ -247,7 +232,7 @@ class MujocoEnv(_EnvBase):
             d.ctrl[:] = ctrl[i]
             d.mocap_pos[:] = mocap[i]
             mujoco.mj_forward(m, d)
-            mujoco.mj_getState(m, d, physics[i], _PHYSICS_SPEC)
+            mujoco.mj_getState(m, d, physics[i], PHYSICS_SPEC)
             sensordata[i] = d.sensordata
         return self._make_state(physics, ctrl, mocap, sensordata, oc, np.zeros(b, np.int32))
 
@@ -270,7 +255,7 @@ class MujocoEnv(_EnvBase):
         buf["initial"][:] = state.physics
         # skip_checks: shapes are fixed by `_buffers`, so the C call gets contiguous float64 arrays directly.
         self._rollout.rollout(buf["models"], self._datas, buf["initial"], buf["control"],
-                              control_spec=int(_CONTROL_SPEC), nstep=self.cfg.substeps, skip_checks=True,
+                              control_spec=int(CONTROL_SPEC), nstep=self.cfg.substeps, skip_checks=True,
                               state=buf["state"], sensordata=buf["sensordata"], chunk_size=buf["chunk"])
         return self._make_state(buf["state"][:, -1].copy(), ctrl, state.mocap_pos, buf["sensordata"][:, -1].copy(),
                                 state.object_config, state.step + 1)
@@ -287,14 +272,7 @@ class MujocoEnv(_EnvBase):
         return self._buf[b]
 
     def state_vector(self, state: State) -> np.ndarray:
-        b = state.qpos.shape[0]
-        physics = np.asarray(state.physics, np.float64)
-        lay = self._physics_layout
-        head = physics[:, : lay["HISTORY"].stop if "HISTORY" in lay else lay["ACT"].stop]
-        tail = physics[:, head.shape[1]:]
-        mocap = np.asarray(state.mocap_pos, np.float64).reshape(b, -1)
-        quat = np.tile([1.0, 0.0, 0.0, 0.0], (b, self.model.nmocap))
-        return np.concatenate([head, mocap, quat, tail], axis=1)
+        return state_vector_from_physics(self.model, state.physics, state.mocap_pos)
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -345,21 +323,6 @@ class MjxEnv(_EnvBase):
     def state_vector(self, state: State) -> np.ndarray:
         d = state.physics
         return mjx_state_vector(self.model, d.time, d.qpos, d.qvel, d.mocap_pos, d.mocap_quat)
-
-
-def mjx_state_vector(model: mujoco.MjModel, time, qpos, qvel, mocap_pos, mocap_quat) -> np.ndarray:
-    """`STATE_SPEC` vectors (..., S) float64 from MJX arrays with any leading dims (no actuator activations
-    or history in this scene: those slots are zero)."""
-    lead = np.shape(qpos)[:-1]
-    extra = (mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_ACT)
-             + mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_HISTORY))
-    parts = [np.asarray(time, np.float64).reshape(lead + (1,)), np.asarray(qpos, np.float64),
-             np.asarray(qvel, np.float64), np.zeros(lead + (extra,)),
-             np.asarray(mocap_pos, np.float64).reshape(lead + (-1,)),
-             np.asarray(mocap_quat, np.float64).reshape(lead + (-1,))]
-    out = np.concatenate(parts, axis=-1)
-    assert out.shape[-1] == mujoco.mj_stateSize(model, STATE_SPEC), out.shape
-    return out
 
 
 def chunked_vmap(fn: Callable, chunk: int) -> Callable:

@@ -11,7 +11,7 @@ import dataclasses
 
 import numpy as np
 
-from mjx_visuomotor import scene
+from mjx_visuomotor.sim import scene
 
 # Region where cubes and targets are placed (inside the controller's workspace, reachable with the hand
 # pointing down), metres in the robot base frame.

@@ -13,7 +13,7 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_visuomotor import scene
+from mjx_visuomotor.sim import scene
 
 # Action clipping box for the commanded TCP position (robot base frame = world frame), metres.
 WORKSPACE_LOW = np.array([0.25, -0.35, 0.015])

@@ -14,7 +14,7 @@ import dataclasses
 
 import jax.numpy as jnp
 
-from mjx_visuomotor import scene
+from mjx_visuomotor.sim import scene
 
 OPEN, CLOSE = 0.0, 1.0
 

@@ -1,0 +1,274 @@
+"""Dataset schema: the HDF5 layout (one name per concept), the in-memory `Episode`, `DatasetError`.
+
+Expert demos and DAgger rounds live in one HDF5 file per dataset, laid out by robomimic's
+conventions (``data/demo_<i>/obs/<key>``, ``actions``, ``states``, ``num_samples``, ``total``,
+JSON ``env_args``, uint8 HWC ``*_image`` obs); it stores no ``rewards``/``dones``, which some of
+robomimic's offline-RL algorithms read.
+
+Layout, schema_version 1 (every name below is a module-level constant; use those, not literals)::
+
+    data/                                   group
+      .attrs schema_version  int            SCHEMA_VERSION; readers reject other versions
+      .attrs env_args        str (JSON)     env metadata: control_hz, substeps, episode_length,
+                                            backend, model hash, ... (free-form dict; robomimic's
+                                            env tooling additionally expects env_name/type/env_kwargs)
+      .attrs camera_configs  str (JSON)     {camera name: config dict}, one entry per image camera
+                                            at least (e.g. external_0..external_5, hand); if a config
+                                            has int "height"/"width", the images must match them
+      .attrs state_spec      str            what `states` holds, e.g. "mjSTATE_FULLPHYSICS"
+      .attrs total           int            sum of num_samples over demos
+      demo_<i>/                             i = 0, 1, 2, ... contiguous
+        .attrs num_samples       int        T >= 1
+        .attrs object_config_id  int
+        .attrs object_config     str (JSON)
+        .attrs success           bool       episode-level success
+        .attrs round             int        0 = expert demos, k = DAgger round k
+        obs/<camera>_image   uint8   (T, H, W, 3)  chunks (1, H, W, 3), gzip or lzf
+        obs/ee_pos           float32 (T, 3)        end-effector position (m)
+        obs/gripper          float32 (T, 1)        gripper opening (m)
+        actions              float32 (T, 4)        expert label: ee target xyz + gripper closed 0/1
+        executed_actions     float32 (T, 4)        what ran: the learner's / noisy action
+        states               float64 (T, S)        opaque simulator state (see state_spec), enough
+                                                   to re-render; S is fixed within a file
+        success              bool    (T,)
+        lifted               bool    (T,)
+      mask/                                 optional robomimic filter keys; ignored
+
+Every dataset carries the fletcher32 checksum filter, so ``validate_dataset(path, deep=True)``
+detects flipped bits. The set of image cameras may differ between files but is the same in
+every demo of a file, with the same (H, W) per camera.
+
+Writers (`write_dataset`, `append_episodes`) never modify a file in place. They write a
+temporary ``.<name>.tmp-<hex>`` in the same directory, fsync it, `os.replace` it onto the
+target and fsync the directory, so a reader, or a crash at any instant, sees the complete old
+file or the complete new one. Appending copies the file first (copy-on-write), which costs
+O(file size) per call; for large datasets, write each DAgger round to its own file and give
+`DemoLoader` several paths. Writers of one path serialise on an ``fcntl.flock`` lock on
+``.<name>.lock`` (POSIX, one host; not for NFS). The kernel releases the lock when its holder
+dies, so a temp file found while holding the lock comes from a dead writer and is deleted. Readers
+open only the exact path, so temp and lock files never confuse them. A reader that already
+has the file open keeps its old snapshot after a replace.
+"""
+
+from __future__ import annotations
+
+__all__ = ['ACTIONS', 'ACTION_DIM', 'ATTR_CAMERA_CONFIGS', 'ATTR_ENV_ARGS', 'ATTR_NUM_SAMPLES', 'ATTR_OBJECT_CONFIG', 'ATTR_OBJECT_CONFIG_ID', 'ATTR_ROUND', 'ATTR_SCHEMA_VERSION', 'ATTR_STATE_SPEC', 'ATTR_SUCCESS', 'ATTR_TOTAL', 'COMPRESSIONS', 'DATA_GROUP', 'DEFAULT_CACHE_BYTES', 'DEFAULT_STATE_SPEC', 'DEMO_PREFIX', 'DatasetError', 'EE_POS', 'EE_POS_DIM', 'EXECUTED_ACTIONS', 'Episode', 'FIELDS', 'GRIPPER', 'GRIPPER_DIM', 'IMAGE_CHANNELS', 'IMAGE_SUFFIX', 'LIFTED', 'MASK_GROUP', 'OBS_GROUP', 'SCHEMA_VERSION', 'STATES', 'SUCCESS', 'SUPPORTED_SCHEMA_VERSIONS', 'demo_name', 'image_key']
+
+import json
+import re
+import types
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+# --- Layout names: one name per concept --------------------------------------------------
+
+SCHEMA_VERSION = 1
+SUPPORTED_SCHEMA_VERSIONS = frozenset({1})
+
+DATA_GROUP = "data"
+DEMO_PREFIX = "demo_"
+OBS_GROUP = "obs"
+MASK_GROUP = "mask"  # robomimic filter keys; tolerated, not written
+IMAGE_SUFFIX = "_image"
+
+# File-level attributes of `data`.
+ATTR_SCHEMA_VERSION = "schema_version"
+ATTR_ENV_ARGS = "env_args"
+ATTR_CAMERA_CONFIGS = "camera_configs"
+ATTR_STATE_SPEC = "state_spec"
+ATTR_TOTAL = "total"
+
+# Demo-level attributes of `data/demo_<i>`.
+ATTR_NUM_SAMPLES = "num_samples"
+ATTR_OBJECT_CONFIG_ID = "object_config_id"
+ATTR_OBJECT_CONFIG = "object_config"
+ATTR_SUCCESS = "success"
+ATTR_ROUND = "round"
+
+# Per-step datasets; these are also the `Episode` field names.
+EE_POS = "ee_pos"
+GRIPPER = "gripper"
+ACTIONS = "actions"
+EXECUTED_ACTIONS = "executed_actions"
+STATES = "states"
+SUCCESS = "success"
+LIFTED = "lifted"
+
+EE_POS_DIM = 3
+GRIPPER_DIM = 1
+ACTION_DIM = 4  # ee target xyz + gripper closed (0/1)
+IMAGE_CHANNELS = 3
+DEFAULT_STATE_SPEC = "mjSTATE_FULLPHYSICS"
+DEFAULT_CACHE_BYTES = 512 * 2**20  # DemoLoader keeps images in RAM below this total size
+COMPRESSIONS = ("gzip", "lzf")
+
+
+def image_key(camera: str) -> str:
+    """Obs dataset name of a camera's images: 'hand' -> 'hand_image'."""
+    return camera + IMAGE_SUFFIX
+
+
+def demo_name(i: int) -> str:
+    """Group name of demo i: 3 -> 'demo_3'."""
+    return f"{DEMO_PREFIX}{i}"
+
+
+@dataclass(frozen=True)
+class _FieldSpec:
+    """Where a per-step array lives in a demo group and what it must look like."""
+
+    key: str  # path relative to the demo group
+    dtype: np.dtype
+    trailing: tuple[int | None, ...]  # shape after T; None = any size (fixed within a file)
+    trailing_doc: str
+
+
+# Per-step arrays other than images, in file order. Keys are `Episode` field names.
+FIELDS: Mapping[str, _FieldSpec] = types.MappingProxyType(
+    {
+        EE_POS: _FieldSpec(f"{OBS_GROUP}/{EE_POS}", np.dtype(np.float32), (EE_POS_DIM,), "3"),
+        GRIPPER: _FieldSpec(f"{OBS_GROUP}/{GRIPPER}", np.dtype(np.float32), (GRIPPER_DIM,), "1"),
+        ACTIONS: _FieldSpec(ACTIONS, np.dtype(np.float32), (ACTION_DIM,), "4"),
+        EXECUTED_ACTIONS: _FieldSpec(EXECUTED_ACTIONS, np.dtype(np.float32), (ACTION_DIM,), "4"),
+        STATES: _FieldSpec(STATES, np.dtype(np.float64), (None,), "S"),
+        SUCCESS: _FieldSpec(SUCCESS, np.dtype(np.bool_), (), ""),
+        LIFTED: _FieldSpec(LIFTED, np.dtype(np.bool_), (), ""),
+    }
+)
+_IMAGE_DTYPE = np.dtype(np.uint8)
+_DEMO_RE = re.compile(rf"^{DEMO_PREFIX}(0|[1-9][0-9]*)$")
+_DEMO_MEMBERS = frozenset({OBS_GROUP} | {spec.key for spec in FIELDS.values() if "/" not in spec.key})
+_OBS_LOW_DIM = frozenset(spec.key.split("/", 1)[1] for spec in FIELDS.values() if "/" in spec.key)
+
+
+class DatasetError(ValueError):
+    """A dataset file or an Episode does not match the layout; the message says where and how."""
+
+
+# --- Episode ------------------------------------------------------------------------------
+
+
+def _shape_doc(trailing_doc: str) -> str:
+    return f"(T, {trailing_doc})" if trailing_doc else "(T,)"
+
+
+def _check_array(where: str, value: Any, spec_dtype: np.dtype, trailing: tuple, doc: str, T: int | None) -> np.ndarray:
+    """Check one per-step array's type, dtype and shape; return a read-only view."""
+    if not isinstance(value, np.ndarray):
+        raise DatasetError(f"{where}: expected numpy array of dtype {spec_dtype}, got {type(value).__name__}")
+    if value.dtype != spec_dtype:
+        raise DatasetError(f"{where}: expected dtype {spec_dtype}, got {value.dtype}")
+    ok = value.ndim == 1 + len(trailing) and all(e is None or e == a for e, a in zip(trailing, value.shape[1:]))
+    if not ok or (T is not None and value.shape[0] != T) or value.shape[0] == 0:
+        t_doc = f" with T={T}" if T is not None else " with T >= 1"
+        raise DatasetError(f"{where}: expected shape {doc}{t_doc}, got {value.shape}")
+    view = value.view()
+    view.flags.writeable = False
+    return view
+
+
+def _json_dumps(value: Any, where: str) -> str:
+    try:
+        return json.dumps(value, sort_keys=True, allow_nan=False)
+    except (TypeError, ValueError) as e:
+        raise DatasetError(f"{where}: not JSON-serializable: {e}") from e
+
+
+def _check_camera_name(where: str, camera: Any) -> None:
+    if not isinstance(camera, str) or not camera or "/" in camera:
+        raise DatasetError(f"{where}: camera name must be a non-empty str without '/', got {camera!r}")
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+@dataclass(frozen=True, eq=False)
+class Episode:
+    """One demonstration of T steps, validated at construction.
+
+    Arrays are not copied; the Episode holds read-only views of them. `images` maps camera name
+    to (T, H, W, 3) uint8. `episode_success` defaults to `success[-1]` (the object is still
+    placed at the end). `round` is 0 for expert demos, k for DAgger round k.
+    """
+
+    images: Mapping[str, np.ndarray]
+    ee_pos: np.ndarray  # (T, 3) float32
+    gripper: np.ndarray  # (T, 1) float32, opening in metres
+    actions: np.ndarray  # (T, 4) float32, expert label
+    executed_actions: np.ndarray  # (T, 4) float32, executed action
+    states: np.ndarray  # (T, S) float64, opaque simulator state
+    success: np.ndarray  # (T,) bool
+    lifted: np.ndarray  # (T,) bool
+    object_config_id: int
+    object_config: Mapping[str, Any]
+    episode_success: bool | None = None
+    round: int = 0
+
+    def __post_init__(self) -> None:
+        set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
+        T = None
+        for name, spec in FIELDS.items():
+            arr = _check_array(f"Episode.{name}", getattr(self, name), spec.dtype, spec.trailing,
+                               _shape_doc(spec.trailing_doc), T)
+            T = arr.shape[0]
+            set_(name, arr)
+        if not isinstance(self.images, Mapping):
+            raise DatasetError(f"Episode.images: expected mapping camera -> array, got {type(self.images).__name__}")
+        images = {}
+        for camera in sorted(self.images):
+            _check_camera_name("Episode.images", camera)
+            images[camera] = _check_array(f"Episode.images[{camera!r}]", self.images[camera], _IMAGE_DTYPE,
+                                          (None, None, IMAGE_CHANNELS), "(T, H, W, 3)", T)
+        set_("images", types.MappingProxyType(images))
+        if not _is_int(self.object_config_id):
+            raise DatasetError(f"Episode.object_config_id: expected int, got {type(self.object_config_id).__name__}")
+        set_("object_config_id", int(self.object_config_id))
+        if not isinstance(self.object_config, Mapping):
+            raise DatasetError(f"Episode.object_config: expected mapping, got {type(self.object_config).__name__}")
+        _json_dumps(self.object_config, "Episode.object_config")
+        if self.episode_success is None:
+            set_("episode_success", bool(self.success[-1]))
+        elif not isinstance(self.episode_success, (bool, np.bool_)):
+            raise DatasetError(f"Episode.episode_success: expected bool, got {type(self.episode_success).__name__}")
+        set_("episode_success", bool(self.episode_success))
+        if not _is_int(self.round) or self.round < 0:
+            raise DatasetError(f"Episode.round: expected int >= 0, got {self.round!r}")
+        set_("round", int(self.round))
+
+    @property
+    def num_samples(self) -> int:
+        """T, the number of steps."""
+        return int(self.actions.shape[0])
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        """Image camera names, sorted."""
+        return tuple(self.images)
+
+    @property
+    def state_dim(self) -> int:
+        """S, the width of `states`."""
+        return int(self.states.shape[1])
+
+
+
+def _check_camera_config(where: str, camera: str, configs: Mapping[str, Any], frame_shape: tuple) -> None:
+    if camera not in configs:
+        raise DatasetError(f"{where}: camera {camera!r} has no entry in camera_configs ({sorted(configs)})")
+    cfg = configs[camera]
+    for key, size in (("height", frame_shape[0]), ("width", frame_shape[1])):
+        if isinstance(cfg, Mapping) and _is_int(cfg.get(key)) and cfg[key] != size:
+            raise DatasetError(f"{where}: camera {camera!r} images have {key} {size} but camera_configs says {cfg[key]}")
+
+
+def _check_camera_configs(camera_configs: Any) -> str:
+    if not isinstance(camera_configs, Mapping) or not all(isinstance(v, Mapping) for v in camera_configs.values()):
+        raise DatasetError("camera_configs: expected mapping camera name -> config dict")
+    for camera in camera_configs:
+        _check_camera_name("camera_configs", camera)
+    return _json_dumps(camera_configs, "camera_configs")
+

@@ -1,0 +1,146 @@
+"""Writing datasets: `write_dataset` (atomic) and `append_episodes` (copy-on-write), see `schema` for the layout."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import shutil
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import h5py
+import numpy as np
+
+from mjx_visuomotor.data import atomic
+from mjx_visuomotor.data.read import validate_dataset
+from mjx_visuomotor.data.schema import *  # noqa: F403 - the layout names
+from mjx_visuomotor.data.schema import _check_camera_config, _check_camera_configs, _json_dumps, _is_int
+
+
+class _Compat:
+    """What every demo of one file must share: camera set, image (H, W, 3) per camera, S."""
+
+    def __init__(self, camera_configs: Mapping[str, Any], cameras=None, image_shapes=None, state_dim=None):
+        self.camera_configs = camera_configs
+        self.cameras = None if cameras is None else tuple(cameras)
+        self.image_shapes = dict(image_shapes or {})
+        self.state_dim = state_dim
+
+    def check(self, ep: Episode, where: str) -> None:
+        if self.cameras is None:  # first demo of the file defines the shared properties
+            for camera, img in ep.images.items():
+                _check_camera_config(where, camera, self.camera_configs, img.shape[1:])
+            self.cameras, self.state_dim = ep.cameras, ep.state_dim
+            self.image_shapes = {c: tuple(img.shape[1:]) for c, img in ep.images.items()}
+            return
+        if ep.cameras != self.cameras:
+            raise DatasetError(f"{where}: camera set {list(ep.cameras)} differs from the file's {list(self.cameras)}")
+        for camera, img in ep.images.items():
+            if tuple(img.shape[1:]) != self.image_shapes[camera]:
+                raise DatasetError(f"{where}: images[{camera!r}] frame shape {img.shape[1:]} differs from "
+                                   f"the file's {self.image_shapes[camera]}")
+        if ep.state_dim != self.state_dim:
+            raise DatasetError(f"{where}: states width {ep.state_dim} differs from the file's {self.state_dim}")
+
+
+
+def _image_filter_kwargs(compression: str, compression_opts: int | None) -> dict:
+    if compression not in COMPRESSIONS:
+        raise ValueError(f"compression must be one of {COMPRESSIONS}, got {compression!r}")
+    if compression == "lzf":
+        return {"compression": "lzf"}
+    return {"compression": "gzip", "compression_opts": 4 if compression_opts is None else compression_opts}
+
+
+def _write_demo(data: h5py.Group, i: int, ep: Episode, image_kwargs: dict) -> None:
+    g = data.create_group(demo_name(i))
+    g.attrs[ATTR_NUM_SAMPLES] = ep.num_samples
+    g.attrs[ATTR_OBJECT_CONFIG_ID] = ep.object_config_id
+    g.attrs[ATTR_OBJECT_CONFIG] = _json_dumps(ep.object_config, "Episode.object_config")
+    g.attrs[ATTR_SUCCESS] = np.bool_(ep.episode_success)
+    g.attrs[ATTR_ROUND] = ep.round
+    obs = g.create_group(OBS_GROUP)
+    for camera, img in ep.images.items():
+        obs.create_dataset(image_key(camera), data=img, chunks=(1, *img.shape[1:]), fletcher32=True, **image_kwargs)
+    for name, spec in FIELDS.items():
+        g.create_dataset(spec.key, data=getattr(ep, name), fletcher32=True)
+
+
+def _write_episodes(data: h5py.Group, episodes: Iterable[Episode], start: int, compat: _Compat,
+                    image_kwargs: dict, round_override: int | None) -> tuple[int, int]:
+    """Write episodes lazily (one in memory at a time) as demo_<start>, ...; return (count, samples)."""
+    n = samples = 0
+    for ep in episodes:
+        where = f"episode {n} (demo_{start + n})"
+        if not isinstance(ep, Episode):
+            raise TypeError(f"{where}: expected Episode, got {type(ep).__name__}")
+        if round_override is not None:
+            ep = dataclasses.replace(ep, round=round_override)
+        compat.check(ep, where)
+        _write_demo(data, start + n, ep, image_kwargs)
+        n, samples = n + 1, samples + ep.num_samples
+    return n, samples
+
+
+def write_dataset(path: str | os.PathLike, episodes: Iterable[Episode], env_args: Mapping[str, Any],
+                  camera_configs: Mapping[str, Mapping[str, Any]], *, state_spec: str = DEFAULT_STATE_SPEC,
+                  compression: str = "gzip", compression_opts: int | None = 4, overwrite: bool = False) -> int:
+    """Write a new dataset file atomically; return the number of demos written.
+
+    `episodes` is consumed lazily, so a generator streams episodes to disk one at a time. All
+    episodes must share the camera set, frame shapes and state width. Until the final rename
+    `path` is untouched; on error (or a crash) it still holds its previous content or does not
+    exist. Raises FileExistsError if `path` exists and not `overwrite`.
+    """
+    path = os.fspath(path)
+    if not isinstance(env_args, Mapping):
+        raise DatasetError(f"env_args: expected mapping, got {type(env_args).__name__}")
+    env_json = _json_dumps(dict(env_args), "env_args")
+    cams_json = _check_camera_configs(camera_configs)
+    if not isinstance(state_spec, str) or not state_spec:
+        raise DatasetError(f"state_spec: expected non-empty str, got {state_spec!r}")
+    image_kwargs = _image_filter_kwargs(compression, compression_opts)
+    with atomic.writer_lock(path):
+        atomic.remove_stale_temps(path)
+        exists = os.path.exists(path)
+        if exists and not overwrite:
+            raise FileExistsError(f"{path} exists (pass overwrite=True to replace it)")
+        mode = os.stat(path).st_mode & 0o7777 if exists else atomic.default_mode()
+        with atomic.atomic_replace(path, mode) as tmp:
+            with h5py.File(tmp, "w") as f:
+                data = f.create_group(DATA_GROUP)
+                data.attrs[ATTR_SCHEMA_VERSION] = SCHEMA_VERSION
+                data.attrs[ATTR_ENV_ARGS] = env_json
+                data.attrs[ATTR_CAMERA_CONFIGS] = cams_json
+                data.attrs[ATTR_STATE_SPEC] = state_spec
+                data.attrs[ATTR_TOTAL] = 0
+                n, total = _write_episodes(data, episodes, 0, _Compat(camera_configs), image_kwargs, None)
+                data.attrs[ATTR_TOTAL] = total
+    return n
+
+
+def append_episodes(path: str | os.PathLike, episodes: Iterable[Episode], *, round: int | None = None,
+                    compression: str = "gzip", compression_opts: int | None = 4) -> range:
+    """Append episodes to an existing, valid dataset by copy-on-write; return the new demo indices.
+
+    `round` (e.g. the DAgger round k) overrides each episode's `round` when given. The file is
+    copied to a temp next to it, appended there and renamed over the original, so a crash at any
+    point leaves the original intact. A temp left by a crashed writer is removed by the next writer.
+    """
+    path = os.fspath(path)
+    if round is not None and (not _is_int(round) or round < 0):
+        raise DatasetError(f"round: expected int >= 0, got {round!r}")
+    image_kwargs = _image_filter_kwargs(compression, compression_opts)
+    with atomic.writer_lock(path):
+        atomic.remove_stale_temps(path)
+        info = validate_dataset(path)
+        compat = _Compat(info.camera_configs, info.cameras if info.num_episodes else None,
+                         info.image_shapes, info.state_dim)
+        with atomic.atomic_replace(path, os.stat(path).st_mode & 0o7777) as tmp:
+            shutil.copyfile(path, tmp)
+            with h5py.File(tmp, "r+") as f:
+                data = f[DATA_GROUP]
+                n, added = _write_episodes(data, episodes, info.num_episodes, compat, image_kwargs, round)
+                data.attrs[ATTR_TOTAL] = info.total + added
+    return range(info.num_episodes, info.num_episodes + n)
+
