@@ -7,6 +7,7 @@ import pathlib
 import statistics
 import time
 
+from mjx_visuomotor.data import atomic
 from mjx_visuomotor.sysinfo import machine_info
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
@@ -38,12 +39,8 @@ def median_time(fn, repeats: int, warmup: int = 1) -> float:
 
 
 def write_json(name: str, payload: dict) -> pathlib.Path:
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    path = RESULTS / f"{name}.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(payload, indent=2, default=float))
-    tmp.replace(path)
-    return path
+    """Write `payload` to results/<name>.json atomically (a crashed run leaves the previous file whole)."""
+    return atomic.write_text(RESULTS / f"{name}.json", json.dumps(payload, indent=2, default=float))
 
 
 def print_table(rows: list[dict], columns: list[str]) -> None:

@@ -3,8 +3,11 @@
     uv run python benchmarks/collect_throughput.py [--episodes 20] [--cameras 6] [--size 84]
 
 The acceptance dataset of the dataset issue: the 20 canonical object configurations x the 6 canonical
-cameras (+ hand view) at 84x84, written, validated, re-rendered from the same cameras (must reproduce the
-stored pixels exactly) and from 6 sampled cameras. Writes benchmarks/results/collect_throughput.json.
+cameras (+ hand view) at 84x84, written, validated, re-rendered from the same cameras and from 6 sampled
+cameras. Collection renders a batch per control step and rerender an episode's states in chunks: the tile
+layouts differ, so re-rendered pixels match the stored ones except for ~0.01% of edge pixels (llvmpipe; see
+`collect`); the fractions are reported and must stay under 0.1% (differing) and 0.005% (off by > 1/255).
+Writes benchmarks/results/collect_throughput.json.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ def main(argv=None):
     p.add_argument("--size", type=int, default=84)
     p.add_argument("--workers", default="auto")
     p.add_argument("--backend", default="mujoco")
+    p.add_argument("--batch-size", type=int, default=collect.CollectConfig().batch_size)
     args = p.parse_args(argv)
     workers = args.workers if args.workers == "auto" else int(args.workers)
     info = machine()
@@ -43,9 +47,10 @@ def main(argv=None):
         env_cfg = envm.EnvConfig(backend=args.backend)
         env = envm.make_env(env_cfg)
         collect.collect(Path(tmp) / "warmup.hdf5", oc[:1], cams, env_cfg,
-                        collect.CollectConfig(image_size=args.size, render_workers=workers), progress=False, env=env)
-        s = collect.collect(path, oc, cams, env_cfg, collect.CollectConfig(image_size=args.size,
-                                                                           render_workers=workers), env=env)
+                        collect.CollectConfig(image_size=args.size, render_workers=workers, batch_size=args.batch_size),
+                        progress=False, env=env)
+        s = collect.collect(path, oc, cams, env_cfg, collect.CollectConfig(
+            image_size=args.size, render_workers=workers, batch_size=args.batch_size), env=env)
         rows.append({"stage": "collect (sim + render + write)", "episodes": s["episodes"], "seconds": s["seconds"],
                      "episodes_per_s": s["episodes_per_s"], "frames_per_s": s["frames_per_s"],
                      "success_rate": s["success_rate"], "MB": s["bytes"] / 2**20})
@@ -54,12 +59,11 @@ def main(argv=None):
         rows.append({"stage": "validate (deep, checksums)", "episodes": len(oc), "seconds": time.perf_counter() - t})
         same = Path(tmp) / "same.hdf5"
         r = collect.rerender(path, same, cams, render_workers=workers)
-        identical = all(np.array_equal(data.read_episode(path, i).images[k], data.read_episode(same, i).images[k])
-                        for i in range(len(oc)) for k in data.read_episode(path, i).images)
+        diff = pixel_differences(path, same, len(oc))
         frames = len(oc) * env_cfg.episode_length * (len(cams) + 1)
         rows.append({"stage": "rerender, same cameras", "episodes": len(oc), "seconds": r["seconds"],
                      "episodes_per_s": len(oc) / r["seconds"], "frames_per_s": frames / r["seconds"],
-                     "identical": identical})
+                     **diff})
         new = Path(tmp) / "new.hdf5"
         r = collect.rerender(path, new, cameras.sample_camera_configs(1, len(cams)), render_workers=workers)
         rows.append({"stage": "rerender, sampled cameras", "episodes": len(oc), "seconds": r["seconds"],
@@ -67,11 +71,25 @@ def main(argv=None):
         if hasattr(env, "close"):
             env.close()
     print_table(rows, ["stage", "episodes", "seconds", "episodes_per_s", "frames_per_s", "success_rate", "MB",
-                       "identical"])
+                       "differing_pixels", "off_by_more_than_1"])
     out = write_json("collect_throughput", {"machine": info, "args": vars(args), "rows": rows})
     print(f"wrote {out}")
-    if not identical:
-        raise SystemExit("re-rendering with the original cameras did not reproduce the stored images")
+    if diff["differing_pixels"] >= 1e-3 or diff["off_by_more_than_1"] >= 5e-5:
+        raise SystemExit(f"re-rendering with the original cameras is further from the stored images than "
+                         f"llvmpipe's edge rounding explains: {diff}")
+
+
+def pixel_differences(a_path, b_path, n: int) -> dict:
+    """Fractions of external-view pixels that differ between two datasets, and that differ by more than 1."""
+    total = nonzero = big = 0
+    for i in range(n):
+        a, b = data.read_episode(a_path, i), data.read_episode(b_path, i)
+        for cam in a.images:
+            if cam == collect.HAND:
+                continue  # copied from the source
+            d = np.abs(a.images[cam].astype(np.int16) - b.images[cam]).max(-1)
+            total, nonzero, big = total + d.size, nonzero + int((d > 0).sum()), big + int((d > 1).sum())
+    return {"differing_pixels": nonzero / total, "off_by_more_than_1": big / total}
 
 
 if __name__ == "__main__":

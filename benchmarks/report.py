@@ -23,6 +23,8 @@ import subprocess
 import sys
 import time
 
+from mjx_visuomotor.data import atomic
+
 HERE = pathlib.Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 ROOT = HERE.parent
@@ -273,9 +275,7 @@ def main(argv=None) -> pathlib.Path:
     results = {n: d for n, d in results.items() if d is not None}
     text = render_report(info, runs, results, started)
     out = pathlib.Path(args.out)
-    tmp = out.with_suffix(".md.tmp")
-    tmp.write_text(text + "\n")
-    tmp.replace(out)
+    atomic.write_text(out, text + "\n")
     print(text)
     print(f"\nwrote {out}")
     return out

@@ -45,7 +45,8 @@ def bench_backend(backend: str, batches, steps: int) -> list[dict]:
         dt = median_time(one_step, steps, warmup=1)
         sub = env.cfg.substeps
         rows.append({"backend": backend, "batch": b, "first_call_s": first, "step_ms": dt * 1e3,
-                     "control_steps_per_s": b / dt, "physics_steps_per_s": b * sub / dt})
+                     "control_steps_per_s": b / dt, "physics_steps_per_s": b * sub / dt,
+                     "jax_platform": jax.default_backend(), "mjx_chunk": env.mjx_chunk})
         print(f"  {backend} batch {b}: {b / dt:,.0f} control steps/s ({b * sub / dt:,.0f} physics), first call {first:.1f} s",
               flush=True)
     if backend == "mujoco":
@@ -65,7 +66,7 @@ def bench_raw_rollout(batch: int, substeps: int, steps: int) -> dict:
         datas = [mujoco.MjData(m) for _ in range(env.nthread)]
 
         def run():
-            r.rollout(m, datas, np.asarray(state.physics), control, control_spec=int(envm._CONTROL_SPEC))
+            r.rollout(m, datas, np.asarray(state.physics), control, control_spec=int(envm.CONTROL_SPEC))
 
         dt = median_time(run, 5)
     env.close()

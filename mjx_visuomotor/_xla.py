@@ -43,9 +43,17 @@ def apply() -> None:
         os.environ["XLA_FLAGS"] = " ".join([flags, *missing]).strip()
     cache = os.environ.get("JAX_COMPILATION_CACHE_DIR",
                            os.path.join(os.path.expanduser("~"), ".cache", "mjx_visuomotor", "jax"))
-    if cache:
-        import jax  # importing does not start the backend, so XLA_FLAGS above still take effect
+    if not cache:
+        return
+    import sys
 
-        if jax.config.jax_compilation_cache_dir is None:
-            jax.config.update("jax_compilation_cache_dir", cache)
-            jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
+    if "jax" not in sys.modules:  # JAX reads these when first imported: no need to import it (2 s) here
+        if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+            os.environ["JAX_COMPILATION_CACHE_DIR"] = cache
+            os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "2.0")
+        return
+    import jax  # importing does not start the backend, so XLA_FLAGS above still take effect
+
+    if jax.config.jax_compilation_cache_dir is None:
+        jax.config.update("jax_compilation_cache_dir", cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)

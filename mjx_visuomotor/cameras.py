@@ -540,28 +540,33 @@ def sample_camera_configs(
     ranges: CameraRanges = CameraRanges(),
     max_rounds: int = 100,
 ) -> tuple[CameraConfig, ...]:
-    """n valid configs drawn uniformly from the box `around` +- `ranges`.
+    """n valid configs drawn uniformly from the box `around` +- `ranges`: the first n valid candidates.
 
-    Invalid draws are discarded and replaced by further draws from split keys,
-    so the result is a deterministic function of the seed (same seed, same
-    configs; the first k of n are not guaranteed to equal a k-sample).
-    Raises RuntimeError if fewer than n valid configs turn up in `max_rounds`.
+    Candidate j is drawn from its own key, fold_in(fold_in(key, seeding.Stream.CAMERAS), j) with key =
+    PRNGKey(seed) for an int seed, and invalid candidates are skipped; so the result is a deterministic
+    function of the seed and prefix-stable (the first k of n equal a k-sample). Raises RuntimeError if fewer
+    than n of the first max_rounds * max(n, 1) candidates are valid.
     """
-    if n < 0:
-        raise ValueError(f"n must be >= 0, got {n}")
-    key = jax.random.key(key_or_seed) if isinstance(key_or_seed, (int, np.integer)) else key_or_seed
-    base = around.as_array()
+    from mjx_visuomotor import seeding
+
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+        raise ValueError(f"n must be an int >= 0, got {n!r}")
+    if isinstance(key_or_seed, (int, np.integer)) and not isinstance(key_or_seed, bool):
+        base = seeding.stream_key(int(key_or_seed), seeding.Stream.CAMERAS)
+    else:
+        base = jax.random.fold_in(key_or_seed, int(seeding.Stream.CAMERAS))
+    centre = around.as_array()
     half = np.array(
         [ranges.target] * 3
         + [ranges.distance * around.distance, ranges.azimuth, ranges.elevation, ranges.roll, ranges.fovy]
     )
+    limit, block = max_rounds * max(n, 1), 64
     out: list[CameraConfig] = []
-    for _ in range(max_rounds):
+    for j0 in range(0, limit, block):
         if len(out) >= n:
             break
-        key, sub = jax.random.split(key)
-        u = np.asarray(jax.random.uniform(sub, (max(n, 1), CONFIG_SIZE), minval=-1.0, maxval=1.0), np.float64)
-        for row in base + half * u:
+        u = np.asarray(_candidate_draws(base, jnp.arange(j0, j0 + block, dtype=jnp.uint32)), np.float64)
+        for row in (centre + half * u)[: limit - j0]:
             try:
                 out.append(CameraConfig.from_array(row))
             except ValueError:
@@ -569,5 +574,12 @@ def sample_camera_configs(
             if len(out) == n:
                 break
     if len(out) < n:
-        raise RuntimeError(f"only {len(out)} of {n} sampled camera configs were valid after {max_rounds} rounds")
+        raise RuntimeError(f"only {len(out)} of {n} sampled camera configs were valid among {limit} candidates")
     return tuple(out)
+
+
+@jax.jit
+def _candidate_draws(base, js):
+    """(len(js), 8) uniform [-1, 1) draws, row j from fold_in(base, j)."""
+    return jax.vmap(lambda j: jax.random.uniform(jax.random.fold_in(base, j), (CONFIG_SIZE,), minval=-1.0,
+                                                 maxval=1.0))(js)

@@ -1,155 +1,618 @@
-"""`mjxv`: the command line. Thin: parse arguments, call the library, print a summary."""
+"""`mjxv`: the command line. Thin: parse, validate every argument, call the library, print a summary.
+
+Every value is checked before any simulation starts. Exit codes: 0 done; 2 the command line is refused
+(a bad value, contradictory or ignored flags, an unknown name, an existing output without --overwrite);
+1 a runtime failure (a missing, unreadable or invalid input file, an output that cannot be written, an
+error the library raises during the work); 130 interrupted by Ctrl-C, the output left as it was.
+Imports are lazy: --help and the checks that need no camera or config classes do not import JAX.
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
 import pathlib
+import re
 import sys
 import time
+from collections.abc import Callable
+from typing import NamedTuple
+
+import mjx_visuomotor
+
+SEED_MAX = 2**32 - 1  # jax.random.PRNGKey takes a uint32 seed
+CAMERA_SETS = ("canonical", "baseline", "sampled")
+DEFAULT_N_SAMPLED = 6
+
+# One example per subcommand, shown by `mjxv --help` (each subcommand's --help has more).
+EXAMPLES = {
+    "scene": "mjxv scene --out /tmp/scene/pick_place_scene.xml",
+    "expert": "mjxv expert --canonical --episodes 5",
+    "collect": "mjxv collect --canonical --episodes 20 --cameras canonical --out data/demos.hdf5",
+    "rerender": "mjxv rerender data/demos.hdf5 --cameras sampled --n-cameras 6 --out data/moved.hdf5",
+    "info": "mjxv info data/demos.hdf5",
+    "render-grid": "mjxv render-grid --overwrite",
+}
 
 
-def _cmd_scene(args) -> int:
-    from mjx_visuomotor.sim import scene
-
-    path = scene.write_mjcf(args.out)
-    m = scene.build_model()
-    print(f"wrote {path} (nq={m.nq}, nu={m.nu}, ngeom={m.ngeom}, contact pairs={m.npair}, hash {scene.model_hash(m)})")
-    return 0
+class UsageError(Exception):
+    """The command line asks for something refused before any work: exit 2, with the usage line."""
 
 
-def _cmd_expert(args) -> int:
-    import jax
-    import numpy as np
-
-    from mjx_visuomotor.sim import env as envm, expert, objects
-
-    if args.episodes < 1:
-        raise SystemExit(f"--episodes must be >= 1, got {args.episodes}")
-    oc = (objects.canonical_object_configs() if args.canonical
-          else objects.sample_object_configs(args.seed, args.episodes))
-    cfg = envm.EnvConfig(backend=args.backend)
-    env = envm.make_env(cfg)
-    t = time.perf_counter()
-    state = env.reset(jax.random.PRNGKey(args.seed), oc)
-    final, traj = envm.rollout(env, state, expert.expert_action)
-    dt = time.perf_counter() - t
-    success = np.asarray(final.success)
-    lifted = np.asarray(traj["lifted"]).any(axis=0)
-    summary = {"backend": env.backend, "episodes": len(oc), "success_rate": float(success.mean()),
-               "lifted_rate": float(lifted.mean()), "seconds": round(dt, 2),
-               "control_steps": int(len(oc) * cfg.episode_length)}
-    print(json.dumps(summary, indent=2))
-    if not success.all():
-        print(f"failed episodes: {np.where(~success)[0].tolist()}", file=sys.stderr)
-    return 0
+class CommandError(Exception):
+    """A file problem found while validating (e.g. an output folder that cannot be created): exit 1."""
 
 
-def _camera_set(name: str, n: int, seed: int):
+Work = Callable[[], int]
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Validation helpers (cheap ones first: they import nothing heavy)
+# ---------------------------------------------------------------------------------------------------------
+def _flag(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
+def _at_least(args, lo: int, *dests: str) -> None:
+    for dest in dests:
+        value = getattr(args, dest)
+        if value is not None and value < lo:
+            raise UsageError(f"{_flag(dest)} must be >= {lo}, got {value}")
+
+
+def _check_seed(args) -> None:
+    if not 0 <= args.seed <= SEED_MAX:
+        raise UsageError(f"--seed must be in [0, {SEED_MAX}], got {args.seed}")
+
+
+def _workers(text: str) -> int | str:
+    """argparse type of --workers: 'auto' or an int (range checked in `_check_workers`)."""
+    if text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1 or 'auto', got {text!r}") from None
+
+
+def _check_workers(args) -> None:
+    if args.workers != "auto" and args.workers < 1:
+        raise UsageError(f"--workers must be >= 1 or 'auto', got {args.workers}")
+
+
+class _CameraArg(NamedTuple):
+    """A parsed `--camera az,el,dist,fovy`, with the text as typed for error messages."""
+
+    raw: str
+    values: tuple[float, ...]  # azimuth (deg), elevation (deg), distance (m), fovy (deg)
+
+
+def _camera_arg(text: str) -> _CameraArg:
+    """argparse type of --camera: 4 comma-separated numbers (validated as a CameraConfig later)."""
+    try:
+        values = tuple(float(p) for p in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 4:
+        raise argparse.ArgumentTypeError(
+            f"expected az,el,dist,fovy (4 numbers: azimuth deg, elevation deg, distance m, fovy deg), got {text!r}")
+    return _CameraArg(text, values)
+
+
+def _check_camera_flags(args, default: str) -> None:
+    """Resolve args.cameras (None with --camera/--cameras-file); --n-cameras only goes with --cameras sampled
+    (default 6 there); a --cameras-file must exist."""
+    chosen = args.cameras or (None if args.camera or args.cameras_file else default)
+    if args.n_cameras is not None and chosen != "sampled":
+        given = (f"--cameras {chosen}" if chosen else "--camera" if args.camera else "--cameras-file")
+        raise UsageError(f"--n-cameras applies only to --cameras sampled, not to {given}")
+    _at_least(args, 1, "n_cameras")
+    if args.cameras_file is not None and not args.cameras_file.is_file():
+        raise FileNotFoundError(f"--cameras-file {args.cameras_file}: no such file")
+    args.cameras = chosen
+
+
+def _refuse_existing(args, hint: str = "") -> None:
+    """An existing output is replaced only with --overwrite; --append (collect) needs an existing one."""
+    out, append = args.out, getattr(args, "append", False)
+    if append and args.overwrite:
+        raise UsageError("--append and --overwrite contradict each other: --append adds episodes to "
+                         f"{out}, --overwrite replaces it")
+    if out.is_dir():
+        raise UsageError(f"--out {out} is a folder; give a file path")
+    if not append and out.exists() and not args.overwrite:
+        raise UsageError(f"{out} exists; pass --overwrite to replace it{hint}")
+
+
+def _dataset_input(path: pathlib.Path, what: str):
+    """A dataset the command reads (or appends to) must exist and validate: FileNotFoundError/DatasetError -> 1."""
+    from mjx_visuomotor import data
+
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such dataset{what}")
+    return data.validate_dataset(path)
+
+
+def _output_folder(out: pathlib.Path) -> None:
+    """Create the output's folder and prove we can create files in it (the atomic writers need that)."""
+    import secrets
+
+    from mjx_visuomotor.data import atomic
+
+    folder = out.parent
+    for p in (folder, *folder.parents):
+        if p.exists():
+            if not p.is_dir():
+                raise CommandError(f"cannot create the output folder {folder}: {p} is not a folder")
+            break
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise CommandError(f"cannot create the output folder {folder}: {e.strerror or e}") from None
+    probe = folder / (atomic.temp_prefix(out) + secrets.token_hex(8))  # a name the writers clean up
+    try:
+        os.close(os.open(probe, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600))
+        os.unlink(probe)
+    except OSError as e:
+        raise CommandError(f"cannot write files in the output folder {folder}: {e.strerror or e}") from None
+
+
+def _library_value(flag: str, value, make: Callable):
+    """Build a library config from one flag's value; its ValueError becomes a usage error naming the flag."""
+    try:
+        return make()
+    except ValueError as e:
+        raise UsageError(f"{flag} {value}: {e}") from None
+
+
+def _collect_config(**fields):
+    """A validated CollectConfig; the fields set by a flag are tried alone first so that an error names the flag."""
+    from mjx_visuomotor import collect
+
+    flags = {"image_size": "--size", "action_noise": "--noise"}
+    for field, value in fields.items():
+        if field in flags:
+            _library_value(flags[field], value, lambda f=field, v=value: collect.CollectConfig(**{f: v}))
+    return collect.CollectConfig(**fields)
+
+
+def _object_configs(args):
+    """(N, 5): with --canonical the first N of the 20 canonical configurations, else N sampled from --seed."""
+    from mjx_visuomotor.sim import objects
+
+    if args.canonical:
+        if args.episodes > objects.N_CANONICAL:
+            raise UsageError(f"--episodes with --canonical takes the first N of the {objects.N_CANONICAL} canonical "
+                             f"object configurations, so N <= {objects.N_CANONICAL}; got {args.episodes}")
+        return objects.canonical_object_configs()[: args.episodes]
+    return objects.sample_object_configs(args.seed, args.episodes)
+
+
+_EXTERNAL_KEY = re.compile(r"^external_(\d+)$")
+
+
+def cameras_from_json(obj, where: str) -> list:
+    """External CameraConfigs from a JSON value: a list of `CameraConfig.to_dict()` dicts, or an object
+    {name: dict} such as a dataset's `camera_configs` attribute (height/width dropped, non-external entries
+    such as the eye-in-hand "hand" skipped, external_<k> taken in k order)."""
     from mjx_visuomotor import cameras
 
-    if name == "canonical":
+    if isinstance(obj, dict):
+        items = list(obj.items())
+        if all(_EXTERNAL_KEY.match(k) or not _is_external(v) for k, v in items):
+            items.sort(key=lambda kv: int(_EXTERNAL_KEY.match(kv[0]).group(1)) if _EXTERNAL_KEY.match(kv[0]) else -1)
+    elif isinstance(obj, list):
+        items = [(f"[{i}]", v) for i, v in enumerate(obj)]
+    else:
+        raise UsageError(f"{where}: expected a JSON list of camera configs or an object {{name: config}}, "
+                         f"got {type(obj).__name__}")
+    out = []
+    for name, entry in items:
+        if not isinstance(entry, dict):
+            raise UsageError(f"{where}: entry {name}: expected an object, got {type(entry).__name__}")
+        if not _is_external(entry):
+            continue
+        fields = {k: v for k, v in entry.items() if k not in ("type", "height", "width")}
+        try:
+            out.append(cameras.CameraConfig.from_dict(fields))
+        except (TypeError, ValueError) as e:
+            raise UsageError(f"{where}: entry {name}: {e}") from None
+    if not out:
+        raise UsageError(f"{where}: no external camera configs in it")
+    return out
+
+
+def _is_external(entry) -> bool:
+    return isinstance(entry, dict) and entry.get("type", "external") == "external"
+
+
+def _cameras_file(path: pathlib.Path) -> list:
+    """--cameras-file: a JSON file (see `cameras_from_json`) or a dataset (.hdf5/.h5: its camera configs)."""
+    where = f"--cameras-file {path}"
+    if path.suffix in (".hdf5", ".h5"):
+        return cameras_from_json(_dataset_input(path, " to take camera configs from").camera_configs, where)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise CommandError(f"{where}: cannot read it: {e.strerror or e}") from None
+    try:
+        obj = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise UsageError(f"{where}: not valid JSON: {e}") from None
+    return cameras_from_json(obj, where)
+
+
+def _external_cameras(args) -> list:
+    """The external camera configs asked for by --camera, --cameras-file or --cameras (after `_check_camera_flags`)."""
+    from mjx_visuomotor import cameras
+
+    if args.camera:
+        return [_library_value("--camera", c.raw, lambda v=c.values: cameras.CameraConfig(
+            target=cameras.WORKSPACE_CENTER, azimuth=v[0], elevation=v[1], distance=v[2], fovy=v[3], roll=0.0))
+                for c in args.camera]
+    if args.cameras_file is not None:
+        return _cameras_file(args.cameras_file)
+    if args.cameras == "canonical":
         return list(cameras.CANONICAL)
-    if name == "baseline":
+    if args.cameras == "baseline":
         return [cameras.BASELINE]
-    if name == "sampled":
-        return list(cameras.sample_camera_configs(seed, n))
-    raise SystemExit(f"--cameras must be canonical, baseline or sampled, got {name!r}")
+    n = args.n_cameras or DEFAULT_N_SAMPLED
+    return list(cameras.sample_camera_configs(args.seed, n))
 
 
-def _cmd_collect(args) -> int:
-    from mjx_visuomotor import collect
-    from mjx_visuomotor.sim import env as envm, objects
-
-    if args.episodes < 1:
-        raise SystemExit(f"--episodes must be >= 1, got {args.episodes}")
-    oc = (objects.canonical_object_configs()[: args.episodes] if args.canonical
-          else objects.sample_object_configs(args.seed, args.episodes))
-    summary = collect.collect(args.out, oc, _camera_set(args.cameras, args.n_cameras, args.seed),
-                              envm.EnvConfig(backend=args.backend),
-                              collect.CollectConfig(image_size=args.size, action_noise=args.noise, seed=args.seed,
-                                                    render_workers=args.workers),
-                              append=args.append, dagger_round=args.round)
-    print(json.dumps(summary, indent=2))
-    return 0
-
-
-def _cmd_rerender(args) -> int:
+def _check_append_target(info, external, size: int) -> None:
+    """Appending must keep the file's camera configs and image size: compare before simulating."""
     from mjx_visuomotor import collect
 
-    summary = collect.rerender(args.src, args.out, _camera_set(args.cameras, args.n_cameras, args.seed),
-                               image_size=args.size, render_workers=args.workers)
-    print(json.dumps(summary, indent=2))
-    return 0
+    want = json.loads(json.dumps(collect.camera_configs_attr(external, size), sort_keys=True))
+    if info.camera_configs != want:
+        n_ext = sum(_is_external(c) for c in info.camera_configs.values())
+        sizes = sorted({s[0] for s in info.image_shapes.values()})
+        if n_ext == len(external) and sizes == [size]:
+            problem = "its external camera configs differ from the requested ones"
+        else:
+            problem = (f"it holds {_plural(n_ext, 'external camera')} at {'/'.join(map(str, sizes)) or '?'} px, "
+                       f"not {len(external)} at {size} px")
+        raise UsageError(f"--append: {info.path}: {problem}; to append with its own cameras pass "
+                         f"--cameras-file {info.path} --size {sizes[0] if len(sizes) == 1 else 'N'}")
 
 
-def _cmd_render_grid(args) -> int:
-    from mjx_visuomotor.figures import render_grid
+# ---------------------------------------------------------------------------------------------------------
+# Subcommands: each validates everything and returns the work to run (which prints and returns 0)
+# ---------------------------------------------------------------------------------------------------------
+def _cmd_scene(args) -> Work:
+    _refuse_existing(args)
+    _output_folder(args.out)
 
-    path = render_grid.write_render_grid(args.out, size=args.size)
-    print(f"wrote {path}")
-    return 0
+    def work() -> int:
+        from mjx_visuomotor.sim import scene
+
+        path = scene.write_mjcf(args.out)
+        m = scene.build_model()
+        print(f"wrote {path} (nq={m.nq}, nu={m.nu}, ngeom={m.ngeom}, contact pairs={m.npair}, "
+              f"hash {scene.model_hash(m)})")
+        return 0
+
+    return work
+
+
+def _cmd_expert(args) -> Work:
+    _at_least(args, 1, "episodes")
+    _check_seed(args)
+    from mjx_visuomotor.sim import env as envm
+
+    oc = _object_configs(args)
+    cfg = envm.EnvConfig(backend=args.backend)
+
+    def work() -> int:
+        import jax
+        import numpy as np
+
+        from mjx_visuomotor.sim import expert
+
+        env = envm.make_env(cfg)
+        t = time.perf_counter()
+        state = env.reset(jax.random.PRNGKey(args.seed), oc)
+        final, traj = envm.rollout(env, state, expert.expert_action)
+        dt = time.perf_counter() - t
+        success = np.asarray(final.success)
+        lifted = np.asarray(traj["lifted"]).any(axis=0)
+        print(json.dumps({"backend": env.backend, "episodes": len(oc), "success_rate": float(success.mean()),
+                          "lifted_rate": float(lifted.mean()), "seconds": round(dt, 2),
+                          "control_steps": int(len(oc) * cfg.episode_length)}, indent=2))
+        if not success.all():
+            print(f"failed episodes: {np.where(~success)[0].tolist()}", file=sys.stderr)
+        return 0
+
+    return work
+
+
+def _cmd_collect(args) -> Work:
+    _at_least(args, 1, "episodes")
+    _at_least(args, 0, "round")
+    _check_seed(args)
+    _check_workers(args)
+    _check_camera_flags(args, default="canonical")
+    _refuse_existing(args, hint=" or --append to add episodes to it")
+    target = _dataset_input(args.out, " to append to (drop --append to create it)") if args.append else None
+    from mjx_visuomotor import collect
+    from mjx_visuomotor.sim import env as envm
+
+    cfg = _collect_config(image_size=args.size, action_noise=args.noise, seed=args.seed, render_workers=args.workers)
+    env_cfg = envm.EnvConfig(backend=args.backend)
+    oc = _object_configs(args)
+    external = _external_cameras(args)
+    if target is not None:
+        _check_append_target(target, external, args.size)
+    _output_folder(args.out)
+
+    def work() -> int:
+        summary = collect.collect(args.out, oc, external, env_cfg, cfg, dagger_round=args.round,
+                                  append=args.append, overwrite=args.overwrite)
+        print(json.dumps(summary, indent=2))
+        return 0
+
+    return work
+
+
+def _cmd_rerender(args) -> Work:
+    _check_seed(args)
+    _check_workers(args)
+    _check_camera_flags(args, default="sampled")
+    if args.src.exists() and args.out.exists() and os.path.samefile(args.src, args.out):
+        raise UsageError(f"--out {args.out} is the source file; write to another path")
+    _refuse_existing(args)
+    _dataset_input(args.src, " to re-render")
+    if args.size is not None:
+        _collect_config(image_size=args.size)
+    external = _external_cameras(args)
+    _output_folder(args.out)
+
+    def work() -> int:
+        from mjx_visuomotor import collect
+
+        summary = collect.rerender(args.src, args.out, external, image_size=args.size,
+                                   render_workers=args.workers, overwrite=args.overwrite)
+        print(json.dumps(summary, indent=2))
+        return 0
+
+    return work
+
+
+def _cmd_info(args) -> Work:
+    info = _dataset_input(args.file, "")
+
+    def work() -> int:
+        from mjx_visuomotor import data
+
+        summary = data.dataset_summary(args.file)
+        if not isinstance(summary.get("cameras"), dict):  # older summaries list camera names only
+            summary.setdefault("camera_configs", info.camera_configs)
+        summary.setdefault("env_args", info.env_args)
+        print(json.dumps(summary, indent=2, default=str) if args.json else "\n".join(info_lines(info, summary)))
+        return 0
+
+    return work
+
+
+def info_lines(info, summary: dict) -> list[str]:
+    """Human-readable summary of a dataset: counts from the validated `DatasetInfo`, bytes from the summary."""
+    n = info.num_episodes
+    wins = sum(info.successes)
+    lines = [str(info.path),
+             f"  episodes      {n} ({_plural(info.total, 'sample')})",
+             f"  success rate  {100 * wins / n:.1f}% ({wins}/{n})" if n else "  success rate  - (no episodes)"]
+    rounds: dict[int, list[bool]] = {}
+    for r, s in zip(info.rounds, info.successes, strict=True):
+        rounds.setdefault(r, []).append(s)
+    per_round = [f"{r}: {_plural(len(v), 'episode')} ({100 * sum(v) / len(v):.0f}% success)"
+                 for r, v in sorted(rounds.items())]
+    lines.append("  rounds        " + (", ".join(per_round) or "-"))
+    env = info.env_args
+    steps = (f", {_g(env['episode_length'])} steps at {_g(env['control_hz'])} Hz"
+             if {"episode_length", "control_hz"} <= set(env) else "")
+    lines.append(f"  backend       {env.get('backend', '?')}{steps}")
+    lines.append(f"  cameras       {len(info.camera_configs)}")
+    for name in sorted(info.camera_configs, key=lambda k: (not _EXTERNAL_KEY.match(k), _camera_order(k))):
+        cfg = info.camera_configs[name]
+        shape = info.image_shapes.get(name) or (cfg.get("height"), cfg.get("width"))
+        res = f"{shape[1]}x{shape[0]}" if shape[0] else "?"
+        if _is_external(cfg):
+            desc = " ".join(f"{short} {_g(cfg.get(key, '?'))}" for short, key in _CAMERA_FIELDS)
+        else:
+            desc = cfg.get("type", "?") + (f" (MJCF camera {cfg['mjcf_camera']!r})" if "mjcf_camera" in cfg else "")
+        lines.append(f"    {name:<12}{res:>9}  {desc}")
+    lines.append(f"  state         {info.state_spec}" + (f", S={info.state_dim}" if info.state_dim else ""))
+    size = summary.get("bytes_on_disk", summary.get("bytes", os.path.getsize(info.path)))
+    lines.append(f"  size          {size / 1e6:.1f} MB ({size} bytes)")
+    return lines
+
+
+_CAMERA_FIELDS = (("az", "azimuth"), ("el", "elevation"), ("dist", "distance"), ("fovy", "fovy"), ("roll", "roll"),
+                  ("target", "target"))
+
+
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
+def _g(value) -> str:
+    """Numbers as %g, lists of numbers as (a, b, c), anything else as str."""
+    if isinstance(value, (list, tuple)):
+        return "(" + ", ".join(_g(v) for v in value) + ")"
+    return f"{value:.4g}" if isinstance(value, (int, float)) and not isinstance(value, bool) else str(value)
+
+
+def _camera_order(name: str):
+    m = _EXTERNAL_KEY.match(name)
+    return (int(m.group(1)), "") if m else (0, name)
+
+
+def _cmd_render_grid(args) -> Work:
+    _refuse_existing(args)
+    _collect_config(image_size=args.size)
+    _output_folder(args.out)
+
+    def work() -> int:
+        from mjx_visuomotor.figures import render_grid
+
+        print(f"wrote {render_grid.write_render_grid(args.out, size=args.size)}")
+        return 0
+
+    return work
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Parser
+# ---------------------------------------------------------------------------------------------------------
+class _Formatter(argparse.RawDescriptionHelpFormatter):
+    """Keeps the examples' line breaks and appends each option's default (unless its help names it)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or action.default in (None, argparse.SUPPRESS) or action.nargs == 0:
+            return text
+        return text + " (default: %(default)s)"
+
+
+def _epilog(*examples: str) -> str:
+    return "example" + ("s" if len(examples) > 1 else "") + ":\n" + "\n".join(f"  {e}" for e in examples)
+
+
+def _add(sub, name: str, func, description: str, *examples: str) -> argparse.ArgumentParser:
+    s = sub.add_parser(name, help=description, description=description, epilog=_epilog(EXAMPLES[name], *examples),
+                       formatter_class=_Formatter)
+    s.set_defaults(func=func, parser=s, checks_interrupt=name in ("collect", "rerender"))
+    return s
+
+
+def _add_out(s, default: pathlib.Path | None, what: str) -> None:
+    if default is None:
+        s.add_argument("--out", type=pathlib.Path, required=True, help=f"{what} to write (required)")
+    else:
+        s.add_argument("--out", type=pathlib.Path, default=default, help=f"{what} to write; its folder is created")
+    s.add_argument("--overwrite", action="store_true", help="replace --out if it exists (else refused)")
+
+
+def _add_cameras(s, default: str) -> None:
+    g = s.add_mutually_exclusive_group()
+    g.add_argument("--cameras", choices=CAMERA_SETS, default=None,
+                   help=f"external camera set: canonical (6 fixed views), baseline (1), sampled (--n-cameras drawn "
+                        f"from --seed) (default: {default})")
+    g.add_argument("--camera", type=_camera_arg, action="append", metavar="AZ,EL,DIST,FOVY",
+                   help="a custom external camera looking at the workspace centre (degrees, metres; roll 0); "
+                        "repeat for several (default: none)")
+    g.add_argument("--cameras-file", type=pathlib.Path, metavar="FILE",
+                   help="external cameras from a JSON list of CameraConfig dicts, an object {name: dict}, or a "
+                        "dataset's camera_configs (a .json file, or the .hdf5 itself) (default: none)")
+    s.add_argument("--n-cameras", type=int, default=None,
+                   help=f"how many cameras --cameras sampled draws (default: {DEFAULT_N_SAMPLED})")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="mjxv", description="Meta-learning for multi-view visuomotor systems on MuJoCo/MJX.")
-    sub = p.add_subparsers(dest="command", required=True)
+    p = argparse.ArgumentParser(
+        prog="mjxv", formatter_class=_Formatter,
+        description="Meta-learning for multi-view visuomotor systems on MuJoCo/MJX: scene, expert, datasets.",
+        epilog="examples (one per command; `mjxv COMMAND --help` for more):\n"
+               + "\n".join(f"  {e}" for e in EXAMPLES.values())
+               + "\n\nexit codes: 0 done, 1 runtime failure (missing or invalid file, library error), "
+                 "2 bad command line, 130 interrupted")
+    p.add_argument("--version", action="version", version=f"%(prog)s {mjx_visuomotor.__version__}",
+                   help="print the version and exit")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    backend = {"choices": ["auto", "mujoco", "mjx"], "default": "auto",
+               "help": "physics backend: mujoco (C, threads), mjx (JAX), auto (mujoco on CPU, mjx on accelerators)"}
+    seed = {"type": int, "default": 0, "help": f"random seed, 0 to {SEED_MAX}"}
+    workers = {"type": _workers, "default": "auto", "help": "render processes: 1, 2, ... or auto (one per core, <= 8)"}
 
-    s = sub.add_parser("scene", help="write the generated scene as MJCF for inspection")
-    s.add_argument("--out", type=pathlib.Path, default=pathlib.Path("assets/pick_place_scene.xml"))
-    s.set_defaults(func=_cmd_scene)
+    s = _add(sub, "scene", _cmd_scene, "Write the generated scene as MJCF (with its meshes) for inspection.",
+             "mjxv scene --overwrite   # regenerate assets/pick_place_scene.xml")
+    _add_out(s, pathlib.Path("assets/pick_place_scene.xml"), "MJCF file")
 
-    s = sub.add_parser("expert", help="run the scripted expert closed-loop and report its success rate")
-    s.add_argument("--episodes", type=int, default=20)
-    s.add_argument("--canonical", action="store_true", help="use the 20 canonical object configurations")
-    s.add_argument("--backend", choices=["auto", "mujoco", "mjx"], default="auto")
-    s.add_argument("--seed", type=int, default=0)
-    s.set_defaults(func=_cmd_expert)
+    s = _add(sub, "expert", _cmd_expert, "Run the scripted expert closed loop and report its success rate.",
+             "mjxv expert --episodes 100 --seed 3 --backend mujoco")
+    s.add_argument("--episodes", type=int, default=20, help="episodes (with --canonical: the first N, N <= 20)")
+    s.add_argument("--canonical", action="store_true", help="use the canonical object configurations, else sample")
+    s.add_argument("--backend", **backend)
+    s.add_argument("--seed", **seed)
 
-    s = sub.add_parser("collect", help="record expert demonstrations (images + full simulator states) to HDF5")
-    s.add_argument("--out", type=pathlib.Path, default=pathlib.Path("data/demos.hdf5"))
-    s.add_argument("--episodes", type=int, default=20)
-    s.add_argument("--canonical", action="store_true", help="the canonical object configurations (up to 20)")
-    s.add_argument("--cameras", default="canonical", help="canonical (6) | baseline | sampled")
-    s.add_argument("--n-cameras", type=int, default=6, help="with --cameras sampled")
-    s.add_argument("--size", type=int, default=84, help="image height = width (px)")
-    s.add_argument("--noise", type=float, default=0.0, help="std of executed-action noise (m); labels stay clean")
-    s.add_argument("--backend", choices=["auto", "mujoco", "mjx"], default="auto")
-    s.add_argument("--workers", default="auto", help="render processes (1, 2, ... or auto)")
-    s.add_argument("--append", action="store_true", help="append to an existing file (crash-safe)")
+    s = _add(sub, "collect", _cmd_collect,
+             "Record expert demonstrations (images + full simulator states) to an HDF5 dataset.",
+             "mjxv collect --episodes 2 --camera 50,30,0.9,50 --camera 90,30,0.9,50 --size 48 --out /tmp/two.hdf5",
+             "mjxv collect --episodes 10 --seed 1 --noise 0.005 --round 1 --append --out data/demos.hdf5")
+    _add_out(s, pathlib.Path("data/demos.hdf5"), "dataset")
+    s.add_argument("--append", action="store_true",
+                   help="add the episodes to the existing --out (crash-safe; same cameras and --size)")
+    s.add_argument("--episodes", type=int, default=20, help="episodes (with --canonical: the first N, N <= 20)")
+    s.add_argument("--canonical", action="store_true", help="use the canonical object configurations, else sample")
+    _add_cameras(s, "canonical")
+    s.add_argument("--size", type=int, default=84, help="image height = width, px")
+    s.add_argument("--noise", type=float, default=0.0, help="std of the executed-action noise, m (labels stay clean)")
+    s.add_argument("--backend", **backend)
+    s.add_argument("--workers", **workers)
     s.add_argument("--round", type=int, default=0, help="DAgger round recorded with the episodes")
-    s.add_argument("--seed", type=int, default=0)
-    s.set_defaults(func=_cmd_collect)
+    s.add_argument("--seed", **seed)
 
-    s = sub.add_parser("rerender", help="re-render a dataset's stored states from new external cameras")
-    s.add_argument("src", type=pathlib.Path)
-    s.add_argument("--out", type=pathlib.Path, required=True)
-    s.add_argument("--cameras", default="sampled", help="canonical | baseline | sampled")
-    s.add_argument("--n-cameras", type=int, default=6)
-    s.add_argument("--size", type=int, default=None)
-    s.add_argument("--workers", default="auto")
-    s.add_argument("--seed", type=int, default=0)
-    s.set_defaults(func=_cmd_rerender)
+    s = _add(sub, "rerender", _cmd_rerender,
+             "Re-render a dataset's stored states from new external cameras (no re-simulation).",
+             "mjxv rerender data/demos.hdf5 --camera 120,40,1.0,50 --out data/side.hdf5")
+    s.add_argument("src", type=pathlib.Path, help="dataset to re-render")
+    _add_out(s, None, "dataset")
+    _add_cameras(s, "sampled")
+    s.add_argument("--size", type=int, default=None, help="image height = width, px (default: the source's)")
+    s.add_argument("--workers", **workers)
+    s.add_argument("--seed", **seed)
 
-    s = sub.add_parser("render-grid", help="PNG of the 6 canonical external views + the hand view of one state")
-    s.add_argument("--out", type=pathlib.Path, default=pathlib.Path("assets/render_grid.png"))
-    s.add_argument("--size", type=int, default=256)
-    s.set_defaults(func=_cmd_render_grid)
+    s = _add(sub, "info", _cmd_info, "Summarise a dataset: episodes, success, rounds, cameras, backend, size.",
+             "mjxv info data/demos.hdf5 --json")
+    s.add_argument("file", type=pathlib.Path, help="dataset to summarise")
+    s.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+    s = _add(sub, "render-grid", _cmd_render_grid,
+             "PNG of the 6 canonical external views and the hand view of one expert state (the README picture).",
+             "mjxv render-grid --size 128 --out /tmp/grid.png")
+    _add_out(s, pathlib.Path("assets/render_grid.png"), "PNG")
+    s.add_argument("--size", type=int, default=256, help="tile height = width, px")
     return p
 
 
+# ---------------------------------------------------------------------------------------------------------
+# Entry point
+# ---------------------------------------------------------------------------------------------------------
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    if getattr(args, "workers", None) not in (None, "auto"):
-        try:
-            args.workers = int(args.workers)
-        except ValueError:
-            raise SystemExit(f"--workers must be an integer or 'auto', got {args.workers!r}") from None
+    name = f"mjxv {args.command}"
+    out = getattr(args, "out", None)
+    existed = out is not None and out.exists()
+    from mjx_visuomotor import interrupt
+
     try:
-        return args.func(args)
-    except ValueError as e:  # validation errors from the library: one clear line, no traceback
-        print(f"mjxv {args.command}: error: {e}", file=sys.stderr)
-        return 2
+        try:
+            work = args.func(args)
+        except UsageError as e:
+            args.parser.print_usage(sys.stderr)
+            print(f"{name}: error: {e}", file=sys.stderr)
+            return 2
+        # collect and rerender check interrupt.check() at safe points; elsewhere Ctrl-C raises at once
+        with interrupt.interruptible() if args.checks_interrupt else contextlib.nullcontext():
+            try:
+                return work()
+            except Exception:
+                if interrupt.requested():  # e.g. a render worker that got the terminal's SIGINT too
+                    raise KeyboardInterrupt from None
+                raise
+    except KeyboardInterrupt:
+        left = "" if out is None else f"; {out} {'left unchanged' if existed else 'not written'}"
+        print(f"\n{name}: interrupted{left}", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # e.g. `mjxv info FILE | head`: the reader left; say nothing more
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
+    except (CommandError, OSError, ValueError, RuntimeError) as e:  # DatasetError is a ValueError
+        print(f"{name}: error: {e}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

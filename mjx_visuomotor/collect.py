@@ -1,34 +1,35 @@
 """Demonstration collection and re-rendering: expert episodes -> robomimic-style HDF5 (see `data`).
 
-`collect(...)` runs the scripted expert on a batch of object configurations (all episodes step together on
-the chosen physics backend), renders every step from the hand camera and the requested external camera
-configurations, and streams the episodes to an HDF5 file written atomically. Each step stores the full
-simulator state, so `rerender(...)` can produce the same trajectories seen from new cameras without
-re-simulating (the paper's "same baseline trajectories" under each camera configuration).
+`collect(...)` runs the scripted expert on the object configurations in batches of `CollectConfig.batch_size`
+through `rollout.rollout` (the same observation + rollout path as DAgger and evaluation: each control step
+renders the hand camera and the requested external cameras for the whole batch), and streams the episodes to
+an HDF5 file written atomically. Randomness comes from `seeding` streams keyed by (seed, round, object config
+id, step), so the batch size changes no state, action or label. Each step stores the full simulator state, so
+`rerender(...)` can produce the same trajectories seen from new cameras without re-simulating (the paper's
+"same baseline trajectories" under each camera configuration).
 
-Camera names in files: `hand` and `external_<k>` for the k-th external camera configuration.
+Pixels depend slightly on where a view lands in the renderer's tile sheet (llvmpipe rounds edge pixels by
+framebuffer position), and the sheet position of an episode's views depends on its place in the batch. So
+images of one episode collected in different batches, or re-rendered from the stored states with the original
+cameras, differ on ~0.01% of pixels, nearly all by 1/255; about one pixel in 10^6 lies on a silhouette edge
+and takes the other side's colour (measured, 84 px, 6 cameras: 0.0065% and 0.00009%; bounds asserted in
+tests/test_collect.py). States, actions and labels do not depend on the batch.
+
+Camera names in files: `hand` and `external_<k>` for the k-th external camera configuration (`observation`).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import os
 import time
-from typing import Callable, Sequence
+from typing import Sequence
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from mjx_visuomotor import cameras, data, interrupt
-from mjx_visuomotor.sim import env as envm, expert, objects, scene
-
-HAND = "hand"
-
-
-def external_name(k: int) -> str:
-    return f"external_{k}"
+from mjx_visuomotor import cameras, data, interrupt, observation, rollout, seeding
+from mjx_visuomotor.observation import HAND, external_name
+from mjx_visuomotor.sim import env as envm, objects, scene
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,8 +39,11 @@ class CollectConfig:
     # (100 configs, C backend): 0 -> 100%, 5 mm -> 99%, 1 cm -> 61%, 2 cm -> 6% (its phases use ~1 cm tolerances).
     action_noise: float = 0.0
     gripper_flip_prob: float = 0.0  # probability of flipping the executed gripper command
-    seed: int = 0
+    seed: int = 0  # keys every random stream (`seeding`): reset noise, action noise, gripper flips
     render_workers: int | str = "auto"
+    # Episodes simulated and rendered together. Their images (batch x 80 steps x views x H x W x 3 bytes: 32 x 7
+    # views at 84 px = 380 MB) are held until written. Changes no state, action or label (see the docstring).
+    batch_size: int = 32
 
     def __post_init__(self):
         if self.image_size not in range(32, 513):
@@ -48,35 +52,9 @@ class CollectConfig:
             raise ValueError(f"action_noise={self.action_noise} must be in [0, 0.1] m")
         if not (0.0 <= self.gripper_flip_prob <= 0.5):
             raise ValueError(f"gripper_flip_prob={self.gripper_flip_prob} must be in [0, 0.5]")
-
-
-@dataclasses.dataclass
-class _Labels:
-    """Duck-typed state for `expert.expert_action` built from recorded arrays."""
-
-    ee_pos: np.ndarray
-    cube_pos: np.ndarray
-    target_pos: np.ndarray
-    gripper: np.ndarray
-
-
-@functools.lru_cache(maxsize=8)
-def noisy_expert(cfg: CollectConfig) -> Callable:
-    """Expert policy with executed-action noise, deterministic in (seed, step): pure, works inside scan."""
-    base = jax.random.PRNGKey(cfg.seed)
-
-    def policy(state):
-        action = expert.expert_action(state)
-        if cfg.action_noise == 0 and cfg.gripper_flip_prob == 0:
-            return action
-        key = jax.random.fold_in(base, jnp.asarray(state.step).reshape(-1)[0])
-        k1, k2 = jax.random.split(key)
-        xyz = action[..., :3] + cfg.action_noise * jax.random.normal(k1, action[..., :3].shape)
-        flip = jax.random.bernoulli(k2, cfg.gripper_flip_prob, action[..., 3:].shape)
-        grip = jnp.where(flip, 1.0 - action[..., 3:], action[..., 3:])
-        return jnp.concatenate([xyz, grip], axis=-1)
-
-    return policy
+        b = self.batch_size
+        if isinstance(b, bool) or not isinstance(b, int) or not 1 <= b <= 4096:
+            raise ValueError(f"batch_size={self.batch_size!r} must be an int in [1, 4096]")
 
 
 def camera_configs_attr(external: Sequence[cameras.CameraConfig], image_size: int) -> dict:
@@ -87,14 +65,15 @@ def camera_configs_attr(external: Sequence[cameras.CameraConfig], image_size: in
     return out
 
 
-RENDER_CHUNK = 64  # states per render call; collect and rerender must use the same tile layout
+RENDER_CHUNK = 64  # states per render call in `render_episode`
 
 
 def render_episode(renderer, states, external) -> dict[str, np.ndarray]:
     """Images {camera name: (T, H, W, 3)} of one episode's state vectors (T, S), external views + hand.
 
-    Always rendered in chunks of RENDER_CHUNK states with the hand view included, so re-rendering with the
-    original cameras reproduces the stored pixels exactly (llvmpipe's edge pixels depend on tile position).
+    Rendered in chunks of RENDER_CHUNK states (hand view included), a different tile layout from collection's
+    one batch per step: with the original cameras the pixels match the collected ones except for ~0.01% of
+    edge pixels (see the module docstring).
     """
     states = np.ascontiguousarray(states, np.float64)
     ext, hand = [], []
@@ -122,53 +101,55 @@ def collect(out_path, object_configs, camera_configs: Sequence[cameras.CameraCon
             overwrite: bool = False, progress: bool = True, env=None) -> dict:
     """Run the expert on every object configuration, render, and write (or append) an HDF5 dataset.
 
-    object_configs: (N, 5). Returns a summary dict (episodes, success rate, frames, bytes, seconds). An existing
-    `out_path` is replaced only with `overwrite` (checked before simulating); `append` needs an existing file.
+    object_configs: (N, 5); object_config_ids (default 0..N-1, unique) also key each episode's noise.
+    Returns a summary dict (episodes, success rate, frames, bytes, seconds). An existing `out_path` is replaced
+    only with `overwrite`; `append` needs an existing file with the same camera configs (both checked before
+    simulating).
     """
     t0 = time.perf_counter()
     _check_output(out_path, append, overwrite)
     oc = objects.validate_object_configs(object_configs)
+    if not len(oc):
+        raise ValueError("object_configs is empty: nothing to collect")
     ids = list(range(len(oc))) if object_config_ids is None else [int(i) for i in object_config_ids]
     if len(ids) != len(oc):
         raise ValueError(f"got {len(ids)} object_config_ids for {len(oc)} object configs")
-    external = list(camera_configs)
+    seeding.check_episode_ids(ids)  # unique ids: equal ids would draw identical noise
+    external = observation.check_camera_configs(camera_configs)
+    attr = camera_configs_attr(external, cfg.image_size)
+    if append:
+        _check_append_cameras(out_path, attr)
     own_env = env is None
     env = envm.make_env(env_cfg) if own_env else env
-    state = env.reset(jax.random.PRNGKey(cfg.seed), oc)
-    final, traj = envm.rollout(env, state, noisy_expert(cfg))
-    t_sim = time.perf_counter() - t0
-    labels = np.asarray(expert.expert_action(_Labels(traj["ee_pos"], traj["cube_pos"], traj["target_pos"],
-                                                     traj["gripper"])), np.float32)
-    success = np.asarray(traj["success"])
     from mjx_visuomotor.render import Renderer
 
     renderer = Renderer(env.model, cfg.image_size, cfg.image_size, workers=cfg.render_workers,
-                        max_cameras=max(1, len(external)))
+                        max_batch=min(cfg.batch_size, len(oc)), max_cameras=max(1, len(external)))
     bar = _progress(len(oc), "collect", progress)
+    totals = {"success": 0, "sim": 0.0, "render": 0.0}
 
     def episodes():
-        for i in range(len(oc)):
-            images = render_episode(renderer, traj["state_vector"][:, i], external)
-            ep = data.Episode(
-                images=images, ee_pos=traj["ee_pos"][:, i].astype(np.float32),
-                gripper=traj["gripper"][:, i, None].astype(np.float32), actions=labels[:, i],
-                executed_actions=traj["action"][:, i].astype(np.float32),
-                states=traj["state_vector"][:, i].astype(np.float64), success=success[:, i],
-                lifted=np.asarray(traj["lifted"][:, i]), object_config_id=ids[i],
-                object_config=objects.ObjectConfig.from_array(oc[i]).to_dict(),
-                episode_success=bool(success[-1, i]), round=dagger_round)
-            if bar is not None:
-                bar.update(1)
-            interrupt.check()  # Ctrl-C stops here; the writer then deletes its temp file
-            yield ep
+        for b0 in range(0, len(oc), cfg.batch_size):
+            b1 = min(len(oc), b0 + cfg.batch_size)
+            res = rollout.rollout(env, renderer, external, oc[b0:b1], action_noise=cfg.action_noise,
+                                  gripper_flip_prob=cfg.gripper_flip_prob, seed=cfg.seed, round=dagger_round,
+                                  episode_ids=ids[b0:b1])
+            totals["success"] += int(res.success[:, -1].sum())
+            totals["sim"] += res.seconds["sim"]
+            totals["render"] += res.seconds["render"]
+            for ep in res.episodes():  # each episode owns a copy of its images
+                if bar is not None:
+                    bar.update(1)
+                interrupt.check()  # Ctrl-C stops here; the writer then deletes its temp file
+                yield ep
+            del res, ep  # free this batch's image buffers before simulating the next
 
     try:
         if append:
-            data.append_episodes(out_path, episodes(), round=dagger_round)
+            data.append_episodes(out_path, episodes(), round=dagger_round, camera_configs=attr)
         else:
             data.write_dataset(out_path, episodes(), env_args=_env_args(env), overwrite=overwrite,
-                               camera_configs=camera_configs_attr(external, cfg.image_size),
-                               state_spec=envm.STATE_SPEC_NAME)
+                               camera_configs=attr, state_spec=envm.STATE_SPEC_NAME)
     finally:
         renderer.close()
         if bar is not None:
@@ -176,11 +157,24 @@ def collect(out_path, object_configs, camera_configs: Sequence[cameras.CameraCon
         if own_env and hasattr(env, "close"):
             env.close()
     dt = time.perf_counter() - t0
-    frames = len(oc) * env_cfg.episode_length * (len(external) + 1)
-    return {"path": str(out_path), "episodes": len(oc), "success_rate": float(success[-1].mean()),
-            "steps": int(len(oc) * env_cfg.episode_length), "frames": int(frames),
-            "bytes": int(os.path.getsize(out_path)), "seconds": round(dt, 2), "sim_seconds": round(t_sim, 2),
-            "episodes_per_s": len(oc) / dt, "frames_per_s": frames / dt}
+    steps = len(oc) * env.cfg.episode_length
+    frames = steps * (len(external) + 1)
+    return {"path": str(out_path), "episodes": len(oc), "success_rate": totals["success"] / len(oc),
+            "steps": int(steps), "frames": int(frames), "bytes": int(os.path.getsize(out_path)),
+            "seconds": round(dt, 2), "sim_seconds": round(totals["sim"], 2),
+            "render_seconds": round(totals["render"], 2), "episodes_per_s": len(oc) / dt, "frames_per_s": frames / dt}
+
+
+def _check_append_cameras(out_path, attr: dict) -> None:
+    """Refuse, before any work, to append episodes from other cameras than the file's (`append_episodes`
+    checks again under its lock)."""
+    have = data.validate_dataset(out_path).camera_configs
+    bad = sorted(k for k in set(have) | set(attr)
+                 if k not in have or k not in attr or data.camera_config_diff(have[k], attr[k], ignore=()))
+    if bad:
+        raise ValueError(f"{out_path}: its camera configs differ from the requested ones for {bad} (file: "
+                         f"{[have.get(k) for k in bad]}, requested: {[attr.get(k) for k in bad]}); append "
+                         f"with the file's cameras and image size, or write a new file")
 
 
 def _check_output(out_path, append: bool, overwrite: bool) -> None:
@@ -195,6 +189,9 @@ def _check_output(out_path, append: bool, overwrite: bool) -> None:
 
 
 def _env_args(env) -> dict:
+    """What the dataset records about the env: `env.env_args()` where the env provides it."""
+    if hasattr(env, "env_args"):
+        return env.env_args()
     return {**env.cfg.to_dict(), "model_hash": scene.model_hash(env.model), "state_spec": envm.STATE_SPEC_NAME}
 
 
@@ -204,6 +201,8 @@ def rerender(src_path, out_path, camera_configs: Sequence[cameras.CameraConfig],
 
     Low-dimensional data, actions, states and the hand view are copied unchanged (the hand camera moves with
     the robot); the external images are rendered from the stored simulator states, without re-simulating.
+    With the original cameras the external pixels match the source except for ~0.01% of edge pixels (the
+    tile layout differs from collection's, see the module docstring).
     """
     t0 = time.perf_counter()
     _check_output(out_path, False, overwrite)
@@ -228,7 +227,7 @@ def rerender(src_path, out_path, camera_configs: Sequence[cameras.CameraConfig],
             ep = data.read_episode(src_path, i)
             images = render_episode(renderer, ep.states, external)
             if HAND in ep.images and ep.images[HAND].shape[1] == size:
-                images[HAND] = ep.images[HAND]  # identical anyway; keep the recorded bytes
+                images[HAND] = ep.images[HAND]  # the hand view does not change: keep the recorded bytes
             if bar is not None:
                 bar.update(1)
             interrupt.check()

@@ -1,5 +1,7 @@
 """Collection end to end: expert episodes -> rendered HDF5 -> validated, re-rendered, loaded."""
 
+import shutil
+
 import numpy as np
 import pytest
 
@@ -11,10 +13,20 @@ from mjx_visuomotor.sim import env as envm, objects
 def dataset(tmp_path_factory, c_env):
     path = tmp_path_factory.mktemp("demos") / "demos.hdf5"
     oc = objects.canonical_object_configs()[:3]
-    summary = collect.collect(path, oc, cameras.CANONICAL[:3], c_env.cfg,
-                              collect.CollectConfig(image_size=64, render_workers=1, action_noise=0.005, seed=3),
-                              progress=False, env=c_env)
+    summary = collect.collect(path, oc, cameras.CANONICAL[:3], c_env.cfg, CFG, progress=False, env=c_env)
     return path, summary
+
+
+CFG = collect.CollectConfig(image_size=64, render_workers=1, action_noise=0.005, gripper_flip_prob=0.02, seed=3,
+                            batch_size=3)
+
+
+def assert_pixels_close(a, b, where):
+    """Same scene, another place in llvmpipe's tile sheet: edge pixels round differently. Measured (84 px, 6
+    cameras, 6 episodes): 0.0065% of pixels differ, 0.00009% by more than 1/255 (a silhouette edge pixel taking
+    the other side's colour); bounds at ~10x and ~50x."""
+    d = np.abs(a.astype(np.int16) - b).max(-1)
+    assert (d > 0).mean() < 1e-3 and (d > 1).sum() <= max(2, 5e-5 * d.size), (where, (d > 0).mean(), (d > 1).sum())
 
 
 def test_collect_writes_a_valid_dataset(dataset):
@@ -34,14 +46,32 @@ def test_collect_writes_a_valid_dataset(dataset):
                                            if k not in ("height", "width")}) == cameras.CANONICAL[1]
 
 
+def test_batch_size_changes_no_state_action_or_label(dataset, c_env, tmp_path):
+    """Episode 2 ran at position 2 of a batch of 3; again alone (batch_size 1, with episode 1 before it)."""
+    path, _ = dataset
+    out = tmp_path / "alone.hdf5"
+    oc = objects.canonical_object_configs()[1:3]
+    collect.collect(out, oc, cameras.CANONICAL[:3], c_env.cfg, collect.CollectConfig(
+        **{**CFG.__dict__, "batch_size": 1}), object_config_ids=[1, 2], progress=False, env=c_env)
+    for i, j in ((1, 0), (2, 1)):
+        a, b = data.read_episode(path, i), data.read_episode(out, j)
+        assert a.object_config_id == b.object_config_id == i
+        for name in ("states", "actions", "executed_actions", "success", "lifted", "ee_pos", "gripper"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+        for cam in a.images:
+            assert_pixels_close(a.images[cam], b.images[cam], (i, cam))
+
+
 def test_rerender_with_the_original_cameras_reproduces_the_images(dataset, tmp_path):
+    """Re-rendering uses another tile layout than collection, so pixels match within the llvmpipe bound."""
     path, _ = dataset
     out = tmp_path / "rerendered.hdf5"
     collect.rerender(path, out, cameras.CANONICAL[:3], render_workers=1, progress=False)
     for i in range(3):
         a, b = data.read_episode(path, i), data.read_episode(out, i)
         for cam in a.images:
-            np.testing.assert_array_equal(a.images[cam], b.images[cam])
+            assert_pixels_close(a.images[cam], b.images[cam], (i, cam))
+        np.testing.assert_array_equal(a.images["hand"], b.images["hand"])  # copied from the source
         np.testing.assert_array_equal(a.states, b.states)
 
 
@@ -65,9 +95,32 @@ def test_loader_serves_collected_minibatches(dataset):
     assert batch["actions"].shape == (50, 4) and batch["ee_pos"].shape == (50, 3)
 
 
+def test_append_needs_the_files_cameras_and_rounds_draw_new_noise(dataset, c_env, tmp_path):
+    path, _ = dataset
+    copy = tmp_path / "appended.hdf5"
+    shutil.copyfile(path, copy)
+    oc = objects.canonical_object_configs()[:1]
+    with pytest.raises(ValueError, match=r"camera configs differ .*external_1"):
+        collect.collect(copy, oc, [cameras.CANONICAL[0], cameras.CANONICAL[2], cameras.CANONICAL[1]], c_env.cfg,
+                        CFG, append=True, progress=False, env=c_env)
+    collect.collect(copy, oc, cameras.CANONICAL[:3], c_env.cfg, CFG, append=True, dagger_round=1, progress=False,
+                    env=c_env)
+    info = data.validate_dataset(copy)
+    assert info.num_episodes == 4
+    first, again = data.read_episode(copy, 0), data.read_episode(copy, 3)
+    assert again.round == 1 and again.object_config_id == first.object_config_id == 0
+    noise = lambda ep: ep.executed_actions[:, :3] - ep.actions[:, :3]  # noqa: E731
+    assert not np.allclose(noise(first), noise(again))  # round 1 has its own noise stream
+
+
 def test_collect_validates_its_inputs(tmp_path):
     with pytest.raises(ValueError, match="image_size=8"):
         collect.CollectConfig(image_size=8)
     with pytest.raises(ValueError, match="not finite"):
         collect.collect(tmp_path / "x.hdf5", np.array([[np.nan, 0, 0, 0.5, 0.2]]), progress=False)
+    with pytest.raises(ValueError, match="batch_size=0"):
+        collect.CollectConfig(batch_size=0)
+    with pytest.raises(ValueError, match="episode id 1 appears 2 times"):
+        collect.collect(tmp_path / "x.hdf5", objects.canonical_object_configs()[:2], object_config_ids=[1, 1],
+                        progress=False)
     assert not (tmp_path / "x.hdf5").exists()

@@ -204,6 +204,23 @@ def test_append_failure_leaves_original(valid_file):
         D.append_episodes(valid_file.parent / "missing.hdf5", [make_episode()])
 
 
+def test_append_checks_camera_configs(valid_file):
+    same = {**CAMERA_CONFIGS, "external_0": {**CAMERA_CONFIGS["external_0"], "fovy": 45.0 + 1e-12}}
+    assert D.append_episodes(valid_file, [make_episode()], camera_configs=same) == range(3, 4)
+    before = valid_file.read_bytes()
+    cases = [({**CAMERA_CONFIGS, "external_0": {**CAMERA_CONFIGS["external_0"], "fovy": 60.0}},
+              r"camera 'external_0' differs \(file vs given\): fovy: 45.0 vs 60.0"),
+             ({**CAMERA_CONFIGS, "hand": {"height": 6, "width": 9}}, r"camera 'hand' differs .*width: 8 vs 9"),
+             ({**CAMERA_CONFIGS, "external_2": {}}, r"camera 'external_2' is not in the file's camera_configs"),
+             ({k: v for k, v in CAMERA_CONFIGS.items() if k != "external_1"},
+              r"the file's camera 'external_1' is missing from camera_configs")]
+    for given, match in cases:
+        with pytest.raises(DatasetError, match=match) as e:
+            D.append_episodes(valid_file, [make_episode()], camera_configs=given)
+        assert str(valid_file) in str(e.value)
+    assert valid_file.read_bytes() == before and stray_files(valid_file.parent) == []
+
+
 # --- Crash safety: SIGKILL a writer mid-append --------------------------------------------
 
 CHILD = r"""
@@ -382,7 +399,13 @@ def test_dataset_summary(valid_file):
     assert s["episodes"] == 4 and s["samples"] == 16
     assert s["success_rate"] == pytest.approx(0.5)  # demos 0 and 2 succeed
     assert s["episodes_per_round"] == {0: 3, 1: 1}
-    assert s["frames_per_camera"] == {"external_0": 16, "hand": 16}
+    assert s["success_rate_per_round"] == {0: pytest.approx(2 / 3), 1: 0.0}
+    assert s["image_cameras"] == ["external_0", "hand"]
+    assert s["cameras"] == {  # every configured camera, with or without images
+        "external_0": {"config": CAMERA_CONFIGS["external_0"], "height": 6, "width": 8, "frames": 16},
+        "external_1": {"config": CAMERA_CONFIGS["external_1"], "height": None, "width": None, "frames": 0},
+        "hand": {"config": CAMERA_CONFIGS["hand"], "height": 6, "width": 8, "frames": 16}}
+    assert s["env_args"] == ENV_ARGS and s["state_spec"] == D.DEFAULT_STATE_SPEC and s["state_dim"] == S
     assert s["bytes_on_disk"] == valid_file.stat().st_size
     json.dumps(s)  # CLI-printable
 
@@ -426,10 +449,10 @@ def check_batch(batch, cameras=CAMERAS):
     return keys
 
 
-@pytest.mark.parametrize("cache_bytes", [0, D.DEFAULT_CACHE_BYTES])
+@pytest.mark.parametrize("cache_bytes", [0, None, 2**20])
 def test_loader_epoch_covers_every_sample_once(two_files, cache_bytes):
     with DemoLoader(two_files, CAMERAS, batch_size=4, seed=0, cache_bytes=cache_bytes) as loader:
-        assert loader.cached == (cache_bytes > 0)
+        assert loader.cached == (cache_bytes != 0)  # None: half of MemAvailable, plenty for 17 tiny frames
         assert loader.num_samples == 17 and len(loader) == 5
         batches = list(loader.epoch(0))
         assert [len(b["ee_pos"]) for b in batches] == [4, 4, 4, 4, 1]

@@ -171,3 +171,137 @@ def test_mjx_expert_success_and_parity_with_c(c_env, mjx_env):
     # Before the first grasp both follow the same path (no contact yet): within a few mm.
     early = np.linalg.norm(traj_m["ee_pos"][:10] - traj_c["ee_pos"][:10], axis=-1)
     assert early.max() < 0.002, early.max()
+
+
+# ---------------------------------------------------------------------------------- expert thresholds
+
+H = 0.025  # the scene's cube half-size
+# (TCP, cube centre, target xy, finger opening) -> the default action, then (changed thresholds, action).
+# Expected actions are worked out by hand from the phase rules in `expert.expert_action`.
+EXPERT_CASES = {
+    "approach funnel": (((0.514, 0, 0.30), (0.5, 0, H), (0.5, 0.2), 0.04), (0.5, 0, H + 0.05, 0), [
+        ({"funnel_width": 0.01}, (0.5, 0, H + 0.1, 0)),
+        ({"funnel_dead_zone": 0.014}, (0.5, 0, H, 0)),
+        ({"hover_height": 0.2}, (0.5, 0, H + 0.1, 0)),
+        ({"slow_zone": 0.3}, (0.5, 0, 0.30 - 0.012, 0)),
+        ({"slow_zone": 0.3, "slow_step": 0.1}, (0.5, 0, 0.2, 0))]),
+    "low and far: rise first": (((0.55, 0, 0.05), (0.5, 0, H), (0.5, 0.2), 0.04), (0.55, 0, H + 0.1, 0), [
+        ({"far_xy": 0.06}, (0.5, 0, H + 0.1, 0)),
+        ({"low_z": 0.02}, (0.5, 0, H + 0.1, 0))]),
+    "holding: lift": (((0.515, 0, H + 0.005), (0.5, 0, H), (0.5, 0.2), H + 0.001), (0.515, 0, 0.16, 1), [
+        ({"hold_xy": 0.01}, (0.5, 0, H + 0.055, 0)),
+        ({"hold_z": 0.001}, (0.5, 0, H + 0.055, 0)),
+        ({"hold_opening_margin": 0.0005}, (0.5, 0, H + 0.055, 0)),
+        ({"carry_height": 0.2}, (0.515, 0, 0.2, 1))]),
+    "holding high: carry": (((0.5, 0, 0.14), (0.5, 0, 0.14), (0.5, 0.2), H), (0.5, 0.2, 0.16, 1), [
+        ({"carry_margin": 0.01}, (0.5, 0, 0.16, 1))]),
+    "placed: retreat": (((0.5, 0, 0.1), (0.5, 0, H), (0.5, 0.02), 0.04), (0.5, 0, H + 0.15, 0), [
+        ({"retreat_extra": 0.02}, (0.5, 0, H + 0.12, 0)),
+        ({"placed_xy": 0.015}, (0.5, 0, H, 0))]),
+    "placed, cube slightly raised": (((0.5, 0, 0.1), (0.5, 0, H + 0.004), (0.5, 0.02), 0.04),
+                                     (0.5, 0, H + 0.154, 0), [({"on_table_margin": 0.002}, (0.5, 0, H, 0))]),
+    "held over the target: lower": (((0.5, 0, 0.033), (0.5, 0, 0.033), (0.5, 0.005), H), (0.5, 0.005, 0.021, 1), [
+        ({"placed_hand_margin": 0.015}, (0.5, 0, 0.033, 0)),  # placed: release where it is
+        ({"press_depth": 0.0}, (0.5, 0, 0.033, 0)),
+        ({"place_tolerance": 0.004}, (0.5, 0, 0.16, 1))]),  # not over the target: lift
+    "at the grasp: close": (((0.505, 0, 0.03), (0.5, 0, H), (0.5, 0.2), 0.04), (0.5, 0, H, 1), [
+        ({"xy_tolerance": 0.004}, (0.5, 0, 0.03, 0)),
+        ({"z_tolerance": 0.004}, (0.5, 0, 0.03, 0))]),
+}
+
+
+def _expert(state, **changes):
+    import dataclasses
+    import types
+
+    ee, cube, target, opening = state
+    s = types.SimpleNamespace(ee_pos=np.array([ee], np.float32), cube_pos=np.array([cube], np.float32),
+                              target_pos=np.array([[*target, 0.0]], np.float32),
+                              gripper=np.array([opening], np.float32))
+    return np.asarray(expert.expert_action(s, dataclasses.replace(expert.ExpertConfig(), **changes)))[0]
+
+
+@pytest.mark.parametrize("case, change", [(c, i) for c, v in EXPERT_CASES.items() for i in range(len(v[2]))])
+def test_each_expert_threshold_moves_the_action_where_expected(case, change):
+    state, default, changes = EXPERT_CASES[case]
+    np.testing.assert_allclose(_expert(state), default, atol=1e-6, err_msg="default thresholds")
+    fields, expected = changes[change]
+    np.testing.assert_allclose(_expert(state, **fields), expected, atol=1e-6, err_msg=str(fields))
+
+
+def test_every_expert_threshold_is_exercised():
+    import dataclasses
+
+    tested = {k for v in EXPERT_CASES.values() for fields, _ in v[2] for k in fields}
+    untested = {f.name for f in dataclasses.fields(expert.ExpertConfig)} - tested - {"cube_half_size"}
+    assert not untested, f"ExpertConfig fields without a behavioural test: {sorted(untested)}"
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("hold_xy", 0.0, r"ExpertConfig.hold_xy=0.0 must be a finite number > 0"),
+    ("press_depth", -0.001, r"press_depth=-0.001 must be a finite number >= 0"),
+    ("carry_height", float("nan"), "carry_height=nan"),
+    ("funnel_width", "0.02", "funnel_width='0.02'"),
+])
+def test_bad_expert_config_is_rejected(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        expert.ExpertConfig(**{field: value})
+    expert.ExpertConfig(press_depth=0.0, funnel_dead_zone=0.0)  # zero is fine where it means "none"
+
+
+# ------------------------------------------------------------------------------------ backends, env_args
+
+
+def test_mjx_chunk_applies_on_cpu_only_unless_given(monkeypatch):
+    assert envm.EnvConfig().mjx_chunk is None
+    monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
+    assert envm.EnvConfig().resolved_mjx_chunk() == envm.CPU_MJX_CHUNK == 64
+    assert envm.EnvConfig(mjx_chunk=16).resolved_mjx_chunk() == 16
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    assert envm.EnvConfig().resolved_mjx_chunk() is None  # a GPU batch of 4096 runs as one vmap
+    assert envm.EnvConfig(mjx_chunk=16).resolved_mjx_chunk() == 16
+
+
+@pytest.mark.parametrize("bad", [0, 5000, 2.5, True, "64"])
+def test_bad_mjx_chunk_is_rejected(bad):
+    with pytest.raises(ValueError, match=f"mjx_chunk={bad!r} must be None or an int in"):
+        envm.EnvConfig(mjx_chunk=bad)
+
+
+@pytest.mark.parametrize("chunk", [None, 3, 7, 64])
+def test_chunked_vmap_equals_vmap(chunk):
+    def fn(x, y):
+        return {"sum": x.sum() + y, "x2": 2 * x}
+
+    x = jax.numpy.arange(21.0).reshape(7, 3)
+    y = jax.numpy.arange(7.0)
+    out, ref = envm.chunked_vmap(fn, chunk)(x, y), jax.vmap(fn)(x, y)
+    for k in ref:
+        np.testing.assert_array_equal(out[k], ref[k])
+
+
+def _check_env_args(env, backend, chunk):
+    import json
+
+    from mjx_visuomotor.sim import scene
+
+    args = env.env_args()
+    assert json.loads(json.dumps(args)) == args  # JSON-able as it is
+    assert args["backend"] == backend and args["mjx_chunk"] == chunk
+    assert args["jax_platform"] == jax.default_backend()
+    assert args["model_hash"] == scene.model_hash(env.model)
+    assert args["state_spec"] == envm.STATE_SPEC_NAME
+    assert args["substeps"] == env.cfg.substeps and args["episode_length"] == env.cfg.episode_length
+    assert args["scene"]["cube_half_size"] == env.cfg.scene.cube_half_size
+    assert args["controller"]["max_step"] == env.cfg.controller.max_step
+
+
+def test_env_args_record_the_backend_actually_running(c_env):
+    _check_env_args(c_env, "mujoco", None)
+    # An MjxEnv built from an "auto" config records "mjx" (what runs), not what "auto" would pick.
+    auto = envm.MjxEnv(envm.EnvConfig(backend="auto", mjx_chunk=8))
+    _check_env_args(auto, "mjx", 8)
+
+
+def test_mjx_env_args(mjx_env):
+    _check_env_args(mjx_env, "mjx", envm.CPU_MJX_CHUNK if jax.default_backend() == "cpu" else None)

@@ -24,6 +24,9 @@ FK_MM, FK_DEG = 1.0, 0.5
 PROJECTION_PX = 0.5
 SILHOUETTE_IOU = 0.9
 EE_RMS_M = 0.02
+# Every episode: measured max 2.37 cm and 1 of 20 above EE_RMS_M (see the test).
+EE_RMS_MAX_M = 0.026
+EE_RMS_MAX_ABOVE = 1
 
 
 # ------------------------------------------------------------------------------------------ packaging
@@ -152,12 +155,15 @@ def test_median_episode_trajectory_within_2cm(expert_parity):
     assert np.median(rms) <= EE_RMS_M
 
 
-@pytest.mark.xfail(reason="not met for every episode; measured 2026-12-12 (gripper kp 800): EE RMS median 1.16 cm, "
-                          "max 2.37 cm, 1 of 20 episodes above 2 cm (approach-phase RMS <= 0.9 cm). The deviations come "
-                          "from the grasp, not the controller: the yaw-blind expert squeezes yawed cubes into line by "
-                          "contact creep, which MuJoCo's soft contacts and Bullet's rigid ones (+ CFM) resolve a few "
-                          "control steps apart (phase timing)", strict=False)
-def test_every_episode_trajectory_within_2cm(expert_parity):
+def test_every_episode_trajectory_within_the_measured_bound(expert_parity):
+    """Not every episode meets 2 cm: measured (gripper kp 800) per-episode EE RMS median 1.16 cm, max 2.37 cm,
+    1 of 20 episodes above 2 cm (approach-phase RMS <= 0.91 cm). The deviations come from the grasp, not the
+    controller: the yaw-blind expert squeezes yawed cubes into line by contact creep, which MuJoCo's soft
+    contacts and Bullet's rigid ones (+ CFM) resolve a few control steps apart (phase timing). Asserted: the
+    measured state, so that any drift in either simulator fails here."""
     rms = expert_parity.rms_m
-    assert np.all(rms <= EE_RMS_M), (f"{int(np.sum(rms > EE_RMS_M))} of {len(rms)} episodes above 2 cm RMS; "
-                                     f"median {np.median(rms) * 100:.2f} cm, max {rms.max() * 100:.2f} cm")
+    above = int(np.sum(rms > EE_RMS_M))
+    msg = (f"{above} of {len(rms)} episodes above 2 cm RMS; median {np.median(rms) * 100:.2f} cm, "
+           f"max {rms.max() * 100:.2f} cm")
+    assert rms.max() < EE_RMS_MAX_M, msg
+    assert above <= EE_RMS_MAX_ABOVE, msg

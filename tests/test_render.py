@@ -104,11 +104,8 @@ def test_matches_mujoco_renderer_and_rows_top_down(renderer, model):
     mujoco.mj_setState(m, data, state, render.STATE_SPEC)
     configs = [BASELINE, CANONICAL[5]]  # CANONICAL[5] has roll 3 deg
     out = renderer.render(state, configs)
-    try:
-        ref = mujoco.Renderer(m, 84, 84)
-    except Exception as e:  # noqa: BLE001
-        pytest.skip(f"mujoco.Renderer unavailable with MUJOCO_GL={os.environ.get('MUJOCO_GL')}: {e}")
-    with ref:
+    # This process has just rendered with the same GL platform: mujoco.Renderer must work too (no skip).
+    with mujoco.Renderer(m, 84, 84) as ref:
         for i, cfg in enumerate(configs):
             cameras.set_model_camera(m, scene.EXTERNAL_CAMERA, cfg)
             mujoco.mj_forward(m, data)
@@ -304,12 +301,74 @@ def test_probe_finds_a_working_platform():
 
 
 def test_camera_config_changes_need_no_recompile(renderer, model):
-    """Moving a camera is a parameter of the call: the model is untouched."""
-    before = model.cam_pos.copy(), model.cam_quat.copy()
+    """Moving a camera is a parameter of the call: pixels change, no model is edited or recompiled."""
     state = _states(model, 1)
     moved = dataclasses.replace(BASELINE, azimuth=70.0)
     a = renderer.render(state, [BASELINE])["external"]
     b = renderer.render(state, [moved])["external"]
     assert not np.array_equal(a, b)
-    np.testing.assert_array_equal(model.cam_pos, before[0])
-    np.testing.assert_array_equal(model.cam_quat, before[1])
+    np.testing.assert_array_equal(renderer.render(state, [BASELINE])["external"], a)
+
+
+def test_renderer_renders_from_its_own_copy_and_leaves_the_callers_model_alone():
+    m = copy.deepcopy(scene.build_model())
+    before = scene.model_hash(m)  # every array, size and option (offwidth/offheight, cam_pos, ... included)
+    state = _states(m, 2)
+    with render.Renderer(m, 48, 48, max_batch=2, max_cameras=2, depth=True) as r:
+        first = r.render(state, CANONICAL[:2])
+        assert r._local.model is not m  # noqa: SLF001
+        assert scene.model_hash(m) == before, "rendering edited the caller's model"
+        assert (m.vis.global_.offwidth, m.vis.global_.offheight) == (640, 480)
+        # Recolour the cube and widen the hand camera in the caller's model: this renderer does not see it ...
+        m.mat_rgba[m.material("cube_red").id] = [0.1, 0.2, 0.9, 1.0]
+        m.cam_fovy[m.camera(scene.HAND_CAMERA).id] += 20.0
+        again = r.render(state, CANONICAL[:2])
+    for k in first:
+        np.testing.assert_array_equal(again[k], first[k])
+    # ... while a renderer built from the edited model does (so the check above can fail).
+    with render.Renderer(m, 48, 48, max_batch=2, max_cameras=2) as r:
+        edited = r.render(state, CANONICAL[:2])
+    assert not np.array_equal(edited["external"], first["external"])
+    assert not np.array_equal(edited["hand"], first["hand"])
+
+
+_OSMESA_CHILD = """
+import os, sys
+import numpy as np
+from mjx_visuomotor import render
+from mjx_visuomotor.sim import scene
+assert "MUJOCO_GL" not in os.environ
+platform = render.gl_backend()  # EGL is hidden from this process: the automatic choice must fall back
+assert platform == "osmesa" and os.environ["MUJOCO_GL"] == "osmesa", platform
+with render.Renderer(scene.build_model(), 84, 84, max_batch=8, max_cameras=8, depth=True) as r:
+    assert type(r._local._gl).__module__ == "mujoco.osmesa", type(r._local._gl)
+    out = r.render(np.load(sys.argv[1]), np.load(sys.argv[2]))
+np.savez(sys.argv[3], **out)
+"""
+
+
+def test_osmesa_fallback_renders_the_same_pixels(tmp_path, model, renderer):
+    """README: without EGL, rendering falls back to OSMesa (`libosmesa6`). A fresh process whose EGL finds no
+    driver (libglvnd's vendor list pointed at nothing) must pick OSMesa, render a batch, and give the pixels
+    of this process's platform (measured: identical, both are Mesa's llvmpipe)."""
+    import subprocess
+    import sys
+
+    states = _states(model, 3)
+    configs = np.stack([c.as_array() for c in CANONICAL[:4]])
+    np.save(tmp_path / "states.npy", states)
+    np.save(tmp_path / "configs.npy", configs)
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    env.update(__EGL_VENDOR_LIBRARY_FILENAMES=str(tmp_path / "no_egl_vendor.json"), JAX_COMPILATION_CACHE_DIR="")
+    res = subprocess.run([sys.executable, "-c", _OSMESA_CHILD, str(tmp_path / "states.npy"),
+                          str(tmp_path / "configs.npy"), str(tmp_path / "osmesa.npz")],
+                         env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    osmesa = dict(np.load(tmp_path / "osmesa.npz"))
+    assert osmesa["external"].shape == (3, 4, 84, 84, 3) and osmesa["hand"].shape == (3, 84, 84, 3)
+    assert osmesa["external"].dtype == np.uint8 and osmesa["hand_depth"].shape == (3, 84, 84)
+    for k in ("external", "hand"):
+        assert min(img.std() for img in osmesa[k].reshape(-1, 84, 84, 3)) > 10, f"{k}: a blank image"
+    here = renderer.render(states, configs)  # same layout: max_batch 8, 4 cameras + hand per state
+    for k in here:
+        np.testing.assert_array_equal(osmesa[k], here[k], err_msg=f"{k}: OSMesa vs {render.gl_backend()}")

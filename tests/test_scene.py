@@ -1,3 +1,9 @@
+import copy
+import os
+import shutil
+import subprocess
+import sys
+
 import mujoco
 import numpy as np
 import pytest
@@ -53,3 +59,93 @@ def test_home_pose_points_the_fingers_down():
 def test_bad_scene_config_is_rejected():
     with pytest.raises(ValueError, match="cube_half_size"):
         scene.SceneConfig(cube_half_size=0.2)
+
+
+def test_arm_joint_limits_come_from_the_model():
+    m = copy.deepcopy(scene.build_model())
+    low, high = scene.arm_joint_limits(m)
+    assert low.shape == high.shape == (7,) and np.all(low < high)
+    np.testing.assert_array_equal(low, [m.jnt_range[m.joint(j).id][0] for j in scene.ARM_JOINTS])
+    assert -0.0698 in np.round(high, 4) and low[5] < 0 < high[5]  # joint 4 never straight; joint 6 past 0
+    m.jnt_range[m.joint("panda_joint2").id] = [-1.0, 1.0]
+    np.testing.assert_array_equal(scene.arm_joint_limits(m)[1][1], 1.0)
+    low[:] = 0  # a copy: editing it leaves the model alone
+    assert m.jnt_range[m.joint("panda_joint1").id][0] < 0
+
+
+def _resolve(m, dotted):
+    """(owner, attribute name) of a dotted model field such as "opt.gravity" or "vis.map.znear"."""
+    *parents, name = dotted.split(".")
+    for part in parents:
+        m = getattr(m, part)
+    return m, name
+
+
+def _edit(field, index, delta):
+    """Add `delta` to one entry of an array field (index(model) picks it)."""
+    def edit(m):
+        owner, name = _resolve(m, field)
+        getattr(owner, name)[index(m)] += delta
+    return edit
+
+
+def _set(field, value):
+    """Set a scalar field."""
+    def edit(m):
+        setattr(*_resolve(m, field), value)
+    return edit
+
+
+HASH_EDITS = {
+    "cube mass": _edit("body_mass", lambda m: m.body(scene.CUBE_BODY).id, 0.001),
+    "cube geom friction": _edit("geom_friction", lambda m: (m.geom("cube").id, 0), 0.05),
+    "contact pair friction": _edit("pair_friction", lambda m: (0, 0), 0.05),
+    "actuator gain": _edit("actuator_gainprm", lambda m: (0, 0), 1.0),
+    "joint damping": _edit("dof_damping", lambda m: 0, 1.0),
+    "solver iterations": _set("opt.iterations", 7),
+    "solver tolerance": _set("opt.tolerance", 1e-6),
+    "gravity": _edit("opt.gravity", lambda m: 2, 0.01),
+    "light colour": _edit("light_diffuse", lambda m: (0, 0), -0.05),
+    "light direction": _edit("light_dir", lambda m: (1, 0), 0.01),
+    "material colour": _edit("mat_rgba", lambda m: (m.material("cube_red").id, 1), 0.05),
+    "material specular": _edit("mat_specular", lambda m: m.material("robot_white").id, 0.05),
+    "hand camera fovy": _edit("cam_fovy", lambda m: m.camera(scene.HAND_CAMERA).id, 1.0),
+    "headlight": _set("vis.headlight.active", 1),
+    "clipping plane": _set("vis.map.znear", 0.01),
+    "rendering extent": _set("stat.extent", 2.5),
+}
+
+
+def _hash_after(edit):
+    m = copy.deepcopy(scene.build_model())
+    edit(m)
+    return scene.model_hash(m)
+
+
+@pytest.mark.parametrize("what", HASH_EDITS)
+def test_model_hash_sees_every_physics_and_pixel_parameter(what):
+    base = scene.model_hash(scene.build_model())
+    assert _hash_after(HASH_EDITS[what]) != base, f"changing the {what} left the model hash unchanged"
+
+
+def test_model_hash_edits_are_all_distinct():
+    hashes = [_hash_after(e) for e in HASH_EDITS.values()] + [scene.model_hash(scene.build_model())]
+    assert len(set(hashes)) == len(hashes)
+
+
+def test_model_hash_is_deterministic_across_builds_processes_and_install_paths(tmp_path, monkeypatch):
+    want = scene.model_hash(scene.build_model())
+    assert scene.model_hash(scene.build_spec().compile()) == want
+    code = "from mjx_visuomotor.sim import scene; print(scene.model_hash(scene.build_spec().compile()))"
+    env = dict(os.environ, PYTHONHASHSEED="12345", JAX_COMPILATION_CACHE_DIR="")
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, timeout=120, env=env)
+    assert out.stdout.strip().splitlines()[-1] == want
+    # The same meshes installed elsewhere: only the (excluded) absolute mesh paths differ.
+    src = scene.panda_description_dir()
+    dst = tmp_path / "elsewhere" / "panda_description"
+    shutil.copytree(src / "urdf", dst / "urdf")
+    shutil.copytree(src / "meshes" / "collision", dst / "meshes" / "collision")
+    monkeypatch.setattr(scene, "panda_description_dir", lambda: dst)
+    moved = scene.build_spec().compile()
+    assert str(dst).encode() in moved.paths and str(src).encode() not in moved.paths
+    assert scene.model_hash(moved) == want

@@ -56,8 +56,8 @@ def _has_hdf5_signature(path: str, size: int) -> bool:
     return False
 
 
-def _open_h5(path: str | os.PathLike) -> h5py.File:
-    """Open read-only, turning 'not HDF5' and 'truncated/corrupt' into specific DatasetErrors."""
+def _open_h5(path: str | os.PathLike, **kwargs) -> h5py.File:
+    """Open read-only (`kwargs` go to h5py.File), turning 'not HDF5' and 'truncated/corrupt' into DatasetErrors."""
     path = os.fspath(path)
     if not os.path.exists(path):
         raise FileNotFoundError(f"{path}: no such dataset file")
@@ -67,7 +67,7 @@ def _open_h5(path: str | os.PathLike) -> h5py.File:
     if not _has_hdf5_signature(path, size):
         raise DatasetError(f"{path}: not an HDF5 file (no HDF5 signature in its {size} bytes)")
     try:
-        return h5py.File(path, "r")
+        return h5py.File(path, "r", **kwargs)
     except OSError as e:
         raise DatasetError(f"{path}: truncated or corrupt HDF5 file ({size} bytes on disk): {e}") from e
 
@@ -265,25 +265,46 @@ def read_episode(path_or_handle: str | os.PathLike | h5py.File, i: int, *, camer
         raise DatasetError(f"{where}: {e}") from e
 
 
+def find_cameras(source: str | os.PathLike | DatasetInfo, config: Any, *, atol: float = CONFIG_ATOL) -> tuple[str, ...]:
+    """Names of the image cameras of a file whose stored config equals `config` (height/width ignored), sorted.
+
+    `source` is a path or a `DatasetInfo`; `config` a Mapping or an object with `to_dict()`. A file with no demos
+    has no image cameras yet; then every camera of its camera_configs is searched.
+    """
+    info = source if isinstance(source, DatasetInfo) else validate_dataset(source)
+    wanted = camera_config_dict(config)
+    names = info.cameras if info.num_episodes else tuple(sorted(info.camera_configs))
+    return tuple(c for c in names if not camera_config_diff(info.camera_configs[c], wanted, atol=atol))
+
+
 def dataset_summary(path: str | os.PathLike) -> dict:
-    """Counts for a CLI summary: episodes, samples, success rate, frames per camera, bytes on disk."""
+    """What `mjxv info FILE` shows, as a JSON-serialisable dict (validates the layout, reads no bulk data).
+
+    Per camera (every entry of camera_configs) its stored config, frame size and frame count; episodes and
+    success rate per DAgger round; env_args (backend, model_hash, control_hz, ...); state_spec; bytes on disk.
+    """
     path = os.fspath(path)
     info = validate_dataset(path)
-    rounds: dict[int, int] = {}
-    for r in info.rounds:
-        rounds[r] = rounds.get(r, 0) + 1
+    rounds: dict[int, list[bool]] = {}
+    for r, ok in zip(info.rounds, info.successes):
+        rounds.setdefault(r, []).append(ok)
+    cameras = {}
+    for c in sorted(set(info.camera_configs) | set(info.cameras)):
+        shape = info.image_shapes.get(c)
+        cameras[c] = {"config": info.camera_configs.get(c), "height": shape[0] if shape else None,
+                      "width": shape[1] if shape else None, "frames": info.total if shape else 0}
     return {
         "path": path,
         "schema_version": info.schema_version,
         "episodes": info.num_episodes,
         "samples": info.total,
         "success_rate": sum(info.successes) / info.num_episodes if info.num_episodes else None,
-        "episodes_per_round": dict(sorted(rounds.items())),
-        "cameras": list(info.cameras),
-        "frames_per_camera": {c: info.total for c in info.cameras},
-        "image_shapes": {c: list(s) for c, s in info.image_shapes.items()},
+        "episodes_per_round": {r: len(v) for r, v in sorted(rounds.items())},
+        "success_rate_per_round": {r: sum(v) / len(v) for r, v in sorted(rounds.items())},
+        "cameras": cameras,
+        "image_cameras": list(info.cameras),
+        "env_args": info.env_args,
         "state_spec": info.state_spec,
         "state_dim": info.state_dim,
         "bytes_on_disk": os.path.getsize(path),
     }
-

@@ -34,9 +34,26 @@ Layout, schema_version 1 (every name below is a module-level constant; use those
         lifted               bool    (T,)
       mask/                                 optional robomimic filter keys; ignored
 
+Per-step alignment (t = 0 .. T-1 within a demo): ``obs/*`` and ``states`` at index t are observed
+BEFORE action t is executed; ``actions[t]`` is the expert's clean label at that state and
+``executed_actions[t]`` the action that actually ran from it (the learner's, or a noisy expert's);
+``success[t]`` and ``lifted[t]`` are measured AFTER step t. So (obs[t], actions[t]) is a
+behaviour-cloning pair and ``states[t + 1]`` is the result of ``executed_actions[t]``.
+
+Camera identity: a stored camera name is bound to its entry in ``camera_configs``. External cameras
+store the look-at fields ``target, distance, azimuth, elevation, roll, fovy`` (as
+``cameras.CameraConfig.to_dict()``) plus ``height, width``; the hand camera stores
+``{"type": "eye_in_hand", ...}``. Two cameras are the same camera when their configs agree on every
+field except ``height``/``width`` (floats within CONFIG_ATOL, everything else exactly); the frame size
+is a resolution question, checked separately. Names are local to a file: ``external_0`` of one file
+may be another camera than ``external_0`` of the next, so `DemoLoader` refuses to merge same-named
+cameras whose configs differ and can select cameras by config instead; `append_episodes` checks a
+writer's configs against the file's before storing its episodes under them.
+
 Every dataset carries the fletcher32 checksum filter, so ``validate_dataset(path, deep=True)``
 detects flipped bits. The set of image cameras may differ between files but is the same in
-every demo of a file, with the same (H, W) per camera.
+every demo of a file, with the same (H, W) per camera. Image chunks are one frame each, filtered
+deflate then fletcher32 (gzip) or lzf; `decode` reads gzip chunks raw and inflates them in threads.
 
 Writers (`write_dataset`, `append_episodes`) never modify a file in place. They write a
 temporary ``.<name>.tmp-<hex>`` in the same directory, fsync it, `os.replace` it onto the
@@ -52,7 +69,7 @@ has the file open keeps its old snapshot after a replace.
 
 from __future__ import annotations
 
-__all__ = ['ACTIONS', 'ACTION_DIM', 'ATTR_CAMERA_CONFIGS', 'ATTR_ENV_ARGS', 'ATTR_NUM_SAMPLES', 'ATTR_OBJECT_CONFIG', 'ATTR_OBJECT_CONFIG_ID', 'ATTR_ROUND', 'ATTR_SCHEMA_VERSION', 'ATTR_STATE_SPEC', 'ATTR_SUCCESS', 'ATTR_TOTAL', 'COMPRESSIONS', 'DATA_GROUP', 'DEFAULT_CACHE_BYTES', 'DEFAULT_STATE_SPEC', 'DEMO_PREFIX', 'DatasetError', 'EE_POS', 'EE_POS_DIM', 'EXECUTED_ACTIONS', 'Episode', 'FIELDS', 'GRIPPER', 'GRIPPER_DIM', 'IMAGE_CHANNELS', 'IMAGE_SUFFIX', 'LIFTED', 'MASK_GROUP', 'OBS_GROUP', 'SCHEMA_VERSION', 'STATES', 'SUCCESS', 'SUPPORTED_SCHEMA_VERSIONS', 'demo_name', 'image_key']
+__all__ = ['ACTIONS', 'ACTION_DIM', 'ATTR_CAMERA_CONFIGS', 'ATTR_ENV_ARGS', 'ATTR_NUM_SAMPLES', 'ATTR_OBJECT_CONFIG', 'ATTR_OBJECT_CONFIG_ID', 'ATTR_ROUND', 'ATTR_SCHEMA_VERSION', 'ATTR_STATE_SPEC', 'ATTR_SUCCESS', 'ATTR_TOTAL', 'CONFIG_ATOL', 'COMPRESSIONS', 'RESOLUTION_KEYS', 'DATA_GROUP', 'DEFAULT_STATE_SPEC', 'DEMO_PREFIX', 'DatasetError', 'EE_POS', 'EE_POS_DIM', 'EXECUTED_ACTIONS', 'Episode', 'camera_config_diff', 'camera_config_dict', 'FIELDS', 'GRIPPER', 'GRIPPER_DIM', 'IMAGE_CHANNELS', 'IMAGE_SUFFIX', 'LIFTED', 'MASK_GROUP', 'OBS_GROUP', 'SCHEMA_VERSION', 'STATES', 'SUCCESS', 'SUPPORTED_SCHEMA_VERSIONS', 'demo_name', 'image_key']
 
 import json
 import re
@@ -102,8 +119,9 @@ GRIPPER_DIM = 1
 ACTION_DIM = 4  # ee target xyz + gripper closed (0/1)
 IMAGE_CHANNELS = 3
 DEFAULT_STATE_SPEC = "mjSTATE_FULLPHYSICS"
-DEFAULT_CACHE_BYTES = 512 * 2**20  # DemoLoader keeps images in RAM below this total size
 COMPRESSIONS = ("gzip", "lzf")
+CONFIG_ATOL = 1e-9  # camera configs agree when their floats differ by at most this (absolute)
+RESOLUTION_KEYS = ("height", "width")  # camera-config fields that are frame size, not camera identity
 
 
 def image_key(camera: str) -> str:
@@ -272,3 +290,62 @@ def _check_camera_configs(camera_configs: Any) -> str:
         _check_camera_name("camera_configs", camera)
     return _json_dumps(camera_configs, "camera_configs")
 
+
+# --- Camera identity ----------------------------------------------------------------------
+
+
+def camera_config_dict(config: Any) -> dict:
+    """A camera config as a plain dict: a Mapping, or any object with `to_dict()` (e.g. cameras.CameraConfig)."""
+    if isinstance(config, Mapping):
+        return dict(config)
+    to_dict = getattr(config, "to_dict", None)
+    if callable(to_dict):
+        d = to_dict()
+        if isinstance(d, Mapping):
+            return dict(d)
+    raise TypeError(f"camera config: expected a mapping or an object with to_dict(), got {type(config).__name__} "
+                    f"{config!r}")
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
+def _value_diff(key: str, a: Any, b: Any, atol: float, out: list[str]) -> None:
+    if _is_number(a) and _is_number(b):
+        if not abs(float(a) - float(b)) <= atol:
+            out.append(f"{key}: {a!r} vs {b!r}")
+    elif isinstance(a, Mapping) and isinstance(b, Mapping):
+        for k in sorted(set(a) | set(b), key=str):
+            if k not in a or k not in b:
+                out.append(f"{key}.{k}: {a.get(k, '<missing>')!r} vs {b.get(k, '<missing>')!r}")
+            else:
+                _value_diff(f"{key}.{k}", a[k], b[k], atol, out)
+    elif isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        if len(a) != len(b) or any(_diff_one(x, y, atol) for x, y in zip(a, b)):
+            out.append(f"{key}: {list(a)!r} vs {list(b)!r}")
+    elif a != b or isinstance(a, (bool, np.bool_)) != isinstance(b, (bool, np.bool_)):  # True == 1, yet differs
+        out.append(f"{key}: {a!r} vs {b!r}")
+
+
+def _diff_one(a: Any, b: Any, atol: float) -> bool:
+    out: list[str] = []
+    _value_diff("", a, b, atol, out)
+    return bool(out)
+
+
+def camera_config_diff(a: Any, b: Any, *, atol: float = CONFIG_ATOL,
+                       ignore: tuple[str, ...] = RESOLUTION_KEYS) -> list[str]:
+    """Fields in which two camera configs differ, as 'field: a vs b' strings; [] when they are the same camera.
+
+    Floats (and ints) agree within `atol` (absolute), lists element-wise, anything else exactly. A field present
+    in only one config differs. Top-level `ignore` fields (default: the frame size) are not compared.
+    """
+    a, b = camera_config_dict(a), camera_config_dict(b)
+    out: list[str] = []
+    for k in sorted((set(a) | set(b)) - set(ignore), key=str):
+        if k not in a or k not in b:
+            out.append(f"{k}: {a.get(k, '<missing>')!r} vs {b.get(k, '<missing>')!r}")
+        else:
+            _value_diff(str(k), a[k], b[k], atol, out)
+    return out

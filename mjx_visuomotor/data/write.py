@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import shutil
 from collections.abc import Iterable, Mapping
@@ -119,11 +120,32 @@ def write_dataset(path: str | os.PathLike, episodes: Iterable[Episode], env_args
     return n
 
 
+def _check_same_camera_configs(path: str, stored: Mapping[str, Any], given: Mapping[str, Any]) -> None:
+    """Refuse episodes rendered from other cameras than the file's: they would be stored under its configs."""
+    given = json.loads(_check_camera_configs(given))
+    problems = []
+    for camera in sorted(set(stored) | set(given)):
+        if camera not in stored:
+            problems.append(f"camera {camera!r} is not in the file's camera_configs (has {sorted(stored)})")
+        elif camera not in given:
+            problems.append(f"the file's camera {camera!r} is missing from camera_configs")
+        else:
+            diff = camera_config_diff(stored[camera], given[camera], ignore=())
+            if diff:
+                problems.append(f"camera {camera!r} differs (file vs given): {'; '.join(diff)}")
+    if problems:
+        raise DatasetError(f"{path}: camera_configs differ from the file's, so these episodes would be stored under "
+                           f"the wrong camera configurations: {' | '.join(problems)}")
+
+
 def append_episodes(path: str | os.PathLike, episodes: Iterable[Episode], *, round: int | None = None,
-                    compression: str = "gzip", compression_opts: int | None = 4) -> range:
+                    compression: str = "gzip", compression_opts: int | None = 4,
+                    camera_configs: Mapping[str, Mapping[str, Any]] | None = None) -> range:
     """Append episodes to an existing, valid dataset by copy-on-write; return the new demo indices.
 
-    `round` (e.g. the DAgger round k) overrides each episode's `round` when given. The file is
+    `round` (e.g. the DAgger round k) overrides each episode's `round` when given. `camera_configs`, the
+    configs the episodes were rendered with, must then equal the file's for every camera (height/width
+    included; floats within CONFIG_ATOL), checked before anything is written. The file is
     copied to a temp next to it, appended there and renamed over the original, so a crash at any
     point leaves the original intact. A temp left by a crashed writer is removed by the next writer.
     """
@@ -134,6 +156,8 @@ def append_episodes(path: str | os.PathLike, episodes: Iterable[Episode], *, rou
     with atomic.writer_lock(path):
         atomic.remove_stale_temps(path)
         info = validate_dataset(path)
+        if camera_configs is not None:
+            _check_same_camera_configs(path, info.camera_configs, camera_configs)
         compat = _Compat(info.camera_configs, info.cameras if info.num_episodes else None,
                          info.image_shapes, info.state_dim)
         with atomic.atomic_replace(path, os.stat(path).st_mode & 0o7777) as tmp:

@@ -15,13 +15,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import pathlib
 import time
 
 import jax
 import numpy as np
 
 from mjx_visuomotor import cameras
+from mjx_visuomotor.data import atomic
 from mjx_visuomotor.sim import env as envm, expert, objects, scene
 from mjx_visuomotor.reference import pybullet_scene as pbs
 
@@ -142,11 +142,7 @@ def main(argv=None) -> dict:
     result = {"machine": machine(), "pybullet_config": dataclasses.asdict(pbs.PyBulletConfig()),
               "rows": [{"section": k, **row} for k, rs in sections.items() for row in rs],
               "wall_s": time.perf_counter() - t0}
-    out = pathlib.Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=2, default=float))
-    tmp.replace(out)
+    out = atomic.write_text(args.out, json.dumps(result, indent=2, default=float))
     for row in result["rows"]:
         rate = {k: v for k, v in row.items() if k.endswith("_per_s") and v is not None}
         print(f"{row['section']:10s} {row['what'][:70]:70s} " + " ".join(f"{k}={v:,.1f}" for k, v in rate.items()))

@@ -30,11 +30,8 @@ def _rot_angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def random_joint_configs(n: int, seed: int = 0, scene_cfg: scene.SceneConfig = scene.SceneConfig()) -> np.ndarray:
     """(n, 7) arm configurations uniform within the scene's joint limits."""
-    m = scene.build_model(scene_cfg)
-    rng = np.random.default_rng(seed)
-    lo = np.array([m.jnt_range[m.joint(j).id][0] for j in scene.ARM_JOINTS])
-    hi = np.array([m.jnt_range[m.joint(j).id][1] for j in scene.ARM_JOINTS])
-    return rng.uniform(lo, hi, size=(n, 7))
+    lo, hi = scene.arm_joint_limits(scene.build_model(scene_cfg))
+    return np.random.default_rng(seed).uniform(lo, hi, size=(n, 7))
 
 
 def forward_kinematics(n: int = 100, seed: int = 0, urdf: str = "example-robot-data") -> dict:

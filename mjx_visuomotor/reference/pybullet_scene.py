@@ -32,7 +32,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
-import os
 import pathlib
 import tempfile
 import xml.etree.ElementTree as ET
@@ -41,6 +40,7 @@ import jax
 import numpy as np
 
 from mjx_visuomotor import cameras
+from mjx_visuomotor.data import atomic
 from mjx_visuomotor.sim import controller, scene
 from mjx_visuomotor.sim import env as envm
 from mjx_visuomotor.reference import require_pybullet
@@ -178,9 +178,7 @@ def scene_urdf(source: str = "example-robot-data", scene_cfg: scene.SceneConfig 
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"panda_{source}_{digest}.urdf"
     if not path.is_file():
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(text)
-        tmp.replace(path)
+        atomic.write_text(path, text)  # concurrent processes write the same content; the last rename wins
     return path
 
 
@@ -696,9 +694,7 @@ class PyBulletEnv:
 
     def __init__(self, cfg: envm.EnvConfig = envm.EnvConfig(), pb_cfg: PyBulletConfig = PyBulletConfig()):
         self.cfg, self.pb_cfg = cfg, pb_cfg
-        m = scene.build_model(cfg.scene)
-        self.joint_low = np.array([m.jnt_range[m.joint(j).id][0] for j in scene.ARM_JOINTS])
-        self.joint_high = np.array([m.jnt_range[m.joint(j).id][1] for j in scene.ARM_JOINTS])
+        self.joint_low, self.joint_high = scene.arm_joint_limits(scene.build_model(cfg.scene))
         self.scenes: list[PyBulletScene] = []
         self._init = jax.jit(jax.vmap(functools.partial(envm.initial_qpos, cfg=cfg)))
         self._observe = jax.jit(functools.partial(envm.observe, cfg=cfg))

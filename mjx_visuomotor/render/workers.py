@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import os
 import pathlib
+import signal
 import socket
 import subprocess
 import sys
@@ -34,6 +35,8 @@ def _attach(name: str) -> shared_memory.SharedMemory:
 def _worker_main(fd: int) -> None:
     """Entry point of a worker process (`python -c`, see `WorkerPool`): render state ranges from shared
     memory as the parent asks, until it sends None."""
+    # Ctrl-C in a terminal reaches the whole process group: the parent decides when to stop and closes us.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     conn = Connection(fd)
     model, height, width, depth, max_tiles, platform, shm_names, shapes = conn.recv()
     os.environ["MUJOCO_GL"] = platform

@@ -9,7 +9,9 @@ Backends (one API):
   that jit and vmap (and differentiate); the batched calls are `jit(vmap(...))` of them.
 * `mujoco`: C MuJoCo, batched over environments on threads with `mujoco.rollout`; an order of magnitude
   faster on CPUs. Its `State.physics` is the flattened `mjSTATE_FULLPHYSICS` vector per environment.
-`backend="auto"` picks `mujoco` on CPU hosts and `mjx` when JAX sees an accelerator.
+`backend="auto"` picks `mujoco` on CPU hosts and `mjx` when JAX sees an accelerator. On CPU, MJX batches
+above `CPU_MJX_CHUNK` run in chunks (a jaxlib deadlock, see `EnvConfig.mjx_chunk`); on accelerators unchunked.
+`env.env_args()` is what a dataset records about the environment that produced it.
 
 Action (B, 4): absolute TCP target xyz (world = robot base frame, clipped to `controller.WORKSPACE_*`)
 and gripper (> 0.5 closes). Non-finite entries raise ValueError in the batched calls; inside jit (where
@@ -38,6 +40,7 @@ from mjx_visuomotor.sim.state import (CONTROL_SPEC, PHYSICS_SPEC, STATE_SPEC, ST
 LIFT_HEIGHT = 0.10  # cube bottom at least this far above the table counts as lifted
 SUCCESS_MAX_SPEED = 0.05  # m/s: the cube must be resting
 SUCCESS_MIN_OPENING = 0.03  # per-finger opening (m): the gripper must be open
+CPU_MJX_CHUNK = 64  # MJX chunk size on CPU (see `EnvConfig.mjx_chunk`)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,10 +52,12 @@ class EnvConfig:
     scene: scene.SceneConfig = scene.SceneConfig()
     controller: controller.ControllerConfig = controller.ControllerConfig()
     nthread: int | None = None  # mujoco backend threads (default: CPU count)
-    # MJX: batches larger than this run as a sequential `lax.map` over vmapped chunks. On CPU, jaxlib's batched
-    # LAPACK Cholesky (used by MJX's Newton solver) deadlocks its thread pool at batch 256 on 2 cores
-    # (ParallelBatchMap waits for workers that are all blocked); chunks of 64 never split and run as fast.
-    mjx_chunk: int = 64
+    # MJX: batches larger than this run as a sequential `lax.map` over vmapped chunks of this size. It exists
+    # for a CPU bug: jaxlib's batched LAPACK Cholesky (used by MJX's Newton solver) deadlocks its thread pool at
+    # batch 256 on 2 cores (ParallelBatchMap waits for workers that are all blocked); chunks of 64 never split
+    # and run as fast. On an accelerator chunks would only serialise the batch (4096 = 64 sequential steps).
+    # None (default): `CPU_MJX_CHUNK` when JAX runs on the CPU, unchunked on accelerators; an int is always used.
+    mjx_chunk: int | None = None
 
     def __post_init__(self):
         if self.backend not in ("mujoco", "mjx", "auto"):
@@ -64,8 +69,9 @@ class EnvConfig:
             raise ValueError(f"control_hz={self.control_hz} must divide 1/timestep={1 / self.scene.timestep:g}")
         if not 1 <= self.episode_length <= 10_000:
             raise ValueError(f"episode_length={self.episode_length} must be in [1, 10000]")
-        if not 1 <= self.mjx_chunk <= 4096:
-            raise ValueError(f"mjx_chunk={self.mjx_chunk} must be in [1, 4096]")
+        if self.mjx_chunk is not None and (isinstance(self.mjx_chunk, bool) or not isinstance(self.mjx_chunk, int)
+                                           or not 1 <= self.mjx_chunk <= 4096):
+            raise ValueError(f"mjx_chunk={self.mjx_chunk!r} must be None or an int in [1, 4096]")
         if not 0 <= self.init_joint_noise <= 0.2:
             raise ValueError(f"init_joint_noise={self.init_joint_noise} must be in [0, 0.2] rad")
 
@@ -78,10 +84,23 @@ class EnvConfig:
             return self.backend
         return "mujoco" if jax.default_backend() == "cpu" else "mjx"
 
+    def resolved_mjx_chunk(self) -> int | None:
+        """The MJX chunk size to apply: `mjx_chunk` if given, else `CPU_MJX_CHUNK` on CPU and None (no
+        chunking) on accelerators."""
+        if self.mjx_chunk is not None:
+            return self.mjx_chunk
+        return CPU_MJX_CHUNK if jax.default_backend() == "cpu" else None
+
     def to_dict(self) -> dict:
+        """The settings as JSON-able values (see `env_args` on the env objects for what a dataset stores)."""
         return {"backend": self.resolved_backend(), "control_hz": self.control_hz, "substeps": self.substeps,
                 "episode_length": self.episode_length, "init_joint_noise": self.init_joint_noise,
-                "timestep": self.scene.timestep}
+                "timestep": self.scene.timestep, "scene": _plain(self.scene), "controller": _plain(self.controller)}
+
+
+def _plain(config) -> dict:
+    """A flat config dataclass as a dict of JSON values (tuples become lists, as JSON reads them back)."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()}
 
 
 @flax.struct.dataclass
@@ -172,10 +191,18 @@ class _EnvBase:
     def __init__(self, cfg: EnvConfig):
         self.cfg = cfg
         self.model = scene.build_model(cfg.scene)
-        self.joint_low = np.array([self.model.jnt_range[self.model.joint(j).id][0] for j in scene.ARM_JOINTS])
-        self.joint_high = np.array([self.model.jnt_range[self.model.joint(j).id][1] for j in scene.ARM_JOINTS])
+        self.joint_low, self.joint_high = scene.arm_joint_limits(self.model)
 
     backend: str = ""
+    mjx_chunk: int | None = None  # the MJX chunk size applied (None: no chunking, or not MJX)
+
+    def env_args(self) -> dict:
+        """The JSON-able settings a dataset stores: the config, the backend actually running, the JAX platform
+        (MJX's physics, and the jitted controller of both backends, run on it), the MJX chunk size applied,
+        the scene's `model_hash` and the state layout name."""
+        return {**self.cfg.to_dict(), "backend": self.backend, "jax_platform": jax.default_backend(),
+                "mjx_chunk": self.mjx_chunk, "model_hash": scene.model_hash(self.model),
+                "state_spec": STATE_SPEC_NAME}
 
     def _targets(self, sensordata, qpos, actions):
         actions = jnp.asarray(actions, jnp.float32)
@@ -290,8 +317,9 @@ class MjxEnv(_EnvBase):
 
         self._mjx = mjx
         self.mjx_model = mjx.put_model(self.model)
-        self.reset_batch = jax.jit(chunked_vmap(self.reset_one, cfg.mjx_chunk))
-        self.step_batch = jax.jit(chunked_vmap(self.step_one, cfg.mjx_chunk))
+        self.mjx_chunk = cfg.resolved_mjx_chunk()
+        self.reset_batch = jax.jit(chunked_vmap(self.reset_one, self.mjx_chunk))
+        self.step_batch = jax.jit(chunked_vmap(self.step_one, self.mjx_chunk))
 
     def reset_one(self, key, object_config) -> State:
         """Pure: reset one environment. jit/vmap-able."""
@@ -325,12 +353,15 @@ class MjxEnv(_EnvBase):
         return mjx_state_vector(self.model, d.time, d.qpos, d.qvel, d.mocap_pos, d.mocap_quat)
 
 
-def chunked_vmap(fn: Callable, chunk: int) -> Callable:
-    """`vmap(fn)` over the leading axis, evaluated as a `lax.map` over chunks of at most `chunk` rows.
+def chunked_vmap(fn: Callable, chunk: int | None) -> Callable:
+    """`vmap(fn)` over the leading axis, evaluated as a `lax.map` over chunks of at most `chunk` rows
+    (None: one vmap over the whole batch).
 
     The batch is padded (by repeating its last row) to a multiple of `chunk`; the padding is dropped after.
     """
     vfn = jax.vmap(fn)
+    if chunk is None:
+        return vfn
 
     def run(*args):
         b = jax.tree_util.tree_leaves(args)[0].shape[0]
@@ -386,7 +417,7 @@ def rollout(env, state: State, policy: Callable[[State], jax.Array], n_steps: in
 def _rollout_mjx(env: MjxEnv, policy, n_steps: int):
     def body(state, _):
         action = policy(state)
-        nxt = chunked_vmap(env.step_one, env.cfg.mjx_chunk)(state, action)
+        nxt = chunked_vmap(env.step_one, env.mjx_chunk)(state, action)
         rec = {"ee_pos": state.ee_pos, "gripper": state.gripper, "cube_pos": state.cube_pos,
                "target_pos": state.target_pos, "qpos": state.qpos, "qvel": state.qvel, "time": state.physics.time,
                "mocap_pos": state.mocap_pos, "mocap_quat": state.physics.mocap_quat, "action": action,

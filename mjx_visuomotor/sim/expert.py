@@ -11,6 +11,7 @@ release -> retreat. Works on any leading batch shape (jnp), so it jits, vmaps an
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax.numpy as jnp
 
@@ -21,6 +22,8 @@ OPEN, CLOSE = 0.0, 1.0
 
 @dataclasses.dataclass(frozen=True)
 class ExpertConfig:
+    """Every threshold of the expert (metres). They decide every DAgger label, so none is written inline."""
+
     hover_height: float = 0.10  # TCP above the cube centre while approaching
     carry_height: float = 0.16  # hand height while carrying (the cube bottom ends ~12 cm above the table)
     press_depth: float = 0.004  # how far below "cube on the table" the hand pushes when placing
@@ -29,7 +32,39 @@ class ExpertConfig:
     place_tolerance: float = 0.012  # cube-target xy distance that allows lowering
     slow_zone: float = 0.04  # within this height of contact (cube on table / fingers at the cube) ...
     slow_step: float = 0.012  # ... descend at most this much per control step (0.24 m/s at 20 Hz)
+    # Holding = TCP within `hold_xy` (xy) and `hold_z` (height) of the cube centre, fingers closed to less than
+    # `hold_opening_margin` beyond the cube's half-size (a closed empty gripper reads ~0, an open one 0.04).
+    hold_xy: float = 0.02
+    hold_z: float = 0.02
+    hold_opening_margin: float = 0.0015
+    on_table_margin: float = 0.006  # cube centre at most this far above its resting height counts as on the table
+    # Placed = cube within `placed_xy` of the target (xy) and on the table, or held by a hand that has come
+    # within `placed_hand_margin` of the height where the cube would touch the table (a cube held tilted is
+    # stopped by the table a little higher).
+    placed_xy: float = 0.03
+    placed_hand_margin: float = 0.01
+    retreat_extra: float = 0.05  # after releasing, rise to this much above `hover_height` over the cube
+    carry_margin: float = 0.03  # a held cube higher than carry_height - carry_margin may carry sideways
+    # Approach funnel: the allowed height above the cube is 0 within `funnel_dead_zone` of xy alignment and
+    # grows linearly to `hover_height` over the next `funnel_width`.
+    funnel_dead_zone: float = 0.004
+    funnel_width: float = 0.02
+    # Low and far: TCP more than `far_xy` from the cube (xy) and less than `low_z` above its centre: rise first.
+    far_xy: float = 0.03
+    low_z: float = 0.05
     cube_half_size: float = scene.SceneConfig().cube_half_size
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            if not ok or v < 0 or (v == 0 and f.name not in _MAY_BE_ZERO):
+                bound = ">= 0" if f.name in _MAY_BE_ZERO else "> 0"
+                raise ValueError(f"ExpertConfig.{f.name}={v!r} must be a finite number {bound} (metres)")
+
+
+_MAY_BE_ZERO = ("press_depth", "hold_opening_margin", "on_table_margin", "placed_hand_margin", "retreat_extra",
+                "carry_margin", "funnel_dead_zone")
 
 
 def _slow_descent(z, z_goal, clearance, cfg: "ExpertConfig"):
@@ -55,18 +90,18 @@ def expert_action(state, cfg: ExpertConfig = ExpertConfig()):
     dxy = jnp.linalg.norm(ee[..., :2] - cube[..., :2], axis=-1, keepdims=True)
     dz = jnp.abs(ee[..., 2:3] - cube[..., 2:3])
     at_grasp = (dxy < cfg.xy_tolerance) & (dz < cfg.z_tolerance)
-    holding = (dxy < 0.02) & (dz < 0.02) & (opening < h + 0.0015)
+    holding = (dxy < cfg.hold_xy) & (dz < cfg.hold_z) & (opening < h + cfg.hold_opening_margin)
     to_target = jnp.linalg.norm(cube[..., :2] - target[..., :2], axis=-1, keepdims=True)
     over_target = to_target < cfg.place_tolerance
-    on_table = cube[..., 2:3] < h + 0.006
+    on_table = cube[..., 2:3] < h + cfg.on_table_margin
     lower_z = h + (ez - cz) - cfg.press_depth
-    # Placed: the cube rests over the target, or the hand holding it has come (within 1 cm) down to where the
-    # cube would touch the table (a cube held tilted is stopped by the table a little higher).
-    placed = (to_target < 0.03) & (on_table | (holding & (ez < lower_z + 0.01)))
+    # Placed: the cube rests over the target, or the hand holding it has come (within placed_hand_margin) down to
+    # where the cube would touch the table (a cube held tilted is stopped by the table a little higher).
+    placed = (to_target < cfg.placed_xy) & (on_table | (holding & (ez < lower_z + cfg.placed_hand_margin)))
 
     # Placed: release while holding, then retreat straight up.
     release = point(ex, ey, ez)
-    retreat = point(cx, cy, cz + cfg.hover_height + 0.05)
+    retreat = point(cx, cy, cz + cfg.hover_height + cfg.retreat_extra)
     # Holding, not placed: lift, carry above the target, lower.
     lift = point(ex, ey, jnp.full_like(ez, cfg.carry_height))
     # Move the hand so that the *cube* (which may sit off-centre between the fingers) ends over the target.
@@ -76,15 +111,15 @@ def expert_action(state, cfg: ExpertConfig = ExpertConfig()):
     # the hand itself to table height would squeeze a cube held low in the fingers into the table.
     # Slow down for the last few cm: a cube slammed into the table at full speed can squirt out of the fingers.
     lower = point(tx + ox, ty + oy, _slow_descent(ez, lower_z, cz - h, cfg))
-    high_enough = cz > cfg.carry_height - 0.03
+    high_enough = cz > cfg.carry_height - cfg.carry_margin
     hold_target = jnp.where(over_target, lower, jnp.where(high_enough, carry, lift))
     # Not holding: open if closed away from the cube, approach (rising first when low), descend, close.
     grasp = point(cx, cy, jnp.minimum(cz, h))  # never chase a cube that pops up between the fingers
     # Funnel: the allowed height above the cube shrinks with the xy misalignment (continuous: no chatter).
-    funnel = jnp.clip((dxy - 0.004) / 0.02, 0.0, 1.0) * cfg.hover_height
+    funnel = jnp.clip((dxy - cfg.funnel_dead_zone) / cfg.funnel_width, 0.0, 1.0) * cfg.hover_height
     approach = point(cx, cy, _slow_descent(ez, jnp.minimum(cz, h) + funnel, ez - jnp.minimum(cz, h), cfg))
     rise = point(ex, ey, jnp.maximum(ez, cz + cfg.hover_height))
-    low_and_far = (dxy > 0.03) & (ez < cz + 0.05)
+    low_and_far = (dxy > cfg.far_xy) & (ez < cz + cfg.low_z)
     free_target = jnp.where(at_grasp, grasp, jnp.where(low_and_far, rise, approach))
     free_grip = jnp.where(at_grasp, CLOSE, OPEN)
 

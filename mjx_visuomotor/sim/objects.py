@@ -90,7 +90,10 @@ def validate_object_configs(arr) -> np.ndarray:
 
 
 def sample_object_configs(seed: int, n: int) -> np.ndarray:
-    """`n` valid configs (n, 5) drawn uniformly from the spawn region, reproducible from `seed`."""
+    """`n` valid configs (n, 5) drawn uniformly from the spawn region, reproducible from `seed`.
+
+    Sequential rejection sampling from numpy's PCG64 seeded by `seed` alone (the object-config stream of
+    `seeding`): prefix-stable, the first k of n equal a k-sample."""
     if n < 0:
         raise ValueError(f"n={n} must be >= 0")
     rng = np.random.default_rng(seed)

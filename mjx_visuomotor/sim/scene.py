@@ -240,10 +240,10 @@ def build_spec(config: SceneConfig = SceneConfig(), external: "cameras.CameraCon
         for ly in (y0 + 0.05, y1 - 0.05):
             world.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.025, 0.025, leg_half], pos=[lx, ly, floor + leg_half],
                            material="table_wood", contype=0, conaffinity=0, group=1)
-    world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[3, 3, 3 * PLANE_GRID], pos=[0, 0, floor],
+    r, wall_half = geometry.ROOM_HALF_SIZE, geometry.WALL_HEIGHT / 2
+    world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[r, r, 3 * PLANE_GRID], pos=[0, 0, floor],
                    material="floor_grey", contype=0, conaffinity=0, group=1)
     # Walls of a room (visual only): a neutral background instead of the renderer's black clear colour.
-    r, wall_half = geometry.ROOM_HALF_SIZE, geometry.WALL_HEIGHT / 2
     for i, (px, py, sx, sy) in enumerate([(r, 0, 0.02, r), (-r, 0, 0.02, r), (0, r, r, 0.02), (0, -r, r, 0.02)]):
         world.add_geom(name=f"wall{i}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[sx, sy, wall_half],
                        pos=[px, py, floor + wall_half], material="wall_grey", contype=0, conaffinity=0, group=1)
@@ -297,12 +297,58 @@ def build_model(config: SceneConfig = SceneConfig()) -> mujoco.MjModel:
     return build_spec(config).compile()
 
 
+def arm_joint_limits(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
+    """(low (7,), high (7,)) position limits (rad) of the arm joints `ARM_JOINTS`, read from the model."""
+    ranges = model.jnt_range[[model.joint(name).id for name in ARM_JOINTS]]
+    return ranges[:, 0].copy(), ranges[:, 1].copy()
+
+
+# Model fields left out of `model_hash`, and why: none of them changes the physics or the pixels.
+# * `paths` and `*_pathadr`: absolute file paths of the meshes, which differ between installs (the meshes'
+#   content is hashed: mesh_vert, mesh_face, ...); `nbuffer` and `npaths` are sizes that include them.
+# * `names`, `name_*adr`, `names_map`, `nnames`, `nnames_map`: object names (the code looks parts up by
+#   name, and a missing name fails loudly at that lookup instead of silently simulating something else).
+# * `signature`: MuJoCo's own digest of the compiled model, derived from the fields that are hashed here.
+_HASH_EXCLUDED = frozenset({"paths", "nbuffer", "npaths", "names", "names_map", "nnames", "nnames_map",
+                            "signature"})
+
+
+def _hash_excluded(name: str) -> bool:
+    return name in _HASH_EXCLUDED or name.endswith("_pathadr") or name.startswith("name_")
+
+
+def _hash_fields(h, prefix: str, obj) -> None:
+    """Feed every public data attribute of a MuJoCo struct (arrays, numbers, bytes, nested structs) to `h`,
+    sorted by name and tagged with name, dtype and shape, so the digest is independent of the process."""
+    for name in sorted(dir(obj)):
+        if name.startswith("_") or _hash_excluded(name):
+            continue
+        value = getattr(obj, name)
+        if callable(value):
+            continue
+        key = f"{prefix}{name}"
+        if isinstance(value, np.ndarray):
+            arr = np.ascontiguousarray(value)
+            h.update(f"{key}:{arr.dtype.str}:{arr.shape}".encode())
+            h.update(arr.tobytes())
+        elif isinstance(value, (bool, int, float, np.generic)):
+            h.update(f"{key}={value!r}".encode())
+        elif isinstance(value, bytes):
+            h.update(f"{key}:bytes:{len(value)}".encode())
+            h.update(value)
+        elif type(value).__module__.startswith("mujoco"):  # MjOption, MjVisual (and its parts), MjStatistic
+            _hash_fields(h, f"{key}.", value)
+        else:
+            raise TypeError(f"model_hash: unexpected field {key} of type {type(value).__name__}")
+
+
 def model_hash(model: mujoco.MjModel) -> str:
-    """A short content hash of the compiled model (stored with datasets to detect scene mismatches)."""
+    """A short content hash (16 hex digits) of the compiled model, stored with datasets to detect scene
+    mismatches. It covers every array and size of the model and the option (solver, timestep, gravity),
+    visual (lights, clipping planes, framebuffer) and statistic structs: whatever changes the physics or the
+    pixels (masses, friction, gains, materials, lights, cameras, ...); see `_HASH_EXCLUDED` for what not."""
     h = hashlib.sha256()
-    for name in ("body_pos", "body_quat", "geom_size", "geom_pos", "jnt_range", "actuator_gainprm", "cam_pos"):
-        h.update(np.ascontiguousarray(getattr(model, name)).tobytes())
-    h.update(np.float64(model.opt.timestep).tobytes())
+    _hash_fields(h, "", model)
     return h.hexdigest()[:16]
 
 

@@ -61,3 +61,21 @@ def mjx_state_vector(model: mujoco.MjModel, time, qpos, qvel, mocap_pos, mocap_q
     out = np.concatenate(parts, axis=-1)
     assert out.shape[-1] == mujoco.mj_stateSize(model, STATE_SPEC), out.shape
     return out
+
+
+def state_vectors(model: mujoco.MjModel, state) -> np.ndarray:
+    """(B, S) float64 `STATE_SPEC` vectors of a batched `env.State` from either backend, without JAX.
+
+    C MuJoCo keeps (B, P) `PHYSICS_SPEC` numpy vectors in `state.physics` (mocap in `state.mocap_pos`); MJX
+    keeps an `mjx.Data` (time, qpos, qvel, mocap_pos, mocap_quat as (B, ...) arrays).
+    """
+    physics = state.physics
+    if hasattr(physics, "qpos"):  # mjx.Data
+        return mjx_state_vector(model, physics.time, physics.qpos, physics.qvel, physics.mocap_pos,
+                                physics.mocap_quat)
+    physics = np.asarray(physics)
+    size = mujoco.mj_stateSize(model, PHYSICS_SPEC)
+    if physics.ndim != 2 or physics.shape[1] != size:
+        raise ValueError(f"state.physics must be (B, {size}) mjSTATE_FULLPHYSICS vectors or an mjx.Data, "
+                         f"got shape {physics.shape}")
+    return state_vector_from_physics(model, physics, state.mocap_pos)

@@ -1,0 +1,59 @@
+"""What a policy sees: a batch of env states -> images from the hand + external cameras, end effector, gripper.
+
+`observe(states, renderer, camera_configs)` returns exactly a `data.DemoLoader` batch minus "actions" (same
+keys, camera names, shapes and dtypes; numpy arrays instead of JAX arrays, which a jitted policy takes alike),
+so a policy trained on loader batches runs on live observations unchanged. Camera names, here and in datasets:
+`hand` and `external_<k>` for the k-th external camera configuration.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from mjx_visuomotor import cameras
+from mjx_visuomotor.sim import state as statem
+
+HAND = "hand"
+
+
+def external_name(k: int) -> str:
+    """Name of the k-th external camera in observations and datasets: 'external_<k>'."""
+    return f"external_{k}"
+
+
+def camera_names(n_external: int) -> tuple[str, ...]:
+    """('external_0', ..., 'external_<n-1>', 'hand')."""
+    return tuple(external_name(k) for k in range(n_external)) + (HAND,)
+
+
+def check_camera_configs(camera_configs) -> list[cameras.CameraConfig]:
+    """The external camera configs as a list; ValueError names an entry that is not a CameraConfig."""
+    if isinstance(camera_configs, cameras.CameraConfig):
+        return [camera_configs]
+    configs = list(camera_configs)
+    for k, c in enumerate(configs):
+        if not isinstance(c, cameras.CameraConfig):
+            raise ValueError(f"camera config {k} is a {type(c).__name__}, not a cameras.CameraConfig")
+    return configs
+
+
+def observe_vectors(state_vectors: np.ndarray, ee_pos, gripper, renderer,
+                    camera_configs: Sequence[cameras.CameraConfig]) -> dict:
+    """`observe` from (B, S) `STATE_SPEC` vectors, (B, 3) TCP positions and (B,) gripper openings."""
+    out = renderer.render(state_vectors, camera_configs, include_hand=True)
+    images = {external_name(k): out["external"][:, k] for k in range(out["external"].shape[1])}
+    images[HAND] = out["hand"]
+    b = len(state_vectors)
+    return {"images": images, "ee_pos": np.asarray(ee_pos, np.float32).reshape(b, 3),
+            "gripper": np.asarray(gripper, np.float32).reshape(b, 1)}
+
+
+def observe(states, renderer, camera_configs: Sequence[cameras.CameraConfig]) -> dict:
+    """Observations of a batched `sim.env.State` (either backend) rendered by `renderer` (a `render.Renderer`
+    of the env's scene): {"images": {"hand" / "external_<k>": (B, H, W, 3) uint8}, "ee_pos": (B, 3) float32,
+    "gripper": (B, 1) float32 (per-finger opening, m)}."""
+    configs = check_camera_configs(camera_configs)
+    vectors = statem.state_vectors(renderer.model, states)
+    return observe_vectors(vectors, states.ee_pos, states.gripper, renderer, configs)

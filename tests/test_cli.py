@@ -1,0 +1,338 @@
+"""`mjxv` through its installed entry point: help, validation before any work, exit codes, cameras, info, Ctrl-C.
+
+Exit codes: 2 refused command line, 1 runtime failure (missing/invalid files), 130 interrupted. Real runs are
+tiny (1-2 episodes, 48 px, one render process, the C backend).
+"""
+
+import importlib.metadata
+import json
+import os
+import pathlib
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+import mjx_visuomotor
+from mjx_visuomotor import cameras, cli, data
+
+MJXV = pathlib.Path(sys.executable).parent / "mjxv"
+REPO = pathlib.Path(__file__).resolve().parents[1]
+SMALL = ["--size", "48", "--workers", "1", "--backend", "mujoco"]
+CAM_A, CAM_B = "50,30,0.9,50", "90,30,0.9,50"
+
+
+def mjxv(*args, cwd=None, timeout=120):
+    """Run the entry point; return (returncode, stdout, stderr, seconds)."""
+    t = time.perf_counter()
+    out = subprocess.run([str(MJXV), *map(str, args)], capture_output=True, text=True, cwd=cwd, timeout=timeout)
+    return out.returncode, out.stdout, out.stderr, time.perf_counter() - t
+
+
+def look_at(az, el, dist, fovy, size=48) -> dict:
+    c = cameras.CameraConfig(target=cameras.WORKSPACE_CENTER, distance=dist, azimuth=az, elevation=el, fovy=fovy)
+    return {**c.to_dict(), "height": size, "width": size}
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    """One episode, two custom cameras, collected into data/ of a folder where data/ does not exist yet."""
+    root = tmp_path_factory.mktemp("fresh")
+    rc, out, err, _ = mjxv("collect", "--canonical", "--episodes", "1", "--camera", CAM_A, "--camera", CAM_B,
+                           *SMALL, "--out", "data/demos.hdf5", cwd=root)
+    assert rc == 0, err
+    assert json.loads(out)["episodes"] == 1
+    return root / "data" / "demos.hdf5"
+
+
+# ---- help, defaults, version ---------------------------------------------------------------------------
+def test_help_lists_every_command_with_an_example():
+    rc, out, _, dt = mjxv("--help")
+    assert rc == 0 and dt < 5
+    for name, example in cli.EXAMPLES.items():
+        assert name in out and example in out
+    assert set(cli.EXAMPLES) == {"scene", "expert", "collect", "rerender", "info", "render-grid"}
+
+
+def _subparsers():
+    parser = cli.build_parser()
+    (action,) = [a for a in parser._actions if isinstance(a, cli.argparse._SubParsersAction)]
+    return action.choices
+
+
+@pytest.mark.parametrize("name", list(cli.EXAMPLES))
+def test_every_option_has_help_a_default_and_the_command_an_example(name):
+    sub = _subparsers()[name]
+    formatter = cli._Formatter(name)
+    for action in sub._actions:
+        assert action.help, f"{name} {action.dest}: no help"
+        if action.option_strings and action.nargs != 0 and action.dest != "help" and not action.required:
+            assert "default" in formatter._get_help_string(action), f"{name} {action.dest}: default not shown"
+    rc, out, _, _ = mjxv(name, "--help")
+    assert rc == 0
+    assert sub.description in " ".join(out.split()) and "\nexample" in out and cli.EXAMPLES[name] in out
+    assert out.count("(default:") >= sum(1 for a in sub._actions if a.option_strings and a.nargs != 0
+                                         and a.dest != "help" and not a.required)
+
+
+def test_collect_help_shows_the_actual_defaults():
+    out = mjxv("collect", "--help")[1]
+    flat = " ".join(out.split())
+    for text in ("(default: 84)", "(default: data/demos.hdf5)", "(default: auto)", "(default: canonical)",
+                 "(default: 6)", "(default: 0.0)"):
+        assert text in flat
+
+
+def test_version():
+    rc, out, _, _ = mjxv("--version")
+    assert rc == 0
+    assert out.strip() == f"mjxv {mjx_visuomotor.__version__}"
+    assert mjx_visuomotor.__version__ == importlib.metadata.version("mjx-visuomotor")
+
+
+def test_help_and_cheap_checks_do_not_import_jax():
+    code = ("import sys; from mjx_visuomotor import cli; rc = cli.main(['collect', '--workers', '0']); "
+            "print(rc, 'jax' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.stdout.split() == ["2", "False"], out.stderr
+
+
+# ---- usage errors (exit 2) found before any work ----------------------------------------------------------
+CHEAP_USAGE_ERRORS = [
+    (["collect", "--workers", "0"], "mjxv collect: error: --workers must be >= 1 or 'auto', got 0"),
+    (["collect", "--workers", "many"], "--workers: must be an integer >= 1 or 'auto', got 'many'"),
+    (["collect", "--round", "-1"], "--round must be >= 0, got -1"),
+    (["collect", "--episodes", "0"], "--episodes must be >= 1, got 0"),
+    (["expert", "--episodes", "0"], "--episodes must be >= 1, got 0"),
+    (["collect", "--seed", "-1"], "--seed must be in [0, 4294967295], got -1"),
+    (["collect", "--seed", str(2**32)], "--seed must be in [0, 4294967295]"),
+    (["collect", "--backend", "bullet"], "invalid choice: 'bullet'"),
+    (["collect", "--cameras", "fancy"], "invalid choice: 'fancy'"),
+    (["collect", "--cameras", "canonical", "--n-cameras", "3"], "--n-cameras applies only to --cameras sampled"),
+    (["collect", "--n-cameras", "3"], "--n-cameras applies only to --cameras sampled, not to --cameras canonical"),
+    (["collect", "--camera", CAM_A, "--n-cameras", "2"], "--n-cameras applies only to --cameras sampled"),
+    (["collect", "--cameras", "sampled", "--n-cameras", "0"], "--n-cameras must be >= 1, got 0"),
+    (["collect", "--camera", CAM_A, "--cameras", "baseline"], "not allowed with argument"),
+    (["collect", "--camera", "50,30"], "--camera: expected az,el,dist,fovy"),
+    (["collect", "--camera", "50,30,far,50"], "got '50,30,far,50'"),
+    (["collect", "--append", "--overwrite"], "--append and --overwrite contradict each other"),
+    (["rerender", "in.hdf5", "--out", "x.hdf5", "--cameras", "baseline", "--n-cameras", "2"], "--n-cameras"),
+    (["scene", "--bogus"], "unrecognized arguments: --bogus"),
+    ([], "required: COMMAND"),
+]
+
+
+@pytest.mark.parametrize("argv,message", CHEAP_USAGE_ERRORS, ids=[" ".join(a) for a, _ in CHEAP_USAGE_ERRORS])
+def test_usage_errors_exit_2_at_once(tmp_path, argv, message):
+    rc, out, err, dt = mjxv(*argv, "--out", tmp_path / "out.hdf5", cwd=tmp_path) if argv and argv[0] in (
+        "collect",) else mjxv(*argv, cwd=tmp_path)
+    assert rc == 2, err
+    assert message in err and "Traceback" not in err
+    assert err.strip().splitlines()[-1].startswith("mjxv")
+    assert dt < 5, f"took {dt:.1f} s: it should fail before importing the simulator"
+    assert list(tmp_path.iterdir()) == [] and out == ""
+
+
+def test_existing_outputs_are_never_replaced_without_overwrite(tmp_path, dataset):
+    old = tmp_path / "old.bin"
+    old.write_bytes(b"precious")
+    for argv in (["collect", "--out", old], ["collect", "--out", old, *SMALL, "--camera", CAM_A],
+                 ["scene", "--out", old], ["render-grid", "--out", old], ["rerender", dataset, "--out", old]):
+        rc, _, err, dt = mjxv(*argv)
+        assert rc == 2 and f"{old} exists; pass --overwrite to replace it" in err, (argv, err)
+        assert dt < 5
+    assert old.read_bytes() == b"precious"
+    # `mjxv scene` and `mjxv render-grid` default to files committed under assets/
+    for name, default in (("scene", "assets/pick_place_scene.xml"), ("render-grid", "assets/render_grid.png")):
+        assert (REPO / default).exists()
+        rc, _, err, _ = mjxv(name, cwd=REPO)
+        assert rc == 2 and f"{default} exists; pass --overwrite" in err
+    rc, _, err, _ = mjxv("rerender", dataset, "--out", dataset, "--overwrite")
+    assert rc == 2 and "is the source file" in err
+
+
+# ---- runtime errors (exit 1): missing, invalid or unwritable files --------------------------------------
+def test_missing_invalid_and_unwritable_files_exit_1_with_one_line(tmp_path):
+    blocker = tmp_path / "file.txt"
+    blocker.write_text("a regular file, not a folder")
+    garbage = tmp_path / "garbage.hdf5"
+    garbage.write_bytes(b"not hdf5 at all")
+    cases = [
+        (["collect", "--append", "--out", tmp_path / "missing.hdf5"], "missing.hdf5: no such dataset to append to"),
+        (["collect", "--append", "--out", garbage], "not an HDF5 file"),
+        (["info", tmp_path / "missing.hdf5"], "missing.hdf5: no such dataset"),
+        (["info", garbage], "not an HDF5 file"),
+        (["info", tmp_path], "not a regular file"),
+        (["rerender", tmp_path / "missing.hdf5", "--out", tmp_path / "r.hdf5"], "no such dataset to re-render"),
+        (["collect", "--cameras-file", tmp_path / "missing.json", "--out", tmp_path / "o.hdf5"],
+         "missing.json: no such file"),
+        (["scene", "--out", blocker / "scene.xml"],
+         f"cannot create the output folder {blocker}: {blocker} is not a folder"),
+        (["scene", "--out", "/proc/mjxv-test/scene.xml"], "cannot create the output folder /proc/mjxv-test"),
+        (["scene", "--out", "/proc/scene.xml"], "cannot write files in the output folder /proc"),
+    ]
+    for argv, message in cases:
+        rc, _, err, dt = mjxv(*argv)
+        assert rc == 1, (argv, err)
+        assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, (argv, err)
+        assert dt < 5, (argv, dt)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file.txt", "garbage.hdf5"]
+
+
+@pytest.fixture
+def no_work(monkeypatch):
+    """Make every entry into real work fail the test: validation must finish before any of these is called."""
+    from mjx_visuomotor import collect
+    from mjx_visuomotor.figures import render_grid
+    from mjx_visuomotor.sim import env as envm, scene
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("work started before the arguments were validated")
+
+    for module, name in ((collect, "collect"), (collect, "rerender"), (envm, "make_env"), (envm, "rollout"),
+                         (render_grid, "write_render_grid"), (scene, "write_mjcf")):
+        monkeypatch.setattr(module, name, forbidden)
+
+
+def test_values_checked_by_the_library_configs_are_refused_before_any_work(tmp_path, dataset, no_work, capsys):
+    """Sizes, noise, camera configs, canonical counts, camera files, append compatibility: exit 2, nothing run."""
+    out = tmp_path / "out" / "o.hdf5"
+    (tmp_path / "bad.json").write_text("{not json")
+    (tmp_path / "empty.json").write_text("[]")
+    (tmp_path / "badcam.json").write_text(json.dumps([{**look_at(50, 30, 0.9, 50), "fovy": 150}]))
+    (tmp_path / "hand_only.json").write_text(json.dumps({"hand": {"type": "eye_in_hand", "height": 48}}))
+    appendable = tmp_path / "append.hdf5"
+    shutil.copy(dataset, appendable)
+    cases = [
+        (["collect", "--size", "0"], "--size 0: image_size=0 must be in [32, 512] px"),
+        (["collect", "--size", "513"], "--size 513: image_size=513 must be in [32, 512] px"),
+        (["collect", "--noise", "0.5"], "--noise 0.5: action_noise=0.5 must be in [0, 0.1] m"),
+        (["collect", "--noise", "nan"], "--noise nan"),
+        (["collect", "--camera", "50,30,0.9,5"], "--camera 50,30,0.9,5: CameraConfig.fovy must be in [20.0, 100.0]"),
+        (["collect", "--camera", "50,-30,0.9,50"], "--camera 50,-30,0.9,50: CameraConfig: camera position"),
+        (["collect", "--canonical", "--episodes", "21"], "N <= 20; got 21"),
+        (["expert", "--canonical", "--episodes", "21"], "N <= 20; got 21"),
+        (["render-grid", "--size", "0"], "--size 0: image_size=0 must be in [32, 512] px"),
+        (["rerender", dataset, "--size", "16"], "--size 16: image_size=16"),
+        (["collect", "--cameras-file", tmp_path / "bad.json"], "bad.json: not valid JSON"),
+        (["collect", "--cameras-file", tmp_path / "empty.json"], "no external camera configs"),
+        (["collect", "--cameras-file", tmp_path / "badcam.json"], "entry [0]: CameraConfig.fovy must be in"),
+        (["collect", "--cameras-file", tmp_path / "hand_only.json"], "no external camera configs"),
+        (["collect", "--append", "--camera", CAM_A, *SMALL], "--append: "),  # the file has two cameras
+        (["collect", "--append", "--camera", CAM_A, "--camera", CAM_B, "--size", "64"], "--append: "),
+        (["collect", "--append", "--camera", CAM_B, "--camera", CAM_A, "--size", "48"], "--append: "),
+    ]
+    for argv, message in cases:
+        dest = appendable if "--append" in argv else out.with_suffix(".png" if argv[0] == "render-grid" else ".hdf5")
+        rc = cli.main([*map(str, argv), "--out", str(dest)] if argv[0] != "expert" else list(map(str, argv)))
+        err = capsys.readouterr().err
+        assert rc == 2, (argv, err)
+        assert message in err, (argv, err)
+    assert not out.parent.exists()  # no output folder is made for a refused command
+    # the same refusal through the entry point, quickly and without output
+    rc, _, err, dt = mjxv("render-grid", "--size", "0", "--out", out.with_suffix(".png"))
+    assert rc == 2 and "--size 0" in err and dt < 20 and not out.parent.exists()
+
+
+def test_an_unwritable_output_folder_is_found_before_any_work(tmp_path, no_work, capsys):
+    blocker = tmp_path / "file.txt"
+    blocker.write_text("")
+    assert cli.main(["collect", "--episodes", "1", "--camera", CAM_A, "--out", str(blocker / "o.hdf5")]) == 1
+    assert "is not a folder" in capsys.readouterr().err
+
+
+def test_cameras_from_json_accepts_lists_objects_and_dataset_attributes():
+    a, b = look_at(50, 30, 0.9, 50), look_at(90, 30, 0.9, 50)
+    want = [cameras.CameraConfig.from_dict({k: v for k, v in d.items() if k not in ("height", "width")})
+            for d in (a, b)]
+    assert cli.cameras_from_json([a, b], "x") == want
+    # a dataset's camera_configs: sorted keys put external_10 before external_2, and a "hand" entry to skip
+    attr = {"external_10": b, "external_2": a, "hand": {"type": "eye_in_hand", "mjcf_camera": "hand"}}
+    assert cli.cameras_from_json(attr, "x") == want
+    assert cli.cameras_from_json({"left": b, "right": a}, "x") == want[::-1]
+    with pytest.raises(cli.UsageError, match="entry right: CameraConfig.from_dict: unknown keys"):
+        cli.cameras_from_json({"right": {**a, "zoom": 2}}, "x")
+
+
+# ---- real runs ------------------------------------------------------------------------------------------
+def test_collect_with_custom_cameras_stores_their_configs(dataset):
+    info = data.validate_dataset(dataset)
+    assert info.num_episodes == 1 and info.image_shapes["external_0"] == (48, 48, 3)
+    assert info.camera_configs["external_0"] == look_at(50, 30, 0.9, 50)
+    assert info.camera_configs["external_1"] == look_at(90, 30, 0.9, 50)
+    assert info.env_args["backend"] == "mujoco"
+
+
+def test_info_summarises_a_dataset(dataset):
+    rc, out, err, _ = mjxv("info", dataset)
+    assert rc == 0, err
+    text = " ".join(out.split())
+    for part in ("episodes 1 (80 samples)", "success rate 100.0% (1/1)", "rounds 0: 1 episode",
+                 "backend mujoco, 80 steps at 20 Hz", "cameras 3",
+                 "external_0 48x48 az 50 el 30 dist 0.9 fovy 50 roll 0 target (0.5, 0, 0)",
+                 "external_1 48x48 az 90", "hand 48x48 eye_in_hand", f"({dataset.stat().st_size} bytes)"):
+        assert part in text, part
+    rc, out, _, _ = mjxv("info", dataset, "--json")
+    summary = json.loads(out)
+    assert rc == 0 and summary["episodes"] == 1 and summary["samples"] == 80
+    assert summary["bytes_on_disk"] == dataset.stat().st_size
+
+
+def test_rerender_with_a_cameras_file_in_the_dataset_format(tmp_path, dataset):
+    src_configs = data.validate_dataset(dataset).camera_configs
+    cams = tmp_path / "cams.json"
+    cams.write_text(json.dumps(src_configs))  # includes the "hand" entry and height/width
+    rc, _, err, _ = mjxv("rerender", dataset, "--cameras-file", cams, "--workers", "1", "--out", tmp_path / "r.hdf5")
+    assert rc == 0, err
+    assert data.validate_dataset(tmp_path / "r.hdf5").camera_configs == src_configs
+
+
+def test_expert_canonical_episodes_takes_the_first_n():
+    rc, out, err, _ = mjxv("expert", "--canonical", "--episodes", "2", "--backend", "mujoco")
+    assert rc == 0, err
+    summary = json.loads(out)
+    assert summary["episodes"] == 2 and summary["control_steps"] == 160
+
+
+def test_append_with_the_files_cameras(tmp_path, dataset):
+    path = tmp_path / "a.hdf5"
+    shutil.copy(dataset, path)
+    rc, _, err, _ = mjxv("collect", "--append", "--episodes", "1", "--round", "1", "--seed", "5",
+                         "--cameras-file", dataset, *SMALL, "--out", path)
+    assert rc == 0, err
+    info = data.validate_dataset(path)
+    assert info.num_episodes == 2 and info.rounds == (0, 1)
+
+
+def test_ctrl_c_stops_promptly_and_leaves_the_old_output(tmp_path, dataset):
+    """SIGINT to the whole process group, as a terminal sends it, render workers included."""
+    out = tmp_path / "demos.hdf5"
+    shutil.copy(dataset, out)
+    before = out.read_bytes()
+    proc = subprocess.Popen([str(MJXV), "collect", "--canonical", "--episodes", "20", "--cameras", "canonical",
+                             "--size", "48", "--workers", "2", "--backend", "mujoco", "--overwrite", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    err: list[str] = []
+    reader = threading.Thread(target=lambda: err.extend(iter(proc.stderr.readline, "")), daemon=True)
+    reader.start()
+    temp = data.atomic.temp_prefix(out)
+    deadline = time.monotonic() + 90
+    while not any(p.name.startswith(temp) for p in tmp_path.iterdir()):  # the writer has started
+        assert proc.poll() is None, "".join(err)
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    t = time.monotonic()
+    os.killpg(proc.pid, signal.SIGINT)
+    rc = proc.wait(timeout=30)
+    dt = time.monotonic() - t
+    reader.join(5)
+    assert rc == 130, "".join(err)
+    assert dt < 10, f"took {dt:.1f} s to stop"
+    assert f"mjxv collect: interrupted; {out} left unchanged" in "".join(err)
+    assert "Traceback" not in "".join(err) and "KeyboardInterrupt" not in "".join(err)
+    assert out.read_bytes() == before
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(temp)]
