@@ -11,7 +11,7 @@ Every loader mode is opened at once and the modes run --epochs epochs in turn, e
 from other processes hits them alike), the consumer doing nothing but wait for each batch (JAX arrays,
 block_until_ready); samples/s = batch size / median time between batches (the first batch of each epoch,
 with thread start-up, is left out). The two cached modes hold a copy of the images each. Modes: the per-frame h5py path (cache off, no
-prefetch, fast decode off), fast decode without cache (1 thread, and the default min(4, cores) threads), the
+prefetch, fast decode off), fast decode without cache (1 thread, the default, and 2 threads), the
 RAM cache (its fill time apart), each with and without a prefetch thread. A consumer that does nothing
 cannot show what prefetch is for (overlap with a training step), only what it costs.
 
@@ -45,8 +45,8 @@ CAMERAS = [collect.external_name(0), collect.HAND]
 MODES = [  # (name, DemoLoader keyword arguments)
     ("per-frame h5py", dict(cache_bytes=0, fast_decode=False, prefetch=0)),
     ("per-frame h5py + prefetch", dict(cache_bytes=0, fast_decode=False, prefetch=2)),
-    ("fast decode, 1 thread", dict(cache_bytes=0, fast_decode=True, prefetch=0, decode_threads=1)),
-    ("fast decode", dict(cache_bytes=0, fast_decode=True, prefetch=0)),
+    ("fast decode (1 thread, default)", dict(cache_bytes=0, fast_decode=True, prefetch=0)),
+    ("fast decode, 2 threads", dict(cache_bytes=0, fast_decode=True, prefetch=0, decode_threads=2)),
     ("fast decode + prefetch", dict(cache_bytes=0, fast_decode=True, prefetch=2)),
     ("RAM cache", dict(cache_bytes=None, prefetch=0)),
     ("RAM cache + prefetch (default)", dict(cache_bytes=None, prefetch=2)),

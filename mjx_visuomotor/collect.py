@@ -87,12 +87,15 @@ def render_episode(renderer, states, external) -> dict[str, np.ndarray]:
     return images
 
 
-def _progress(total: int, desc: str, enabled: bool):
+def _progress(total: int, desc: str, enabled: bool, steps_per_episode: int = 1):
+    """A tqdm bar counting episodes; with steps_per_episode > 1 it advances by control steps (fractions of an
+    episode), so a batch of episodes rolling out together shows progress before the first one is written."""
     if not enabled:
         return None
     from tqdm.auto import tqdm
 
-    return tqdm(total=total, desc=desc, unit="ep")
+    return tqdm(total=total * steps_per_episode, desc=desc, unit="ep", unit_scale=1 / steps_per_episode,
+                bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} episodes [{elapsed}<{remaining}, {rate_fmt}]")
 
 
 def collect(out_path, object_configs, camera_configs: Sequence[cameras.CameraConfig] = cameras.CANONICAL,
@@ -121,11 +124,19 @@ def collect(out_path, object_configs, camera_configs: Sequence[cameras.CameraCon
         _check_append_cameras(out_path, attr)
     own_env = env is None
     env = envm.make_env(env_cfg) if own_env else env
+    if append:
+        try:
+            _check_append_env(out_path, env.env_args())
+        except BaseException:
+            if own_env and hasattr(env, "close"):
+                env.close()
+            raise
     from mjx_visuomotor.render import Renderer
 
     renderer = Renderer(env.model, cfg.image_size, cfg.image_size, workers=cfg.render_workers,
                         max_batch=min(cfg.batch_size, len(oc)), max_cameras=max(1, len(external)))
-    bar = _progress(len(oc), "collect", progress)
+    n_steps = env.cfg.episode_length
+    bar = _progress(len(oc), "collect", progress, n_steps)
     totals = {"success": 0, "sim": 0.0, "render": 0.0}
 
     def episodes():
@@ -133,13 +144,12 @@ def collect(out_path, object_configs, camera_configs: Sequence[cameras.CameraCon
             b1 = min(len(oc), b0 + cfg.batch_size)
             res = rollout.rollout(env, renderer, external, oc[b0:b1], action_noise=cfg.action_noise,
                                   gripper_flip_prob=cfg.gripper_flip_prob, seed=cfg.seed, round=dagger_round,
-                                  episode_ids=ids[b0:b1])
+                                  episode_ids=ids[b0:b1],
+                                  on_step=None if bar is None else lambda t, nb=b1 - b0: bar.update(nb))
             totals["success"] += int(res.success[:, -1].sum())
             totals["sim"] += res.seconds["sim"]
             totals["render"] += res.seconds["render"]
             for ep in res.episodes():  # each episode owns a copy of its images
-                if bar is not None:
-                    bar.update(1)
                 interrupt.check()  # Ctrl-C stops here; the writer then deletes its temp file
                 yield ep
             del res, ep  # free this batch's image buffers before simulating the next
@@ -148,7 +158,7 @@ def collect(out_path, object_configs, camera_configs: Sequence[cameras.CameraCon
         if append:
             data.append_episodes(out_path, episodes(), round=dagger_round, camera_configs=attr)
         else:
-            data.write_dataset(out_path, episodes(), env_args=_env_args(env), overwrite=overwrite,
+            data.write_dataset(out_path, episodes(), env_args=env.env_args(), overwrite=overwrite,
                                camera_configs=attr, state_spec=envm.STATE_SPEC_NAME)
     finally:
         renderer.close()
@@ -162,7 +172,7 @@ def collect(out_path, object_configs, camera_configs: Sequence[cameras.CameraCon
     return {"path": str(out_path), "episodes": len(oc), "success_rate": totals["success"] / len(oc),
             "steps": int(steps), "frames": int(frames), "bytes": int(os.path.getsize(out_path)),
             "seconds": round(dt, 2), "sim_seconds": round(totals["sim"], 2),
-            "render_seconds": round(totals["render"], 2), "episodes_per_s": len(oc) / dt, "frames_per_s": frames / dt}
+            "render_seconds": round(totals["render"], 2), "episodes_per_s": round(len(oc) / dt, 3), "frames_per_s": round(frames / dt, 1)}
 
 
 def _check_append_cameras(out_path, attr: dict) -> None:
@@ -188,11 +198,19 @@ def _check_output(out_path, append: bool, overwrite: bool) -> None:
         raise FileExistsError(f"{out_path} exists; pass overwrite=True (--overwrite) to replace it")
 
 
-def _env_args(env) -> dict:
-    """What the dataset records about the env: `env.env_args()` where the env provides it."""
-    if hasattr(env, "env_args"):
-        return env.env_args()
-    return {**env.cfg.to_dict(), "model_hash": scene.model_hash(env.model), "state_spec": envm.STATE_SPEC_NAME}
+# Settings that may differ between the episodes of one file: where JAX ran, and how MJX batches were chunked.
+_APPEND_MAY_DIFFER = frozenset({"jax_platform", "mjx_chunk"})
+
+
+def _check_append_env(out_path, env_args: dict) -> None:
+    """Refuse, before simulating, to append episodes from another env (backend, scene, timing) than the file's:
+    the file's `env_args` describe every episode in it."""
+    have = data.validate_dataset(out_path).env_args
+    bad = sorted(k for k in set(have) & set(env_args) - _APPEND_MAY_DIFFER if have[k] != env_args[k])
+    if bad:
+        diffs = "; ".join(f"{k}: file {have[k]!r}, now {env_args[k]!r}" for k in bad)
+        raise ValueError(f"{out_path}: recorded with other env settings ({diffs}); append with the same backend "
+                         f"and settings, or write a new file")
 
 
 def rerender(src_path, out_path, camera_configs: Sequence[cameras.CameraConfig], image_size: int | None = None,

@@ -134,7 +134,7 @@ def rollout(env, renderer, camera_configs: Sequence[cameras.CameraConfig], objec
             policy: Policy | None = None, params: Any = None, beta: float | None = None,
             action_noise: float = 0.0, gripper_flip_prob: float = 0.0, seed: int = 0, round: int = 0,
             episode_ids: Sequence[int] | None = None, n_steps: int | None = None, record_images: bool = True,
-            progress: bool = False) -> Rollout:
+            progress: bool = False, on_step: Callable[[int], None] | None = None) -> Rollout:
     """Roll out `policy` (None: the expert) on object_configs (B, 5) for n_steps (default: episode length).
 
     beta: probability, per environment and step, of executing the expert's action instead of the learner's
@@ -142,7 +142,8 @@ def rollout(env, renderer, camera_configs: Sequence[cameras.CameraConfig], objec
     gripper_flip_prob: probability of flipping the executed gripper command (g -> 1 - g). Labels stay clean.
     episode_ids (default 0..B-1, unique) and round key every random draw (`seeding`), with `seed`.
     renderer: a `render.Renderer` of env's scene; camera_configs: the external cameras. Calls
-    `interrupt.check()` every control step. Returns a `Rollout` of (B, T, ...) arrays.
+    `interrupt.check()` every control step; `on_step(t)`, if given, after each (e.g. to drive a caller's progress
+    bar). Returns a `Rollout` of (B, T, ...) arrays.
     """
     cams = observation.check_camera_configs(camera_configs)
     oc = objects.validate_object_configs(object_configs)
@@ -213,6 +214,8 @@ def rollout(env, renderer, camera_configs: Sequence[cameras.CameraConfig], objec
             timer["record"] += t5 - t4
             if bar is not None:
                 bar.update(1)
+            if on_step is not None:
+                on_step(t)
             interrupt.check()  # Ctrl-C stops between control steps
     finally:
         if bar is not None:

@@ -103,6 +103,11 @@ def test_append_needs_the_files_cameras_and_rounds_draw_new_noise(dataset, c_env
     with pytest.raises(ValueError, match=r"camera configs differ .*external_1"):
         collect.collect(copy, oc, [cameras.CANONICAL[0], cameras.CANONICAL[2], cameras.CANONICAL[1]], c_env.cfg,
                         CFG, append=True, progress=False, env=c_env)
+    before = copy.read_bytes()
+    with pytest.raises(ValueError, match=r"other env settings \(episode_length: file 80, now 40"):
+        collect.collect(copy, oc, cameras.CANONICAL[:3], envm.EnvConfig(backend="mujoco", episode_length=40), CFG,
+                        append=True, progress=False)
+    assert copy.read_bytes() == before  # refused before any work
     collect.collect(copy, oc, cameras.CANONICAL[:3], c_env.cfg, CFG, append=True, dagger_round=1, progress=False,
                     env=c_env)
     info = data.validate_dataset(copy)

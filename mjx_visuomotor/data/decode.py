@@ -11,7 +11,6 @@ order) is read with plain h5py, one slice per run of consecutive frames. Both gi
 
 from __future__ import annotations
 
-import os
 import zlib
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -133,12 +132,14 @@ class FrameReader:
     """Reads frames of (T, H, W, 3)-like datasets into numpy rows; fast path where the plan allows, else h5py.
 
     `threads` decoder threads (the calling thread is one of them; 1 = no pool). Thread-safe: h5py serialises
-    the raw reads, the decoding runs in parallel.
+    the raw reads, the decoding runs in parallel. Default 1: on 2 cores (benchmarks/loader_throughput.py, batch
+    250 x 2 views at 84 px, ~1.5 kB chunks) 2 threads took 58.9 ms per batch against 35.4 ms for 1 - the raw
+    reads contend for h5py's lock and each chunk inflates in ~19 us, too little work to hand to a pool.
     """
 
     def __init__(self, threads: int | None = None):
         if threads is None:
-            threads = min(4, os.cpu_count() or 1)
+            threads = 1
         if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
             raise ValueError(f"decode threads must be an int >= 1, got {threads!r}")
         self.threads = threads
