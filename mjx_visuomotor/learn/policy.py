@@ -1,0 +1,309 @@
+"""The visuomotor policy: per-camera encoder features + end effector + gripper -> an MLP -> action.
+
+    params = policy.init(key, cfg, image_size=84)   # {"encoders": {"hand": ..., "external": ...}, "head": ...}
+    actions = policy.make_act(cfg)(params, obs)      # (B, 4): xyz (m) + gripper 0/1; a `rollout` policy
+    value, aux = policy.loss(params, batch, cfg, train=True)   # on a DemoLoader batch; aux: metrics, batch_stats
+
+Each encoder's pytree is `nets` variables ({"params"} and, with BatchNorm, {"batch_stats"}); the MLP head's
+parameters are a separate pytree. Observations are `observation.observe`'s / `data.DemoLoader`'s dicts
+{"images": {"hand", "external_<k>": (B, H, W, 3) uint8}, "ee_pos": (B, 3), "gripper": (B, 1)};
+`PolicyConfig.cameras` maps their image keys to encoder names ("external_0" -> "external"), so the same external
+encoder reads whichever external camera the data names.
+
+The MLP works in O(1) units: positions are taken relative to the workspace centre in units of XYZ_SCALE
+(10 cm), the gripper opening as a fraction of fully open; its 4 outputs are xyz in those units and a gripper
+"close" logit. The loss is xyz_weight * MSE(xyz, in XYZ_SCALE units, i.e. 100 x the MSE in m^2) +
+gripper_weight * BCE(logit, label), the label's gripper being 0 (open) / 1 (close). With both weights 1 a 10 cm
+error costs as much as a gripper logit at chance (BCE 0.69).
+
+Adaptation to a moved external camera trains the external encoder only: `split` gives (adapted, frozen),
+`adaptation_loss(adapted, frozen, ...)` takes the frozen head and hand encoder as constants and always runs
+with train=False, so BatchNorm statistics stay frozen too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import re
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from mjx_visuomotor import geometry, observation
+from mjx_visuomotor.learn import nets
+from mjx_visuomotor.sim import scene
+
+XYZ_SCALE = 0.1  # m: the MLP's unit of position (inputs and outputs)
+GRIPPER_CLOSE_THRESHOLD = 0.5  # a label's gripper > 0.5 means "close" (sim.controller's convention)
+_CENTER = np.asarray(geometry.WORKSPACE_CENTER, np.float32)
+_OBS_KEY = re.compile(rf"^({observation.HAND}|external_\d+)$")
+_ENCODER_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+def _pairs(field: str, v) -> tuple:
+    items = v.items() if isinstance(v, Mapping) else v
+    try:
+        pairs = tuple((a, b) for a, b in items)
+    except (TypeError, ValueError):
+        raise ValueError(f"PolicyConfig.{field}={v!r} must be a mapping or a sequence of (key, value) pairs") from None
+    return pairs
+
+
+def _weight(name: str, v) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not (math.isfinite(v) and v >= 0):
+        raise ValueError(f"PolicyConfig.{name}={v!r} must be a finite number >= 0")
+    return float(v)
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyConfig:
+    """The policy: encoders, the camera -> encoder mapping, the MLP head and the loss weights.
+
+    encoder: the config of every encoder; encoder_overrides: ((encoder name, EncoderConfig), ...) for those that
+    differ. cameras: ((observation image key, encoder name), ...), in feature order (default hand, then the
+    first external camera); a mapping is accepted. hidden: the MLP's hidden layer sizes (ReLU).
+    xyz_weight, gripper_weight: loss weights (see the module docstring for the units).
+    """
+
+    encoder: nets.EncoderConfig = nets.EncoderConfig()  # noqa: RUF009 - frozen, so sharing it is safe
+    cameras: tuple[tuple[str, str], ...] = ((observation.HAND, "hand"), (observation.external_name(0), "external"))
+    hidden: tuple[int, ...] = (256, 256)
+    xyz_weight: float = 1.0
+    gripper_weight: float = 1.0
+    encoder_overrides: tuple[tuple[str, nets.EncoderConfig], ...] = ()
+
+    def __post_init__(self):
+        if not isinstance(self.encoder, nets.EncoderConfig):
+            raise ValueError(f"PolicyConfig.encoder must be a nets.EncoderConfig, got {type(self.encoder).__name__}")
+        cams = _pairs("cameras", self.cameras)
+        if not cams:
+            raise ValueError("PolicyConfig.cameras is empty: the policy needs at least one camera")
+        for key, name in cams:
+            if not isinstance(key, str) or not _OBS_KEY.match(key):
+                raise ValueError(f"PolicyConfig.cameras: observation key {key!r} must be 'hand' or 'external_<k>'")
+            if not isinstance(name, str) or not _ENCODER_NAME.match(name):
+                raise ValueError(f"PolicyConfig.cameras: encoder name {name!r} must be an identifier")
+        keys, names = [k for k, _ in cams], [n for _, n in cams]
+        if len(set(keys)) != len(keys) or len(set(names)) != len(names):
+            raise ValueError(f"PolicyConfig.cameras={cams!r}: observation keys and encoder names must be unique "
+                             f"(one encoder per camera)")
+        object.__setattr__(self, "cameras", cams)
+        over = _pairs("encoder_overrides", self.encoder_overrides)
+        for name, c in over:
+            if name not in names:
+                raise ValueError(f"PolicyConfig.encoder_overrides: {name!r} is not an encoder (cameras map to "
+                                 f"{names})")
+            if not isinstance(c, nets.EncoderConfig):
+                raise ValueError(f"PolicyConfig.encoder_overrides[{name!r}] must be a nets.EncoderConfig, got "
+                                 f"{type(c).__name__}")
+        if len({n for n, _ in over}) != len(over):
+            raise ValueError(f"PolicyConfig.encoder_overrides names an encoder twice: {[n for n, _ in over]}")
+        object.__setattr__(self, "encoder_overrides", over)
+        hidden = self.hidden
+        if isinstance(hidden, (str, bytes)) or not isinstance(hidden, Sequence) or any(
+                isinstance(h, bool) or not isinstance(h, (int, np.integer)) or h < 1 for h in hidden):
+            raise ValueError(f"PolicyConfig.hidden={hidden!r} must be a sequence of ints >= 1 (may be empty)")
+        object.__setattr__(self, "hidden", tuple(int(h) for h in hidden))
+        object.__setattr__(self, "xyz_weight", _weight("xyz_weight", self.xyz_weight))
+        object.__setattr__(self, "gripper_weight", _weight("gripper_weight", self.gripper_weight))
+        if self.xyz_weight == 0 and self.gripper_weight == 0:
+            raise ValueError("PolicyConfig: xyz_weight and gripper_weight are both 0: the loss would be constant")
+
+    @property
+    def encoder_names(self) -> tuple[str, ...]:
+        return tuple(n for _, n in self.cameras)
+
+    def encoder_config(self, name: str) -> nets.EncoderConfig:
+        if name not in self.encoder_names:
+            raise ValueError(f"no encoder {name!r}; this policy has {list(self.encoder_names)}")
+        return dict(self.encoder_overrides).get(name, self.encoder)
+
+    @property
+    def input_dim(self) -> int:
+        """MLP input: every camera's features, then ee xyz (3) and gripper opening (1)."""
+        return sum(self.encoder_config(n).feature_dim for n in self.encoder_names) + 4
+
+
+class Head(nn.Module):
+    """MLP: (B, input_dim) -> (B, 4) = xyz (XYZ_SCALE units, about the workspace centre) + gripper logit."""
+
+    hidden: tuple[int, ...]
+
+    @nn.compact
+    def __call__(self, x):
+        for i, h in enumerate(self.hidden):
+            x = nn.relu(nn.Dense(h, name=f"hidden{i}")(x))
+        return nn.Dense(4, name="out")(x)
+
+
+def _check_cfg(cfg) -> PolicyConfig:
+    if not isinstance(cfg, PolicyConfig):
+        raise ValueError(f"cfg must be a policy.PolicyConfig, got a {type(cfg).__name__}")
+    return cfg
+
+
+def init(key: jax.Array, cfg: PolicyConfig, image_size: int | tuple[int, int] = 84) -> dict:
+    """Fresh parameters {"encoders": {name: nets variables}, "head": MLP params}; BatchNorm encoders carry their
+    "batch_stats" inside their own variables."""
+    cfg = _check_cfg(cfg)
+    k_enc, k_head = jax.random.split(key)
+    encoders = nets.init_encoders(k_enc, {n: cfg.encoder_config(n) for n in cfg.encoder_names},
+                                  image_size=image_size)
+    return {"encoders": encoders, "head": _jitted_head_init(cfg.hidden, cfg.input_dim)(k_head)}
+
+
+@functools.lru_cache(maxsize=32)
+def _jitted_head_init(hidden: tuple[int, ...], input_dim: int) -> Callable:
+    return jax.jit(lambda key: nets.fast_init(Head(hidden), key, jnp.zeros((1, input_dim), jnp.float32))["params"])
+
+
+def _check_obs(obs, cfg: PolicyConfig) -> int:
+    if not isinstance(obs, Mapping) or not all(k in obs for k in ("images", "ee_pos", "gripper")):
+        raise ValueError("obs must be a dict with 'images', 'ee_pos' and 'gripper' (observation.observe / a "
+                         f"DemoLoader batch), got {list(obs) if isinstance(obs, Mapping) else type(obs).__name__}")
+    missing = [k for k, _ in cfg.cameras if k not in obs["images"]]
+    if missing:
+        raise ValueError(f"obs['images'] lacks camera(s) {missing} the policy reads; it has {list(obs['images'])}")
+    b = None
+    for k, _ in cfg.cameras:
+        nets.check_images(obs["images"][k], f"obs['images'][{k!r}]")
+        b = obs["images"][k].shape[0] if b is None else b
+        if obs["images"][k].shape[0] != b:
+            raise ValueError(f"camera batches differ: {[tuple(obs['images'][c].shape) for c, _ in cfg.cameras]}")
+    for k, d in (("ee_pos", 3), ("gripper", 1)):
+        shape = tuple(np.shape(obs[k]))
+        if shape != (b, d):
+            raise ValueError(f"obs[{k!r}] has shape {shape}; expected ({b}, {d}) for a batch of {b} images")
+    return b
+
+
+def _encoder_variables(variables: dict) -> dict:
+    """Running statistics enter the forward pass as constants: no gradient reaches them, so an optimiser step
+    leaves them exactly as they are (frozen in adaptation; replaced by `with_batch_stats` in BC)."""
+    if "batch_stats" not in variables:
+        return variables
+    return {**variables, "batch_stats": jax.lax.stop_gradient(variables["batch_stats"])}
+
+
+def features(params: dict, obs: dict, cfg: PolicyConfig, *, train: bool = False) -> tuple[jax.Array, dict]:
+    """MLP input (B, cfg.input_dim): [camera features in cfg.cameras order, ee xyz, gripper], in the MLP's units;
+    and {encoder name: new batch_stats} for BatchNorm encoders when train=True (else {})."""
+    cfg = _check_cfg(cfg)
+    _check_obs(obs, cfg)
+    feats, stats = [], {}
+    for key, name in cfg.cameras:
+        ecfg, variables = cfg.encoder_config(name), _encoder_variables(params["encoders"][name])
+        if train:
+            f, new = nets.apply(variables, obs["images"][key], ecfg, train=True)
+            if "batch_stats" in new:
+                stats[name] = new["batch_stats"]
+        else:
+            f = nets.apply(variables, obs["images"][key], ecfg)
+        feats.append(f)
+    ee = (jnp.asarray(obs["ee_pos"], jnp.float32) - _CENTER) / XYZ_SCALE
+    grip = jnp.asarray(obs["gripper"], jnp.float32) / scene.GRIPPER_OPEN
+    return jnp.concatenate(feats + [ee, grip], axis=-1), stats
+
+
+def predict(params: dict, obs: dict, cfg: PolicyConfig, *, train: bool = False) -> tuple[jax.Array, jax.Array,
+                                                                                          dict]:
+    """(xyz (B, 3) in metres, gripper close logit (B,), new batch_stats as in `features`)."""
+    x, stats = features(params, obs, cfg, train=train)
+    out = Head(cfg.hidden).apply({"params": params["head"]}, x)
+    return _CENTER + XYZ_SCALE * out[:, :3], out[:, 3], stats
+
+
+def act(params: dict, obs: dict, cfg: PolicyConfig) -> jax.Array:
+    """(B, 4) actions: predicted xyz (m) and gripper 1.0 (close) if the logit > 0 else 0.0. BatchNorm uses its
+    stored statistics. For `rollout`, use `make_act(cfg)`, which has the (params, obs) signature."""
+    xyz, logit, _ = predict(params, obs, cfg)
+    return jnp.concatenate([xyz, (logit > 0).astype(jnp.float32)[:, None]], axis=-1)
+
+
+@functools.lru_cache(maxsize=64)
+def make_act(cfg: PolicyConfig) -> Callable[[dict, dict], jax.Array]:
+    """`act` bound to cfg as a `policy(params, obs)` for `rollout.rollout`. Cached per (frozen, hashable) config:
+    rollout jits each policy function once and keys its cache on the function object, so every DAgger round /
+    evaluation with an equal config gets this same function and new params compile nothing."""
+    _check_cfg(cfg)
+
+    def policy_act(params: dict, obs: dict) -> jax.Array:
+        return act(params, obs, cfg)
+
+    policy_act.__doc__ = f"policy.act with {cfg!r}"
+    return policy_act
+
+
+def loss(params: dict, batch: dict, cfg: PolicyConfig, *, train: bool = False) -> tuple[jax.Array, dict]:
+    """BC loss on a DemoLoader batch (observations + "actions" (B, 4), the expert's labels):
+    xyz_weight * MSE(xyz / XYZ_SCALE) + gripper_weight * BCE(gripper logit, label > 0.5).
+
+    Returns (scalar, aux): aux["metrics"] = {loss, xyz_mse (XYZ_SCALE units), gripper_bce, xyz_error_m (mean
+    Euclidean error, m), gripper_accuracy}; aux["batch_stats"] = {encoder: new stats} (BatchNorm with
+    train=True; else {}), to be put back with `with_batch_stats`. train=False freezes BatchNorm statistics.
+    """
+    cfg = _check_cfg(cfg)
+    if not isinstance(batch, Mapping) or "actions" not in batch:
+        raise ValueError("batch must be a DemoLoader batch with 'actions' (B, 4) (the expert's labels)")
+    b = _check_obs(batch, cfg)
+    if tuple(np.shape(batch["actions"])) != (b, 4):
+        raise ValueError(f"batch['actions'] has shape {tuple(np.shape(batch['actions']))}; expected ({b}, 4)")
+    xyz, logit, stats = predict(params, batch, cfg, train=train)
+    labels = jnp.asarray(batch["actions"], jnp.float32)
+    close = (labels[:, 3] > GRIPPER_CLOSE_THRESHOLD).astype(jnp.float32)
+    mse = jnp.mean(((xyz - labels[:, :3]) / XYZ_SCALE) ** 2)
+    bce = jnp.mean(optax.sigmoid_binary_cross_entropy(logit, close))
+    value = cfg.xyz_weight * mse + cfg.gripper_weight * bce
+    metrics = {"loss": value, "xyz_mse": mse, "gripper_bce": bce,
+               "xyz_error_m": jnp.mean(jnp.linalg.norm(xyz - labels[:, :3], axis=-1)),
+               "gripper_accuracy": jnp.mean(((logit > 0) == (close > 0)).astype(jnp.float32))}
+    return value, {"metrics": metrics, "batch_stats": stats}
+
+
+def with_batch_stats(params: dict, batch_stats: Mapping[str, Any]) -> dict:
+    """params with the given encoders' batch_stats replaced (a new dict; the input is untouched)."""
+    encoders = dict(params["encoders"])
+    for name, stats in batch_stats.items():
+        if "batch_stats" not in encoders.get(name, {}):
+            raise ValueError(f"encoder {name!r} has no batch_stats to replace (encoders: {list(encoders)})")
+        encoders[name] = {**encoders[name], "batch_stats": stats}
+    return {**params, "encoders": encoders}
+
+
+def trainable_mask(params: dict) -> dict:
+    """A pytree of bools like params: False for BatchNorm running statistics, True for every weight (for
+    `optax.masked`, e.g. so weight decay cannot touch the statistics; their gradient is zero anyway)."""
+    return {"head": jax.tree.map(lambda _: True, params["head"]),
+            "encoders": {name: {coll: jax.tree.map(lambda _, c=coll: c != "batch_stats", tree)
+                                for coll, tree in variables.items()}
+                         for name, variables in params["encoders"].items()}}
+
+
+def split(params: dict, encoder: str = "external") -> tuple[dict, dict]:
+    """(adapted, frozen): the named encoder's variables, and everything else (the head and the other encoders)."""
+    if encoder not in params["encoders"]:
+        raise ValueError(f"no encoder {encoder!r} to adapt; the policy has {list(params['encoders'])}")
+    others = {n: v for n, v in params["encoders"].items() if n != encoder}
+    return params["encoders"][encoder], {**params, "encoders": others}
+
+
+def merge(adapted: dict, frozen: dict, encoder: str = "external") -> dict:
+    """The inverse of `split`: full policy params with `adapted` as the named encoder."""
+    if encoder in frozen["encoders"]:
+        raise ValueError(f"frozen already holds an encoder {encoder!r}: pass the frozen part of `split`")
+    return {**frozen, "encoders": {**frozen["encoders"], encoder: adapted}}
+
+
+def adaptation_loss(adapted: dict, frozen: dict, batch: dict, cfg: PolicyConfig,
+                    encoder: str = "external") -> tuple[jax.Array, dict]:
+    """`loss` as a function of one encoder's variables only (differentiate w.r.t. `adapted`): the head and the
+    other encoders come in as constants (the frozen policy), BatchNorm statistics frozen (train=False)."""
+    frozen = jax.lax.stop_gradient(frozen)
+    return loss(merge(adapted, frozen, encoder), batch, cfg, train=False)
