@@ -2,13 +2,16 @@
 <mujoco model="mjx_visuomotor_pick_place">
   <compiler angle="radian"/>
 
-  <option timestep="0.005" integrator="implicitfast" iterations="6" ls_iterations="8"/>
+  <option timestep="0.005" tolerance="1e-05" integrator="implicitfast" iterations="6" ls_iterations="6"/>
 
   <size nkey="1"/>
+
+  <statistic extent="2" center="0.4 0 0.2"/>
 
   <visual>
     <quality shadowsize="0" offsamples="0"/>
     <headlight active="false"/>
+    <map znear="0.005"/>
   </visual>
 
   <asset>
@@ -16,6 +19,7 @@
     <material name="robot_dark" specular="0.1" shininess="0.2" rgba="0.22 0.22 0.24 1"/>
     <material name="table_wood" specular="0" shininess="0" rgba="0.72 0.64 0.54 1"/>
     <material name="floor_grey" specular="0" shininess="0" rgba="0.36 0.37 0.39 1"/>
+    <material name="wall_grey" emission="0.35" specular="0" shininess="0" rgba="0.72 0.74 0.77 1"/>
     <material name="cube_red" specular="0.15" shininess="0.3" rgba="0.85 0.12 0.1 1"/>
     <material name="target_green" specular="0" shininess="0" rgba="0.15 0.7 0.25 1"/>
     <mesh name="link0" content_type="model/stl" file="meshes/link0.stl"/>
@@ -37,7 +41,11 @@
     <geom size="0.025 0.025 0.36" pos="0.95 -0.65 -0.41" type="box" contype="0" conaffinity="0" group="1" material="table_wood"/>
     <geom size="0.025 0.025 0.36" pos="0.95 0.65 -0.41" type="box" contype="0" conaffinity="0" group="1" material="table_wood"/>
     <geom name="floor" size="3 3 1.5" pos="0 0 -0.77" type="plane" contype="0" conaffinity="0" group="1" material="floor_grey"/>
-    <camera name="external" quat="0.296198 0.17101 0.469846 0.813798" pos="1.001 0.597073 0.45"/>
+    <geom name="wall0" size="0.02 3 1.5" pos="3 0 0.73" type="box" contype="0" conaffinity="0" group="1" material="wall_grey"/>
+    <geom name="wall1" size="0.02 3 1.5" pos="-3 0 0.73" type="box" contype="0" conaffinity="0" group="1" material="wall_grey"/>
+    <geom name="wall2" size="3 0.02 1.5" pos="0 3 0.73" type="box" contype="0" conaffinity="0" group="1" material="wall_grey"/>
+    <geom name="wall3" size="3 0.02 1.5" pos="0 -3 0.73" type="box" contype="0" conaffinity="0" group="1" material="wall_grey"/>
+    <camera name="external" quat="0.296198 0.17101 0.469846 0.813798" pos="1.001 0.597073 0.45" fovy="50"/>
     <light name="key" castshadow="false" pos="1.2 0.8 2" dir="-0.321521 -0.229658 -0.91863" ambient="0.3 0.3 0.3" diffuse="0.6 0.6 0.6" specular="0.25 0.25 0.25" type="directional"/>
     <light name="fill" castshadow="false" pos="-0.5 -1 2" dir="0.268328 0.357771 -0.894427" diffuse="0.3 0.3 0.3" specular="0 0 0" type="directional"/>
     <geom pos="2.70617e-16 8.23994e-18 -5.27356e-16" quat="1 0 0 0" type="mesh" contype="0" conaffinity="0" group="2" material="robot_white" mesh="link0"/>
@@ -75,10 +83,9 @@
                   <inertial pos="0.010517 -0.004252 0.061597" quat="0.992939 -0.0762041 0.0733595 -0.0537067" mass="0.735522" diaginertia="0.0127345 0.0101055 0.00451803"/>
                   <joint name="panda_joint7" range="-2.8973 2.8973" actuatorfrcrange="-12 12" armature="0.1" damping="20" actuatorfrclimited="false"/>
                   <geom pos="-5.89806e-17 -5.89806e-17 -4.57967e-16" quat="1 0 0 0" type="mesh" contype="0" conaffinity="0" group="2" material="robot_white" mesh="link7"/>
-                  <geom name="palm" size="0.02 0.09 0.012" pos="0 0 0.152" quat="0.92388 0 0 -0.382683" type="box" contype="0" conaffinity="0" group="3" rgba="0 0 0 0"/>
                   <site name="tcp" pos="0 0 0.2104" quat="0.92388 0 0 -0.382683" group="4"/>
                   <site name="panda_link7_origin" size="0.004" group="5"/>
-                  <camera name="hand" quat="0.0965717 0.918818 0.380587 0.0400013" pos="0.0424264 -0.0424264 0.107" fovy="75"/>
+                  <camera name="hand" quat="0.0644466 0.921629 0.381751 0.0266946" pos="0.0424264 -0.0424264 0.127" fovy="75"/>
                   <frame pos="0 0 0.107">
                     <body name="panda_hand" quat="0.92388 0 0 -0.382683">
                       <inertial pos="-0.01 0 0.03" quat="0.5 0.5 0.5 0.5" mass="0.73" diaginertia="0.0025 0.0017 0.001"/>
@@ -118,7 +125,6 @@
     <pair geom1="table" geom2="cube" friction="0.6 0.6 0.01 0.001 0.001"/>
     <pair geom1="panda_leftfinger_tip" geom2="cube" friction="1 1 0.01 0.001 0.001"/>
     <pair geom1="panda_rightfinger_tip" geom2="cube" friction="1 1 0.01 0.001 0.001"/>
-    <pair geom1="palm" geom2="cube" friction="0.6 0.6 0.01 0.001 0.001"/>
     <pair geom1="table" geom2="panda_leftfinger_tip" friction="1 1 0.01 0.001 0.001"/>
     <pair geom1="table" geom2="panda_rightfinger_tip" friction="1 1 0.01 0.001 0.001"/>
   </contact>
@@ -143,7 +149,7 @@
     <general name="act_joint5" joint="panda_joint5" ctrlrange="-2.8973 2.8973" ctrllimited="true" input="pos" biastype="affine" gainprm="2000" biasprm="0 -2000"/>
     <general name="act_joint6" joint="panda_joint6" ctrlrange="-0.0175 3.7525" ctrllimited="true" input="pos" biastype="affine" gainprm="2000" biasprm="0 -2000"/>
     <general name="act_joint7" joint="panda_joint7" ctrlrange="-2.8973 2.8973" ctrllimited="true" input="pos" biastype="affine" gainprm="2000" biasprm="0 -2000"/>
-    <general name="act_gripper" tendon="gripper" ctrlrange="0 0.04" ctrllimited="true" forcelimited="true" forcerange="-40 40" input="pos" biastype="affine" gainprm="300" biasprm="0 -300 -20"/>
+    <general name="act_gripper" tendon="gripper" ctrlrange="0 0.04" ctrllimited="true" forcelimited="true" forcerange="-40 40" input="pos" biastype="affine" gainprm="800" biasprm="0 -800 -30"/>
   </actuator>
 
   <sensor>

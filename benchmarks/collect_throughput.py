@@ -82,8 +82,9 @@ def main(argv=None):
 def pixel_differences(a_path, b_path, n: int) -> dict:
     """Fractions of external-view pixels that differ between two datasets, and that differ by more than 1."""
     total = nonzero = big = 0
-    for i in range(n):
-        a, b = data.read_episode(a_path, i), data.read_episode(b_path, i)
+    with data.open_dataset(a_path) as fa, data.open_dataset(b_path) as fb:
+        pairs = [(data.read_episode(fa, i), data.read_episode(fb, i)) for i in range(n)]
+    for a, b in pairs:
         for cam in a.images:
             if cam == collect.HAND:
                 continue  # copied from the source

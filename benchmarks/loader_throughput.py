@@ -18,7 +18,7 @@ cannot show what prefetch is for (overlap with a training step), only what it co
 The default loader (auto cache + fast decode + prefetch) must deliver 5x what the `cpu` training preset
 consumes. That preset is not built yet, so its consumption is an explicit assumption
 (--consumer-samples-per-s, recorded in the JSON): ResNet-18 width 16 at 84 px trains in ~172-205 ms per step
-at batch 128 for ONE encoder (../shared/MEASUREMENTS.md, 2 cores); two encoders at batch 250 ~0.7-0.8 s per
+at batch 128 for ONE encoder (the team's measurements of 2026-12-13, 2 cores); two encoders at batch 250 ~0.7-0.8 s per
 step, i.e. ~330-370 samples/s; default 350. Writes benchmarks/results/loader_throughput.json
 (loader_throughput_quick.json with --quick).
 """
@@ -179,7 +179,7 @@ def main(argv=None):
         "assumption": {"consumer_samples_per_s": args.consumer_samples_per_s, "target_factor": TARGET_FACTOR,
                        "target_samples_per_s": target,
                        "source": "ResNet-18 width 16, 84 px, JAX train step 172-205 ms at batch 128 for one "
-                                 "encoder (../shared/MEASUREMENTS.md); two encoders at batch 250 ~0.7-0.8 s/step"},
+                                 "encoder (team measurements, 2026-12-13); two encoders at batch 250 ~0.7-0.8 s/step"},
         "dataset": {k: summary[k] for k in ("episodes", "samples", "bytes_on_disk", "env_args")},
         "rows": rows, "pass": ok})
     print(f"wrote {out}")

@@ -14,15 +14,15 @@ import contextlib
 import json
 import os
 import pathlib
-import re
 import sys
 import time
 from collections.abc import Callable
 from typing import NamedTuple
 
 import mjx_visuomotor
+from mjx_visuomotor.data.schema import external_index  # naming only: imports numpy, no JAX or h5py
 
-SEED_MAX = 2**32 - 1  # jax.random.PRNGKey takes a uint32 seed
+SEED_MAX = 2**32 - 1  # seeds are uint32 (jax.random.PRNGKey, `seeding`)
 CAMERA_SETS = ("canonical", "baseline", "sampled")
 DEFAULT_N_SAMPLED = 6
 
@@ -178,19 +178,22 @@ def _collect_config(**fields):
     return collect.CollectConfig(**fields)
 
 
-def _object_configs(args):
-    """(N, 5): with --canonical the first N of the 20 canonical configurations, else N sampled from --seed."""
+def _object_configs(args, start: int = 0):
+    """((N, 5) configs, their ids): with --canonical the first N of the 20 canonical configurations (ids 0..N-1),
+    else configs start..start+N-1 of --seed's sequence (the sampler is prefix-stable), ids the same indices.
+    Appending passes start = the file's episode count, so appended episodes are new configurations with their
+    own noise (ids key every random draw) instead of copies of the file's first ones."""
     from mjx_visuomotor.sim import objects
 
     if args.canonical:
         if args.episodes > objects.N_CANONICAL:
             raise UsageError(f"--episodes with --canonical takes the first N of the {objects.N_CANONICAL} canonical "
                              f"object configurations, so N <= {objects.N_CANONICAL}; got {args.episodes}")
-        return objects.canonical_object_configs()[: args.episodes]
-    return objects.sample_object_configs(args.seed, args.episodes)
+        return objects.canonical_object_configs()[: args.episodes], list(range(args.episodes))
+    ids = list(range(start, start + args.episodes))
+    return objects.sample_object_configs(args.seed, start + args.episodes)[start:], ids
 
 
-_EXTERNAL_KEY = re.compile(r"^external_(\d+)$")
 
 
 def cameras_from_json(obj, where: str) -> list:
@@ -201,8 +204,8 @@ def cameras_from_json(obj, where: str) -> list:
 
     if isinstance(obj, dict):
         items = list(obj.items())
-        if all(_EXTERNAL_KEY.match(k) or not _is_external(v) for k, v in items):
-            items.sort(key=lambda kv: int(_EXTERNAL_KEY.match(kv[0]).group(1)) if _EXTERNAL_KEY.match(kv[0]) else -1)
+        if all(external_index(k) is not None or not _is_external(v) for k, v in items):
+            items.sort(key=lambda kv: -1 if external_index(kv[0]) is None else external_index(kv[0]))
     elif isinstance(obj, list):
         items = [(f"[{i}]", v) for i, v in enumerate(obj)]
     else:
@@ -266,8 +269,12 @@ def _check_append_target(info, external, size: int) -> None:
     """Appending must keep the file's camera configs and image size: compare before simulating."""
     from mjx_visuomotor import collect
 
-    want = json.loads(json.dumps(collect.camera_configs_attr(external, size), sort_keys=True))
-    if info.camera_configs != want:
+    from mjx_visuomotor import data
+
+    want = collect.camera_configs_attr(external, size)
+    have = info.camera_configs
+    if any(k not in have or k not in want or data.camera_config_diff(have[k], want[k], ignore=())
+           for k in set(have) | set(want)):
         n_ext = sum(_is_external(c) for c in info.camera_configs.values())
         sizes = sorted({s[0] for s in info.image_shapes.values()})
         if n_ext == len(external) and sizes == [size]:
@@ -303,27 +310,30 @@ def _cmd_expert(args) -> Work:
     _check_seed(args)
     from mjx_visuomotor.sim import env as envm
 
-    oc = _object_configs(args)
+    oc, _ = _object_configs(args)
     cfg = envm.EnvConfig(backend=args.backend)
 
     def work() -> int:
-        import jax
         import numpy as np
 
-        from mjx_visuomotor.sim import expert
+        from mjx_visuomotor import rollout
 
         env = envm.make_env(cfg)
-        t = time.perf_counter()
-        state = env.reset(jax.random.PRNGKey(args.seed), oc)
-        final, traj = envm.rollout(env, state, expert.expert_action)
-        dt = time.perf_counter() - t
-        success = np.asarray(final.success)
-        lifted = np.asarray(traj["lifted"]).any(axis=0)
-        print(json.dumps({"backend": env.backend, "episodes": len(oc), "success_rate": float(success.mean()),
-                          "lifted_rate": float(lifted.mean()), "seconds": round(dt, 2),
+        try:
+            t = time.perf_counter()
+            # The same rollout path (and seeding) as `mjxv collect --seed`, without rendering.
+            res = rollout.rollout(env, None, [], oc, seed=args.seed, record_images=False)
+            dt = time.perf_counter() - t
+        finally:
+            if hasattr(env, "close"):
+                env.close()
+        s = res.summary()
+        print(json.dumps({"backend": env.backend, "episodes": len(oc), "success_rate": s["success_rate"],
+                          "lifted_rate": s["lifted_rate"], "seconds": round(dt, 2),
                           "control_steps": int(len(oc) * cfg.episode_length)}, indent=2))
-        if not success.all():
-            print(f"failed episodes: {np.where(~success)[0].tolist()}", file=sys.stderr)
+        failed = np.flatnonzero(~res.success[:, -1])
+        if len(failed):
+            print(f"failed episodes: {failed.tolist()}", file=sys.stderr)
         return 0
 
     return work
@@ -342,15 +352,15 @@ def _cmd_collect(args) -> Work:
 
     cfg = _collect_config(image_size=args.size, action_noise=args.noise, seed=args.seed, render_workers=args.workers)
     env_cfg = envm.EnvConfig(backend=args.backend)
-    oc = _object_configs(args)
+    oc, ids = _object_configs(args, start=target.num_episodes if target is not None else 0)
     external = _external_cameras(args)
     if target is not None:
         _check_append_target(target, external, args.size)
     _output_folder(args.out)
 
     def work() -> int:
-        summary = collect.collect(args.out, oc, external, env_cfg, cfg, dagger_round=args.round,
-                                  append=args.append, overwrite=args.overwrite)
+        summary = collect.collect(args.out, oc, external, env_cfg, cfg, object_config_ids=ids,
+                                  dagger_round=args.round, append=args.append, overwrite=args.overwrite)
         print(json.dumps(summary, indent=2))
         return 0
 
@@ -415,7 +425,7 @@ def info_lines(info, summary: dict) -> list[str]:
              if {"episode_length", "control_hz"} <= set(env) else "")
     lines.append(f"  backend       {env.get('backend', '?')}{steps}")
     lines.append(f"  cameras       {len(info.camera_configs)}")
-    for name in sorted(info.camera_configs, key=lambda k: (not _EXTERNAL_KEY.match(k), _camera_order(k))):
+    for name in sorted(info.camera_configs, key=lambda k: (external_index(k) is None, _camera_order(k))):
         cfg = info.camera_configs[name]
         shape = info.image_shapes.get(name) or (cfg.get("height"), cfg.get("width"))
         res = f"{shape[1]}x{shape[0]}" if shape[0] else "?"
@@ -446,8 +456,8 @@ def _g(value) -> str:
 
 
 def _camera_order(name: str):
-    m = _EXTERNAL_KEY.match(name)
-    return (int(m.group(1)), "") if m else (0, name)
+    k = external_index(name)
+    return (k, "") if k is not None else (0, name)
 
 
 def _cmd_render_grid(args) -> Work:
@@ -544,7 +554,8 @@ def build_parser() -> argparse.ArgumentParser:
              "mjxv collect --episodes 10 --seed 1 --noise 0.005 --round 1 --append --out data/demos.hdf5")
     _add_out(s, pathlib.Path("data/demos.hdf5"), "dataset")
     s.add_argument("--append", action="store_true",
-                   help="add the episodes to the existing --out (crash-safe; same cameras and --size)")
+                   help="add the episodes to the existing --out (crash-safe; same cameras and --size; sampled "
+                        "object configurations continue --seed's sequence after the file's episodes)")
     s.add_argument("--episodes", type=int, default=20, help="episodes (with --canonical: the first N, N <= 20)")
     s.add_argument("--canonical", action="store_true", help="use the canonical object configurations, else sample")
     _add_cameras(s, "canonical")

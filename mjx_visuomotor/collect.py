@@ -111,6 +111,9 @@ def collect(out_path, object_configs, camera_configs: Sequence[cameras.CameraCon
     """
     t0 = time.perf_counter()
     _check_output(out_path, append, overwrite)
+    seeding.stream_key(cfg.seed, seeding.Stream.RESET)  # seed and round are uint32: refuse others up front
+    if isinstance(dagger_round, bool) or not isinstance(dagger_round, int) or not 0 <= dagger_round < 2**32:
+        raise ValueError(f"dagger_round={dagger_round!r} must be an int in [0, 2**32)")
     oc = objects.validate_object_configs(object_configs)
     if not len(oc):
         raise ValueError("object_configs is empty: nothing to collect")
@@ -187,6 +190,17 @@ def _check_append_cameras(out_path, attr: dict) -> None:
                          f"with the file's cameras and image size, or write a new file")
 
 
+def _scene_config(env_args: dict, path) -> scene.SceneConfig:
+    """The SceneConfig a dataset was recorded with (its env_args["scene"]), default if not recorded."""
+    recorded = env_args.get("scene")
+    if not isinstance(recorded, dict):
+        return scene.SceneConfig()
+    try:
+        return scene.SceneConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in recorded.items()})
+    except (TypeError, ValueError) as e:
+        raise data.DatasetError(f"{path}: env_args['scene'] is not a valid SceneConfig: {e}") from e
+
+
 def _check_output(out_path, append: bool, overwrite: bool) -> None:
     """Refuse, before any work, to replace an existing output without `overwrite` or to append to a missing one."""
     exists = os.path.exists(out_path)
@@ -232,24 +246,32 @@ def rerender(src_path, out_path, camera_configs: Sequence[cameras.CameraConfig],
     external = list(camera_configs)
     from mjx_visuomotor.render import Renderer
 
-    model = scene.build_model()
-    want = info.env_args.get("model_hash")
-    if want and want != scene.model_hash(model):
-        raise data.DatasetError(f"{src_path}: recorded with scene hash {want}, this scene is "
-                                f"{scene.model_hash(model)}; re-rendering would not reproduce the recorded scene")
+    model = scene.build_model(_scene_config(info.env_args, src_path))
+    want, have = info.env_args.get("model_hash"), scene.model_hash(model)
+    if want and want != have:
+        if info.env_args.get("model_hash_version") != scene.MODEL_HASH_VERSION:
+            raise data.DatasetError(f"{src_path}: recorded by an older mjx_visuomotor whose scene hash "
+                                    f"(version {info.env_args.get('model_hash_version', 1)}) covered fewer fields, so "
+                                    f"it cannot be checked against this scene (hash v{scene.MODEL_HASH_VERSION} "
+                                    f"{have}); collect it again")
+        raise data.DatasetError(f"{src_path}: recorded with scene hash {want}, this scene is {have}; "
+                                f"re-rendering would not reproduce the recorded scene")
     renderer = Renderer(model, size, size, workers=render_workers, max_cameras=max(1, len(external)))
     bar = _progress(info.num_episodes, "rerender", progress)
 
+    def rerendered(ep: data.Episode) -> data.Episode:
+        images = render_episode(renderer, ep.states, external)
+        if HAND in ep.images and ep.images[HAND].shape[1] == size:
+            images[HAND] = ep.images[HAND]  # the hand view does not change: keep the recorded bytes
+        if bar is not None:
+            bar.update(1)
+        interrupt.check()
+        return dataclasses.replace(ep, images=images)
+
     def episodes():
-        for i in range(info.num_episodes):
-            ep = data.read_episode(src_path, i)
-            images = render_episode(renderer, ep.states, external)
-            if HAND in ep.images and ep.images[HAND].shape[1] == size:
-                images[HAND] = ep.images[HAND]  # the hand view does not change: keep the recorded bytes
-            if bar is not None:
-                bar.update(1)
-            interrupt.check()
-            yield dataclasses.replace(ep, images=images)
+        with data.open_dataset(src_path) as src:  # validated once, not once per episode
+            for i in range(info.num_episodes):
+                yield rerendered(data.read_episode(src, i))
 
     try:
         data.write_dataset(out_path, episodes(), env_args=info.env_args, overwrite=overwrite,

@@ -10,8 +10,7 @@ from __future__ import annotations
 TABLE_EXTENT = (-0.3, 1.0, -0.7, 0.7)  # table top footprint: x_min, x_max, y_min, y_max (m)
 TABLE_TOP_Z = 0.0
 TABLE_THICKNESS = 0.05  # visual slab under the collision plane
-TABLE_LEG_LENGTH = 0.72
-FLOOR_Z = -0.77  # the floor plane (visual only)
+FLOOR_Z = -0.77  # the floor plane (visual only); the table's legs reach down to it
 ROOM_HALF_SIZE = 3.0  # walls of a 6 m x 6 m room (visual only)
 WALL_HEIGHT = 3.0
 WORKSPACE_CENTER = (0.5, 0.0, 0.0)  # what every external camera must see

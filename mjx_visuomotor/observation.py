@@ -15,12 +15,7 @@ import numpy as np
 from mjx_visuomotor import cameras
 from mjx_visuomotor.sim import state as statem
 
-HAND = "hand"
-
-
-def external_name(k: int) -> str:
-    """Name of the k-th external camera in observations and datasets: 'external_<k>'."""
-    return f"external_{k}"
+from mjx_visuomotor.data.schema import HAND, external_index, external_name  # noqa: F401 - one naming
 
 
 def camera_names(n_external: int) -> tuple[str, ...]:
@@ -45,9 +40,13 @@ def observe_vectors(state_vectors: np.ndarray, ee_pos, gripper, renderer,
     out = renderer.render(state_vectors, camera_configs, include_hand=True)
     images = {external_name(k): out["external"][:, k] for k in range(out["external"].shape[1])}
     images[HAND] = out["hand"]
-    b = len(state_vectors)
-    return {"images": images, "ee_pos": np.asarray(ee_pos, np.float32).reshape(b, 3),
-            "gripper": np.asarray(gripper, np.float32).reshape(b, 1)}
+    return {"images": images, **low_dim(ee_pos, gripper)}
+
+
+def low_dim(ee_pos, gripper) -> dict:
+    """The non-image part of an observation: {"ee_pos": (B, 3) float32, "gripper": (B, 1) float32}."""
+    ee = np.asarray(ee_pos, np.float32).reshape(-1, 3)
+    return {"ee_pos": ee, "gripper": np.asarray(gripper, np.float32).reshape(len(ee), 1)}
 
 
 def observe(states, renderer, camera_configs: Sequence[cameras.CameraConfig]) -> dict:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import functools
 import time
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
@@ -58,9 +59,15 @@ class _Kinematics:
     gripper: Any
 
 
-@jax.jit
-def _expert_label(ee_pos, cube_pos, target_pos, gripper):
-    return expert.expert_action(_Kinematics(ee_pos, cube_pos, target_pos, gripper))
+@functools.partial(jax.jit, static_argnames="cfg")
+def _expert_label(ee_pos, cube_pos, target_pos, gripper, cfg: expert.ExpertConfig):
+    return expert.expert_action(_Kinematics(ee_pos, cube_pos, target_pos, gripper), cfg)
+
+
+def expert_config_for(env) -> expert.ExpertConfig:
+    """The expert's config for env's scene: its `cube_half_size` must be the scene's, or every phase test
+    (holding, placed, on the table) and hence every DAgger label is computed for the wrong cube."""
+    return expert.ExpertConfig(cube_half_size=env.cfg.scene.cube_half_size)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -141,7 +148,9 @@ def rollout(env, renderer, camera_configs: Sequence[cameras.CameraConfig], objec
     (default 1 without a policy, 0 with one). action_noise: std (m) of Gaussian noise on the executed xyz;
     gripper_flip_prob: probability of flipping the executed gripper command (g -> 1 - g). Labels stay clean.
     episode_ids (default 0..B-1, unique) and round key every random draw (`seeding`), with `seed`.
-    renderer: a `render.Renderer` of env's scene; camera_configs: the external cameras. Calls
+    renderer: a `render.Renderer` of env's scene; camera_configs: the external cameras. renderer None (with
+    policy None and record_images False) rolls the expert out without rendering anything, e.g. to measure its
+    success (`mjxv expert`); `images` is then empty. Calls
     `interrupt.check()` every control step; `on_step(t)`, if given, after each (e.g. to drive a caller's progress
     bar). Returns a `Rollout` of (B, T, ...) arrays.
     """
@@ -163,7 +172,10 @@ def rollout(env, renderer, camera_configs: Sequence[cameras.CameraConfig], objec
     beta = _check_rate("beta", 0.0 if beta is None else beta, 1.0)
     action_noise = _check_rate("action_noise", action_noise, 0.1)
     gripper_flip_prob = _check_rate("gripper_flip_prob", gripper_flip_prob, 1.0)
-    if renderer.state_size != env.state_size:
+    if renderer is None and (policy is not None or record_images):
+        raise ValueError("renderer=None renders nothing: only for the expert alone (policy None) with "
+                         "record_images=False")
+    if renderer is not None and renderer.state_size != env.state_size:
         raise ValueError(f"the renderer's model has state size {renderer.state_size}, the env's {env.state_size}: "
                          f"render the env's scene (Renderer(env.model, ...))")
 
@@ -173,6 +185,7 @@ def rollout(env, renderer, camera_configs: Sequence[cameras.CameraConfig], objec
     flips = draw(seeding.Stream.GRIPPER_FLIP) < gripper_flip_prob if gripper_flip_prob else None
     coin = draw(seeding.Stream.BETA) < beta if 0 < beta < 1 else np.full((b, t_max), beta == 1)
     act = None if policy is None else jitted_policy(policy)
+    expert_cfg = expert_config_for(env)
     timer = dict.fromkeys(("sim", "render", "policy", "expert", "record"), 0.0)
     clock = time.perf_counter
 
@@ -186,10 +199,11 @@ def rollout(env, renderer, camera_configs: Sequence[cameras.CameraConfig], objec
             t0 = clock()
             vectors = statem.state_vectors(env.model, state)
             t1 = clock()
-            obs = observation.observe_vectors(vectors, state.ee_pos, state.gripper, renderer, cams)
+            obs = (observation.observe_vectors(vectors, state.ee_pos, state.gripper, renderer, cams)
+                   if renderer is not None else observation.low_dim(state.ee_pos, state.gripper))
             t2 = clock()
-            label = np.asarray(_expert_label(state.ee_pos, state.cube_pos, state.target_pos, state.gripper),
-                               np.float32)
+            label = np.asarray(_expert_label(state.ee_pos, state.cube_pos, state.target_pos, state.gripper,
+                                             expert_cfg), np.float32)
             t3 = clock()
             learner = None if act is None else _check_policy_output(act(params, obs), b)
             t4 = clock()

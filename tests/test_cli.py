@@ -15,6 +15,7 @@ import sys
 import threading
 import time
 
+import numpy as np
 import pytest
 
 import mjx_visuomotor
@@ -306,6 +307,22 @@ def test_append_with_the_files_cameras(tmp_path, dataset):
     assert rc == 0, err
     info = data.validate_dataset(path)
     assert info.num_episodes == 2 and info.rounds == (0, 1)
+
+
+def test_append_of_sampled_configs_continues_the_seeds_sequence(tmp_path):
+    """An append with the same --seed adds NEW object configurations (ids continue), not copies of the first."""
+    from mjx_visuomotor.sim import objects
+
+    path = tmp_path / "s.hdf5"
+    for extra in ([], ["--append"]):
+        rc, _, err, _ = mjxv("collect", "--episodes", "1", "--seed", "5", "--cameras", "baseline", *SMALL,
+                             "--out", path, *extra)
+        assert rc == 0, err
+    first, second = data.read_episode(path, 0), data.read_episode(path, 1)
+    assert (first.object_config_id, second.object_config_id) == (0, 1)
+    want = objects.sample_object_configs(5, 2)
+    assert list(second.object_config.values()) == pytest.approx(list(want[1]))
+    assert not np.array_equal(first.states, second.states)
 
 
 def test_ctrl_c_stops_promptly_and_leaves_the_old_output(tmp_path, dataset):

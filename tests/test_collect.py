@@ -129,3 +129,17 @@ def test_collect_validates_its_inputs(tmp_path):
         collect.collect(tmp_path / "x.hdf5", objects.canonical_object_configs()[:2], object_config_ids=[1, 1],
                         progress=False)
     assert not (tmp_path / "x.hdf5").exists()
+
+
+def test_rerender_names_an_old_scene_hash_version(dataset, tmp_path):
+    """A dataset from before model_hash v2 gets a message saying so, not just 'hash mismatch'."""
+    path, _ = dataset
+    info = data.validate_dataset(path)
+    old = tmp_path / "old.hdf5"
+    env_args = {k: v for k, v in info.env_args.items() if k != "model_hash_version"}
+    env_args["model_hash"] = "1f083cd214aafc3d"  # a version-1 hash
+    data.write_dataset(old, [data.read_episode(path, 0)], env_args=env_args, camera_configs=info.camera_configs,
+                       state_spec=info.state_spec)
+    with pytest.raises(data.DatasetError, match=r"older mjx_visuomotor .* \(version 1\) covered fewer fields"):
+        collect.rerender(old, tmp_path / "new.hdf5", cameras.CANONICAL[:1], render_workers=1, progress=False)
+    assert not (tmp_path / "new.hdf5").exists()

@@ -223,3 +223,29 @@ def test_camera_sampler_is_prefix_stable():
 
 def test_object_config_sampler_is_prefix_stable():
     np.testing.assert_array_equal(objects.sample_object_configs(5, 3), objects.sample_object_configs(5, 8)[:3])
+
+
+def test_the_expert_alone_rolls_out_without_rendering(c_env, renderer):
+    """`mjxv expert`'s path: renderer None gives the same states, labels and success as the rendered rollout."""
+    seen = rollout.rollout(c_env, renderer, CAMS, OC, n_steps=6, seed=4)
+    blind = rollout.rollout(c_env, None, [], OC, n_steps=6, seed=4, record_images=False)
+    assert blind.images == {}
+    np.testing.assert_array_equal(blind.states, seen.states)
+    np.testing.assert_array_equal(blind.actions, seen.actions)
+    np.testing.assert_array_equal(blind.success, seen.success)
+    with pytest.raises(ValueError, match="renderer=None renders nothing"):
+        rollout.rollout(c_env, None, [], OC, n_steps=2, policy=lambda p, o: o["ee_pos"], record_images=False)
+    with pytest.raises(ValueError, match="renderer=None renders nothing"):
+        rollout.rollout(c_env, None, [], OC, n_steps=2)
+
+
+def test_expert_labels_use_the_envs_cube_size():
+    import types
+
+    from mjx_visuomotor.sim import scene
+
+    env = types.SimpleNamespace(cfg=types.SimpleNamespace(scene=scene.SceneConfig(cube_half_size=0.02)))
+    assert rollout.expert_config_for(env).cube_half_size == 0.02
+    assert rollout.expert_config_for(c_env_default := types.SimpleNamespace(
+        cfg=types.SimpleNamespace(scene=scene.SceneConfig()))) == expert.ExpertConfig()
+    del c_env_default

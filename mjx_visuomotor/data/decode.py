@@ -133,7 +133,7 @@ class FrameReader:
 
     `threads` decoder threads (the calling thread is one of them; 1 = no pool). Thread-safe: h5py serialises
     the raw reads, the decoding runs in parallel. Default 1: on 2 cores (benchmarks/loader_throughput.py, batch
-    250 x 2 views at 84 px, ~1.5 kB chunks) 2 threads took 58.9 ms per batch against 35.4 ms for 1 - the raw
+    250 x 2 views at 84 px, ~1.5 kB chunks) 2 threads took 53-72 ms per batch against 34-47 ms for 1 (3 runs) - the raw
     reads contend for h5py's lock and each chunk inflates in ~19 us, too little work to hand to a pool.
     """
 

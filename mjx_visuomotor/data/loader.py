@@ -114,8 +114,8 @@ class DemoLoader:
     Images: if those of the chosen cameras total at most `cache_bytes` (default: half of MemAvailable;
     0 = never) they are decoded into RAM once (`cache_fill_s`) and batches are fancy-indexed copies;
     otherwise each batch is read from the files (`fast_decode`: raw chunks inflated in `decode_threads`
-    threads, default min(4, cores); else h5py, which is as fast on one core: the decoder pays only with idle
-    cores, e.g. while the cache fills). HDF5's own chunk cache is off, so memory stays what `cache_bytes`
+    threads, default 1; else h5py's per-frame reads, 1.7x slower in benchmarks/loader_throughput.py on 2 cores,
+    where a second decode thread was slower still). HDF5's own chunk cache is off, so memory stays what `cache_bytes`
     says. Epochs run with a background thread `prefetch` batches ahead (0 = in the caller); breaking out of
     an epoch or `close()` stops it.
 

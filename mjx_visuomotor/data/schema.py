@@ -69,7 +69,7 @@ has the file open keeps its old snapshot after a replace.
 
 from __future__ import annotations
 
-__all__ = ['ACTIONS', 'ACTION_DIM', 'ATTR_CAMERA_CONFIGS', 'ATTR_ENV_ARGS', 'ATTR_NUM_SAMPLES', 'ATTR_OBJECT_CONFIG', 'ATTR_OBJECT_CONFIG_ID', 'ATTR_ROUND', 'ATTR_SCHEMA_VERSION', 'ATTR_STATE_SPEC', 'ATTR_SUCCESS', 'ATTR_TOTAL', 'CONFIG_ATOL', 'COMPRESSIONS', 'RESOLUTION_KEYS', 'DATA_GROUP', 'DEFAULT_STATE_SPEC', 'DEMO_PREFIX', 'DatasetError', 'EE_POS', 'EE_POS_DIM', 'EXECUTED_ACTIONS', 'Episode', 'camera_config_diff', 'camera_config_dict', 'FIELDS', 'GRIPPER', 'GRIPPER_DIM', 'IMAGE_CHANNELS', 'IMAGE_SUFFIX', 'LIFTED', 'MASK_GROUP', 'OBS_GROUP', 'SCHEMA_VERSION', 'STATES', 'SUCCESS', 'SUPPORTED_SCHEMA_VERSIONS', 'demo_name', 'image_key']
+__all__ = ['HAND', 'EXTERNAL_NAME_RE', 'external_name', 'external_index', 'ACTIONS', 'ACTION_DIM', 'ATTR_CAMERA_CONFIGS', 'ATTR_ENV_ARGS', 'ATTR_NUM_SAMPLES', 'ATTR_OBJECT_CONFIG', 'ATTR_OBJECT_CONFIG_ID', 'ATTR_ROUND', 'ATTR_SCHEMA_VERSION', 'ATTR_STATE_SPEC', 'ATTR_SUCCESS', 'ATTR_TOTAL', 'CONFIG_ATOL', 'COMPRESSIONS', 'RESOLUTION_KEYS', 'DATA_GROUP', 'DEFAULT_STATE_SPEC', 'DEMO_PREFIX', 'DatasetError', 'EE_POS', 'EE_POS_DIM', 'EXECUTED_ACTIONS', 'Episode', 'camera_config_diff', 'camera_config_dict', 'FIELDS', 'GRIPPER', 'GRIPPER_DIM', 'IMAGE_CHANNELS', 'IMAGE_SUFFIX', 'LIFTED', 'MASK_GROUP', 'OBS_GROUP', 'SCHEMA_VERSION', 'STATES', 'SUCCESS', 'SUPPORTED_SCHEMA_VERSIONS', 'demo_name', 'image_key']
 
 import json
 import re
@@ -122,6 +122,22 @@ DEFAULT_STATE_SPEC = "mjSTATE_FULLPHYSICS"
 COMPRESSIONS = ("gzip", "lzf")
 CONFIG_ATOL = 1e-9  # camera configs agree when their floats differ by at most this (absolute)
 RESOLUTION_KEYS = ("height", "width")  # camera-config fields that are frame size, not camera identity
+
+
+# Camera names, in datasets and observations alike: "hand", and "external_<k>" for the k-th external camera.
+HAND = "hand"
+EXTERNAL_NAME_RE = re.compile(r"^external_(0|[1-9][0-9]*)$")
+
+
+def external_name(k: int) -> str:
+    """Name of the k-th external camera: 2 -> 'external_2'."""
+    return f"external_{k}"
+
+
+def external_index(name: str) -> int | None:
+    """k for 'external_<k>', None for any other name."""
+    m = EXTERNAL_NAME_RE.match(name)
+    return int(m.group(1)) if m else None
 
 
 def image_key(camera: str) -> str:

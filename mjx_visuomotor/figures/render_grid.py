@@ -12,20 +12,19 @@ from mjx_visuomotor.render import Renderer
 
 def expert_mid_episode_state(seed: int = 0) -> np.ndarray:
     """(S,) state vector of the scripted expert holding the cube lifted, for object config 0 (deterministic)."""
-    import jax
-
+    from mjx_visuomotor import rollout
     from mjx_visuomotor.sim import env as envm
-    from mjx_visuomotor.sim import expert, objects
+    from mjx_visuomotor.sim import objects
 
     e = envm.make_env(envm.EnvConfig(backend="mujoco", nthread=1))
     try:
-        state = e.reset(jax.random.PRNGKey(seed), objects.canonical_object_configs()[:1])
-        _, traj = envm.rollout(e, state, expert.expert_action, n_steps=60)
+        res = rollout.rollout(e, None, [], objects.canonical_object_configs()[:1], seed=seed, n_steps=60,
+                              record_images=False)
     finally:
         e.close()
-    lifted = np.flatnonzero(traj["lifted"][:, 0])
-    t = int(lifted[0]) + 3 if len(lifted) else len(traj["lifted"]) // 2
-    return traj["state_vector"][min(t, len(traj["lifted"]) - 1), 0]
+    lifted = np.flatnonzero(res.lifted[0])
+    t = int(lifted[0]) + 3 if len(lifted) else res.n_steps // 2
+    return res.states[0, min(t, res.n_steps - 1)]
 
 
 def write_render_grid(path, state_vector=None, size: int = 256) -> pathlib.Path:

@@ -6,7 +6,7 @@
 
 Flax linen, not NNX: a linen model is a pure function of a variables pytree, so `jax.grad`, `vmap` and MAML's
 inner loop see plain arrays (NNX's BatchNorm under `jax.grad` raised "Cannot mutate BatchStat from a different
-trace level", ../shared/MEASUREMENTS.md). The trunk is torchvision's ResNet-18 without its fc layer: a 7x7/2 stem
+trace level", measured on this project's CPUs). The trunk is torchvision's ResNet-18 without its fc layer: a 7x7/2 stem
 conv, a 3x3/2 max-pool, stages of BasicBlocks (2-2-2-2) at widths w-2w-4w-8w, 1x1 projection shortcuts where
 the shape changes, convolutions without bias and torchvision's explicit paddings; at width 64 it has
 torchvision's 11,176,512 parameters. Heads: global average pooling (the paper's; 8w = 512 features at width

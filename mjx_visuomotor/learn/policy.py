@@ -38,12 +38,11 @@ import optax
 
 from mjx_visuomotor import geometry, observation
 from mjx_visuomotor.learn import nets
-from mjx_visuomotor.sim import scene
+from mjx_visuomotor.sim import controller, scene
 
 XYZ_SCALE = 0.1  # m: the MLP's unit of position (inputs and outputs)
-GRIPPER_CLOSE_THRESHOLD = 0.5  # a label's gripper > 0.5 means "close" (sim.controller's convention)
+GRIPPER_CLOSE_THRESHOLD = controller.GRIPPER_CLOSED_THRESHOLD  # a gripper > this means "close"
 _CENTER = np.asarray(geometry.WORKSPACE_CENTER, np.float32)
-_OBS_KEY = re.compile(rf"^({observation.HAND}|external_\d+)$")
 _ENCODER_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
@@ -86,7 +85,7 @@ class PolicyConfig:
         if not cams:
             raise ValueError("PolicyConfig.cameras is empty: the policy needs at least one camera")
         for key, name in cams:
-            if not isinstance(key, str) or not _OBS_KEY.match(key):
+            if not isinstance(key, str) or (key != observation.HAND and observation.external_index(key) is None):
                 raise ValueError(f"PolicyConfig.cameras: observation key {key!r} must be 'hand' or 'external_<k>'")
             if not isinstance(name, str) or not _ENCODER_NAME.match(name):
                 raise ValueError(f"PolicyConfig.cameras: encoder name {name!r} must be an identifier")

@@ -96,6 +96,6 @@ def joint_targets(sensordata, q_arm, action, joint_low, joint_high, config: Cont
     dq = dq + (null @ (config.nullspace_gain * (jnp.asarray(scene.HOME_QPOS) - q_arm))[..., None])[..., 0]
     dq = jnp.clip(dq, -config.max_joint_step, config.max_joint_step)
     q_des = jnp.clip(q_arm + dq, joint_low, joint_high)
-    grip = jnp.where(action[..., 3:4] > 0.5, 0.0, scene.GRIPPER_OPEN)
+    grip = jnp.where(action[..., 3:4] > GRIPPER_CLOSED_THRESHOLD, 0.0, scene.GRIPPER_OPEN)
     return jnp.concatenate([q_des, grip.astype(q_des.dtype)], axis=-1)
 

@@ -202,6 +202,7 @@ class _EnvBase:
         the scene's `model_hash` and the state layout name."""
         return {**self.cfg.to_dict(), "backend": self.backend, "jax_platform": jax.default_backend(),
                 "mjx_chunk": self.mjx_chunk, "model_hash": scene.model_hash(self.model),
+                "model_hash_version": scene.MODEL_HASH_VERSION,
                 "state_spec": STATE_SPEC_NAME}
 
     def _targets(self, sensordata, qpos, actions):
