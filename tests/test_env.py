@@ -178,35 +178,53 @@ def test_mjx_expert_success_and_parity_with_c(c_env, mjx_env):
 H = 0.025  # the scene's cube half-size
 # (TCP, cube centre, target xy, finger opening) -> the default action, then (changed thresholds, action).
 # Expected actions are worked out by hand from the phase rules in `expert.expert_action`.
+G = H - 0.015  # the open hand's grasp height: `grasp_depth` below the centre of a cube on the table
 EXPERT_CASES = {
-    "approach funnel": (((0.514, 0, 0.30), (0.5, 0, H), (0.5, 0.2), 0.04), (0.5, 0, H + 0.05, 0), [
-        ({"funnel_width": 0.01}, (0.5, 0, H + 0.1, 0)),
-        ({"funnel_dead_zone": 0.014}, (0.5, 0, H, 0)),
-        ({"hover_height": 0.2}, (0.5, 0, H + 0.1, 0)),
-        ({"slow_zone": 0.3}, (0.5, 0, 0.30 - 0.012, 0)),
-        ({"slow_zone": 0.3, "slow_step": 0.1}, (0.5, 0, 0.2, 0))]),
+    "approach funnel": (((0.532, 0, 0.30), (0.5, 0, H), (0.5, 0.2), 0.04), (0.5, 0, G + 0.05, 0), [
+        ({"funnel_width": 0.02}, (0.5, 0, G + 0.1, 0)),
+        ({"funnel_dead_zone": 0.032}, (0.5, 0, G, 0)),
+        ({"hover_height": 0.2}, (0.5, 0, G + 0.1, 0)),
+        ({"grasp_depth": 0.0}, (0.5, 0, H + 0.05, 0))]),
     "low and far: rise first": (((0.55, 0, 0.05), (0.5, 0, H), (0.5, 0.2), 0.04), (0.55, 0, H + 0.1, 0), [
-        ({"far_xy": 0.06}, (0.5, 0, H + 0.1, 0)),
-        ({"low_z": 0.02}, (0.5, 0, H + 0.1, 0))]),
-    "holding: lift": (((0.515, 0, H + 0.005), (0.5, 0, H), (0.5, 0.2), H + 0.001), (0.515, 0, 0.16, 1), [
-        ({"hold_xy": 0.01}, (0.5, 0, H + 0.055, 0)),
-        ({"hold_z": 0.001}, (0.5, 0, H + 0.055, 0)),
-        ({"hold_opening_margin": 0.0005}, (0.5, 0, H + 0.055, 0)),
-        ({"carry_height": 0.2}, (0.515, 0, 0.2, 1))]),
+        ({"far_xy": 0.06}, (0.5, 0, G + 0.095, 0)),
+        ({"low_z": 0.02}, (0.5, 0, G + 0.095, 0))]),
+    "holding: lift": (((0.505, 0, H + 0.005), (0.5, 0, H), (0.5, 0.2), H + 0.001), (0.505, 0, 0.16, 1), [
+        ({"hold_x": 0.004}, (0.5, 0, G, 1)),  # not holding, but at the grasp: close
+        ({"hold_z": 0.001}, (0.5, 0, G, 1)),
+        ({"hold_opening_margin": 0.0005}, (0.5, 0, G, 1)),
+        ({"carry_height": 0.2}, (0.505, 0, 0.2, 1)),
+        ({"regrasp_x": 0.004}, (0.505, 0, H + 0.005, 0))]),  # held too far off-centre: open, grasp again
+    "holding off-centre across the pads: lift": (((0.5, 0.01, H), (0.5, 0, H), (0.5, 0.2), H), (0.5, 0.01, 0.16, 1), [
+        ({"hold_y": 0.005}, (0.5, 0, G, 1))]),
     "holding high: carry": (((0.5, 0, 0.14), (0.5, 0, 0.14), (0.5, 0.2), H), (0.5, 0.2, 0.16, 1), [
         ({"carry_margin": 0.01}, (0.5, 0, 0.16, 1))]),
+    "at carry height near the target: carry": (((0.5, 0, 0.14), (0.5, 0, 0.14), (0.5, 0.03), H),
+                                               (0.5, 0.03, 0.16, 1), [
+        ({"place_tolerance": 0.04}, (0.5, 0.03, H - 0.004, 1))]),  # over the target: lower
+    "held below carry height near the target: keep lowering": (((0.5, 0, 0.08), (0.5, 0, 0.08), (0.5, 0.03), H),
+                                                               (0.5, 0.03, H - 0.004, 1), [
+        ({"lower_tolerance": 0.02}, (0.5, 0, 0.16, 1))]),  # too far off: lift back to carry height
     "placed: retreat": (((0.5, 0, 0.1), (0.5, 0, H), (0.5, 0.02), 0.04), (0.5, 0, H + 0.15, 0), [
         ({"retreat_extra": 0.02}, (0.5, 0, H + 0.12, 0)),
-        ({"placed_xy": 0.015}, (0.5, 0, H, 0))]),
+        ({"placed_xy": 0.015}, (0.5, 0, G, 0))]),
     "placed, cube slightly raised": (((0.5, 0, 0.1), (0.5, 0, H + 0.004), (0.5, 0.02), 0.04),
-                                     (0.5, 0, H + 0.154, 0), [({"on_table_margin": 0.002}, (0.5, 0, H, 0))]),
+                                     (0.5, 0, H + 0.154, 0), [({"on_table_margin": 0.002}, (0.5, 0, G, 0))]),
     "held over the target: lower": (((0.5, 0, 0.033), (0.5, 0, 0.033), (0.5, 0.005), H), (0.5, 0.005, 0.021, 1), [
         ({"placed_hand_margin": 0.015}, (0.5, 0, 0.033, 0)),  # placed: release where it is
         ({"press_depth": 0.0}, (0.5, 0, 0.033, 0)),
-        ({"place_tolerance": 0.004}, (0.5, 0, 0.16, 1))]),  # not over the target: lift
-    "at the grasp: close": (((0.505, 0, 0.03), (0.5, 0, H), (0.5, 0.2), 0.04), (0.5, 0, H, 1), [
-        ({"xy_tolerance": 0.004}, (0.5, 0, 0.03, 0)),
-        ({"z_tolerance": 0.004}, (0.5, 0, 0.03, 0))]),
+        ({"lower_tolerance": 0.004}, (0.5, 0, 0.16, 1))]),  # not over the target: lift
+    "held just above the table: slow down": (((0.5, 0, 0.04), (0.5, 0, 0.04), (0.5, 0.005), H),
+                                             (0.5, 0.005, 0.028, 1), [
+        ({"slow_zone": 0.01}, (0.5, 0.005, 0.021, 1)),
+        ({"slow_step": 0.005}, (0.5, 0.005, 0.035, 1))]),
+    # Cube held 2 cm above the TCP: the hand cannot go below the controller's lowest TCP target (1.5 cm), so
+    # "placed" is measured from there, and the cube is released a few mm above the table.
+    "held high in the fingers at the floor: release": (((0.5, 0, 0.02), (0.5, 0, 0.04), (0.5, 0.005), H),
+                                                        (0.5, 0, 0.02, 0), [
+        ({"placed_hand_margin": 0.004}, (0.5, 0.005, 0.015, 1))]),
+    "at the grasp: close": (((0.505, 0, 0.03), (0.5, 0, H), (0.5, 0.2), 0.04), (0.5, 0, G, 1), [
+        ({"xy_tolerance": 0.004}, (0.5, 0, G, 0)),
+        ({"z_tolerance": 0.004}, (0.5, 0, G, 0))]),
 }
 
 
@@ -238,7 +256,7 @@ def test_every_expert_threshold_is_exercised():
 
 
 @pytest.mark.parametrize("field, value, match", [
-    ("hold_xy", 0.0, r"ExpertConfig.hold_xy=0.0 must be a finite number > 0"),
+    ("hold_x", 0.0, r"ExpertConfig.hold_x=0.0 must be a finite number > 0"),
     ("press_depth", -0.001, r"press_depth=-0.001 must be a finite number >= 0"),
     ("carry_height", float("nan"), "carry_height=nan"),
     ("funnel_width", "0.02", "funnel_width='0.02'"),

@@ -24,9 +24,9 @@ FK_MM, FK_DEG = 1.0, 0.5
 PROJECTION_PX = 0.5
 SILHOUETTE_IOU = 0.9
 EE_RMS_M = 0.02
-# Every episode: measured max 2.37 cm and 1 of 20 above EE_RMS_M (see the test).
+# Every episode: measured max 2.40 cm and 2 of 20 above EE_RMS_M with the noise-robust expert (see the test).
 EE_RMS_MAX_M = 0.026
-EE_RMS_MAX_ABOVE = 1
+EE_RMS_MAX_ABOVE = 2
 
 
 # ------------------------------------------------------------------------------------------ packaging
@@ -156,8 +156,9 @@ def test_median_episode_trajectory_within_2cm(expert_parity):
 
 
 def test_every_episode_trajectory_within_the_measured_bound(expert_parity):
-    """Not every episode meets 2 cm: measured (gripper kp 800) per-episode EE RMS median 1.16 cm, max 2.37 cm,
-    1 of 20 episodes above 2 cm (approach-phase RMS <= 0.91 cm). The deviations come from the grasp, not the
+    """Not every episode meets 2 cm: measured (gripper kp 800, the noise-robust expert of 2026-12-13) per-episode
+    EE RMS median 1.15 cm, max 2.40 cm, 2 of 20 episodes above 2 cm (episodes 4: 2.16, 11: 2.40; approach-phase
+    RMS <= 0.84 cm; the earlier expert: median 1.16, max 2.37, 1 of 20). The deviations come from the grasp, not the
     controller: the yaw-blind expert squeezes yawed cubes into line by contact creep, which MuJoCo's soft
     contacts and Bullet's rigid ones (+ CFM) resolve a few control steps apart (phase timing). Asserted: the
     measured state, so that any drift in either simulator fails here."""

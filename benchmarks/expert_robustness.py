@@ -1,0 +1,93 @@
+"""Expert success off its own path: vs executed-action noise, and taking over after a random start.
+
+    uv run python benchmarks/expert_robustness.py [--configs 200] [--seeds 0 1] [--noise-cm 0 0.5 1 2] [--quick]
+
+DAgger asks the expert for labels at the states a learner reaches, so the expert must recover from them. Noise:
+Gaussian, std per axis on the executed xyz at every control step, labels clean (`rollout.rollout`, C backend,
+no rendering); object configurations `objects.sample_object_configs(seed, configs)`, noise seeded by `seed`.
+Takeover: the first `--random-steps` control steps are uniform random actions in the workspace box with a
+random gripper, then the expert runs to the end of the 80-step episode. Success = `success` after the last
+step. Writes benchmarks/results/expert_robustness.json (expert_robustness_quick.json with --quick).
+
+Measured (2 cores, 200 configs, seeds 0/1): this expert 0 cm 100/100%, 0.5 cm 100/100%, 1 cm 98.5/98.5%,
+2 cm 90.5/89%; takeover after 20 random steps 100/100%. The expert before the recovery rules: 100/100%,
+98.5/99.5%, 55.5/64%, 6/7.5%; takeover 100/100%.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import jax
+import numpy as np
+
+sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
+from _common import machine, print_table, write_json  # noqa: E402
+
+from mjx_visuomotor import rollout as ro  # noqa: E402
+from mjx_visuomotor.sim import controller, env as envm, objects  # noqa: E402
+
+
+def noisy_success(env, object_configs, noise: float, seed: int) -> np.ndarray:
+    """(B,) success of the expert with `noise` (m, std per axis) on the executed xyz."""
+    res = ro.rollout(env, None, [], object_configs, action_noise=noise, seed=seed, record_images=False)
+    return res.success[:, -1]
+
+
+def takeover_success(env, object_configs, random_steps: int, seed: int) -> np.ndarray:
+    """(B,) success when the first `random_steps` control steps are random actions and the rest the expert's."""
+    rng = np.random.default_rng(seed)
+    b = len(object_configs)
+    cfg = ro.expert_config_for(env)
+    state = env.reset(jax.random.split(jax.random.PRNGKey(seed), b), object_configs)
+    for t in range(env.cfg.episode_length):
+        if t < random_steps:
+            xyz = rng.uniform(controller.WORKSPACE_LOW, controller.WORKSPACE_HIGH, (b, 3))
+            action = np.concatenate([xyz, rng.integers(0, 2, (b, 1))], axis=1)
+        else:
+            action = ro._expert_label(state.ee_pos, state.cube_pos, state.target_pos, state.gripper, cfg)
+        state = env.step(state, np.asarray(action, np.float32))
+    return np.asarray(state.success)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--configs", type=int, default=200)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    p.add_argument("--noise-cm", type=float, nargs="+", default=[0.0, 0.5, 1.0, 2.0])
+    p.add_argument("--random-steps", type=int, default=20)
+    p.add_argument("--quick", action="store_true", help="40 configs, seed 0 only (a smoke run)")
+    args = p.parse_args()
+    if args.quick:
+        args.configs, args.seeds = 40, [0]
+    if not 1 <= args.configs <= 10_000:
+        p.error(f"--configs={args.configs} must be in [1, 10000]")
+    if any(not 0 <= n <= 10 for n in args.noise_cm):
+        p.error(f"--noise-cm={args.noise_cm} must each be in [0, 10] cm")
+    env = envm.make_env(envm.EnvConfig(backend="mujoco"))
+    if not 0 <= args.random_steps < env.cfg.episode_length:
+        p.error(f"--random-steps={args.random_steps} must be in [0, {env.cfg.episode_length})")
+
+    rows = []
+    for seed in args.seeds:
+        oc = objects.sample_object_configs(seed, args.configs)
+        for noise_cm in args.noise_cm:
+            t = time.perf_counter()
+            s = noisy_success(env, oc, noise_cm / 100, seed)
+            rows.append({"case": f"noise {noise_cm:g} cm", "seed": seed, "configs": len(s),
+                         "success": float(s.mean()), "seconds": time.perf_counter() - t})
+        t = time.perf_counter()
+        s = takeover_success(env, oc, args.random_steps, seed)
+        rows.append({"case": f"takeover after {args.random_steps} random steps", "seed": seed, "configs": len(s),
+                     "success": float(s.mean()), "seconds": time.perf_counter() - t})
+    env.close()
+    print_table(rows, ["case", "seed", "configs", "success", "seconds"])
+    name = "expert_robustness_quick" if args.quick else "expert_robustness"
+    path = write_json(name, {"machine": machine(), "args": vars(args), "episode_length": 80, "rows": rows})
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
