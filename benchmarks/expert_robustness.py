@@ -20,14 +20,13 @@ import argparse
 import sys
 import time
 
-import jax
 import numpy as np
 
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
 from _common import machine, print_table, write_json  # noqa: E402
 
 from mjx_visuomotor import rollout as ro  # noqa: E402
-from mjx_visuomotor.sim import controller, env as envm, objects  # noqa: E402
+from mjx_visuomotor.sim import env as envm, objects  # noqa: E402
 
 
 def noisy_success(env, object_configs, noise: float, seed: int) -> np.ndarray:
@@ -38,18 +37,8 @@ def noisy_success(env, object_configs, noise: float, seed: int) -> np.ndarray:
 
 def takeover_success(env, object_configs, random_steps: int, seed: int) -> np.ndarray:
     """(B,) success when the first `random_steps` control steps are random actions and the rest the expert's."""
-    rng = np.random.default_rng(seed)
-    b = len(object_configs)
-    cfg = ro.expert_config_for(env)
-    state = env.reset(jax.random.split(jax.random.PRNGKey(seed), b), object_configs)
-    for t in range(env.cfg.episode_length):
-        if t < random_steps:
-            xyz = rng.uniform(controller.WORKSPACE_LOW, controller.WORKSPACE_HIGH, (b, 3))
-            action = np.concatenate([xyz, rng.integers(0, 2, (b, 1))], axis=1)
-        else:
-            action = ro._expert_label(state.ee_pos, state.cube_pos, state.target_pos, state.gripper, cfg)
-        state = env.step(state, np.asarray(action, np.float32))
-    return np.asarray(state.success)
+    res = ro.rollout(env, None, [], object_configs, seed=seed, random_steps=random_steps, record_images=False)
+    return res.success[:, -1]
 
 
 def main() -> None:

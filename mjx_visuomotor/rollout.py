@@ -26,7 +26,7 @@ import jax
 import numpy as np
 
 from mjx_visuomotor import cameras, data, interrupt, observation, seeding
-from mjx_visuomotor.sim import expert, objects
+from mjx_visuomotor.sim import controller, expert, objects
 from mjx_visuomotor.sim import state as statem
 
 Policy = Callable[[Any, dict], Any]  # (params, obs) -> (B, 4) actions
@@ -141,13 +141,16 @@ def rollout(env, renderer, camera_configs: Sequence[cameras.CameraConfig], objec
             policy: Policy | None = None, params: Any = None, beta: float | None = None,
             action_noise: float = 0.0, gripper_flip_prob: float = 0.0, seed: int = 0, round: int = 0,
             episode_ids: Sequence[int] | None = None, n_steps: int | None = None, record_images: bool = True,
-            progress: bool = False, on_step: Callable[[int], None] | None = None) -> Rollout:
+            progress: bool = False, on_step: Callable[[int], None] | None = None,
+            random_steps: int = 0) -> Rollout:
     """Roll out `policy` (None: the expert) on object_configs (B, 5) for n_steps (default: episode length).
 
     beta: probability, per environment and step, of executing the expert's action instead of the learner's
     (default 1 without a policy, 0 with one). action_noise: std (m) of Gaussian noise on the executed xyz;
     gripper_flip_prob: probability of flipping the executed gripper command (g -> 1 - g). Labels stay clean.
-    episode_ids (default 0..B-1, unique) and round key every random draw (`seeding`), with `seed`.
+    random_steps: the first k control steps execute uniform random actions (xyz in the controller's workspace box,
+    gripper 0/1; stream RANDOM_ACTIONS) instead of the policy/expert mix - the states a poor learner leaves
+    behind, to test that the expert takes over from them; labels are recorded as always. episode_ids (default 0..B-1, unique) and round key every random draw (`seeding`), with `seed`.
     renderer: a `render.Renderer` of env's scene; camera_configs: the external cameras. renderer None (with
     policy None and record_images False) rolls the expert out without rendering anything, e.g. to measure its
     success (`mjxv expert`); `images` is then empty. Calls
@@ -170,6 +173,9 @@ def rollout(env, renderer, camera_configs: Sequence[cameras.CameraConfig], objec
     elif not callable(policy):
         raise ValueError(f"policy must be callable (params, obs) -> (B, 4) actions, got {type(policy).__name__}")
     beta = _check_rate("beta", 0.0 if beta is None else beta, 1.0)
+    if isinstance(random_steps, bool) or not isinstance(random_steps, (int, np.integer)) or \
+            not 0 <= random_steps <= t_max:
+        raise ValueError(f"random_steps={random_steps!r} must be an int in [0, n_steps={t_max}]")
     action_noise = _check_rate("action_noise", action_noise, 0.1)
     gripper_flip_prob = _check_rate("gripper_flip_prob", gripper_flip_prob, 1.0)
     if renderer is None and (policy is not None or record_images):
@@ -183,7 +189,12 @@ def rollout(env, renderer, camera_configs: Sequence[cameras.CameraConfig], objec
     draw = lambda stream, **kw: seeding.per_step(seed, stream, ids, t_max, round=round, **kw)  # noqa: E731
     xyz_noise = draw(seeding.Stream.ACTION_NOISE, shape=(3,), normal=True) * action_noise if action_noise else None
     flips = draw(seeding.Stream.GRIPPER_FLIP) < gripper_flip_prob if gripper_flip_prob else None
+    if random_steps:
+        u = draw(seeding.Stream.RANDOM_ACTIONS, shape=(4,))
+        lo, hi = controller.WORKSPACE_LOW, controller.WORKSPACE_HIGH
+        random_actions = np.concatenate([lo + (hi - lo) * u[..., :3], (u[..., 3:] < 0.5)], -1).astype(np.float32)
     coin = draw(seeding.Stream.BETA) < beta if 0 < beta < 1 else np.full((b, t_max), beta == 1)
+    coin[:, :random_steps] = False  # the random start: nobody's policy acted
     act = None if policy is None else jitted_policy(policy)
     expert_cfg = expert_config_for(env)
     timer = dict.fromkeys(("sim", "render", "policy", "expert", "record"), 0.0)
@@ -208,6 +219,8 @@ def rollout(env, renderer, camera_configs: Sequence[cameras.CameraConfig], objec
             learner = None if act is None else _check_policy_output(act(params, obs), b)
             t4 = clock()
             executed = label if learner is None else np.where(coin[:, t, None], label, learner)
+            if t < random_steps:
+                executed = random_actions[:, t]
             if xyz_noise is not None or flips is not None:
                 executed = executed.copy()
                 if xyz_noise is not None:

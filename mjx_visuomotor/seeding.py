@@ -9,7 +9,7 @@ batch, so an episode's randomness does not depend on the batch it runs in or its
 
 Streams (`Stream`): `RESET` initial joint noise (episode keys, passed to `env.reset`); `ACTION_NOISE` executed xyz
 noise and `GRIPPER_FLIP` executed gripper flips (step keys); `BETA` the DAgger coin choosing expert or learner
-(step keys); `CAMERAS` sampled external cameras (`cameras.sample_camera_configs`: candidate j gets
+(step keys); `RANDOM_ACTIONS` the random start of `rollout(random_steps=k)` (step keys); `CAMERAS` sampled external cameras (`cameras.sample_camera_configs`: candidate j gets
 fold_in(stream key, j), so the first k of n samples equal a k-sample). `OBJECT_CONFIGS` is reserved:
 object configurations come from `objects.sample_object_configs(seed, n)`, sequential draws of numpy's PCG64
 seeded by `seed` (prefix-stable too; kept so the canonical 20 never change) - a different generator from the
@@ -36,6 +36,7 @@ class Stream(enum.IntEnum):
     GRIPPER_FLIP = 3
     CAMERAS = 4
     BETA = 5
+    RANDOM_ACTIONS = 6
 
 
 def _check_u32(name: str, value) -> int:

@@ -4,12 +4,12 @@ Fast CI subset of `benchmarks/expert_robustness.py` (200 configurations x 2 seed
 its docstring). C backend; labels stay clean, noise is added to the executed xyz only (`rollout.rollout`).
 """
 
-import jax
 import numpy as np
 import pytest
 
 from mjx_visuomotor import rollout as ro
-from mjx_visuomotor.sim import controller, env as envm, objects
+from mjx_visuomotor.sim import objects
+from mjx_visuomotor.sim import state as statem
 
 
 # 40 configurations of seed 7. Measured with this expert: 1 cm 39/40 and 2 cm 31/40 (200 configs, seeds 0/1:
@@ -26,24 +26,13 @@ def test_expert_recovers_from_executed_action_noise(c_env, noise, at_least):
 
 
 def random_then_expert(env, object_configs, random_steps: int, seed: int):
-    """Run episodes whose first `random_steps` control steps are uniform random actions (xyz in the workspace
-    box, random gripper) and the rest the expert's: the states a poor learner leaves behind. Returns
-    (success (B,) at the end, hand-cube distance (B,) when the expert takes over)."""
-    rng = np.random.default_rng(seed)
-    b = len(object_configs)
-    cfg = ro.expert_config_for(env)
-    state = env.reset(jax.random.split(jax.random.PRNGKey(seed), b), object_configs)
-    gap = None
-    for t in range(env.cfg.episode_length):
-        if t < random_steps:
-            xyz = rng.uniform(controller.WORKSPACE_LOW, controller.WORKSPACE_HIGH, (b, 3))
-            action = np.concatenate([xyz, rng.integers(0, 2, (b, 1))], axis=1)
-        else:
-            if gap is None:
-                gap = np.linalg.norm(np.asarray(state.ee_pos) - np.asarray(state.cube_pos), axis=1)
-            action = ro._expert_label(state.ee_pos, state.cube_pos, state.target_pos, state.gripper, cfg)
-        state = env.step(state, np.asarray(action, np.float32))
-    return np.asarray(state.success), gap
+    """The rollout with a random start (`rollout(random_steps=k)`): (success (B,) at the end, hand-cube
+    distance (B,) when the expert takes over)."""
+    res = ro.rollout(env, None, [], object_configs, seed=seed, random_steps=random_steps, record_images=False)
+    qpos = statem.state_layout(env.model, statem.STATE_SPEC)["QPOS"]
+    cube = res.states[:, random_steps, qpos.start + 9:qpos.start + 12]  # the cube's free joint: qpos[9:12]
+    assert not res.expert_acted[:, :random_steps].any() and res.expert_acted[:, random_steps:].all()
+    return res.success[:, -1], np.linalg.norm(res.ee_pos[:, random_steps] - cube, axis=1)
 
 
 def test_expert_takes_over_after_a_random_start(c_env):

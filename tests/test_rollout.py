@@ -174,6 +174,8 @@ def test_rollout_validates_before_work(c_env, renderer):
         run(policy=lambda p, o: o["ee_pos"])
     with pytest.raises(ValueError, match="action_noise=-0.1"):
         run(action_noise=-0.1)
+    with pytest.raises(ValueError, match=r"random_steps=3 must be an int in \[0, n_steps=2\]"):
+        run(random_steps=3)
     with pytest.raises(ValueError, match="no images"):
         next(run(record_images=False).episodes())
 
