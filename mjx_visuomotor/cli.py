@@ -34,7 +34,10 @@ EXAMPLES = {
     "rerender": "mjxv rerender data/demos.hdf5 --cameras sampled --n-cameras 6 --out data/moved.hdf5",
     "info": "mjxv info data/demos.hdf5",
     "render-grid": "mjxv render-grid --overwrite",
+    "train-baseline": "mjxv train-baseline --preset smoke",
+    "evaluate": "mjxv evaluate --checkpoint runs/smoke",
 }
+PRESET_NAMES = ("smoke", "cpu", "paper")
 
 
 class UsageError(Exception):
@@ -474,6 +477,158 @@ def _cmd_render_grid(args) -> Work:
     return work
 
 
+def _run_dir_default(args) -> pathlib.Path:
+    return pathlib.Path("runs") / (args.preset + ("-bc" if args.bc else "") + (f"-seed{args.seed}" if args.seed else ""))
+
+
+def _cmd_train_baseline(args) -> Work:
+    _check_seed(args)
+    _check_workers(args)
+    _at_least(args, 1, "rounds", "epochs", "demos", "batch_size")
+    _at_least(args, 0, "episodes_per_round", "eval_episodes")
+    if args.resume and args.overwrite:
+        raise UsageError("--resume and --overwrite contradict each other: --resume continues the run in --out, "
+                         "--overwrite deletes it")
+    from mjx_visuomotor import presets
+    from mjx_visuomotor.learn import train
+
+    overrides = {k: getattr(args, k) for k in ("seed", "rounds", "epochs", "demos", "episodes_per_round",
+                                               "eval_episodes", "batch_size") if getattr(args, k) is not None}
+    if args.workers != "auto":
+        overrides["render_workers"] = args.workers
+    if args.bc:
+        overrides["beta"] = train.ConstantBeta(1.0)
+    try:
+        cfg = presets.get(args.preset, **overrides)
+    except ValueError as e:
+        raise UsageError(f"--preset {args.preset} with {overrides}: {e}") from None
+    out = args.out or _run_dir_default(args)
+    args.out = out
+    try:
+        layout = train.prepare_run_folder(cfg, out, resume=args.resume, overwrite=args.overwrite)
+    except train.RunFolderError as e:
+        msg = str(e).replace("pass resume", "pass --resume").replace("or overwrite", "or --overwrite")
+        raise UsageError(msg) from None
+    except OSError as e:
+        raise CommandError(f"cannot create the run folder {out}: {e.strerror or e}") from None
+    args.interrupt_hint = f"; finished rounds are kept in {out}: continue with the same command and --resume"
+
+    def work() -> int:
+        print(f"mjxv train-baseline: preset {args.preset}{' (plain BC: beta 1)' if args.bc else ''}, seed {cfg.seed}, "
+              f"{cfg.rounds} rounds x {cfg.epochs} epochs, batch {cfg.batch_size}, {cfg.total_episodes} expert-"
+              f"labelled episodes -> {layout.root}", file=sys.stderr)
+        summary = train.train(cfg, layout.root, resume=True, progress=not args.no_progress,
+                              log=lambda m: print(m, file=sys.stderr))
+        print(json.dumps({k: v for k, v in summary.items() if k != "history"}, indent=2))
+        return 0
+
+    return work
+
+
+def _checkpoint_path(path: pathlib.Path) -> pathlib.Path:
+    """A round checkpoint, or a run folder (-> its newest round checkpoint)."""
+    from mjx_visuomotor.learn import checkpoint
+
+    if not path.exists():
+        raise FileNotFoundError(f"--checkpoint {path}: no such checkpoint or run folder")
+    for folder in (path / "checkpoints", path):
+        last = checkpoint.latest(folder)
+        if last is not None and not (path / "state").is_dir():
+            return last
+    return path
+
+
+def _cmd_evaluate(args) -> Work:
+    _check_workers(args)
+    _at_least(args, 0, "episodes")
+    if args.seed is not None:
+        _check_seed(args)
+    if args.tolerance <= 0:
+        raise UsageError(f"--tolerance must be > 0 m, got {args.tolerance}")
+    if args.heldout is not None and not args.heldout.is_file():
+        raise FileNotFoundError(f"--heldout {args.heldout}: no such dataset")
+    if args.camera and len(args.camera) > 1:
+        raise UsageError("evaluate takes one external camera: give --camera once")
+    ckpt = _checkpoint_path(args.checkpoint)
+    from mjx_visuomotor.learn import checkpoint
+
+    meta = checkpoint.read_meta(ckpt)  # CheckpointError (a ValueError) -> exit 1, naming the path
+    from mjx_visuomotor import cameras
+    from mjx_visuomotor.learn import train
+
+    tcfg = train.config_from_dict(meta["train"]) if "train" in meta else None
+    if args.camera or args.cameras_file:
+        args.cameras, args.n_cameras = None, None
+        cams = _external_cameras(args)
+        if len(cams) != 1:
+            raise UsageError(f"--cameras-file {args.cameras_file}: holds {len(cams)} external cameras; evaluate takes one")
+        camera = cams[0]
+    else:
+        camera = tcfg.camera if tcfg is not None else cameras.BASELINE
+    if args.heldout is not None:
+        _dataset_input(args.heldout, "")
+    run_root = ckpt.parent.parent if ckpt.parent.name == "checkpoints" else None
+    heldout = args.heldout or (train.RunLayout(run_root).heldout if run_root is not None else None)
+    seed = args.seed if args.seed is not None else (train.eval_seed(tcfg) if tcfg is not None else 0)
+
+    def work() -> int:
+        import tempfile
+
+        from mjx_visuomotor import collect, data
+        from mjx_visuomotor.learn import evaluate
+        from mjx_visuomotor.sim import objects
+
+        params, pcfg, meta = checkpoint.load_policy(ckpt)
+        size = int(meta.get("image_size", 84))
+        env_cfg = tcfg.env if tcfg is not None else None
+        with tempfile.TemporaryDirectory(prefix="mjxv-evaluate-") as tmp:
+            src = heldout if heldout is not None and heldout.is_file() else None
+            if src is not None and not data.find_cameras(src, camera):
+                print(f"re-rendering {src} from the requested camera for the action-accuracy metric", file=sys.stderr)
+                src = collect.rerender(src, pathlib.Path(tmp) / "heldout.hdf5", [camera], image_size=size,
+                                       render_workers=args.workers)["path"]
+            elif src is None:
+                print("no held-out dataset: collecting 10 expert episodes at the camera", file=sys.stderr)
+                hseed = (tcfg.seed if tcfg is not None else 0) + train.HELDOUT_SEED_OFFSET
+                kw = {} if env_cfg is None else {"env_cfg": env_cfg}
+                collect.collect(pathlib.Path(tmp) / "heldout.hdf5", objects.sample_object_configs(hseed, 10),
+                                [camera], cfg=collect.CollectConfig(image_size=size, seed=hseed,
+                                                                    render_workers=args.workers), **kw)
+                src = pathlib.Path(tmp) / "heldout.hdf5"
+            oc = objects.sample_object_configs(seed, args.episodes) if args.episodes else None
+            env = None
+            if oc is not None and env_cfg is not None:
+                from mjx_visuomotor.sim import env as envm
+
+                env = envm.make_env(env_cfg)
+            try:
+                result = evaluate.evaluate(params, pcfg, heldout=src, camera_config=camera, object_configs=oc,
+                                           tolerance=args.tolerance, seed=seed, image_size=size, env=env,
+                                           render_workers=args.workers, progress=not args.no_progress)
+            finally:
+                if env is not None and hasattr(env, "close"):
+                    env.close()
+        acc, cl = result["action_accuracy"], result["closed_loop"]
+        if args.json:
+            print(json.dumps({"checkpoint": str(ckpt), "round": meta.get("round"), "camera": camera.to_dict(),
+                              **result}, indent=2, default=str))
+            return 0
+        print(f"checkpoint        {ckpt} (round {meta.get('round')})")
+        print(f"camera            az {camera.azimuth:g} el {camera.elevation:g} dist {camera.distance:g} "
+              f"fovy {camera.fovy:g}")
+        lo, hi = acc["accuracy_ci"]
+        print(f"action accuracy   {acc['accuracy']:.3f} [{lo:.3f}, {hi:.3f}]  ({acc['correct']}/{acc['n']} held-out "
+              f"steps: xyz within {100 * args.tolerance:g} cm {acc['xyz_within_rate']:.3f}, gripper "
+              f"{acc['gripper_agreement']:.3f})")
+        if cl is not None:
+            lo, hi = cl["success_ci"]
+            print(f"closed-loop       {cl['success_rate']:.3f} [{lo:.3f}, {hi:.3f}]  ({cl['successes']}/"
+                  f"{cl['episodes']} episodes, seed {seed}; lifted {cl['lifted_rate']:.2f})")
+        return 0
+
+    return work
+
+
 # ---------------------------------------------------------------------------------------------------------
 # Parser
 # ---------------------------------------------------------------------------------------------------------
@@ -494,7 +649,8 @@ def _epilog(*examples: str) -> str:
 def _add(sub, name: str, func, description: str, *examples: str) -> argparse.ArgumentParser:
     s = sub.add_parser(name, help=description, description=description, epilog=_epilog(EXAMPLES[name], *examples),
                        formatter_class=_Formatter)
-    s.set_defaults(func=func, parser=s, checks_interrupt=name in ("collect", "rerender"))
+    s.set_defaults(func=func, parser=s, checks_interrupt=name in ("collect", "rerender", "train-baseline",
+                                                                  "evaluate"))
     return s
 
 
@@ -586,6 +742,52 @@ def build_parser() -> argparse.ArgumentParser:
              "mjxv render-grid --size 128 --out /tmp/grid.png")
     _add_out(s, pathlib.Path("assets/render_grid.png"), "PNG")
     s.add_argument("--size", type=int, default=256, help="tile height = width, px")
+
+    s = _add(sub, "train-baseline", _cmd_train_baseline,
+             "Train the baseline policy: expert demos, BC, DAgger rounds, both metrics per round, into a run folder.",
+             "mjxv train-baseline --preset cpu --seed 1",
+             "mjxv train-baseline --preset cpu --bc   # plain BC on as many expert episodes",
+             "mjxv train-baseline --preset cpu --resume   # continue an interrupted run")
+    s.add_argument("--preset", choices=PRESET_NAMES, default="smoke",
+                   help="smoke (CI-sized, ~30 s), cpu (ResNet-18 topology at width 16, <= 30 min on 2 cores), paper "
+                        "(width 64, 6 x 15 epochs, batch 250; for a GPU)")
+    s.add_argument("--out", type=pathlib.Path, default=None,
+                   help="run folder (default: runs/PRESET[-bc][-seedN])")
+    s.add_argument("--resume", action="store_true", help="continue the run in --out after its last finished round")
+    s.add_argument("--overwrite", action="store_true", help="delete --out and start again")
+    s.add_argument("--bc", action="store_true",
+                   help="plain behaviour cloning: every round adds expert demonstrations (beta 1) instead of "
+                        "learner rollouts (the DAgger comparison at the same number of expert-labelled episodes)")
+    s.add_argument("--seed", type=int, default=0, help=f"random seed, 0 to {SEED_MAX}: data, init, batches")
+    for flag, what in (("rounds", "training rounds, round 0 (BC) included"), ("epochs", "epochs per round"),
+                       ("demos", "expert episodes of round 0"), ("episodes-per-round", "rollouts per DAgger round"),
+                       ("eval-episodes", "closed-loop episodes after each round (0: skip)"),
+                       ("batch-size", "minibatch size")):
+        s.add_argument(f"--{flag}", type=int, default=None, help=f"{what} (default: the preset's)")
+    s.add_argument("--workers", **workers)
+    s.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+    s = _add(sub, "evaluate", _cmd_evaluate,
+             "Both metrics of a checkpoint at a camera: action accuracy on held-out steps, closed-loop success.",
+             "mjxv evaluate --checkpoint runs/cpu --camera 90,30,0.9,50 --episodes 50",
+             "mjxv evaluate --checkpoint runs/cpu/checkpoints/round_002 --json")
+    s.add_argument("--checkpoint", type=pathlib.Path, required=True,
+                   help="a round checkpoint folder, or a run folder (its newest round)")
+    g = s.add_mutually_exclusive_group()
+    g.add_argument("--camera", type=_camera_arg, action="append", metavar="AZ,EL,DIST,FOVY",
+                   help="the external camera (default: the one the checkpoint was trained at)")
+    g.add_argument("--cameras-file", type=pathlib.Path, metavar="FILE",
+                   help="the external camera from a JSON file or dataset holding exactly one")
+    s.add_argument("--heldout", type=pathlib.Path, default=None,
+                   help="held-out dataset for action accuracy (default: the run's data/heldout.hdf5, re-rendered "
+                        "from --camera when it holds another view)")
+    s.add_argument("--episodes", type=int, default=100, help="closed-loop episodes (0: skip)")
+    s.add_argument("--seed", type=int, default=None,
+                   help="seed of the closed-loop object configurations (default: the run's evaluation seed)")
+    s.add_argument("--tolerance", type=float, default=0.02, help="action accuracy: xyz tolerance, m")
+    s.add_argument("--workers", **workers)
+    s.add_argument("--json", action="store_true", help="print everything as JSON")
+    s.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
 
 
@@ -616,6 +818,7 @@ def main(argv=None) -> int:
                 raise
     except KeyboardInterrupt:
         left = "" if out is None else f"; {out} {'left unchanged' if existed else 'not written'}"
+        left = getattr(args, "interrupt_hint", left)
         print(f"\n{name}: interrupted{left}", file=sys.stderr)
         return 130
     except BrokenPipeError:  # e.g. `mjxv info FILE | head`: the reader left; say nothing more

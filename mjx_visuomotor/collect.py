@@ -101,10 +101,15 @@ def _progress(total: int, desc: str, enabled: bool, steps_per_episode: int = 1):
 def collect(out_path, object_configs, camera_configs: Sequence[cameras.CameraConfig] = cameras.CANONICAL,
             env_cfg: envm.EnvConfig = envm.EnvConfig(), cfg: CollectConfig = CollectConfig(),
             object_config_ids: Sequence[int] | None = None, dagger_round: int = 0, append: bool = False,
-            overwrite: bool = False, progress: bool = True, env=None) -> dict:
-    """Run the expert on every object configuration, render, and write (or append) an HDF5 dataset.
+            overwrite: bool = False, progress: bool = True, env=None, renderer=None, policy=None, params=None,
+            beta: float | None = None) -> dict:
+    """Run the expert (or a learner/expert mix) on every object configuration, render, and write (or append) an
+    HDF5 dataset; the stored actions are always the expert's clean labels at the visited states.
 
     object_configs: (N, 5); object_config_ids (default 0..N-1, unique) also key each episode's noise.
+    policy, params, beta: a DAgger round (`rollout.rollout`'s arguments: beta = probability of executing the
+    expert's action); None = the expert alone. env, renderer: reuse open ones (not closed here); the renderer
+    must render cfg.image_size images of env's scene for batches of cfg.batch_size.
     Returns a summary dict (episodes, success rate, frames, bytes, seconds). An existing `out_path` is replaced
     only with `overwrite`; `append` needs an existing file with the same camera configs (both checked before
     simulating).
@@ -134,22 +139,28 @@ def collect(out_path, object_configs, camera_configs: Sequence[cameras.CameraCon
             if own_env and hasattr(env, "close"):
                 env.close()
             raise
-    from mjx_visuomotor.render import Renderer
+    own_renderer = renderer is None
+    if own_renderer:
+        from mjx_visuomotor.render import Renderer
 
-    renderer = Renderer(env.model, cfg.image_size, cfg.image_size, workers=cfg.render_workers,
-                        max_batch=min(cfg.batch_size, len(oc)), max_cameras=max(1, len(external)))
+        renderer = Renderer(env.model, cfg.image_size, cfg.image_size, workers=cfg.render_workers,
+                            max_batch=min(cfg.batch_size, len(oc)), max_cameras=max(1, len(external)))
+    elif (renderer.height, renderer.width) != (cfg.image_size, cfg.image_size):
+        raise ValueError(f"the renderer makes {renderer.height}x{renderer.width} images, cfg.image_size is "
+                         f"{cfg.image_size}")
     n_steps = env.cfg.episode_length
     bar = _progress(len(oc), "collect", progress, n_steps)
-    totals = {"success": 0, "sim": 0.0, "render": 0.0}
+    totals = {"success": 0, "sim": 0.0, "render": 0.0, "expert_steps": 0}
 
     def episodes():
         for b0 in range(0, len(oc), cfg.batch_size):
             b1 = min(len(oc), b0 + cfg.batch_size)
             res = rollout.rollout(env, renderer, external, oc[b0:b1], action_noise=cfg.action_noise,
                                   gripper_flip_prob=cfg.gripper_flip_prob, seed=cfg.seed, round=dagger_round,
-                                  episode_ids=ids[b0:b1],
+                                  episode_ids=ids[b0:b1], policy=policy, params=params, beta=beta,
                                   on_step=None if bar is None else lambda t, nb=b1 - b0: bar.update(nb))
             totals["success"] += int(res.success[:, -1].sum())
+            totals["expert_steps"] += int(res.expert_acted.sum())
             totals["sim"] += res.seconds["sim"]
             totals["render"] += res.seconds["render"]
             for ep in res.episodes():  # each episode owns a copy of its images
@@ -164,7 +175,8 @@ def collect(out_path, object_configs, camera_configs: Sequence[cameras.CameraCon
             data.write_dataset(out_path, episodes(), env_args=env.env_args(), overwrite=overwrite,
                                camera_configs=attr, state_spec=envm.STATE_SPEC_NAME)
     finally:
-        renderer.close()
+        if own_renderer:
+            renderer.close()
         if bar is not None:
             bar.close()
         if own_env and hasattr(env, "close"):
@@ -175,7 +187,7 @@ def collect(out_path, object_configs, camera_configs: Sequence[cameras.CameraCon
     return {"path": str(out_path), "episodes": len(oc), "success_rate": totals["success"] / len(oc),
             "steps": int(steps), "frames": int(frames), "bytes": int(os.path.getsize(out_path)),
             "seconds": round(dt, 2), "sim_seconds": round(totals["sim"], 2),
-            "render_seconds": round(totals["render"], 2), "episodes_per_s": round(len(oc) / dt, 3), "frames_per_s": round(frames / dt, 1)}
+            "render_seconds": round(totals["render"], 2), "expert_fraction": totals["expert_steps"] / steps, "episodes_per_s": round(len(oc) / dt, 3), "frames_per_s": round(frames / dt, 1)}
 
 
 def _check_append_cameras(out_path, attr: dict) -> None:

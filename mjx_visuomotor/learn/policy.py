@@ -306,3 +306,44 @@ def adaptation_loss(adapted: dict, frozen: dict, batch: dict, cfg: PolicyConfig,
     other encoders come in as constants (the frozen policy), BatchNorm statistics frozen (train=False)."""
     frozen = jax.lax.stop_gradient(frozen)
     return loss(merge(adapted, frozen, encoder), batch, cfg, train=False)
+
+
+def config_to_dict(cfg: PolicyConfig) -> dict:
+    """A PolicyConfig as JSON values (for checkpoints and run folders); `config_from_dict` inverts it."""
+    cfg = _check_cfg(cfg)
+    enc = lambda c: {k: list(v) if isinstance(v, tuple) else v  # noqa: E731
+                     for k, v in dataclasses.asdict(c).items()}
+    return {"encoder": enc(cfg.encoder), "cameras": [list(p) for p in cfg.cameras], "hidden": list(cfg.hidden),
+            "xyz_weight": cfg.xyz_weight, "gripper_weight": cfg.gripper_weight,
+            "encoder_overrides": [[n, enc(c)] for n, c in cfg.encoder_overrides]}
+
+
+def config_from_dict(d: Mapping) -> PolicyConfig:
+    """The PolicyConfig of `config_to_dict`'s output; ValueError naming the field for anything else."""
+    if not isinstance(d, Mapping):
+        raise ValueError(f"a policy config must be a JSON object, got {type(d).__name__}")
+    known = {f.name for f in dataclasses.fields(PolicyConfig)}
+    extra = sorted(set(d) - known)
+    if extra:
+        raise ValueError(f"policy config has unknown field(s) {extra}; known: {sorted(known)}")
+
+    def enc(v, where):
+        if not isinstance(v, Mapping):
+            raise ValueError(f"policy config {where} must be an object, got {type(v).__name__}")
+        fields = {f.name for f in dataclasses.fields(nets.EncoderConfig)}
+        bad = sorted(set(v) - fields)
+        if bad:
+            raise ValueError(f"policy config {where} has unknown field(s) {bad}; known: {sorted(fields)}")
+        return nets.EncoderConfig(**{k: tuple(x) if isinstance(x, list) else x for k, x in v.items()})
+
+    kw = dict(d)
+    if "encoder" in kw:
+        kw["encoder"] = enc(kw["encoder"], "'encoder'")
+    if "encoder_overrides" in kw:
+        kw["encoder_overrides"] = tuple((n, enc(c, f"encoder_overrides[{n!r}]")) for n, c in kw["encoder_overrides"])
+    for k in ("cameras",):
+        if k in kw:
+            kw[k] = tuple(tuple(p) for p in kw[k])
+    if "hidden" in kw and isinstance(kw["hidden"], list):
+        kw["hidden"] = tuple(kw["hidden"])
+    return PolicyConfig(**kw)

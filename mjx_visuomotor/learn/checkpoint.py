@@ -1,0 +1,159 @@
+"""Policy checkpoints: one orbax folder per save, holding the training state and a JSON `meta` item.
+
+    checkpoint.save(path, {"params": params, "opt_state": opt_state}, meta={"policy": policy.config_to_dict(cfg), ...})
+    params, cfg, meta = checkpoint.load_policy(path)                  # for evaluation / adaptation
+    state, meta = checkpoint.restore(path, like={"params": ..., "opt_state": ...})   # to resume training
+
+Orbax writes into a temporary folder and renames it when complete (its `commit_success` marker), so a crash
+mid-save leaves no half checkpoint under `path`; `latest(folder)` only ever sees complete ones. `meta["policy"]`
+(the PolicyConfig as JSON) is what lets `load_policy` rebuild the parameter tree without any other file.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import re
+import shutil
+from collections.abc import Mapping
+from typing import Any
+
+import jax
+import numpy as np
+
+FORMAT_VERSION = 1
+_ROUND_DIR = re.compile(r"^round_(\d{3,})$")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint path that is missing, incomplete, or not one of ours."""
+
+
+def _ocp():
+    import orbax.checkpoint as ocp  # 2-3 s to import: only when a checkpoint is touched
+
+    return ocp
+
+
+def round_dir(folder: str | os.PathLike, round: int) -> pathlib.Path:
+    return pathlib.Path(folder) / f"round_{round:03d}"
+
+
+def save(path: str | os.PathLike, state: Mapping[str, Any], meta: Mapping[str, Any], *,
+         overwrite: bool = False) -> pathlib.Path:
+    """Write `state` (a pytree of arrays: params, optimiser state, ...) and `meta` (JSON values) to `path`.
+    Refuses an existing path unless overwrite (then the old one is replaced only once the new one is complete)."""
+    ocp = _ocp()
+    path = pathlib.Path(path).absolute()
+    if path.exists() and not overwrite:
+        raise CheckpointError(f"checkpoint {path} exists (pass overwrite=True to replace it)")
+    meta = {**meta, "format_version": FORMAT_VERSION}
+    target = path.with_name(path.name + ".new") if path.exists() else path
+    if target.exists():  # a replacement left by a crash: never complete under our name
+        shutil.rmtree(target)
+    ckpt = ocp.Checkpointer(ocp.CompositeCheckpointHandler())
+    ckpt.save(target, args=ocp.args.Composite(state=ocp.args.StandardSave(dict(state)),
+                                              meta=ocp.args.JsonSave(dict(meta))))
+    ckpt.close()
+    if target != path:
+        old = path.with_name(path.name + ".old")
+        if old.exists():
+            shutil.rmtree(old)
+        path.rename(old)
+        target.rename(path)
+        shutil.rmtree(old)
+    return path
+
+
+def _check_path(path: str | os.PathLike) -> pathlib.Path:
+    path = pathlib.Path(path).absolute()
+    if not path.exists():
+        raise CheckpointError(f"checkpoint {path}: no such folder")
+    if not path.is_dir() or not (path / "meta").is_dir() or not (path / "state").is_dir():
+        hint = ""
+        if path.is_dir() and latest(path) is not None:
+            hint = f" (it holds round checkpoints: the latest is {latest(path)})"
+        raise CheckpointError(f"{path} is not a checkpoint folder (no 'state' and 'meta' items){hint}")
+    return path
+
+
+def read_meta(path: str | os.PathLike) -> dict:
+    """The checkpoint's JSON meta, without loading any array."""
+    ocp = _ocp()
+    path = _check_path(path)
+    ckpt = ocp.Checkpointer(ocp.CompositeCheckpointHandler())
+    try:
+        meta = ckpt.restore(path, args=ocp.args.Composite(meta=ocp.args.JsonRestore())).meta
+    except Exception as e:  # noqa: BLE001 - orbax raises many kinds; name the file instead
+        raise CheckpointError(f"checkpoint {path}: cannot read its meta: {e}") from None
+    finally:
+        ckpt.close()
+    if not isinstance(meta, dict) or meta.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(f"checkpoint {path}: format_version {meta.get('format_version')!r} is not "
+                              f"{FORMAT_VERSION} (written by another version of mjx_visuomotor?)")
+    return meta
+
+
+def restore(path: str | os.PathLike, like: Any, *, partial: bool = False) -> tuple[Any, dict]:
+    """(state, meta): the state restored into the structure, shapes and dtypes of `like` (e.g. freshly
+    initialised params and optimiser state; arrays or jax.ShapeDtypeStruct leaves). partial: `like` may name
+    only some top-level items (e.g. {"params": ...} without the optimiser state)."""
+    ocp = _ocp()
+    meta = read_meta(path)
+    path = _check_path(path)
+    device = jax.sharding.SingleDeviceSharding(jax.devices()[0])  # restored onto this process's first device
+    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype, sharding=device), like)
+    ckpt = ocp.Checkpointer(ocp.CompositeCheckpointHandler())
+    try:
+        state = ckpt.restore(path, args=ocp.args.Composite(state=ocp.args.PyTreeRestore(
+            abstract, restore_args=ocp.checkpoint_utils.construct_restore_args(abstract),
+            partial_restore=partial))).state
+    except Exception as e:  # noqa: BLE001
+        first = str(e).splitlines()[0][:300] if str(e) else type(e).__name__
+        raise CheckpointError(f"checkpoint {path}: its arrays do not match the expected structure (another "
+                              f"config or version?): {first}") from None
+    finally:
+        ckpt.close()
+    return state, meta
+
+
+def load_policy(path: str | os.PathLike):
+    """(params, PolicyConfig, meta) from a training checkpoint (`meta["policy"]` rebuilds the tree)."""
+    from mjx_visuomotor.learn import policy
+
+    meta = read_meta(path)
+    if "policy" not in meta:
+        raise CheckpointError(f"checkpoint {path}: its meta has no 'policy' config")
+    try:
+        cfg = policy.config_from_dict(meta["policy"])
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"checkpoint {path}: bad policy config: {e}") from None
+    size = meta.get("image_size", 84)
+    like = jax.eval_shape(lambda: policy.init(jax.random.PRNGKey(0), cfg, size))
+    state, meta = restore(path, {"params": like}, partial=True)
+    return state["params"], cfg, meta
+
+
+def latest(folder: str | os.PathLike) -> pathlib.Path | None:
+    """The complete `round_NNN` checkpoint with the highest round in folder (None if there is none)."""
+    folder = pathlib.Path(folder)
+    if not folder.is_dir():
+        return None
+    done = [(int(m.group(1)), p) for p in folder.iterdir()
+            if (m := _ROUND_DIR.match(p.name)) and p.is_dir() and (p / "meta").is_dir() and (p / "state").is_dir()]
+    return max(done)[1] if done else None
+
+
+def rounds(folder: str | os.PathLike) -> list[int]:
+    folder = pathlib.Path(folder)
+    if not folder.is_dir():
+        return []
+    return sorted(int(m.group(1)) for p in folder.iterdir() if (m := _ROUND_DIR.match(p.name)) and p.is_dir())
+
+
+def prune(folder: str | os.PathLike, keep: int | None) -> None:
+    """Delete all but the newest `keep` round checkpoints (None keeps all)."""
+    if keep is None:
+        return
+    for r in rounds(folder)[:-keep] if keep else rounds(folder):
+        shutil.rmtree(round_dir(folder, r), ignore_errors=True)

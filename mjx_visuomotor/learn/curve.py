@@ -1,0 +1,54 @@
+"""The learning-curve PNG of a training run: both metrics per round, with their Wilson 95% intervals.
+
+Left: the paper's action accuracy (held-out expert observations) and closed-loop task success against the
+number of expert-labelled episodes; right: the training loss. Written atomically (matplotlib's Agg backend, no
+display needed).
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from collections.abc import Sequence
+
+
+def plot(history: Sequence[dict], path: str | os.PathLike, title: str | None = None) -> None:
+    """history: metrics rows (train.py's: episodes, action_accuracy(_lo/_hi), closed_loop_success(_lo/_hi),
+    train_loss, beta); path: the PNG to write."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mjx_visuomotor.data import atomic
+
+    fig, (ax, ax_loss) = plt.subplots(1, 2, figsize=(10, 4), gridspec_kw={"width_ratios": [3, 2]})
+    x = [h["episodes"] for h in history]
+    series = (("action_accuracy", "action accuracy (2 cm + gripper, held-out)", "tab:blue", "o"),
+              ("closed_loop_success", "closed-loop task success", "tab:orange", "s"))
+    for key, label, color, marker in series:
+        pts = [(h["episodes"], h[key], h.get(key.replace("_success", "") + "_lo"), h.get(key.replace("_success", "")
+                                                                                        + "_hi"))
+               for h in history if h.get(key) is not None]
+        if not pts:
+            continue
+        xs, ys, lo, hi = zip(*pts)
+        ax.plot(xs, ys, marker=marker, color=color, label=label)
+        if all(v is not None for v in lo + hi):
+            ax.fill_between(xs, lo, hi, color=color, alpha=0.15)
+    for h in history:
+        ax.annotate(f"r{h['round']}\nβ={h['beta']:.2f}", (h["episodes"], 0.02), fontsize=7, ha="center",
+                    color="0.4")
+    ax.set(xlabel="expert-labelled episodes (aggregate)", ylabel="rate", ylim=(0, 1.02),
+           title=title or "BC (round 0) then DAgger rounds")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left", fontsize=8)
+    ax_loss.plot(x, [h["train_loss"] for h in history], marker="o", color="tab:green")
+    ax_loss.set(xlabel="expert-labelled episodes (aggregate)", ylabel="training loss (last epoch)", yscale="log",
+                title="loss")
+    ax_loss.grid(alpha=0.3)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    atomic.write_bytes(path, buf.getvalue())

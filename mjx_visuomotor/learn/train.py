@@ -1,0 +1,603 @@
+"""Behaviour cloning, then DAgger: the baseline visuomotor policy at one external camera (the paper, section 3).
+
+    result = train.train(train.TrainConfig(...), "runs/baseline")        # or: mjxv train-baseline --preset cpu
+
+Read top to bottom, one round at a time (round 0 is plain BC on expert demonstrations; rounds 1.. are DAgger):
+  1. data: round 0 rolls the scripted expert out on `demos` object configurations; round r >= 1 rolls out the
+     policy trained so far, executing the expert's action with probability beta(r) per env and step (imitation's
+     DAgger; `LinearBeta` ramps 1 -> 0). Every visited state is stored with the expert's clean label, hand and
+     external views rendered at every control step, one HDF5 file per round (`collect.collect`).
+  2. train: `epochs` passes over the aggregate of all rounds so far (`data.DemoLoader` mixes the files),
+     shuffled, minibatches of `batch_size`, random-shift augmentation, Adam (`step.make_train_step`). The
+     parameters carry over from round to round.
+  3. evaluate: the paper's action accuracy on held-out expert episodes and closed-loop task success on held-out
+     object configurations (`evaluate`), both with Wilson 95% intervals.
+  4. checkpoint (orbax; params, optimiser state, metrics so far), metrics.csv / metrics.json, learning curve.
+
+Everything is seeded by `TrainConfig.seed`: object configurations, reset and executed-action noise (`seeding`
+streams keyed by round and episode id), parameter init, minibatch order (the loader's epoch permutation), and
+augmentation keys; `resume` restarts after the last complete round and ends with the same parameters as an
+uninterrupted run (tested). Plain BC at the same number of expert-labelled episodes is this loop with
+`beta=ConstantBeta(1.0)`: every round then adds expert demonstrations instead of learner rollouts.
+
+Run folder: config.json, data/round_NNN.hdf5, data/heldout.hdf5, checkpoints/round_NNN/, metrics.csv,
+metrics.json, learning_curve.png, summary.json.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import math
+import os
+import pathlib
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+
+from mjx_visuomotor import cameras, interrupt
+from mjx_visuomotor.learn import policy as policym
+from mjx_visuomotor.sim import env as envm
+
+HELDOUT_SEED_OFFSET = 1_000_003  # held-out expert episodes (action accuracy): object configs and noise
+EVAL_SEED_OFFSET = 2_000_003  # closed-loop evaluation object configurations and resets
+SEED_MAX = 2**32 - 1 - EVAL_SEED_OFFSET
+CAMERA_KEYS = {"hand": "hand", "external_0": "external_0"}  # batch key -> stored camera name in round files
+
+
+# --- beta schedules (imitation's shape: a small callable round -> probability of executing the expert) -------
+@dataclasses.dataclass(frozen=True)
+class LinearBeta:
+    """beta(r) = max(0, 1 - r / rampdown_rounds): round 0 is all expert, round >= rampdown_rounds all learner."""
+
+    rampdown_rounds: int = 5
+
+    def __post_init__(self):
+        if isinstance(self.rampdown_rounds, bool) or not isinstance(self.rampdown_rounds, int) or \
+                self.rampdown_rounds < 1:
+            raise ValueError(f"LinearBeta.rampdown_rounds={self.rampdown_rounds!r} must be an int >= 1")
+
+    def __call__(self, round: int) -> float:
+        return float(min(1.0, max(0.0, 1.0 - round / self.rampdown_rounds)))
+
+
+@dataclasses.dataclass(frozen=True)
+class ConstantBeta:
+    """beta(r) = value for r >= 1 (round 0 is always the expert's). value 1.0 = plain BC on more demos."""
+
+    value: float = 1.0
+
+    def __post_init__(self):
+        v = self.value
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= 1:
+            raise ValueError(f"ConstantBeta.value={v!r} must be a number in [0, 1]")
+
+    def __call__(self, round: int) -> float:
+        return 1.0 if round == 0 else float(self.value)
+
+
+BETA_SCHEDULES = {"linear": LinearBeta, "constant": ConstantBeta}
+
+
+def _int(name: str, v, lo: int, hi: int | None = None) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo or (hi is not None and v > hi):
+        raise ValueError(f"TrainConfig.{name}={v!r} must be an int >= {lo}" + (f" and <= {hi}" if hi else ""))
+    return int(v)
+
+
+def _num(name: str, v, lo: float, *, open_lo: bool = False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not math.isfinite(v) or v < lo or \
+            (open_lo and v == lo):
+        raise ValueError(f"TrainConfig.{name}={v!r} must be a finite number {'>' if open_lo else '>='} {lo}")
+    return float(v)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """BC + DAgger at one external camera. Defaults are the paper's numbers (6 rounds x 15 epochs, batch 250,
+    ResNet-18 at width 64, 84 px); `presets` has the sizes that fit a CPU.
+
+    rounds: training rounds, round 0 included (BC on `demos` expert episodes), each adding `episodes_per_round`
+    rollouts. epochs: passes over the aggregate per round. beta: the DAgger schedule (see LinearBeta).
+    action_noise: std (m) of noise on the executed xyz in every data rollout (labels stay clean).
+    shift: random-shift augmentation (px). heldout_episodes: expert episodes for the action-accuracy metric;
+    eval_episodes: closed-loop episodes (held-out object configurations; 0 = skip), after every round when
+    eval_every_round, else after the last. keep_checkpoints: newest round checkpoints kept (None = all).
+    """
+
+    policy: policym.PolicyConfig = policym.PolicyConfig()  # noqa: RUF009 - frozen
+    image_size: int = 84
+    camera: cameras.CameraConfig = cameras.BASELINE  # noqa: RUF009 - frozen
+    demos: int = 20
+    rounds: int = 6
+    episodes_per_round: int = 20
+    epochs: int = 15
+    batch_size: int = 250
+    learning_rate: float = 1e-3
+    grad_clip: float | None = 1.0
+    weight_decay: float = 0.0
+    shift: int = 4
+    beta: LinearBeta | ConstantBeta = LinearBeta(5)  # noqa: RUF009 - frozen
+    action_noise: float = 0.0
+    tolerance: float = 0.02
+    heldout_episodes: int = 10
+    eval_episodes: int = 100
+    eval_every_round: bool = True
+    seed: int = 0
+    env: envm.EnvConfig = envm.EnvConfig()  # noqa: RUF009 - frozen
+    rollout_batch: int = 32
+    render_workers: int | str = "auto"
+    keep_checkpoints: int | None = None
+
+    def __post_init__(self):
+        if not isinstance(self.policy, policym.PolicyConfig):
+            raise ValueError(f"TrainConfig.policy must be a policy.PolicyConfig, got {type(self.policy).__name__}")
+        if not isinstance(self.camera, cameras.CameraConfig):
+            raise ValueError(f"TrainConfig.camera must be a cameras.CameraConfig, got {type(self.camera).__name__}")
+        if not isinstance(self.env, envm.EnvConfig):
+            raise ValueError(f"TrainConfig.env must be an env.EnvConfig, got {type(self.env).__name__}")
+        if not isinstance(self.beta, (LinearBeta, ConstantBeta)):
+            raise ValueError(f"TrainConfig.beta must be a LinearBeta or ConstantBeta, got {self.beta!r}")
+        _int("image_size", self.image_size, 32, 512)
+        for name in ("demos", "rounds", "epochs", "batch_size", "rollout_batch", "heldout_episodes"):
+            _int(name, getattr(self, name), 1)
+        _int("episodes_per_round", self.episodes_per_round, 0)
+        _int("eval_episodes", self.eval_episodes, 0)
+        _int("shift", self.shift, 0, 32)
+        _int("seed", self.seed, 0, SEED_MAX)
+        _num("learning_rate", self.learning_rate, 0.0, open_lo=True)
+        _num("weight_decay", self.weight_decay, 0.0)
+        _num("tolerance", self.tolerance, 0.0, open_lo=True)
+        if self.grad_clip is not None:
+            _num("grad_clip", self.grad_clip, 0.0, open_lo=True)
+        if not 0 <= self.action_noise <= 0.1:
+            raise ValueError(f"TrainConfig.action_noise={self.action_noise!r} must be in [0, 0.1] m")
+        if self.rounds > 1 and self.episodes_per_round == 0:
+            raise ValueError(f"TrainConfig.rounds={self.rounds} with episodes_per_round=0: DAgger rounds would add "
+                             f"no data")
+        if self.keep_checkpoints is not None:
+            _int("keep_checkpoints", self.keep_checkpoints, 1)
+        if not isinstance(self.eval_every_round, bool):
+            raise ValueError(f"TrainConfig.eval_every_round={self.eval_every_round!r} must be a bool")
+        samples = self.demos * self.env.episode_length
+        if samples < self.batch_size:
+            raise ValueError(f"TrainConfig: round 0 has {self.demos} demos x {self.env.episode_length} steps = "
+                             f"{samples} samples, fewer than batch_size={self.batch_size} (no full batch to train on)")
+        names = [k for k, _ in self.policy.cameras]
+        if any(k not in CAMERA_KEYS for k in names):
+            raise ValueError(f"TrainConfig: the policy reads cameras {names}; training records 'hand' and "
+                                 f"'external_0' (the one external camera)")
+
+    @property
+    def total_episodes(self) -> int:
+        """Training episodes over the whole run (all labelled by the expert)."""
+        return self.demos + (self.rounds - 1) * self.episodes_per_round
+
+    def to_dict(self) -> dict:
+        """JSON values; `config_from_dict` inverts it."""
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        d["policy"] = policym.config_to_dict(self.policy)
+        d["camera"] = self.camera.to_dict()
+        d["env"] = _plain(self.env)
+        d["beta"] = {"schedule": next(k for k, c in BETA_SCHEDULES.items() if isinstance(self.beta, c)),
+                     **dataclasses.asdict(self.beta)}
+        return d
+
+
+def _plain(x):
+    if dataclasses.is_dataclass(x):
+        return {f.name: _plain(getattr(x, f.name)) for f in dataclasses.fields(x)}
+    if isinstance(x, tuple):
+        return [_plain(v) for v in x]
+    return x
+
+
+def config_from_dict(d: Mapping) -> TrainConfig:
+    """A TrainConfig from `TrainConfig.to_dict()` output (e.g. a run folder's config.json)."""
+    if not isinstance(d, Mapping):
+        raise ValueError(f"a train config must be a JSON object, got {type(d).__name__}")
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    extra = sorted(set(d) - known)
+    if extra:
+        raise ValueError(f"train config has unknown field(s) {extra}")
+    kw = dict(d)
+    if "policy" in kw:
+        kw["policy"] = policym.config_from_dict(kw["policy"])
+    if "camera" in kw:
+        kw["camera"] = cameras.CameraConfig.from_dict(kw["camera"])
+    if "env" in kw:
+        kw["env"] = _env_from_dict(kw["env"])
+    if "beta" in kw:
+        b = dict(kw["beta"])
+        kind = b.pop("schedule", None)
+        if kind not in BETA_SCHEDULES:
+            raise ValueError(f"train config beta.schedule={kind!r} must be one of {sorted(BETA_SCHEDULES)}")
+        kw["beta"] = BETA_SCHEDULES[kind](**b)
+    return TrainConfig(**kw)
+
+
+def _env_from_dict(d: Mapping) -> envm.EnvConfig:
+    from mjx_visuomotor.sim import controller, scene
+
+    kw = dict(d)
+    if "scene" in kw:
+        kw["scene"] = scene.SceneConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in kw["scene"].items()})
+    if "controller" in kw:
+        kw["controller"] = controller.ControllerConfig(
+            **{k: tuple(v) if isinstance(v, list) else v for k, v in kw["controller"].items()})
+    return envm.EnvConfig(**kw)
+
+
+# --- the run folder -----------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class RunLayout:
+    """Where a run keeps each file (see the module docstring)."""
+
+    root: pathlib.Path
+
+    @property
+    def config(self) -> pathlib.Path:
+        return self.root / "config.json"
+
+    @property
+    def data(self) -> pathlib.Path:
+        return self.root / "data"
+
+    def round_data(self, r: int) -> pathlib.Path:
+        return self.data / f"round_{r:03d}.hdf5"
+
+    @property
+    def heldout(self) -> pathlib.Path:
+        return self.data / "heldout.hdf5"
+
+    @property
+    def checkpoints(self) -> pathlib.Path:
+        return self.root / "checkpoints"
+
+    @property
+    def metrics_csv(self) -> pathlib.Path:
+        return self.root / "metrics.csv"
+
+    @property
+    def metrics_json(self) -> pathlib.Path:
+        return self.root / "metrics.json"
+
+    @property
+    def curve(self) -> pathlib.Path:
+        return self.root / "learning_curve.png"
+
+    @property
+    def summary(self) -> pathlib.Path:
+        return self.root / "summary.json"
+
+
+class RunFolderError(ValueError):
+    """The run folder cannot be used as asked (exists without resume, or holds another config)."""
+
+
+def config_diff(a: Mapping, b: Mapping, prefix: str = "") -> list[str]:
+    """'field: a vs b' for every leaf where two config dicts differ."""
+    out = []
+    for k in sorted(set(a) | set(b)):
+        va, vb = a.get(k, "<missing>"), b.get(k, "<missing>")
+        if isinstance(va, Mapping) and isinstance(vb, Mapping):
+            out += config_diff(va, vb, f"{prefix}{k}.")
+        elif va != vb:
+            out.append(f"{prefix}{k}: {va!r} vs {vb!r}")
+    return out
+
+
+def prepare_run_folder(cfg: TrainConfig, run_dir: str | os.PathLike, *, resume: bool = False,
+                       overwrite: bool = False) -> RunLayout:
+    """Create (or check, for resume) the run folder before any work: a non-empty folder needs resume (same
+    config) or overwrite (everything in it is deleted)."""
+    from mjx_visuomotor.data import atomic
+
+    layout = RunLayout(pathlib.Path(run_dir))
+    root = layout.root
+    if root.exists() and not root.is_dir():
+        raise RunFolderError(f"run folder {root} exists and is not a folder")
+    if resume and overwrite:
+        raise RunFolderError("resume and overwrite contradict each other")
+    want = json.loads(json.dumps(cfg.to_dict()))
+    if resume:
+        if not layout.config.is_file():
+            raise RunFolderError(f"cannot resume {root}: it has no config.json (not a run folder, or never started)")
+        try:
+            have = json.loads(layout.config.read_text())["train"]
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise RunFolderError(f"cannot resume {root}: unreadable config.json: {e}") from None
+        diff = config_diff(have, want)
+        if diff:
+            raise RunFolderError(f"cannot resume {root}: its config differs from this one: {'; '.join(diff[:8])}"
+                                 + (f" (+{len(diff) - 8} more)" if len(diff) > 8 else ""))
+        return layout
+    if root.is_dir() and any(root.iterdir()):
+        if not overwrite:
+            raise RunFolderError(f"run folder {root} exists and is not empty: pass resume to continue it or "
+                                 f"overwrite to start again")
+        import shutil
+
+        shutil.rmtree(root)
+    layout.data.mkdir(parents=True, exist_ok=True)
+    layout.checkpoints.mkdir(parents=True, exist_ok=True)
+    from mjx_visuomotor import sysinfo
+
+    atomic.write_text(layout.config, json.dumps({"train": want, "machine": sysinfo.machine_info()}, indent=2) + "\n")
+    return layout
+
+
+# --- seeds and object configurations -------------------------------------------------------------------------
+def train_object_configs(cfg: TrainConfig) -> np.ndarray:
+    """(total_episodes, 5): round 0 takes the first `demos`, round r the next `episodes_per_round`."""
+    from mjx_visuomotor.sim import objects
+
+    return objects.sample_object_configs(cfg.seed, cfg.total_episodes)
+
+
+def round_slice(cfg: TrainConfig, r: int) -> slice:
+    if r == 0:
+        return slice(0, cfg.demos)
+    start = cfg.demos + (r - 1) * cfg.episodes_per_round
+    return slice(start, start + cfg.episodes_per_round)
+
+
+def heldout_seed(cfg: TrainConfig) -> int:
+    return cfg.seed + HELDOUT_SEED_OFFSET
+
+
+def eval_seed(cfg: TrainConfig) -> int:
+    return cfg.seed + EVAL_SEED_OFFSET
+
+
+def eval_object_configs(cfg: TrainConfig, n: int | None = None) -> np.ndarray:
+    """Held-out closed-loop configurations: their own seed, never used for training data."""
+    from mjx_visuomotor.sim import objects
+
+    return objects.sample_object_configs(eval_seed(cfg), cfg.eval_episodes if n is None else n)
+
+
+# --- the loop -----------------------------------------------------------------------------------------------
+
+def _metrics_row_fields() -> list[str]:
+    return ["round", "beta", "episodes", "expert_labelled_episodes", "samples", "epochs", "steps", "train_loss",
+            "train_xyz_error_m", "train_gripper_accuracy", "action_accuracy", "action_accuracy_lo",
+            "action_accuracy_hi", "closed_loop_success", "closed_loop_lo", "closed_loop_hi", "closed_loop_episodes",
+            "closed_loop_lifted",
+            "rollout_success", "rollout_expert_fraction", "collect_s", "train_s", "eval_s", "step_ms",
+            "compile_s"]
+
+
+def train(cfg: TrainConfig, run_dir: str | os.PathLike, *, resume: bool = False, overwrite: bool = False,
+          progress: bool = True, log: Callable[[str], None] | None = print) -> dict:
+    """Run BC + DAgger into run_dir; return the summary (final metrics, per-round history, paths)."""
+    import jax
+
+    from mjx_visuomotor import collect, render
+    from mjx_visuomotor.learn import checkpoint, evaluate, step as stepm
+
+    say = log or (lambda _: None)
+    layout = prepare_run_folder(cfg, run_dir, resume=resume, overwrite=overwrite)
+    t_run = time.perf_counter()
+    key = jax.random.PRNGKey(cfg.seed)
+    k_init, k_train = jax.random.split(key)
+    optimizer = stepm.make_optimizer(cfg.learning_rate, grad_clip=cfg.grad_clip, weight_decay=cfg.weight_decay)
+    train_step = stepm.make_train_step(cfg.policy, optimizer, cfg.shift)
+    params = policym.init(k_init, cfg.policy, cfg.image_size)
+    opt_state = optimizer.init(params)
+    history: list[dict] = []
+    start = 0
+    if resume and (last := checkpoint.latest(layout.checkpoints)) is not None:
+        state, meta = checkpoint.restore(last, {"params": params, "opt_state": opt_state})
+        params, opt_state, history = state["params"], state["opt_state"], list(meta["history"])
+        start = int(meta["round"]) + 1
+        say(f"resuming {layout.root} after round {meta['round']} ({last})")
+    if start >= cfg.rounds:
+        say(f"{layout.root}: all {cfg.rounds} rounds are done already")
+        return _finish(cfg, layout, history, params, time.perf_counter() - t_run, say)
+
+    env = envm.make_env(cfg.env)
+    renderer = render.Renderer(env.model, cfg.image_size, cfg.image_size, workers=cfg.render_workers,
+                               max_batch=cfg.rollout_batch, max_cameras=1)
+    act = policym.make_act(cfg.policy)
+    configs = train_object_configs(cfg)
+    ccfg = collect.CollectConfig(image_size=cfg.image_size, action_noise=cfg.action_noise, seed=cfg.seed,
+                                 render_workers=cfg.render_workers, batch_size=cfg.rollout_batch)
+    try:
+        if not _complete_dataset(layout.heldout, cfg.heldout_episodes):
+            say(f"held-out expert episodes for action accuracy: {cfg.heldout_episodes}")
+            from mjx_visuomotor.sim import objects
+
+            collect.collect(layout.heldout, objects.sample_object_configs(heldout_seed(cfg), cfg.heldout_episodes),
+                            [cfg.camera], cfg.env, dataclasses.replace(ccfg, seed=heldout_seed(cfg)),
+                            overwrite=True, progress=progress, env=env, renderer=renderer)
+        eval_configs = eval_object_configs(cfg)
+        for r in range(start, cfg.rounds):
+            row: dict[str, Any] = {"round": r, "beta": cfg.beta(r)}
+            # 1. data: the expert (round 0) or the learner/expert mix, labelled by the expert at every state
+            t0 = time.perf_counter()
+            path, sl = layout.round_data(r), round_slice(cfg, r)
+            n_new = sl.stop - sl.start
+            if _complete_dataset(path, n_new):
+                say(f"round {r}: reusing {path} (written before the interruption, by the same parameters)")
+                info = collect_summary(path)
+            else:
+                what = "expert demonstrations" if r == 0 else f"DAgger rollouts at beta={row['beta']:.2f}"
+                say(f"round {r}: {what} x {n_new}")
+                learner = {} if r == 0 else {"policy": act, "params": params, "beta": row["beta"]}
+                info = collect.collect(path, configs[sl], [cfg.camera], cfg.env, ccfg,
+                                       object_config_ids=list(range(sl.start, sl.stop)), dagger_round=r,
+                                       overwrite=True, progress=progress, env=env, renderer=renderer, **learner)
+            row["rollout_success"] = info["success_rate"]
+            row["rollout_expert_fraction"] = info["expert_fraction"]
+            row["collect_s"] = time.perf_counter() - t0
+
+            # 2. train on the aggregate of rounds 0..r
+            t0 = time.perf_counter()
+            files = [layout.round_data(k) for k in range(r + 1)]
+            params, opt_state, fit = _fit(cfg, train_step, params, opt_state, files, r, k_train, progress)
+            row.update(fit)
+            row["episodes"] = sl.stop
+            row["expert_labelled_episodes"] = sl.stop
+            row["train_s"] = time.perf_counter() - t0
+
+            # 3. evaluate: both metrics, at the training camera
+            t0 = time.perf_counter()
+            acc = evaluate.action_accuracy(params, cfg.policy, layout.heldout, camera_config=cfg.camera,
+                                           tolerance=cfg.tolerance, batch_size=cfg.batch_size,
+                                           image_size=cfg.image_size)
+            row.update(action_accuracy=acc["accuracy"], action_accuracy_lo=acc["accuracy_ci"][0],
+                       action_accuracy_hi=acc["accuracy_ci"][1])
+            last_round = r == cfg.rounds - 1
+            if cfg.eval_episodes and (cfg.eval_every_round or last_round):
+                cl = evaluate.closed_loop_success(params, cfg.policy, cfg.camera, eval_configs, seed=eval_seed(cfg),
+                                                  env=env, renderer=renderer, image_size=cfg.image_size,
+                                                  batch_size=cfg.rollout_batch, progress=progress)
+                row.update(closed_loop_success=cl["success_rate"], closed_loop_lo=cl["success_ci"][0],
+                           closed_loop_hi=cl["success_ci"][1], closed_loop_episodes=cl["episodes"],
+                           closed_loop_lifted=cl["lifted_rate"])
+            row["eval_s"] = time.perf_counter() - t0
+            history.append({k: _json_num(v) for k, v in row.items()})
+            say(_round_line(row))
+
+            # 4. checkpoint, metrics, curve
+            ckpt_meta = {"round": r, "history": history, "policy": policym.config_to_dict(cfg.policy),
+                         "image_size": cfg.image_size, "train": json.loads(json.dumps(cfg.to_dict()))}
+            checkpoint.save(checkpoint.round_dir(layout.checkpoints, r),
+                            {"params": params, "opt_state": opt_state}, ckpt_meta, overwrite=True)
+            checkpoint.prune(layout.checkpoints, cfg.keep_checkpoints)
+            write_metrics(layout, history)
+            interrupt.check()
+    finally:
+        renderer.close()
+        if hasattr(env, "close"):
+            env.close()
+    return _finish(cfg, layout, history, params, time.perf_counter() - t_run, say)
+
+
+def _fit(cfg: TrainConfig, train_step, params, opt_state, files, r: int, k_train, progress: bool):
+    """`cfg.epochs` epochs over the aggregate: returns (params, opt_state, row fields)."""
+    import jax
+
+    from mjx_visuomotor import data
+
+    loader = data.DemoLoader(files, cameras=CAMERA_KEYS, batch_size=cfg.batch_size, seed=cfg.seed,
+                             drop_last=True, resolution=cfg.image_size)
+    bar = _bar(cfg.epochs * len(loader), f"round {r} train", progress)
+    times, compile_s, last_metrics = [], 0.0, []
+    try:
+        for e in range(cfg.epochs):
+            g = r * cfg.epochs + e  # global epoch: the loader's permutation and the augmentation keys
+            k_epoch = jax.random.fold_in(k_train, g)
+            epoch_metrics = []
+            for i, batch in enumerate(loader.epoch(g)):
+                t0 = time.perf_counter()
+                params, opt_state, m = train_step(params, opt_state, batch, jax.random.fold_in(k_epoch, i))
+                epoch_metrics.append(m)
+                if i == 0 and e == 0:
+                    jax.block_until_ready(m)
+                    compile_s = time.perf_counter() - t0
+                else:
+                    times.append(time.perf_counter() - t0)
+                if bar is not None:
+                    bar.update(1)
+                    if i % 10 == 0:
+                        bar.set_postfix(loss=f"{float(m['loss']):.4f}")
+                interrupt.check()
+            last_metrics = epoch_metrics
+        jax.block_until_ready(params)
+    finally:
+        if bar is not None:
+            bar.close()
+        samples = loader.num_samples
+        loader.close()
+    mean = {k: float(np.mean([float(m[k]) for m in last_metrics])) for k in last_metrics[0]}
+    steps = cfg.epochs * (samples // cfg.batch_size)
+    return params, opt_state, {"samples": samples, "epochs": cfg.epochs, "steps": steps,
+                               "train_loss": mean["loss"], "train_xyz_error_m": mean["xyz_error_m"],
+                               "train_gripper_accuracy": mean["gripper_accuracy"],
+                               "step_ms": 1000 * float(np.median(times)) if times else float("nan"),
+                               "compile_s": compile_s}
+
+
+def _complete_dataset(path: pathlib.Path, n: int) -> bool:
+    """True if path is a valid dataset with exactly n episodes (a file finished before an interruption)."""
+    if not path.is_file():
+        return False
+    from mjx_visuomotor import data
+
+    try:
+        return data.validate_dataset(path).num_episodes == n
+    except (OSError, ValueError):
+        return False
+
+
+def collect_summary(path: pathlib.Path) -> dict:
+    """The success rate of a stored round file (its expert fraction is not stored: None)."""
+    from mjx_visuomotor import data
+
+    return {"success_rate": data.dataset_summary(path)["success_rate"],
+            "expert_fraction": None}
+
+
+def _json_num(v):
+    if isinstance(v, (np.floating, np.integer)):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def _round_line(row: dict) -> str:
+    parts = [f"round {row['round']}: {row['episodes']} episodes ({row['samples']} samples)",
+             f"loss {row['train_loss']:.4f}", f"action accuracy {row['action_accuracy']:.3f}"]
+    if "closed_loop_success" in row:
+        parts.append(f"closed-loop success {row['closed_loop_success']:.2f} "
+                     f"[{row['closed_loop_lo']:.2f}, {row['closed_loop_hi']:.2f}]")
+    parts.append(f"step {row['step_ms']:.0f} ms")
+    return ", ".join(parts)
+
+
+def write_metrics(layout: RunLayout, history: list[dict]) -> None:
+    """metrics.json, metrics.csv (one row per round) and learning_curve.png, each written atomically."""
+    from mjx_visuomotor.data import atomic
+
+    atomic.write_text(layout.metrics_json, json.dumps(history, indent=2) + "\n")
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=_metrics_row_fields(), extrasaction="ignore")
+    w.writeheader()
+    for row in history:
+        w.writerow({k: "" if row.get(k) is None else row.get(k, "") for k in _metrics_row_fields()})
+    atomic.write_text(layout.metrics_csv, buf.getvalue())
+    from mjx_visuomotor.learn import curve
+
+    curve.plot(history, layout.curve)
+
+
+def _finish(cfg: TrainConfig, layout: RunLayout, history: list[dict], params, seconds: float, say) -> dict:
+    from mjx_visuomotor.data import atomic
+    from mjx_visuomotor.learn import checkpoint
+
+    final = history[-1] if history else {}
+    summary = {"run_dir": str(layout.root), "rounds": len(history), "episodes": final.get("episodes"),
+               "action_accuracy": final.get("action_accuracy"),
+               "action_accuracy_ci95": [final.get("action_accuracy_lo"), final.get("action_accuracy_hi")],
+               "closed_loop_success": final.get("closed_loop_success"),
+               "closed_loop_ci95": [final.get("closed_loop_lo"), final.get("closed_loop_hi")],
+               "closed_loop_episodes": final.get("closed_loop_episodes"),
+               "checkpoint": str(checkpoint.latest(layout.checkpoints)), "seconds_this_call": round(seconds, 1),
+               "metrics_csv": str(layout.metrics_csv), "learning_curve": str(layout.curve), "history": history}
+    atomic.write_text(layout.summary, json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def _bar(total: int, desc: str, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, unit="step", leave=False)

@@ -1,0 +1,87 @@
+"""`mjxv train-baseline` and `mjxv evaluate` through the command line: the smoke preset end to end, and refusals."""
+
+import json
+
+import pytest
+
+from mjx_visuomotor import cli
+
+
+def _run(capsys, *argv):
+    rc = cli.main(list(argv))
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    """The smoke preset through the CLI (the README's example): < 1 min on 2 cores."""
+    root = tmp_path_factory.mktemp("cli") / "smoke"
+    rc = cli.main(["train-baseline", "--preset", "smoke", "--out", str(root), "--no-progress",
+                   "--eval-episodes", "2"])
+    assert rc == 0
+    return root
+
+
+def test_train_baseline_smoke_writes_a_run_folder(smoke_run):
+    for name in ("config.json", "metrics.csv", "metrics.json", "learning_curve.png", "summary.json"):
+        assert (smoke_run / name).is_file(), name
+    summary = json.loads((smoke_run / "summary.json").read_text())
+    assert summary["rounds"] == 2 and summary["closed_loop_episodes"] == 2
+    assert 0 <= summary["action_accuracy"] <= 1
+    cfg = json.loads((smoke_run / "config.json").read_text())
+    assert cfg["train"]["eval_episodes"] == 2 and "machine" in cfg
+
+
+def test_train_baseline_refusals(smoke_run, tmp_path, capsys):
+    rc, _, err = _run(capsys, "train-baseline", "--preset", "smoke", "--out", str(smoke_run))
+    assert rc == 2 and "not empty" in err and "--resume" in err
+    rc, _, err = _run(capsys, "train-baseline", "--preset", "smoke", "--out", str(smoke_run), "--resume",
+                      "--overwrite")
+    assert rc == 2 and "contradict" in err
+    rc, _, err = _run(capsys, "train-baseline", "--preset", "smoke", "--out", str(smoke_run), "--resume",
+                      "--epochs", "5")
+    assert rc == 2 and "epochs: 2 vs 5" in err
+    rc, _, err = _run(capsys, "train-baseline", "--preset", "smoke", "--out", str(tmp_path / "x"), "--epochs", "0")
+    assert rc == 2 and "--epochs must be >= 1" in err and not (tmp_path / "x").exists()
+    rc, _, err = _run(capsys, "train-baseline", "--preset", "smoke", "--out", str(tmp_path / "y"), "--batch-size",
+                      "100000")
+    assert rc == 2 and "batch_size=100000" in err and not (tmp_path / "y").exists()
+    with pytest.raises(SystemExit) as e:
+        cli.main(["train-baseline", "--preset", "huge"])
+    assert e.value.code == 2
+    assert "invalid choice: 'huge'" in capsys.readouterr().err
+
+
+def test_resume_of_a_finished_run_does_nothing(smoke_run, capsys):
+    before = (smoke_run / "metrics.json").read_text()
+    rc, out, err = _run(capsys, "train-baseline", "--preset", "smoke", "--out", str(smoke_run), "--resume",
+                        "--no-progress", "--eval-episodes", "2")
+    assert rc == 0 and "all 2 rounds are done" in err
+    assert (smoke_run / "metrics.json").read_text() == before
+
+
+def test_evaluate_prints_both_metrics(smoke_run, capsys):
+    rc, out, _ = _run(capsys, "evaluate", "--checkpoint", str(smoke_run), "--episodes", "2", "--no-progress")
+    assert rc == 0
+    assert "action accuracy" in out and "closed-loop" in out and "round 1" in out
+    rc, out, err = _run(capsys, "evaluate", "--checkpoint", str(smoke_run / "checkpoints" / "round_000"),
+                        "--episodes", "1", "--camera", "90,30,0.9,50", "--json", "--no-progress")
+    assert rc == 0 and "re-rendering" in err
+    res = json.loads(out)
+    assert res["round"] == 0 and res["camera"]["azimuth"] == 90
+    assert res["action_accuracy"]["n"] > 0 and res["closed_loop"]["episodes"] == 1
+
+
+def test_evaluate_refusals(smoke_run, tmp_path, capsys):
+    rc, _, err = _run(capsys, "evaluate", "--checkpoint", str(tmp_path / "nope"))
+    assert rc == 1 and "no such checkpoint" in err
+    rc, _, err = _run(capsys, "evaluate", "--checkpoint", str(tmp_path))
+    assert rc == 1 and "not a checkpoint folder" in err
+    rc, _, err = _run(capsys, "evaluate", "--checkpoint", str(smoke_run), "--tolerance", "0")
+    assert rc == 2 and "--tolerance must be > 0" in err
+    rc, _, err = _run(capsys, "evaluate", "--checkpoint", str(smoke_run), "--camera", "50,30,0.9,50",
+                      "--camera", "90,30,0.9,50")
+    assert rc == 2 and "one external camera" in err
+    rc, _, err = _run(capsys, "evaluate", "--checkpoint", str(smoke_run), "--camera", "50,95,0.9,50")
+    assert rc == 2 and "--camera 50,95,0.9,50" in err

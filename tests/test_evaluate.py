@@ -1,0 +1,256 @@
+"""Evaluation (`learn.evaluate`): Wilson intervals, action-prediction accuracy on held-out data, closed-loop success."""
+
+import json
+
+import h5py
+import jax
+import numpy as np
+import pytest
+
+from mjx_visuomotor import cameras, collect, render
+from mjx_visuomotor.data import schema
+from mjx_visuomotor.learn import evaluate, nets, policy
+from mjx_visuomotor.sim import objects
+
+SIZE = 48
+CFG = policy.PolicyConfig(encoder=nets.EncoderConfig(width=4, groups=4, stage_sizes=(1, 1)), hidden=(16,))
+CENTER = np.asarray(policy._CENTER, np.float64)
+
+
+@pytest.fixture(scope="module")
+def heldout(tmp_path_factory):
+    path = tmp_path_factory.mktemp("eval") / "h.hdf5"
+    collect.collect(path, objects.sample_object_configs(5, 2), [cameras.BASELINE],
+                    cfg=collect.CollectConfig(image_size=SIZE), progress=False)
+    return path
+
+
+@pytest.fixture(scope="module")
+def labels(heldout):
+    """Every step's expert label (N, 4), read with h5py (independently of DemoLoader)."""
+    with h5py.File(heldout, "r") as f:
+        demos = sorted(f[schema.DATA_GROUP], key=lambda d: int(d.split("_")[1]))
+        return np.concatenate([f[schema.DATA_GROUP][d]["actions"][()] for d in demos]).astype(np.float64)
+
+
+@pytest.fixture(scope="module")
+def params():
+    return policy.init(jax.random.PRNGKey(0), CFG, image_size=SIZE)
+
+
+def forced(params, xyz, logit):
+    """params whose head ignores its input: predicted xyz = `xyz` (m), gripper logit = `logit`, every sample."""
+    out = params["head"]["out"]
+    bias = np.concatenate([(np.asarray(xyz) - CENTER) / policy.XYZ_SCALE, [logit]]).astype(np.float32)
+    head = {**params["head"], "out": {"kernel": np.zeros_like(out["kernel"]), "bias": bias}}
+    return {**params, "head": head}
+
+
+def _drop_seconds(d):
+    return {k: v for k, v in d.items() if k != "seconds"}
+
+
+# --- Wilson interval ---------------------------------------------------------------------------------------------
+
+def test_wilson_interval_known_values():
+    np.testing.assert_allclose(evaluate.wilson_interval(8, 10), (0.4901624, 0.9433178), atol=1e-6)
+    np.testing.assert_allclose(evaluate.wilson_interval(5, 10), (0.2365931, 0.7634069), atol=1e-6)
+    lo, hi = evaluate.wilson_interval(0, 10)
+    assert lo == 0.0 and hi == pytest.approx(0.2775328, abs=1e-6)
+    lo, hi = evaluate.wilson_interval(10, 10)
+    assert hi == 1.0 and lo == pytest.approx(1 - 0.2775328, abs=1e-6)
+    assert evaluate.wilson_interval(0, 0) == (0.0, 1.0)
+    assert evaluate.wilson_interval(np.int64(3), np.int64(4)) == evaluate.wilson_interval(3, 4)
+    lo99, hi99 = evaluate.wilson_interval(8, 10, z=2.575829)  # 99%: wider
+    assert lo99 < 0.4901624 and hi99 > 0.9433178
+
+
+@pytest.mark.parametrize("k, n, z", [(11, 10, evaluate.Z95), (-1, 10, evaluate.Z95), (1, -1, evaluate.Z95),
+                                     (0.5, 10, evaluate.Z95), (1, 10.0, evaluate.Z95), (True, 10, evaluate.Z95),
+                                     (1, 10, 0.0), (1, 10, float("nan"))])
+def test_wilson_interval_refuses_bad_input(k, n, z):
+    with pytest.raises(ValueError, match=r"successes|z="):
+        evaluate.wilson_interval(k, n, z)
+
+
+# --- action accuracy ---------------------------------------------------------------------------------------------
+
+def test_predictions_equal_to_the_labels_are_all_correct(labels):
+    logit = np.where(labels[:, 3] > policy.GRIPPER_CLOSE_THRESHOLD, 1.0, -1.0)
+    within, agree, err = evaluate.prediction_hits(labels[:, :3], logit, labels)
+    assert within.all() and agree.all() and np.all(err == 0)
+    within, agree, _ = evaluate.prediction_hits(labels[:, :3] + [0.0, 0.0, 0.021], -logit, labels)
+    assert not within.any() and not agree.any()
+
+
+def test_accuracy_of_a_constant_prediction_matches_numpy(heldout, labels, params):
+    c = labels[40, :3]  # one label: a fraction of the others lie within 2 cm of it
+    p = forced(params, c, 3.0)  # always "close"
+    res = evaluate.action_accuracy(p, CFG, heldout, image_size=SIZE, batch_size=64)
+    pred = (CENTER + policy.XYZ_SCALE * ((c - CENTER) / policy.XYZ_SCALE).astype(np.float32)).astype(np.float32)
+    dist = np.linalg.norm(pred.astype(np.float64) - labels[:, :3], axis=1)
+    assert np.abs(dist - 0.02).min() > 1e-5  # no label on the boundary: float rounding cannot flip a count
+    within, close = dist <= 0.02, labels[:, 3] > 0.5
+    assert 0 < within.sum() < len(labels) and 0 < close.sum() < len(labels)  # the counts are informative
+    assert res["n"] == len(labels) == 160
+    assert res["xyz_within"] == within.sum() and res["gripper_agree"] == close.sum()
+    assert res["correct"] == (within & close).sum()
+    assert res["accuracy"] == pytest.approx((within & close).mean())
+    assert res["accuracy_ci"] == list(evaluate.wilson_interval(res["correct"], 160))
+    assert res["gripper_agreement"] == pytest.approx(close.mean())
+    assert res["xyz_error_mean_m"] == pytest.approx(dist.mean(), rel=1e-6)
+    assert res["cameras"] == [{"hand": "hand", "external_0": "external_0"}]
+    json.dumps(res)
+    # A tolerance wider than the workspace: every xyz is within; with "open" everywhere accuracy = open labels.
+    res = evaluate.action_accuracy(forced(params, c, -3.0), CFG, heldout, image_size=SIZE, batch_size=64,
+                                   tolerance=10.0)
+    assert res["xyz_within_rate"] == 1.0 and res["correct"] == res["gripper_agree"] == (~close).sum()
+
+
+def test_padding_the_last_batch_changes_no_count(heldout, labels, params):
+    evaluate.jitted_predict.cache_clear()
+    small = evaluate.action_accuracy(params, CFG, heldout, image_size=SIZE, batch_size=7)  # 22 x 7 + 6
+    assert evaluate.jitted_predict(CFG)._cache_size() == 1  # the padded last batch compiled nothing new
+    big = evaluate.action_accuracy(params, CFG, heldout, batch_size=64, prefetch=0)  # 64 + 64 + 32, no resolution
+    assert small["n"] == big["n"] == 160
+    for k in ("correct", "xyz_within", "gripper_agree"):
+        assert small[k] == big[k], k
+    assert small["xyz_error_mean_m"] == pytest.approx(big["xyz_error_mean_m"], rel=1e-5)
+    # The same numbers as one unpadded pass over all 160 steps, in the file's order.
+    from mjx_visuomotor import data
+
+    with data.DemoLoader(heldout, cameras=["hand", "external_0"], batch_size=1, seed=0, as_numpy=True) as loader:
+        batch = loader.get_batch(np.arange(loader.num_samples))
+    np.testing.assert_array_equal(batch["actions"], labels.astype(np.float32))
+    xyz, logit, _ = policy.predict(params, batch, CFG)
+    within, agree, err = evaluate.prediction_hits(xyz, logit, batch["actions"])
+    assert (small["xyz_within"], small["gripper_agree"]) == (within.sum(), agree.sum())
+    assert 0 < agree.sum() < 160  # an untrained policy: a count that padding rows could change
+    assert small["xyz_error_mean_m"] == pytest.approx(err.mean(), rel=1e-5)
+
+
+def test_the_external_camera_is_chosen_by_configuration(heldout, params):
+    res = evaluate.action_accuracy(params, CFG, heldout, camera_config=cameras.BASELINE, image_size=SIZE)
+    assert res["cameras"] == [{"hand": "hand", "external_0": "external_0"}]
+    with pytest.raises(ValueError, match=r"h\.hdf5.*no image camera has the configuration"):
+        evaluate.action_accuracy(params, CFG, heldout, camera_config=cameras.CANONICAL[1])
+    with pytest.raises(ValueError, match=r"h\.hdf5.*no images for camera 'external_3'"):
+        evaluate.action_accuracy(params, CFG, heldout, camera_config="external_3")
+    with pytest.raises(ValueError, match=r"h\.hdf5.*48x48.*requires 84x84"):
+        evaluate.action_accuracy(params, CFG, heldout, image_size=84)
+
+
+def test_action_accuracy_refuses_bad_input(heldout, params, tmp_path):
+    with pytest.raises(ValueError, match="tolerance=0"):
+        evaluate.action_accuracy(params, CFG, heldout, tolerance=0)
+    with pytest.raises(ValueError, match="tolerance=nan"):
+        evaluate.action_accuracy(params, CFG, heldout, tolerance=float("nan"))
+    with pytest.raises(ValueError, match="missing.hdf5.*does not exist"):
+        evaluate.action_accuracy(params, CFG, tmp_path / "missing.hdf5")
+    with pytest.raises(ValueError, match="heldout is empty"):
+        evaluate.action_accuracy(params, CFG, [])
+    with pytest.raises(ValueError, match="batch_size=0"):
+        evaluate.action_accuracy(params, CFG, heldout, batch_size=0)
+    with pytest.raises(ValueError, match="camera_config must be"):
+        evaluate.action_accuracy(params, CFG, heldout, camera_config=3)
+    with pytest.raises(ValueError, match="params must be"):
+        evaluate.action_accuracy({"head": {}}, CFG, heldout)
+    hand_only = policy.PolicyConfig(encoder=CFG.encoder, hidden=(16,), cameras={"hand": "hand"})
+    with pytest.raises(ValueError, match="does not read"):
+        evaluate.camera_selection(hand_only, cameras.BASELINE)
+    assert evaluate.camera_selection(hand_only) == {"hand": "hand"}
+
+
+# --- closed loop -------------------------------------------------------------------------------------------------
+
+@pytest.fixture
+def renderers(monkeypatch):
+    """Renderers that closed_loop_success makes; each records whether it was closed."""
+    made = []
+
+    class Recording(render.Renderer):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.closed = False
+            made.append(self)
+
+        def close(self):
+            self.closed = True
+            super().close()
+
+    monkeypatch.setattr(render, "Renderer", Recording)
+    return made
+
+
+def test_closed_loop_of_an_untrained_policy(c_env, params, renderers):
+    res = evaluate.closed_loop_success(params, CFG, cameras.BASELINE, 3, seed=4, batch_size=2, image_size=SIZE,
+                                       n_steps=3, env=c_env, render_workers=1)
+    assert res["episodes"] == 3 and res["successes"] == 0 and res["success_rate"] == 0.0
+    assert res["episode_success"] == [False, False, False] and res["lifted"] == 0
+    assert res["success_ci"] == res["lifted_ci"] == list(evaluate.wilson_interval(0, 3))
+    assert res["n_steps"] == 3 and res["seed"] == 4 and res["image_size"] == SIZE
+    assert res["camera_config"] == cameras.BASELINE.to_dict()
+    json.dumps(res)
+    assert len(renderers) == 1 and renderers[0].closed and renderers[0].max_batch == 2  # made here, closed here
+    c_env.reset(jax.random.PRNGKey(0), objects.sample_object_configs(4, 1))  # the caller's env is still open
+
+
+def test_closed_loop_closes_what_it_made_when_the_policy_fails(c_env, params, renderers):
+    wrong = policy.init(jax.random.PRNGKey(1), policy.PolicyConfig(encoder=CFG.encoder, hidden=(8,)), SIZE)
+    with pytest.raises(Exception):  # noqa: B017 - flax's shape error; what matters is the cleanup
+        evaluate.closed_loop_success(wrong, CFG, cameras.BASELINE, 2, image_size=SIZE, n_steps=2, env=c_env,
+                                     render_workers=1)
+    assert len(renderers) == 1 and renderers[0].closed
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"camera_config": "external_0"}, "must be a cameras.CameraConfig"),
+    ({"object_configs": 0}, r"object_configs \(a number of episodes\)=0"),
+    ({"object_configs": np.zeros((0, 5))}, "object_configs is empty"),
+    ({"object_configs": np.zeros((2, 4))}, r"shape \(N, 5\)"),
+    ({"n_steps": 0}, "n_steps=0"),
+    ({"batch_size": 0}, "batch_size=0"),
+    ({"seed": -1}, "seed=-1"),
+    ({"image_size": 84, "renderer": type("R", (), {"height": 48, "width": 48})()}, "48x48 images but image_size=84"),
+])
+def test_closed_loop_refuses_bad_input(params, kwargs, match):
+    args = {"camera_config": cameras.BASELINE, "object_configs": 2, **kwargs}
+    with pytest.raises(ValueError, match=match):
+        evaluate.closed_loop_success(params, CFG, args.pop("camera_config"), args.pop("object_configs"), **args)
+
+
+def test_closed_loop_needs_cameras_a_rollout_renders(params):
+    two = policy.PolicyConfig(encoder=CFG.encoder, cameras={"hand": "hand", "external_1": "external"})
+    with pytest.raises(ValueError, match="external_1"):
+        evaluate.closed_loop_success(params, two, cameras.BASELINE, 2)
+
+
+# --- both -------------------------------------------------------------------------------------------------------
+
+def test_evaluate_returns_both_parts_as_json(c_env, heldout, params):
+    res = evaluate.evaluate(params, CFG, heldout=heldout, camera_config=cameras.BASELINE, object_configs=2,
+                            image_size=SIZE, n_steps=2, env=c_env, render_workers=1)
+    assert set(res) == {"action_accuracy", "closed_loop"}
+    assert res["action_accuracy"]["n"] == 160 and res["closed_loop"]["episodes"] == 2
+    assert _drop_seconds(res["action_accuracy"]) == _drop_seconds(
+        evaluate.action_accuracy(params, CFG, heldout, camera_config=cameras.BASELINE, image_size=SIZE))
+    json.loads(json.dumps(res))
+    assert evaluate.evaluate(params, CFG) == {"action_accuracy": None, "closed_loop": None}
+    only = evaluate.evaluate(params, CFG, heldout=str(heldout), image_size=SIZE)
+    assert only["closed_loop"] is None and only["action_accuracy"]["n"] == 160
+
+
+def test_evaluate_checks_every_argument_before_any_work(heldout, params, monkeypatch):
+    def boom(*a, **k):
+        raise AssertionError("work started before the arguments were checked")
+
+    monkeypatch.setattr(evaluate, "action_accuracy", boom)
+    with pytest.raises(ValueError, match="must be a cameras.CameraConfig"):
+        evaluate.evaluate(params, CFG, heldout=heldout, object_configs=2)  # no camera to render
+    with pytest.raises(ValueError, match="n_steps=0"):
+        evaluate.evaluate(params, CFG, heldout=heldout, camera_config=cameras.BASELINE, object_configs=2,
+                          n_steps=0)
+    with pytest.raises(ValueError, match="tolerance=-1"):
+        evaluate.evaluate(params, CFG, heldout=heldout, tolerance=-1)
+    with pytest.raises(ValueError, match="nope.hdf5"):
+        evaluate.evaluate(params, CFG, heldout=heldout.parent / "nope.hdf5")

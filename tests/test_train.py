@@ -1,0 +1,198 @@
+"""BC + DAgger (`learn.train`), the presets and the training step: real runs at toy size."""
+
+import dataclasses
+import json
+import types
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mjx_visuomotor  # noqa: F401 - XLA flags first
+from mjx_visuomotor import presets
+from mjx_visuomotor.learn import checkpoint, nets, policy, step, train
+from mjx_visuomotor.sim import env as envm
+from mjx_visuomotor.sim import expert
+from mjx_visuomotor.sim import state as statem
+
+TINY = dataclasses.replace(presets.SMOKE, eval_episodes=2, heldout_episodes=1)
+
+
+def _leaves_equal(a, b) -> bool:
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    return len(la) == len(lb) and all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb))
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("run") / "full"
+    summary = train.train(TINY, root, progress=False, log=None)
+    return root, summary
+
+
+def test_beta_schedules():
+    lin = train.LinearBeta(4)
+    assert [lin(r) for r in range(6)] == [1.0, 0.75, 0.5, 0.25, 0.0, 0.0]
+    assert [train.ConstantBeta(1.0)(r) for r in range(3)] == [1.0, 1.0, 1.0]
+    assert [train.ConstantBeta(0.3)(r) for r in range(3)] == [1.0, 0.3, 0.3]
+    with pytest.raises(ValueError, match="rampdown_rounds=0"):
+        train.LinearBeta(0)
+    with pytest.raises(ValueError, match="value=1.5"):
+        train.ConstantBeta(1.5)
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("batch_size", 0, "batch_size=0"), ("epochs", 1.5, "epochs=1.5"), ("learning_rate", 0.0, "learning_rate=0.0"),
+    ("learning_rate", float("nan"), "learning_rate=nan"), ("action_noise", 0.5, "action_noise=0.5"),
+    ("seed", -1, "seed=-1"), ("image_size", 16, "image_size=16"), ("beta", 0.5, "beta must be"),
+    ("batch_size", 10_000, "fewer than batch_size=10000"), ("episodes_per_round", 0, "episodes_per_round=0"),
+])
+def test_config_refuses_bad_values(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        dataclasses.replace(presets.SMOKE, **{field: value})
+
+
+def test_configs_round_trip_through_json():
+    for cfg in presets.PRESETS.values():
+        back = train.config_from_dict(json.loads(json.dumps(cfg.to_dict())))
+        assert back == cfg
+    with pytest.raises(ValueError, match="unknown field"):
+        train.config_from_dict({**presets.SMOKE.to_dict(), "epoch": 3})
+    with pytest.raises(ValueError, match="unknown preset 'fast'"):
+        presets.get("fast")
+    assert presets.get("cpu", seed=3).seed == 3
+
+
+def test_paper_preset_is_the_papers_numbers():
+    p = presets.PAPER
+    assert (p.rounds, p.epochs, p.batch_size, p.image_size) == (6, 15, 250, 84)
+    assert p.policy.encoder.width == 64 and p.policy.encoder.head == "avgpool"
+    shapes = jax.eval_shape(lambda: nets.init(jax.random.PRNGKey(0), p.policy.encoder, 84))
+    assert nets.num_params(shapes) == 11_176_512
+
+
+def test_random_shift_moves_images_within_the_pad():
+    img = jnp.asarray(np.random.default_rng(0).integers(0, 255, (8, 20, 20, 3), np.uint8))
+    out = step.random_shift(img, jax.random.PRNGKey(0), 3)
+    assert out.shape == img.shape and out.dtype == img.dtype
+    assert not np.array_equal(np.asarray(out), np.asarray(img))
+    # The interior of each shifted image is a translated copy of the original.
+    o = np.asarray(out).astype(int)
+    for b in range(8):
+        ok = any(np.array_equal(o[b, 3:-3, 3:-3], np.asarray(img)[b, 3 + dy:17 + dy, 3 + dx:17 + dx])
+                 for dy in range(-3, 4) for dx in range(-3, 4))
+        assert ok
+    assert step.random_shift(img, jax.random.PRNGKey(0), 0) is img
+
+
+def test_bc_gradients_reach_every_parameter_and_a_tiny_run_learns():
+    """The whole policy (both encoders + head) trains on one fixed batch: loss falls, accuracy beats chance."""
+    cfg = policy.PolicyConfig(encoder=nets.EncoderConfig(width=4, groups=4, stage_sizes=(1, 1),
+                                                         head="spatial_softmax", keypoints=4), hidden=(32,))
+    rng = np.random.default_rng(0)
+    b = 32
+    grip = (rng.random(b) < 0.5).astype(np.float32)
+    imgs = rng.integers(0, 255, (b, 40, 40, 3), np.uint8)
+    imgs[grip > 0.5, :20] = 255  # the gripper label is visible in the images (upper half white)
+    batch = {"images": {"hand": jnp.asarray(imgs), "external_0": jnp.asarray(imgs[::-1].copy())},
+             "ee_pos": jnp.asarray(rng.normal(0.4, 0.05, (b, 3)), jnp.float32),
+             "gripper": jnp.asarray(rng.random((b, 1)) * 0.04, jnp.float32),
+             "actions": jnp.asarray(np.c_[rng.normal([0.5, 0, 0.2], 0.05, (b, 3)), grip], jnp.float32)}
+    params = policy.init(jax.random.PRNGKey(0), cfg, 40)
+    grads = jax.grad(lambda p: policy.loss(p, batch, cfg, train=True)[0])(params)
+    dead = [jax.tree_util.keystr(k) for k, g in jax.tree_util.tree_leaves_with_path(grads)
+            if not np.any(np.asarray(g))]
+    assert not dead, f"no gradient reaches {dead}"
+    opt = step.make_optimizer(3e-3)
+    st = opt.init(params)
+    fn = step.make_train_step(cfg, opt, 0)
+    first = None
+    for i in range(150):
+        params, st, m = fn(params, st, batch, jax.random.PRNGKey(i))
+        first = float(m["loss"]) if first is None else first
+    assert float(m["loss"]) < 0.5 * first
+    assert float(m["gripper_accuracy"]) > 0.8  # chance is ~0.5
+
+
+def test_run_folder_has_every_output(full_run):
+    root, summary = full_run
+    layout = train.RunLayout(root)
+    for p in (layout.config, layout.metrics_csv, layout.metrics_json, layout.curve, layout.summary,
+              layout.heldout, layout.round_data(0), layout.round_data(1)):
+        assert p.is_file(), p
+    assert checkpoint.rounds(layout.checkpoints) == [0, 1]
+    history = json.loads(layout.metrics_json.read_text())
+    assert [h["round"] for h in history] == [0, 1]
+    assert [h["episodes"] for h in history] == [TINY.demos, TINY.demos + TINY.episodes_per_round]
+    for h in history:
+        assert 0 <= h["action_accuracy_lo"] <= h["action_accuracy"] <= h["action_accuracy_hi"] <= 1
+        assert h["closed_loop_episodes"] == TINY.eval_episodes and h["samples"] > 0
+    assert layout.metrics_csv.read_text().splitlines()[0].startswith("round,beta,episodes")
+    assert layout.curve.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert summary["rounds"] == 2 and summary["checkpoint"].endswith("round_001")
+    assert json.loads(layout.config.read_text())["train"] == json.loads(json.dumps(TINY.to_dict()))
+
+
+def test_dagger_stores_the_experts_label_not_the_executed_action(full_run):
+    root, _ = full_run
+    path = train.RunLayout(root).round_data(1)  # beta = 0: the learner executed every action
+    model = envm.make_env(TINY.env).model
+    lay = statem.state_layout(model, statem.STATE_SPEC)
+    with h5py.File(path, "r") as f:
+        demos = [f["data"][k] for k in f["data"]]
+        assert len(demos) == TINY.episodes_per_round
+        for g in demos:
+            labels, executed = g["actions"][()], g["executed_actions"][()]
+            states, ee, grip = g["states"][()], g["obs"]["ee_pos"][()], g["obs"]["gripper"][()]
+            assert g.attrs["round"] == 1
+            # the learner acted: what ran is not the label ...
+            assert np.mean(np.linalg.norm(executed[:, :3] - labels[:, :3], axis=-1)) > 0.01
+            # ... and the label is the expert's action at the state the learner reached.
+            kin = types.SimpleNamespace(ee_pos=ee, gripper=grip[..., 0], cube_pos=states[:, lay["QPOS"]][:, 9:12],
+                                        target_pos=states[:, lay["MOCAP_POS"]])
+            want = expert.expert_action(kin, expert.ExpertConfig(cube_half_size=TINY.env.scene.cube_half_size))
+            np.testing.assert_allclose(labels, np.asarray(want), atol=1e-5)
+
+
+def test_checkpoints_load_as_a_policy(full_run):
+    root, _ = full_run
+    params, cfg, meta = checkpoint.load_policy(checkpoint.latest(train.RunLayout(root).checkpoints))
+    assert cfg == TINY.policy and meta["round"] == 1 and meta["image_size"] == TINY.image_size
+    like = policy.init(jax.random.PRNGKey(0), TINY.policy, TINY.image_size)
+    assert jax.tree.structure(params) == jax.tree.structure(like)
+    with pytest.raises(checkpoint.CheckpointError, match="not a checkpoint folder"):
+        checkpoint.load_policy(root)
+    with pytest.raises(checkpoint.CheckpointError, match="no such folder"):
+        checkpoint.load_policy(root / "nope")
+
+
+def test_interrupted_and_resumed_run_ends_with_the_same_parameters(full_run, tmp_path, monkeypatch):
+    full_root, _ = full_run
+    root = tmp_path / "resumed"
+    real_fit = train._fit
+
+    def fit_then_ctrl_c(cfg, train_step, params, opt_state, files, r, *a, **k):
+        if r == 1:  # after round 1's rollouts are stored, during its training: as a Ctrl-C would
+            raise KeyboardInterrupt
+        return real_fit(cfg, train_step, params, opt_state, files, r, *a, **k)
+
+    monkeypatch.setattr(train, "_fit", fit_then_ctrl_c)
+    with pytest.raises(KeyboardInterrupt):
+        train.train(TINY, root, progress=False, log=None)
+    assert checkpoint.rounds(train.RunLayout(root).checkpoints) == [0]
+    monkeypatch.setattr(train, "_fit", real_fit)
+    with pytest.raises(train.RunFolderError, match="not empty"):
+        train.train(TINY, root, progress=False, log=None)
+    with pytest.raises(train.RunFolderError, match="epochs: 2 vs 3"):
+        train.train(dataclasses.replace(TINY, epochs=3), root, resume=True, progress=False, log=None)
+    lines = []
+    train.train(TINY, root, resume=True, progress=False, log=lines.append)
+    assert any("resuming" in m for m in lines) and any("reusing" in m for m in lines)
+    a, _, _ = checkpoint.load_policy(checkpoint.latest(full_root / "checkpoints"))
+    b, _, _ = checkpoint.load_policy(checkpoint.latest(root / "checkpoints"))
+    assert _leaves_equal(a, b), "the resumed run's parameters differ from the uninterrupted run's"
+    ha = json.loads((full_root / "metrics.json").read_text())
+    hb = json.loads((root / "metrics.json").read_text())
+    assert [h["train_loss"] for h in ha] == [h["train_loss"] for h in hb]
