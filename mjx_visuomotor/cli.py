@@ -478,7 +478,8 @@ def _cmd_render_grid(args) -> Work:
 
 
 def _run_dir_default(args) -> pathlib.Path:
-    return pathlib.Path("runs") / (args.preset + ("-bc" if args.bc else "") + (f"-seed{args.seed}" if args.seed else ""))
+    return pathlib.Path("runs") / (args.preset + ("-bc" if args.bc else "") + (f"-{args.head}" if args.head else "")
+                                   + (f"-seed{args.seed}" if args.seed else ""))
 
 
 def _cmd_train_baseline(args) -> Work:
@@ -498,6 +499,13 @@ def _cmd_train_baseline(args) -> Work:
         overrides["render_workers"] = args.workers
     if args.bc:
         overrides["beta"] = train.ConstantBeta(1.0)
+    if args.head is not None:
+        import dataclasses
+
+        base = presets.get(args.preset).policy
+        overrides["policy"] = dataclasses.replace(
+            base, encoder=dataclasses.replace(base.encoder, head=args.head),
+            encoder_overrides=tuple((n, dataclasses.replace(c, head=args.head)) for n, c in base.encoder_overrides))
     try:
         cfg = presets.get(args.preset, **overrides)
     except ValueError as e:
@@ -586,14 +594,15 @@ def _cmd_evaluate(args) -> Work:
             if src is not None and not data.find_cameras(src, camera):
                 print(f"re-rendering {src} from the requested camera for the action-accuracy metric", file=sys.stderr)
                 src = collect.rerender(src, pathlib.Path(tmp) / "heldout.hdf5", [camera], image_size=size,
-                                       render_workers=args.workers)["path"]
+                                       render_workers=args.workers, progress=not args.no_progress)["path"]
             elif src is None:
                 print("no held-out dataset: collecting 10 expert episodes at the camera", file=sys.stderr)
                 hseed = (tcfg.seed if tcfg is not None else 0) + train.HELDOUT_SEED_OFFSET
                 kw = {} if env_cfg is None else {"env_cfg": env_cfg}
                 collect.collect(pathlib.Path(tmp) / "heldout.hdf5", objects.sample_object_configs(hseed, 10),
                                 [camera], cfg=collect.CollectConfig(image_size=size, seed=hseed,
-                                                                    render_workers=args.workers), **kw)
+                                                                    render_workers=args.workers),
+                                progress=not args.no_progress, **kw)
                 src = pathlib.Path(tmp) / "heldout.hdf5"
             oc = objects.sample_object_configs(seed, args.episodes) if args.episodes else None
             env = None
@@ -752,13 +761,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="smoke (CI-sized, ~30 s), cpu (ResNet-18 topology at width 16, <= 30 min on 2 cores), paper "
                         "(width 64, 6 x 15 epochs, batch 250; for a GPU)")
     s.add_argument("--out", type=pathlib.Path, default=None,
-                   help="run folder (default: runs/PRESET[-bc][-seedN])")
+                   help="run folder (default: runs/PRESET[-bc][-HEAD][-seedN])")
     s.add_argument("--resume", action="store_true", help="continue the run in --out after its last finished round")
     s.add_argument("--overwrite", action="store_true", help="delete --out and start again")
     s.add_argument("--bc", action="store_true",
                    help="plain behaviour cloning: every round adds expert demonstrations (beta 1) instead of "
                         "learner rollouts (the DAgger comparison at the same number of expert-labelled episodes)")
     s.add_argument("--seed", type=int, default=0, help=f"random seed, 0 to {SEED_MAX}: data, init, batches")
+    s.add_argument("--head", choices=("avgpool", "spatial_softmax"), default=None,
+                   help="encoder feature head for both cameras: avgpool (the paper's) or spatial_softmax "
+                        "(default: the preset's)")
     for flag, what in (("rounds", "training rounds, round 0 (BC) included"), ("epochs", "epochs per round"),
                        ("demos", "expert episodes of round 0"), ("episodes-per-round", "rollouts per DAgger round"),
                        ("eval-episodes", "closed-loop episodes after each round (0: skip)"),

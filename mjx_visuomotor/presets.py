@@ -31,10 +31,12 @@ CPU = TrainConfig(
                                                           keypoints=32)),
     image_size=84, demos=40, rounds=5, episodes_per_round=20, epochs=10, batch_size=64, heldout_episodes=10,
     eval_episodes=100, beta=LinearBeta(4), keep_checkpoints=None)
-"""ResNet-18 topology at width 16 (2 x 0.70M encoder parameters), spatial-softmax heads, 84 px, batch 64: 40 expert
-demos then 4 DAgger rounds of 20 rollouts (beta 0.75, 0.5, 0.25, 0), 8 epochs per round on the growing aggregate
-(~256k sample passes at ~250 samples/s for the two-encoder step), closed loop on 100 held-out configurations after
-every round. Budget: <= 30 min on 2 cores, data collection and evaluation included."""
+"""ResNet-18 topology at width 16 (0.70M parameters per encoder), spatial-softmax heads (32 keypoints), 84 px,
+batch 64: 40 expert demos, then 4 DAgger rounds of 20 rollouts (beta 0.75, 0.5, 0.25, 0), 10 epochs per round on
+the growing aggregate (5,000 Adam steps in all), closed loop on 100 held-out configurations after every round.
+Measured (seed 0, Intel Xeon, 2 cores, partly shared): 1,751 s = 29 min in all; the two-encoder step 283-301 ms
+on a quiet machine (450 ms shared); final action accuracy 0.886, closed-loop success 0.80 [0.71, 0.87] (BC after
+round 0: 0.39)."""
 
 PAPER = TrainConfig(keep_checkpoints=2)
 """The paper's numbers: ResNet-18 (width 64, average pooling, GroupNorm), 84 px, 6 rounds x 15 epochs, batch 250,

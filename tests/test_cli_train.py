@@ -85,3 +85,18 @@ def test_evaluate_refusals(smoke_run, tmp_path, capsys):
     assert rc == 2 and "one external camera" in err
     rc, _, err = _run(capsys, "evaluate", "--checkpoint", str(smoke_run), "--camera", "50,95,0.9,50")
     assert rc == 2 and "--camera 50,95,0.9,50" in err
+
+
+def test_head_and_bc_flags_reach_the_saved_config(tmp_path):
+    out = tmp_path / "run"
+    args = cli.build_parser().parse_args(["train-baseline", "--preset", "cpu", "--head", "avgpool", "--bc",
+                                          "--seed", "7", "--epochs", "3", "--out", str(out)])
+    work = args.func(args)  # validates and prepares the run folder; the work itself is not run here
+    assert callable(work)
+    cfg = json.loads((out / "config.json").read_text())["train"]
+    assert cfg["policy"]["encoder"]["head"] == "avgpool" and cfg["policy"]["encoder"]["width"] == 16
+    assert cfg["beta"] == {"schedule": "constant", "value": 1.0}
+    assert (cfg["seed"], cfg["epochs"]) == (7, 3)
+    default = cli._run_dir_default(cli.build_parser().parse_args(["train-baseline", "--preset", "cpu", "--bc",
+                                                                  "--seed", "2"]))
+    assert str(default) == "runs/cpu-bc-seed2"

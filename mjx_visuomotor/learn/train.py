@@ -426,9 +426,9 @@ def train(cfg: TrainConfig, run_dir: str | os.PathLike, *, resume: bool = False,
                 say(f"round {r}: reusing {path} (written before the interruption, by the same parameters)")
                 info = collect_summary(path)
             else:
-                what = "expert demonstrations" if r == 0 else f"DAgger rollouts at beta={row['beta']:.2f}"
+                what = "expert demonstrations" if row["beta"] == 1 else f"DAgger rollouts at beta={row['beta']:.2f}"
                 say(f"round {r}: {what} x {n_new}")
-                learner = {} if r == 0 else {"policy": act, "params": params, "beta": row["beta"]}
+                learner = {} if row["beta"] == 1 else {"policy": act, "params": params, "beta": row["beta"]}
                 info = collect.collect(path, configs[sl], [cfg.camera], cfg.env, ccfg,
                                        object_config_ids=list(range(sl.start, sl.stop)), dagger_round=r,
                                        overwrite=True, progress=progress, env=env, renderer=renderer, **learner)
