@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from mjx_visuomotor import geometry, observation
+from mjx_visuomotor import configs, geometry, observation
 from mjx_visuomotor.learn import nets
 from mjx_visuomotor.sim import controller, scene
 
@@ -320,23 +320,12 @@ def config_to_dict(cfg: PolicyConfig) -> dict:
 
 def config_from_dict(d: Mapping) -> PolicyConfig:
     """The PolicyConfig of `config_to_dict`'s output; ValueError naming the field for anything else."""
-    if not isinstance(d, Mapping):
-        raise ValueError(f"a policy config must be a JSON object, got {type(d).__name__}")
-    known = {f.name for f in dataclasses.fields(PolicyConfig)}
-    extra = sorted(set(d) - known)
-    if extra:
-        raise ValueError(f"policy config has unknown field(s) {extra}; known: {sorted(known)}")
+    kw = configs.json_fields(d, PolicyConfig, "a policy config")
 
     def enc(v, where):
-        if not isinstance(v, Mapping):
-            raise ValueError(f"policy config {where} must be an object, got {type(v).__name__}")
-        fields = {f.name for f in dataclasses.fields(nets.EncoderConfig)}
-        bad = sorted(set(v) - fields)
-        if bad:
-            raise ValueError(f"policy config {where} has unknown field(s) {bad}; known: {sorted(fields)}")
+        v = configs.json_fields(v, nets.EncoderConfig, f"policy config {where}")
         return nets.EncoderConfig(**{k: tuple(x) if isinstance(x, list) else x for k, x in v.items()})
 
-    kw = dict(d)
     if "encoder" in kw:
         kw["encoder"] = enc(kw["encoder"], "'encoder'")
     if "encoder_overrides" in kw:

@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from mjx_visuomotor import cameras, interrupt
+from mjx_visuomotor import cameras, configs, interrupt
 from mjx_visuomotor.learn import policy as policym
 from mjx_visuomotor.sim import env as envm
 
@@ -198,13 +198,7 @@ def _plain(x):
 
 def config_from_dict(d: Mapping) -> TrainConfig:
     """A TrainConfig from `TrainConfig.to_dict()` output (e.g. a run folder's config.json)."""
-    if not isinstance(d, Mapping):
-        raise ValueError(f"a train config must be a JSON object, got {type(d).__name__}")
-    known = {f.name for f in dataclasses.fields(TrainConfig)}
-    extra = sorted(set(d) - known)
-    if extra:
-        raise ValueError(f"train config has unknown field(s) {extra}")
-    kw = dict(d)
+    kw = configs.json_fields(d, TrainConfig, "a train config")
     if "policy" in kw:
         kw["policy"] = policym.config_from_dict(kw["policy"])
     if "camera" in kw:
