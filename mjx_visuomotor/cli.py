@@ -789,7 +789,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--camera", type=_camera_arg, action="append", metavar="AZ,EL,DIST,FOVY",
                    help="the external camera (default: the one the checkpoint was trained at)")
     g.add_argument("--cameras-file", type=pathlib.Path, metavar="FILE",
-                   help="the external camera from a JSON file or dataset holding exactly one")
+                   help="the external camera from a JSON file or dataset holding exactly one (default: none)")
     s.add_argument("--heldout", type=pathlib.Path, default=None,
                    help="held-out dataset for action accuracy (default: the run's data/heldout.hdf5, re-rendered "
                         "from --camera when it holds another view)")

@@ -56,7 +56,8 @@ def test_help_lists_every_command_with_an_example():
     assert rc == 0 and dt < 5
     for name, example in cli.EXAMPLES.items():
         assert name in out and example in out
-    assert set(cli.EXAMPLES) == {"scene", "expert", "collect", "rerender", "info", "render-grid"}
+    assert set(cli.EXAMPLES) == {"scene", "expert", "collect", "rerender", "info", "render-grid", "train-baseline",
+                                 "evaluate"}
 
 
 def _subparsers():
