@@ -68,6 +68,18 @@ FLAG_SETTINGS = {PACKAGE: "", YNN_OFF: YNN_FLAG}  # mjx_visuomotor._xla appends 
 # ------------------------------------------------------------------------------------------ shared helpers
 
 
+def time_step(one, state: dict, min_time: float, what: str) -> tuple[float, float, int]:
+    """(first call s, median warm step s, repeats) of a training step `one()` that records its loss in
+    state["loss"]; RuntimeError naming `what` if the loss is not finite."""
+    t = time.perf_counter()
+    one()
+    first_s = time.perf_counter() - t
+    dt, n = timeit(one, min_time, warmup=0)
+    if not math.isfinite(state["loss"]):
+        raise RuntimeError(f"{what} loss is {state['loss']}")
+    return first_s, dt, n
+
+
 def timeit(fn, min_time: float, min_repeats: int = 3, max_repeats: int = 50, warmup: int = 1) -> tuple[float, int]:
     """(median seconds, repeats) of `fn()` after `warmup` untimed calls: at least `min_repeats` calls and
     `min_time` seconds, at most `max_repeats` calls."""
@@ -206,12 +218,7 @@ def jax_train_row(c: dict, min_time: float) -> dict:
         jax.block_until_ready((p, o, m))
         state.update(params=p, opt_state=o, i=state["i"] + 1, loss=float(m["loss"]))
 
-    t = time.perf_counter()
-    one()
-    first_s = time.perf_counter() - t
-    dt, n = timeit(one, min_time, warmup=0)
-    if not math.isfinite(state["loss"]):
-        raise RuntimeError(f"{c['name']}: the JAX step's loss is {state['loss']}")
+    first_s, dt, n = time_step(one, state, min_time, f"{c['name']}: the JAX step's")
     return {"config": c["name"], "batch": c["batch"], "impl": "jax", "lower_s": lower_s, "compile_s": compile_s,
             "first_step_s": first_s, "step_ms": dt * 1e3, "samples_per_s": c["batch"] / dt, "repeats": n,
             "xla_flops": float(cost.get("flops", float("nan"))), "xla_bytes": float(cost.get("bytes accessed", 0)),
@@ -480,12 +487,7 @@ def torch_train_row(c: dict, layout: str, min_time: float, consts: dict) -> dict
         opt.step()
         state["loss"] = float(loss.detach())
 
-    t = time.perf_counter()
-    one()
-    first_s = time.perf_counter() - t
-    dt, n = timeit(one, min_time, warmup=0)
-    if not math.isfinite(state["loss"]):
-        raise RuntimeError(f"{c['name']}: the PyTorch step's loss is {state['loss']}")
+    first_s, dt, n = time_step(one, state, min_time, f"{c['name']}: the PyTorch step's")
     return {"config": c["name"], "batch": c["batch"], "impl": f"torch {layout}", "first_step_s": first_s,
             "step_ms": dt * 1e3, "samples_per_s": c["batch"] / dt, "repeats": n,
             "params": int(sum(p.numel() for p in params)), "threads": torch.get_num_threads(), "loss": state["loss"]}
