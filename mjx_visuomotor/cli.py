@@ -36,6 +36,8 @@ EXAMPLES = {
     "render-grid": "mjxv render-grid --overwrite",
     "train-baseline": "mjxv train-baseline --preset smoke",
     "evaluate": "mjxv evaluate --checkpoint runs/smoke",
+    "meta-train": "mjxv meta-train --baseline runs/smoke --preset smoke",
+    "adapt": "mjxv adapt --meta runs/meta-smoke --camera 1 --episodes 2 --arm maml",
 }
 PRESET_NAMES = ("smoke", "cpu", "paper")
 
@@ -638,6 +640,162 @@ def _cmd_evaluate(args) -> Work:
     return work
 
 
+def _cmd_meta_train(args) -> Work:
+    _check_seed(args)
+    _check_workers(args)
+    _at_least(args, 1, "meta_steps", "meta_batch", "support", "query", "eval_every", "episodes")
+    _at_least(args, 0, "inner_steps")
+    if args.resume and args.overwrite:
+        raise UsageError("--resume and --overwrite contradict each other: --resume continues the run in --out, "
+                         "--overwrite deletes it")
+    if args.protocol == "sampled" and args.heldout_camera is not None:
+        raise UsageError("--heldout-camera applies to --protocol leave_one_out (the canonical cameras); the sampled "
+                         "protocol meta-tests on unseen sampled cameras")
+    import dataclasses
+
+    from mjx_visuomotor import cameras
+    from mjx_visuomotor.learn import meta, meta_train, train
+
+    if args.heldout_camera is not None and not 1 <= args.heldout_camera < len(cameras.CANONICAL):
+        raise UsageError(f"--heldout-camera {args.heldout_camera}: must be a canonical camera index 1 to "
+                         f"{len(cameras.CANONICAL) - 1} (0 is the baseline camera)")
+    base = meta_train.PRESETS[args.preset]
+    mfields = {k: getattr(args, k) for k in ("inner_steps", "inner_lr", "meta_steps", "meta_batch", "support", "query",
+                                             "eval_every", "outer_lr", "action_weight") if getattr(args, k) is not None}
+    for flag in ("first_order", "learn_inner_lr", "remat", "normalize"):
+        if getattr(args, flag):
+            mfields[flag] = True
+    overrides = {"protocol": args.protocol, "seed": args.seed}
+    for k in ("heldout_camera", "episodes"):
+        if getattr(args, k) is not None:
+            overrides[k] = getattr(args, k)
+    if args.workers != "auto":
+        overrides["render_workers"] = args.workers
+    try:
+        cfg = dataclasses.replace(base, meta=dataclasses.replace(base.meta, **mfields), **overrides)
+    except ValueError as e:
+        raise UsageError(f"--preset {args.preset} with {mfields or ''} {overrides}: {e}") from None
+    if not args.baseline.exists():
+        raise FileNotFoundError(f"--baseline {args.baseline}: no such run folder or checkpoint")
+    meta_train.baseline_checkpoint(args.baseline)  # CheckpointError (exit 1) before any work
+    out = args.out or pathlib.Path("runs") / (f"meta-{args.preset}" + (f"-cam{cfg.heldout_camera}"
+                                              if cfg.protocol == "leave_one_out" and args.heldout_camera else "")
+                                              + ("-sampled" if cfg.protocol == "sampled" else "")
+                                              + (f"-seed{args.seed}" if args.seed else ""))
+    args.out = out
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not (args.resume or args.overwrite):
+        raise UsageError(f"run folder {out} exists and is not empty: pass --resume to continue it or --overwrite to "
+                         f"start again")
+    args.interrupt_hint = f"; checkpoints are kept in {out}: continue with the same command and --resume"
+    del meta, train
+
+    def work() -> int:
+        print(f"mjxv meta-train: preset {args.preset}, protocol {cfg.protocol}, baseline {args.baseline}, "
+              f"{cfg.meta.meta_steps} meta-steps x {cfg.meta.meta_batch} tasks, K={cfg.meta.inner_steps} "
+              f"({'first' if cfg.meta.first_order else 'second'} order) -> {out}", file=sys.stderr)
+        from mjx_visuomotor.learn import train as trainm
+
+        try:
+            summary = meta_train.meta_train(cfg, args.baseline, out, resume=args.resume, overwrite=args.overwrite,
+                                            progress=not args.no_progress, log=lambda m: print(m, file=sys.stderr))
+        except trainm.RunFolderError as e:
+            raise UsageError(str(e).replace("pass resume", "pass --resume").replace("or overwrite", "or --overwrite"))
+        print(json.dumps({k: v for k, v in summary.items() if k not in ("history", "cameras")}, indent=2))
+        return 0
+
+    return work
+
+
+def _adapt_camera(text: str):
+    """argparse type of adapt --camera: a canonical index (0-5) or az,el,dist,fovy."""
+    if text.strip().isdigit():
+        return int(text)
+    return _camera_arg(text)
+
+
+def _cmd_adapt(args) -> Work:
+    _check_workers(args)
+    _at_least(args, 0, "episodes", "steps", "eval_episodes")
+    _at_least(args, 1, "batch_size")
+    _check_seed(args)
+    if (args.meta is None) == (args.baseline is None):
+        raise UsageError("give exactly one of --meta RUN (a meta-train run; every arm) or --baseline RUN (a "
+                         "train-baseline run; arms finetune and none)")
+    if args.arm == "maml" and args.meta is None:
+        raise UsageError("--arm maml starts from a meta-learned encoder: give --meta RUN (from mjxv meta-train)")
+    if args.arm != "none" and args.episodes < 1:
+        raise UsageError(f"--arm {args.arm} adapts from new episodes: --episodes must be >= 1 (0 only with --arm none)")
+    if args.lr <= 0:
+        raise UsageError(f"--lr must be > 0, got {args.lr}")
+    from mjx_visuomotor import cameras
+
+    if isinstance(args.camera, int):
+        if not 0 <= args.camera < len(cameras.CANONICAL):
+            raise UsageError(f"--camera {args.camera}: a canonical camera index is 0 to {len(cameras.CANONICAL) - 1}; "
+                             f"or give az,el,dist,fovy")
+        camera = cameras.CANONICAL[args.camera]
+    else:
+        v = args.camera.values
+        camera = _library_value("--camera", args.camera.raw, lambda: cameras.CameraConfig(
+            target=cameras.WORKSPACE_CENTER, azimuth=v[0], elevation=v[1], distance=v[2], fovy=v[3], roll=0.0))
+    from mjx_visuomotor.learn import adapt, meta_train
+
+    source = args.meta if args.meta is not None else args.baseline
+    if not source.exists():
+        raise FileNotFoundError(f"{'--meta' if args.meta is not None else '--baseline'} {source}: no such folder")
+    tag = f"cam{args.camera}" if isinstance(args.camera, int) else args.camera.raw.replace(",", "_")
+    out = args.out or pathlib.Path("runs") / f"adapt-{args.arm}-{tag}-n{args.episodes}"
+    args.out = out
+    if out.exists() and any(out.iterdir()) and not args.overwrite:
+        raise UsageError(f"--out {out} exists; pass --overwrite to replace it")
+
+    def work() -> int:
+        init, loss = None, {}
+        if args.meta is not None:
+            m = meta_train.load_meta(args.meta)
+            base, init = m["baseline"], m["meta_params"]["theta"]
+            loss = {"normalize": m["config"].meta.normalize, "action_weight": m["config"].meta.action_weight}
+            tested = [m["meta"]["cameras"][i] for i in m["meta"].get("train_cameras", [])]
+            if any(cameras.CameraConfig.from_dict(c) == camera for c in tested) and args.arm == "maml":
+                print(f"note: this camera was one of the meta-training cameras of {args.meta}: not a held-out test",
+                      file=sys.stderr)
+        else:
+            base = meta_train.load_baseline(args.baseline)
+        cfg = adapt.AdaptConfig(episodes=args.episodes, steps=args.steps, lr=args.lr, batch_size=args.batch_size,
+                                eval_episodes=args.eval_episodes, seed=args.seed, render_workers=args.workers, **loss)
+        if out.exists() and args.overwrite:
+            import shutil
+
+            shutil.rmtree(out)
+        r = adapt.adapt(base, camera, cfg, arm=args.arm, init=init, out_dir=out, progress=not args.no_progress,
+                        log=lambda s: print(s, file=sys.stderr))
+        if args.json:
+            print(json.dumps(r, indent=2, default=str))
+            return 0
+        b = r["baseline_camera"]
+        print(f"arm               {r['arm']} ({r['episodes']} new episodes, {r['steps']} steps)")
+        print(f"camera            az {camera.azimuth:g} el {camera.elevation:g} dist {camera.distance:g} "
+              f"fovy {camera.fovy:g}")
+        print(f"adaptation time   {r['adaptation_s']:.1f} s (rendering {r.get('data_s', 0):.1f} s, "
+              f"targets {r.get('targets_s', 0):.1f} s, steps {r.get('fit_s', 0):.1f} s)")
+        if r["action_accuracy"] is not None:
+            lo, hi = r["action_accuracy_ci95"]
+            bl = f"   baseline camera {b['action_accuracy']:.3f}" if b.get("action_accuracy") is not None else ""
+            print(f"action accuracy   {r['action_accuracy']:.3f} [{lo:.3f}, {hi:.3f}]{bl}")
+        if r["closed_loop_success"] is not None:
+            lo, hi = r["closed_loop_ci95"]
+            bl = (f"   baseline camera {b['closed_loop_success']:.3f}"
+                  if b.get("closed_loop_success") is not None else "")
+            print(f"closed-loop       {r['closed_loop_success']:.3f} [{lo:.3f}, {hi:.3f}] "
+                  f"({r['closed_loop_episodes']} episodes){bl}")
+        print(f"adapted policy    {r['checkpoint']}")
+        return 0
+
+    return work
+
+
 # ---------------------------------------------------------------------------------------------------------
 # Parser
 # ---------------------------------------------------------------------------------------------------------
@@ -658,7 +816,7 @@ def _epilog(*examples: str) -> str:
 def _add(sub, name: str, func, description: str, *examples: str) -> argparse.ArgumentParser:
     s = sub.add_parser(name, help=description, description=description, epilog=_epilog(EXAMPLES[name], *examples),
                        formatter_class=_Formatter)
-    s.set_defaults(func=func, parser=s, checks_interrupt=name in ("collect", "rerender", "train-baseline",
+    s.set_defaults(func=func, parser=s, checks_interrupt=name in ("collect", "rerender", "train-baseline", "meta-train", "adapt",
                                                                   "evaluate"))
     return s
 
@@ -797,6 +955,73 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=None,
                    help="seed of the closed-loop object configurations (default: the run's evaluation seed)")
     s.add_argument("--tolerance", type=float, default=0.02, help="action accuracy: xyz tolerance, m")
+    s.add_argument("--workers", **workers)
+    s.add_argument("--json", action="store_true", help="print everything as JSON")
+    s.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+    s = _add(sub, "meta-train", _cmd_meta_train,
+             "Meta-learn the external encoder's initialisation across camera configurations (perception-only "
+             "MAML; the policy stays frozen).",
+             "mjxv meta-train --baseline runs/cpu --preset cpu --heldout-camera 2",
+             "mjxv meta-train --baseline runs/cpu --preset cpu --first-order --inner-steps 3",
+             "mjxv meta-train --baseline runs/cpu --preset cpu --protocol sampled")
+    s.add_argument("--baseline", type=pathlib.Path, required=True,
+                   help="a train-baseline run folder (its newest checkpoint) or a round checkpoint")
+    s.add_argument("--preset", choices=PRESET_NAMES, default="smoke",
+                   help="smoke (CI-sized), cpu (2 cores, the cpu baseline), paper (K=5, for a GPU)")
+    s.add_argument("--out", type=pathlib.Path, default=None,
+                   help="run folder (default: runs/meta-PRESET[-camK][-sampled][-seedN])")
+    s.add_argument("--resume", action="store_true", help="continue the run in --out after its last checkpoint")
+    s.add_argument("--overwrite", action="store_true", help="delete --out and start again")
+    s.add_argument("--protocol", choices=("leave_one_out", "sampled"), default="leave_one_out",
+                   help="leave_one_out: the 6 canonical cameras, one held out; sampled: random cameras, meta-test "
+                        "on unseen ones")
+    s.add_argument("--heldout-camera", type=int, default=None,
+                   help="leave_one_out: canonical camera index held out for meta-test, 1-5 (default: 1)")
+    s.add_argument("--episodes", type=int, default=None,
+                   help="baseline trajectories, i.e. object configurations (default: the preset's; 20 = the "
+                        "paper's canonical set)")
+    for flag, kind, what in (("inner-steps", int, "K, inner SGD steps"), ("inner-lr", float, "inner learning rate"),
+                             ("meta-steps", int, "meta-gradient steps"), ("meta-batch", int, "tasks per meta-step"),
+                             ("support", int, "support states per task"), ("query", int, "query states per task"),
+                             ("eval-every", int, "meta-steps between evaluations and checkpoints"),
+                             ("outer-lr", float, "outer Adam learning rate"),
+                             ("action-weight", float, "weight of the action-consistency term")):
+        s.add_argument(f"--{flag}", type=kind, default=None, help=f"{what} (default: the preset's)")
+    s.add_argument("--first-order", action="store_true", help="first-order MAML (no second derivatives)")
+    s.add_argument("--learn-inner-lr", action="store_true",
+                   help="meta-learn per-layer, per-step inner learning rates (Meta-SGD / MAML++)")
+    s.add_argument("--remat", action="store_true", help="jax.checkpoint each inner step (less memory, more time)")
+    s.add_argument("--normalize", action="store_true",
+                   help="divide feature errors by the baseline features' per-dimension std")
+    s.add_argument("--seed", type=int, default=0, help=f"random seed, 0 to {SEED_MAX}: tasks, sampled cameras")
+    s.add_argument("--workers", **workers)
+    s.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+    s = _add(sub, "adapt", _cmd_adapt,
+             "Adapt the external encoder to a moved camera from N new episodes; print the adaptation time and both "
+             "metrics there, next to the baseline camera's; save the adapted policy.",
+             "mjxv adapt --meta runs/meta-cpu --camera 1 --episodes 10 --arm maml",
+             "mjxv adapt --meta runs/meta-cpu --camera 1 --episodes 10 --arm finetune",
+             "mjxv adapt --baseline runs/cpu --camera 90,30,0.9,50 --arm none --episodes 0")
+    g = s.add_mutually_exclusive_group()
+    g.add_argument("--meta", type=pathlib.Path, default=None, help="a meta-train run folder, for any arm (default: none)")
+    g.add_argument("--baseline", type=pathlib.Path, default=None,
+                   help="a train-baseline run folder, for arms finetune and none without meta-training (default: none)")
+    s.add_argument("--camera", type=_adapt_camera, required=True, metavar="INDEX|AZ,EL,DIST,FOVY",
+                   help="the moved external camera: a canonical index 0-5 or azimuth,elevation,distance,fovy")
+    s.add_argument("--episodes", type=int, default=10, help="new episodes rendered at the camera")
+    s.add_argument("--arm", choices=("maml", "finetune", "none"), default="maml",
+                   help="maml: start from the meta-learned encoder; finetune: from the baseline encoder; none: no "
+                        "adaptation (the floor)")
+    s.add_argument("--steps", type=int, default=200, help="adaptation steps (clipped Adam)")
+    s.add_argument("--lr", type=float, default=1e-3, help="adaptation learning rate")
+    s.add_argument("--batch-size", type=int, default=64, help="adaptation minibatch")
+    s.add_argument("--eval-episodes", type=int, default=100, help="closed-loop episodes at the camera (0: skip)")
+    s.add_argument("--seed", type=int, default=0, help=f"seed of the new episodes and minibatches, 0 to {SEED_MAX}")
+    s.add_argument("--out", type=pathlib.Path, default=None,
+                   help="output folder (default: runs/adapt-ARM-CAMERA-nN): data, adapted checkpoint, summary.json")
+    s.add_argument("--overwrite", action="store_true", help="replace --out")
     s.add_argument("--workers", **workers)
     s.add_argument("--json", action="store_true", help="print everything as JSON")
     s.add_argument("--no-progress", action="store_true", help="no progress bars")

@@ -22,7 +22,7 @@ import jax
 import numpy as np
 
 FORMAT_VERSION = 1
-_ROUND_DIR = re.compile(r"^round_(\d{3,})$")
+_NUMBERED = {"round": 3, "step": 6}  # checkpoint folder prefix -> digits: round_NNN (training), step_NNNNNN (meta)
 
 
 class CheckpointError(ValueError):
@@ -35,8 +35,15 @@ def _ocp():
     return ocp
 
 
-def round_dir(folder: str | os.PathLike, round: int) -> pathlib.Path:
-    return pathlib.Path(folder) / f"round_{round:03d}"
+def round_dir(folder: str | os.PathLike, round: int, prefix: str = "round") -> pathlib.Path:
+    """folder/round_NNN (or step_NNNNNN with prefix="step")."""
+    return pathlib.Path(folder) / f"{prefix}_{round:0{_NUMBERED[prefix]}d}"
+
+
+def _numbered(prefix: str) -> re.Pattern:
+    if prefix not in _NUMBERED:
+        raise ValueError(f"checkpoint prefix {prefix!r} must be one of {sorted(_NUMBERED)}")
+    return re.compile(rf"^{prefix}_(\d{{{_NUMBERED[prefix]},}})$")
 
 
 def save(path: str | os.PathLike, state: Mapping[str, Any], meta: Mapping[str, Any], *,
@@ -134,26 +141,28 @@ def load_policy(path: str | os.PathLike):
     return state["params"], cfg, meta
 
 
-def latest(folder: str | os.PathLike) -> pathlib.Path | None:
-    """The complete `round_NNN` checkpoint with the highest round in folder (None if there is none)."""
+def latest(folder: str | os.PathLike, prefix: str = "round") -> pathlib.Path | None:
+    """The complete `round_NNN` (`step_NNNNNN`) checkpoint with the highest number in folder (None if none)."""
+    pattern = _numbered(prefix)
     folder = pathlib.Path(folder)
     if not folder.is_dir():
         return None
     done = [(int(m.group(1)), p) for p in folder.iterdir()
-            if (m := _ROUND_DIR.match(p.name)) and p.is_dir() and (p / "meta").is_dir() and (p / "state").is_dir()]
+            if (m := pattern.match(p.name)) and p.is_dir() and (p / "meta").is_dir() and (p / "state").is_dir()]
     return max(done)[1] if done else None
 
 
-def rounds(folder: str | os.PathLike) -> list[int]:
+def rounds(folder: str | os.PathLike, prefix: str = "round") -> list[int]:
+    pattern = _numbered(prefix)
     folder = pathlib.Path(folder)
     if not folder.is_dir():
         return []
-    return sorted(int(m.group(1)) for p in folder.iterdir() if (m := _ROUND_DIR.match(p.name)) and p.is_dir())
+    return sorted(int(m.group(1)) for p in folder.iterdir() if (m := pattern.match(p.name)) and p.is_dir())
 
 
-def prune(folder: str | os.PathLike, keep: int | None) -> None:
-    """Delete all but the newest `keep` round checkpoints (None keeps all)."""
+def prune(folder: str | os.PathLike, keep: int | None, prefix: str = "round") -> None:
+    """Delete all but the newest `keep` numbered checkpoints (None keeps all)."""
     if keep is None:
         return
-    for r in rounds(folder)[:-keep] if keep else rounds(folder):
-        shutil.rmtree(round_dir(folder, r), ignore_errors=True)
+    for r in rounds(folder, prefix)[:-keep] if keep else rounds(folder, prefix):
+        shutil.rmtree(round_dir(folder, r, prefix), ignore_errors=True)

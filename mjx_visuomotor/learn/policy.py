@@ -206,9 +206,21 @@ def features(params: dict, obs: dict, cfg: PolicyConfig, *, train: bool = False)
         else:
             f = nets.apply(variables, obs["images"][key], ecfg)
         feats.append(f)
+    return mlp_input(feats, obs), stats
+
+
+def mlp_input(camera_features: Sequence[jax.Array], obs: Mapping) -> jax.Array:
+    """[camera features (in cfg.cameras order), ee xyz, gripper] in the MLP's units: (B, input_dim)."""
     ee = (jnp.asarray(obs["ee_pos"], jnp.float32) - _CENTER) / XYZ_SCALE
     grip = jnp.asarray(obs["gripper"], jnp.float32) / scene.GRIPPER_OPEN
-    return jnp.concatenate(feats + [ee, grip], axis=-1), stats
+    return jnp.concatenate(list(camera_features) + [ee, grip], axis=-1)
+
+
+def head_outputs(head_params: dict, camera_features: Sequence[jax.Array], obs: Mapping,
+                 cfg: PolicyConfig) -> jax.Array:
+    """The MLP's raw (B, 4) output (xyz in XYZ_SCALE units about the workspace centre, gripper logit) from
+    precomputed camera features: how camera adaptation scores actions through the frozen head."""
+    return Head(cfg.hidden).apply({"params": head_params}, mlp_input(camera_features, obs))
 
 
 def predict(params: dict, obs: dict, cfg: PolicyConfig, *, train: bool = False) -> tuple[jax.Array, jax.Array,

@@ -289,27 +289,37 @@ def prepare_run_folder(cfg: TrainConfig, run_dir: str | os.PathLike, *, resume: 
                        overwrite: bool = False) -> RunLayout:
     """Create (or check, for resume) the run folder before any work: a non-empty folder needs resume (same
     config) or overwrite (everything in it is deleted)."""
+    layout = RunLayout(pathlib.Path(run_dir))
+    prepare_folder(layout.root, "train", cfg.to_dict(), resume=resume, overwrite=overwrite,
+                   subfolders=(layout.data, layout.checkpoints))
+    return layout
+
+
+def prepare_folder(root: pathlib.Path, section: str, config: Mapping, *, resume: bool, overwrite: bool,
+                   subfolders: tuple = ()) -> None:
+    """The run-folder contract of every command that writes one: config.json holds {section: config, machine};
+    resume requires an equal config (naming the fields that differ), a non-empty folder otherwise needs
+    overwrite (deleted first). Raises RunFolderError before any work."""
     from mjx_visuomotor.data import atomic
 
-    layout = RunLayout(pathlib.Path(run_dir))
-    root = layout.root
     if root.exists() and not root.is_dir():
         raise RunFolderError(f"run folder {root} exists and is not a folder")
     if resume and overwrite:
         raise RunFolderError("resume and overwrite contradict each other")
-    want = json.loads(json.dumps(cfg.to_dict()))
+    want = json.loads(json.dumps(config))
+    config_path = root / "config.json"
     if resume:
-        if not layout.config.is_file():
+        if not config_path.is_file():
             raise RunFolderError(f"cannot resume {root}: it has no config.json (not a run folder, or never started)")
         try:
-            have = json.loads(layout.config.read_text())["train"]
+            have = json.loads(config_path.read_text())[section]
         except (OSError, ValueError, KeyError, TypeError) as e:
-            raise RunFolderError(f"cannot resume {root}: unreadable config.json: {e}") from None
+            raise RunFolderError(f"cannot resume {root}: unreadable config.json (no {section!r} config?): {e}") from None
         diff = config_diff(have, want)
         if diff:
             raise RunFolderError(f"cannot resume {root}: its config differs from this one: {'; '.join(diff[:8])}"
                                  + (f" (+{len(diff) - 8} more)" if len(diff) > 8 else ""))
-        return layout
+        return
     if root.is_dir() and any(root.iterdir()):
         if not overwrite:
             raise RunFolderError(f"run folder {root} exists and is not empty: pass resume to continue it or "
@@ -317,12 +327,12 @@ def prepare_run_folder(cfg: TrainConfig, run_dir: str | os.PathLike, *, resume: 
         import shutil
 
         shutil.rmtree(root)
-    layout.data.mkdir(parents=True, exist_ok=True)
-    layout.checkpoints.mkdir(parents=True, exist_ok=True)
+    root.mkdir(parents=True, exist_ok=True)
+    for sub in subfolders:
+        sub.mkdir(parents=True, exist_ok=True)
     from mjx_visuomotor import sysinfo
 
-    atomic.write_text(layout.config, json.dumps({"train": want, "machine": sysinfo.machine_info()}, indent=2) + "\n")
-    return layout
+    atomic.write_text(config_path, json.dumps({section: want, "machine": sysinfo.machine_info()}, indent=2) + "\n")
 
 
 # --- seeds and object configurations -------------------------------------------------------------------------

@@ -1,0 +1,152 @@
+"""How many new episodes, and how much wall time, each arm needs at a held-out camera to get back to the
+baseline camera's closed-loop success (within 5 points).
+
+    uv run python benchmarks/adaptation_speed.py --meta runs/meta-cpu [--camera 1] [--episodes 1 2 5 10 20 40]
+        [--arms maml finetune] [--steps 200] [--eval-episodes 100] [--floors] [--loss-options 10] [--out PATH]
+
+For every arm and N: `adapt.adapt` end to end (N expert episodes rendered from the baseline and the held-out
+camera, baseline features, `--steps` Adam steps, then both metrics at the held-out camera on the baseline run's
+evaluation configurations), timed. `none` (the baseline encoder unchanged) is run once: the floor (with
+--floors, at every canonical camera: the zero-shot drop, which says whether a camera needs adapting at all). The
+baseline camera's success is the baseline run's own (summary.json). "Episodes needed" is the smallest N whose
+closed-loop success is >= baseline - 0.05, or None. --loss-options N: the finetune arm at N episodes with each
+loss option (plain, normalize, action-consistency 0.5, both), measured against the plain loss. Writes results/adaptation_speed.json and
+results/adaptation_speed.png (success vs N per arm, the floor and the baseline band).
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+
+from _common import RESULTS, machine, print_table, write_json  # noqa: E402
+
+WITHIN = 0.05  # success within this of the baseline camera's counts as recovered
+
+
+def plot(rows: list[dict], floor: dict, baseline: float | None, camera: dict, path: pathlib.Path) -> None:
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mjx_visuomotor.data import atomic
+
+    fig, (ax, ax_t) = plt.subplots(1, 2, figsize=(11, 4))
+    for arm, color in (("maml", "tab:blue"), ("finetune", "tab:orange")):
+        pts = sorted((r["episodes"], r["closed_loop_success"], *r["closed_loop_ci95"], r["adaptation_s"])
+                     for r in rows if r["arm"] == arm)
+        if not pts:
+            continue
+        n, y, lo, hi, t = zip(*pts)
+        ax.plot(n, y, marker="o", color=color, label=arm)
+        ax.fill_between(n, lo, hi, color=color, alpha=0.15)
+        ax_t.plot(n, t, marker="o", color=color, label=arm)
+    if floor.get("closed_loop_success") is not None:
+        ax.axhline(floor["closed_loop_success"], color="0.5", ls=":", label="none (baseline encoder, moved camera)")
+    if baseline is not None:
+        ax.axhspan(baseline - WITHIN, baseline, color="tab:green", alpha=0.15)
+        ax.axhline(baseline, color="tab:green", label="baseline camera (baseline run)")
+    ax.set(xscale="log", xlabel="new episodes at the moved camera", ylabel="closed-loop task success", ylim=(0, 1.02),
+           title=f"adaptation at az {camera['azimuth']:g} el {camera['elevation']:g} dist {camera['distance']:g}")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax_t.set(xscale="log", xlabel="new episodes", ylabel="adaptation wall time, s (rendering included)",
+             title="time")
+    ax_t.grid(alpha=0.3)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    atomic.write_bytes(path, buf.getvalue())
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--meta", type=pathlib.Path, required=True, help="a meta-train run folder")
+    p.add_argument("--camera", type=int, default=None, help="canonical camera index (default: the run's test camera)")
+    p.add_argument("--episodes", type=int, nargs="+", default=[1, 2, 5, 10, 20, 40])
+    p.add_argument("--arms", nargs="+", default=["maml", "finetune"], choices=["maml", "finetune"])
+    p.add_argument("--steps", type=int, default=200)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--eval-episodes", type=int, default=100)
+    p.add_argument("--floors", action="store_true", help="also arm none at every canonical camera (zero-shot drop)")
+    p.add_argument("--loss-options", type=int, default=None, metavar="N",
+                   help="also the finetune arm at N episodes with each loss option")
+    p.add_argument("--out", type=pathlib.Path, default=None, help="JSON path (default: results/adaptation_speed.json)")
+    args = p.parse_args(argv)
+    import mjx_visuomotor  # noqa: F401
+
+    from mjx_visuomotor import cameras
+    from mjx_visuomotor.learn import adapt, meta_train
+
+    m = meta_train.load_meta(args.meta)
+    cam_idx = args.camera if args.camera is not None else m["meta"]["test_cameras"][0]
+    camera = cameras.CameraConfig.from_dict(m["meta"]["cameras"][cam_idx])
+    if cam_idx in m["meta"]["train_cameras"]:
+        print(f"warning: camera {cam_idx} was a meta-training camera of {args.meta}", file=sys.stderr)
+    base, init = m["baseline"], m["meta_params"]["theta"]
+    loss = {"normalize": m["config"].meta.normalize, "action_weight": m["config"].meta.action_weight}
+    baseline = adapt.baseline_figures(base).get("closed_loop_success")
+
+    def one(arm: str, n: int, at=None, loss=loss) -> dict:
+        cfg = adapt.AdaptConfig(episodes=n, steps=args.steps if arm != "none" else 0, lr=args.lr,
+                                eval_episodes=args.eval_episodes, **loss)
+        r = adapt.adapt(base, at or camera, cfg, arm=arm, init=init)
+        row = {k: r.get(k) for k in ("arm", "episodes", "steps", "closed_loop_success", "closed_loop_ci95",
+                                     "action_accuracy", "adaptation_s", "data_s", "targets_s", "fit_s", "step_ms",
+                                     "compile_s", "loss_first", "loss_last", "eval_s")}
+        print(f"  {arm} N={n}: success {row['closed_loop_success']}, accuracy {row['action_accuracy']:.3f}, "
+              f"adaptation {row['adaptation_s']:.1f} s", flush=True)
+        return row
+
+    floors = []
+    if args.floors:
+        for i, c in enumerate(cameras.CANONICAL):
+            floors.append({"camera_index": i, "camera": c.to_dict(), **one("none", 0, c)})
+        print_table(floors, ["camera_index", "closed_loop_success", "action_accuracy"])
+    floor = next((f for f in floors if f["camera_index"] == cam_idx), None) or one("none", 0)
+    rows = [one(arm, n) for arm in args.arms for n in args.episodes]
+    options = []
+    if args.loss_options:
+        for name, opt in (("plain", {"normalize": False, "action_weight": 0.0}),
+                          ("normalize", {"normalize": True, "action_weight": 0.0}),
+                          ("action 0.5", {"normalize": False, "action_weight": 0.5}),
+                          ("normalize + action 0.5", {"normalize": True, "action_weight": 0.5})):
+            options.append({"loss": name, **one("finetune", args.loss_options, loss=opt)})
+        print_table(options, ["loss", "episodes", "closed_loop_success", "action_accuracy", "loss_first", "loss_last"])
+    needed = {}
+    for arm in args.arms:
+        ok = [r for r in rows if r["arm"] == arm and baseline is not None
+              and r["closed_loop_success"] >= baseline - WITHIN]
+        best = min(ok, key=lambda r: r["episodes"]) if ok else None
+        needed[arm] = None if best is None else {"episodes": best["episodes"], "adaptation_s": best["adaptation_s"]}
+    print_table([floor, *rows], ["arm", "episodes", "steps", "closed_loop_success", "action_accuracy",
+                                 "adaptation_s", "data_s", "fit_s", "eval_s"])
+    print(f"baseline camera closed-loop success {baseline}; recovered (>= baseline - {WITHIN}): {needed}")
+    payload = {"machine": machine(), "meta_run": str(args.meta), "camera_index": cam_idx, "camera": camera.to_dict(),
+               "baseline_camera_success": baseline, "within": WITHIN, "floor": floor, "floors": floors, "loss_options": options,
+               "rows": rows,
+               "episodes_needed": needed, "argv": sys.argv[1:]}
+    if args.out is not None:
+        import json
+
+        from mjx_visuomotor.data import atomic
+
+        atomic.write_text(args.out, json.dumps(payload, indent=2, default=float))
+        png = args.out.with_suffix(".png")
+    else:
+        print(f"wrote {write_json('adaptation_speed', payload)}")
+        png = RESULTS / "adaptation_speed.png"
+    plot(rows, floor, baseline, camera.to_dict(), png)
+    print(f"wrote {png}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

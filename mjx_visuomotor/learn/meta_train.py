@@ -1,0 +1,429 @@
+"""Meta-training the external encoder's initialisation across camera configurations (MAML, `meta`).
+
+    result = meta_train.meta_train(meta_train.preset("cpu"), "runs/cpu", "runs/meta-cpu")   # or: mjxv meta-train
+
+Read top to bottom:
+  1. the frozen baseline: the newest checkpoint of a `train-baseline` run (policy + image size + env).
+  2. data, stored once: `episodes` expert trajectories (object configurations) at the baseline camera
+     (`collect.collect`), then the same stored states re-rendered from every camera of the protocol
+     (`collect.rerender`): data/trajectories.hdf5, data/views.hdf5. Never re-simulated per camera.
+  3. targets: the baseline encoders' features of those states, once (`views.targets`).
+  4. protocol: "leave_one_out" = the paper's 6 canonical cameras (`cameras.CANONICAL`, baseline first) x the
+     object configurations; meta-train on 5, meta-test on `heldout_camera`. "sampled" = meta-train on
+     `train_cameras` cameras from `cameras.sample_camera_configs(seed)` around the baseline camera, meta-test on
+     `test_cameras` more from the same sampler (unseen in meta-training).
+  5. loop: each meta-step draws `meta_batch` tasks (a camera, support and query states from disjoint halves of
+     the object configurations; numpy RNG keyed by (seed, step), so resume is exact) and applies one
+     meta-gradient step (`meta.make_meta_step`). Every `eval_every` steps: the meta-test cameras' query loss
+     after K inner steps from the meta-learned initialisation and from the baseline encoder (what fine-tuning
+     with the same K steps gives), an orbax checkpoint, metrics.csv/json and meta_curve.png.
+
+Tasks are split over every device of `jax.devices()` when there are several (`meta.shard_tasks`).
+Run folder: config.json, data/, checkpoints/step_NNNNNN/, metrics.csv, metrics.json, meta_curve.png, summary.json.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import os
+import pathlib
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+
+from mjx_visuomotor import cameras, configs, interrupt
+from mjx_visuomotor.learn import meta
+
+PROTOCOLS = ("leave_one_out", "sampled")
+TRAJECTORY_SEED_OFFSET = 3_000_017  # reset noise of the meta-training trajectories (not the baseline's seeds)
+CHECKPOINT_PREFIX = "step"
+
+
+@dataclasses.dataclass(frozen=True)
+class MetaTrainConfig:
+    """What to meta-train on and how. episodes: baseline trajectories (the first `episodes` of the seeded
+    canonical object-configuration sampler, so 20 = the paper's canonical set)."""
+
+    meta: meta.MetaConfig = meta.MetaConfig()  # noqa: RUF009 - frozen
+    protocol: str = "leave_one_out"
+    heldout_camera: int = 1  # leave_one_out: index into cameras.CANONICAL (1..5; 0 is the baseline)
+    train_cameras: int = 5  # sampled protocol
+    test_cameras: int = 1  # sampled protocol
+    episodes: int = 20
+    seed: int = 0
+    render_workers: int | str = "auto"
+    keep_checkpoints: int | None = 2
+
+    def __post_init__(self):
+        if not isinstance(self.meta, meta.MetaConfig):
+            raise ValueError(f"MetaTrainConfig.meta must be a meta.MetaConfig, got {type(self.meta).__name__}")
+        if self.protocol not in PROTOCOLS:
+            raise ValueError(f"MetaTrainConfig.protocol={self.protocol!r} must be one of {PROTOCOLS}")
+        n = len(cameras.CANONICAL)
+        for name, lo, hi in (("heldout_camera", 0, n - 1), ("train_cameras", 1, 64), ("test_cameras", 1, 64),
+                             ("episodes", 2, 10_000), ("seed", 0, 2**31 - 1)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise ValueError(f"MetaTrainConfig.{name}={v!r} must be an int in [{lo}, {hi}]"
+                                 + (" (an index into cameras.CANONICAL)" if name == "heldout_camera" else ""))
+        if self.keep_checkpoints is not None and (not isinstance(self.keep_checkpoints, int)
+                                                  or self.keep_checkpoints < 1):
+            raise ValueError(f"MetaTrainConfig.keep_checkpoints={self.keep_checkpoints!r} must be None or an int >= 1")
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["meta"] = self.meta.to_dict()
+        return d
+
+
+def config_from_dict(d: Mapping) -> MetaTrainConfig:
+    kw = configs.json_fields(d, MetaTrainConfig, "a meta-train config")
+    if "meta" in kw:
+        kw["meta"] = meta.MetaConfig(**configs.json_fields(kw["meta"], meta.MetaConfig, "a meta config"))
+    return MetaTrainConfig(**kw)
+
+
+PRESETS: dict[str, MetaTrainConfig] = {
+    "smoke": MetaTrainConfig(meta=meta.MetaConfig(inner_steps=1, meta_batch=2, support=8, query=8, meta_steps=4,
+                                                  eval_every=2), episodes=4, render_workers=1),
+    "cpu": MetaTrainConfig(meta=meta.MetaConfig(inner_steps=1, meta_batch=4, support=32, query=32,
+                                                meta_steps=300, eval_every=50)),
+    "paper": MetaTrainConfig(meta=meta.MetaConfig(inner_steps=5, meta_batch=5, support=64, query=64,
+                                                  meta_steps=2000, eval_every=100)),
+}
+"""smoke: the whole path at toy size (CI). cpu: sized for 2 cores at the `cpu` baseline preset (see the README's
+camera-adaptation section for what it costs). paper: K = 5 inner steps, larger sets (meant for a GPU)."""
+
+
+def preset(name: str, **overrides) -> MetaTrainConfig:
+    if name not in PRESETS:
+        raise ValueError(f"unknown meta-train preset {name!r}; choose one of {sorted(PRESETS)}")
+    return dataclasses.replace(PRESETS[name], **overrides) if overrides else PRESETS[name]
+
+
+@dataclasses.dataclass(frozen=True)
+class MetaLayout:
+    root: pathlib.Path
+
+    config = property(lambda self: self.root / "config.json")
+    data = property(lambda self: self.root / "data")
+    trajectories = property(lambda self: self.data / "trajectories.hdf5")
+    views = property(lambda self: self.data / "views.hdf5")
+    checkpoints = property(lambda self: self.root / "checkpoints")
+    metrics_csv = property(lambda self: self.root / "metrics.csv")
+    metrics_json = property(lambda self: self.root / "metrics.json")
+    curve = property(lambda self: self.root / "meta_curve.png")
+    summary = property(lambda self: self.root / "summary.json")
+
+
+def protocol_cameras(cfg: MetaTrainConfig, baseline: cameras.CameraConfig) -> tuple[list, list[int], list[int]]:
+    """(external cameras rendered, in order with the baseline first; meta-train indices; meta-test indices)."""
+    if cfg.protocol == "leave_one_out":
+        if not np.allclose(baseline.as_array(), cameras.CANONICAL[0].as_array(), atol=1e-6):
+            raise ValueError(f"the leave_one_out protocol uses cameras.CANONICAL, whose baseline (index 0) is not "
+                             f"the baseline run's camera {baseline.to_dict()}; use protocol 'sampled'")
+        cams = list(cameras.CANONICAL)
+        test = [cfg.heldout_camera]
+        return cams, [i for i in range(len(cams)) if i not in test], test
+    sampled = cameras.sample_camera_configs(cfg.seed, cfg.train_cameras + cfg.test_cameras, around=baseline)
+    cams = [baseline, *sampled]
+    n = cfg.train_cameras
+    return cams, [0, *range(1, n + 1)], list(range(n + 1, n + 1 + cfg.test_cameras))
+
+
+def baseline_checkpoint(path: str | os.PathLike) -> pathlib.Path:
+    """A train-baseline run folder -> its newest round checkpoint (or a checkpoint folder as is)."""
+    from mjx_visuomotor.learn import checkpoint
+
+    path = pathlib.Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"baseline {path}: no such run folder or checkpoint")
+    if (path / "state").is_dir() and (path / "meta").is_dir():
+        return path.absolute()
+    last = checkpoint.latest(path / "checkpoints")
+    if last is None:
+        raise checkpoint.CheckpointError(f"baseline {path}: no complete round checkpoint in {path / 'checkpoints'} "
+                                         f"(a train-baseline run folder, or one of its round checkpoints)")
+    return last.absolute()  # stored in the meta run: it must not depend on the working directory
+
+
+def load_baseline(path) -> dict:
+    """{"checkpoint", "params", "policy" (PolicyConfig), "image_size", "train" (TrainConfig or None), "run"
+    (the run folder or None)}."""
+    from mjx_visuomotor.learn import checkpoint, train
+
+    ckpt = baseline_checkpoint(path)
+    params, pcfg, m = checkpoint.load_policy(ckpt)
+    meta.external_key(pcfg)
+    tcfg = train.config_from_dict(m["train"]) if "train" in m else None
+    run = ckpt.parent.parent if ckpt.parent.name == "checkpoints" else None
+    return {"checkpoint": ckpt, "params": params, "policy": pcfg, "image_size": int(m.get("image_size", 84)),
+            "train": tcfg, "run": run}
+
+
+def build_views(cfg: MetaTrainConfig, base: dict, cams: list, layout: MetaLayout, *, progress: bool, say) -> None:
+    """data/trajectories.hdf5 (expert, baseline camera) and data/views.hdf5 (re-rendered from every camera),
+    each kept when complete from an earlier call."""
+    from mjx_visuomotor import collect
+    from mjx_visuomotor.learn import train
+    from mjx_visuomotor.sim import env as envm
+    from mjx_visuomotor.sim import objects
+
+    size = base["image_size"]
+    env_cfg = base["train"].env if base["train"] is not None else envm.EnvConfig()
+    if not train._complete_dataset(layout.trajectories, cfg.episodes):
+        say(f"baseline trajectories: {cfg.episodes} expert episodes at the baseline camera")
+        seed = cfg.seed + TRAJECTORY_SEED_OFFSET
+        collect.collect(layout.trajectories, objects.sample_object_configs(objects.CANONICAL_SEED, cfg.episodes),
+                        [cams[0]], env_cfg, collect.CollectConfig(image_size=size, seed=seed,
+                                                                  render_workers=cfg.render_workers),
+                        overwrite=True, progress=progress)
+    if not train._complete_dataset(layout.views, cfg.episodes):
+        say(f"re-rendering the trajectories from {len(cams)} cameras")
+        collect.rerender(layout.trajectories, layout.views, cams, image_size=size, render_workers=cfg.render_workers,
+                         overwrite=True, progress=progress)
+
+
+def frozen_pytree(params: dict, tg: dict, normalize: bool) -> tuple[Any, dict]:
+    """(theta, frozen) for the loss: the external encoder's parameters and everything held fixed."""
+    theta, frozen = meta.split_encoder(params)
+    scale = tg["feature_scale"] if normalize else np.ones_like(tg["feature_scale"])
+    return theta, {**frozen, "feature_scale": scale}
+
+
+def eval_tasks(views_, tg: dict, test: list[int], cfg: meta.MetaConfig, seed: int, action: bool) -> dict:
+    """Fixed meta-test tasks (one per test camera; same states every evaluation)."""
+    from mjx_visuomotor.learn import views as viewsm
+
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 7_777]))
+    tasks, _ = viewsm.sample_tasks(rng, views_, tg, test, len(test), cfg.support, cfg.query, action=action)
+    return tasks
+
+
+def meta_train(cfg: MetaTrainConfig, baseline, run_dir, *, resume: bool = False, overwrite: bool = False,
+               progress: bool = True, log: Callable[[str], None] | None = print) -> dict:
+    """Run meta-training into run_dir (see the module docstring); return the summary."""
+    import jax
+
+    from mjx_visuomotor.learn import checkpoint, train
+    from mjx_visuomotor.learn import views as viewsm
+
+    say = log or (lambda _: None)
+    base = load_baseline(baseline)
+    camera0 = base["train"].camera if base["train"] is not None else cameras.BASELINE
+    cams, train_ids, test_ids = protocol_cameras(cfg, camera0)
+    layout = MetaLayout(pathlib.Path(run_dir))
+    train.prepare_folder(layout.root, "meta_train", {**cfg.to_dict(), "baseline": str(base["checkpoint"])},
+                         resume=resume, overwrite=overwrite, subfolders=(layout.data, layout.checkpoints))
+    t_run = time.perf_counter()
+    mc = cfg.meta
+    build_views(cfg, base, cams, layout, progress=progress, say=say)
+    t0 = time.perf_counter()
+    views_ = viewsm.ViewSet.load(layout.views)
+    tg = viewsm.targets(base["params"], base["policy"], views_, baseline=0)
+    say(f"views: {views_.num_states} states x {len(cams)} cameras at {views_.image_size} px; baseline features "
+        f"in {time.perf_counter() - t0:.1f} s")
+    action = mc.action_weight > 0
+    loss_fn = meta.view_loss(base["policy"], mc.action_weight)
+    theta, frozen = frozen_pytree(base["params"], tg, mc.normalize)
+    optimizer = meta.make_meta_optimizer(mc)
+    mesh = meta.task_mesh()
+    sharded = mesh.devices.size > 1  # tasks over devices; each device maps over its own (meta.meta_loss)
+    step_fn = meta.make_meta_step(loss_fn, optimizer, mc.first_order, mc.learn_inner_lr, mc.remat,
+                                  task_groups=mesh.devices.size)
+    score = meta.make_adapted_loss(loss_fn)
+    mp = jax.tree.map(lambda x: jax.numpy.array(x, copy=True), meta.init_meta_params(theta, mc))  # donated
+    opt_state = optimizer.init(mp)
+    baseline_mp = meta.init_meta_params(theta, mc)  # the fine-tune reference: baseline encoder, same K steps
+    history: list[dict] = []
+    start = 0
+    if resume and (last := checkpoint.latest(layout.checkpoints, CHECKPOINT_PREFIX)) is not None:
+        state, m = checkpoint.restore(last, {"meta_params": mp, "opt_state": opt_state})
+        mp, opt_state, history, start = state["meta_params"], state["opt_state"], list(m["history"]), m["step"]
+        say(f"resuming {layout.root} after meta-step {start} ({last})")
+    if sharded:
+        if mc.meta_batch % mesh.devices.size:
+            raise ValueError(f"meta_batch={mc.meta_batch} does not divide over the {mesh.devices.size} devices")
+        mp, opt_state, frozen = (meta.replicate(x, mesh) for x in (mp, opt_state, frozen))
+    evaluation = eval_tasks(views_, tg, test_ids, mc, cfg.seed, action)
+    zero_shot = _camera_losses(loss_fn, frozen, theta, views_, tg, action)
+    bar = _bar(mc.meta_steps - start, progress)
+    step_times: list[float] = []
+    compile_s = None
+    try:
+        for s in range(start, mc.meta_steps):
+            rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, s]))
+            tasks, chosen = viewsm.sample_tasks(rng, views_, tg, train_ids, mc.meta_batch, mc.support, mc.query,
+                                                action=action)
+            tasks = meta.shard_tasks(tasks, mesh) if sharded else tasks
+            t0 = time.perf_counter()
+            mp, opt_state, metrics = step_fn(mp, opt_state, frozen, tasks)
+            metrics = jax.device_get(metrics)
+            dt = time.perf_counter() - t0
+            if compile_s is None and s == start:
+                compile_s = dt
+            else:
+                step_times.append(dt)
+            if not bool(metrics["finite"]):
+                raise FloatingPointError(f"meta-step {s}: the meta-loss or its gradient is not finite (meta_loss "
+                                         f"{float(metrics['meta_loss'])}); the last good checkpoint is kept in "
+                                         f"{layout.checkpoints}")
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(loss=f"{float(metrics['meta_loss']):.4f}")
+            done = s + 1
+            if done % mc.eval_every == 0 or done == mc.meta_steps:
+                row = {"step": done, "meta_loss": float(metrics["meta_loss"]),
+                       "support_loss_before": float(metrics["support_loss_before"]),
+                       "grad_norm": float(metrics["grad_norm"]),
+                       "step_ms": 1000 * float(np.median(step_times)) if step_times else None,
+                       "compile_s": compile_s, "elapsed_s": time.perf_counter() - t_run}
+                row.update(_evaluate(score, mp, baseline_mp, frozen, evaluation))
+                history.append(row)
+                say(f"meta-step {done}: meta-train query loss {row['meta_loss']:.4f}; held-out camera: "
+                    f"{row['test_loss_maml_init']:.4f} at the meta-init -> {row['test_loss_maml']:.4f} after "
+                    f"{mc.inner_steps} step(s) (baseline encoder {row['test_loss_base_init']:.4f} -> "
+                    f"{row['test_loss_base']:.4f})")
+                m = {"step": done, "history": history, "policy": _policy_dict(base["policy"]),
+                     "image_size": base["image_size"], "meta_train": cfg.to_dict(), "baseline": str(base["checkpoint"]),
+                     "cameras": [c.to_dict() for c in cams], "train_cameras": train_ids, "test_cameras": test_ids}
+                checkpoint.save(checkpoint.round_dir(layout.checkpoints, done, CHECKPOINT_PREFIX),
+                                {"meta_params": jax.device_get(mp), "opt_state": jax.device_get(opt_state)}, m,
+                                overwrite=True)
+                checkpoint.prune(layout.checkpoints, cfg.keep_checkpoints, CHECKPOINT_PREFIX)
+                write_metrics(layout, history)
+                interrupt.check()
+    finally:
+        if bar is not None:
+            bar.close()
+    return _finish(cfg, layout, history, cams, train_ids, test_ids, zero_shot, base, time.perf_counter() - t_run)
+
+
+def _policy_dict(cfg) -> dict:
+    from mjx_visuomotor.learn import policy
+
+    return policy.config_to_dict(cfg)
+
+
+def _evaluate(score, mp, baseline_mp, frozen, tasks) -> dict:
+    """Mean meta-test query loss before / after the K inner steps, from the meta-init and from the baseline
+    (one task at a time: see meta.meta_loss on vmapped convolutions)."""
+    import jax
+
+    out = {}
+    n = int(np.shape(jax.tree.leaves(tasks)[0])[0])
+    for name, params in (("maml", mp), ("base", baseline_mp)):
+        pairs = [score(params, frozen, jax.tree.map(lambda x, i=i: x[i], tasks)) for i in range(n)]
+        out[f"test_loss_{name}_init"] = float(np.mean([float(b) for b, _ in pairs]))
+        out[f"test_loss_{name}"] = float(np.mean([float(a) for _, a in pairs]))
+    return out
+
+
+def _camera_losses(loss_fn, frozen, theta, views_, tg, action: bool, n: int = 256) -> list[float]:
+    """The baseline encoder's loss at every camera (zero-shot: how far each view is from the baseline's)."""
+    import jax
+
+    from mjx_visuomotor.learn import views as viewsm
+
+    idx = np.linspace(0, views_.num_states - 1, min(n, views_.num_states)).astype(int)
+    fn = jax.jit(loss_fn)
+    return [float(fn(theta, frozen, viewsm.batch(views_, tg, c, idx, action=action)))
+            for c in range(len(views_.camera_configs))]
+
+
+def _row_fields() -> list[str]:
+    return ["step", "meta_loss", "support_loss_before", "grad_norm", "test_loss_maml_init", "test_loss_maml",
+            "test_loss_base_init", "test_loss_base", "step_ms", "compile_s", "elapsed_s"]
+
+
+def write_metrics(layout: MetaLayout, history: list[dict]) -> None:
+    """metrics.json, metrics.csv and meta_curve.png, each written atomically."""
+    from mjx_visuomotor.data import atomic
+
+    atomic.write_text(layout.metrics_json, json.dumps(history, indent=2) + "\n")
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=_row_fields(), extrasaction="ignore")
+    w.writeheader()
+    for row in history:
+        w.writerow({k: "" if row.get(k) is None else row[k] for k in _row_fields()})
+    atomic.write_text(layout.metrics_csv, buf.getvalue())
+    plot(history, layout.curve)
+
+
+def plot(history: list[dict], path) -> None:
+    """Meta-train query loss and the held-out cameras' loss after K steps, from the meta-init vs the baseline."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mjx_visuomotor.data import atomic
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    x = [h["step"] for h in history]
+    for key, label, style in (("meta_loss", "meta-train cameras: query loss after K steps", "-"),
+                              ("test_loss_maml", "held-out camera: from the meta-learned init", "-"),
+                              ("test_loss_base", "held-out camera: from the baseline encoder", "--")):
+        ax.plot(x, [h[key] for h in history], style, marker="o", label=label)
+    ax.set(xlabel="meta-step", ylabel="feature loss (after K inner steps)", yscale="log",
+           title="perception-only MAML")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    atomic.write_bytes(path, buf.getvalue())
+
+
+def _finish(cfg, layout, history, cams, train_ids, test_ids, zero_shot, base, seconds) -> dict:
+    from mjx_visuomotor.data import atomic
+    from mjx_visuomotor.learn import checkpoint
+
+    final = history[-1] if history else {}
+    summary = {"run_dir": str(layout.root), "baseline": str(base["checkpoint"]), "protocol": cfg.protocol,
+               "cameras": [c.to_dict() for c in cams], "train_cameras": train_ids, "test_cameras": test_ids,
+               "zero_shot_loss": zero_shot, "meta_steps": final.get("step"), **{k: final.get(k) for k in _row_fields()
+                                                                                 if k != "step"},
+               "checkpoint": str(checkpoint.latest(layout.checkpoints, CHECKPOINT_PREFIX)),
+               "seconds_this_call": round(seconds, 1), "history": history}
+    atomic.write_text(layout.summary, json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def load_meta(path) -> dict:
+    """A meta-train run folder (or one of its step checkpoints) -> {"checkpoint", "meta_params", "meta" (the
+    checkpoint's meta dict), "config" (MetaTrainConfig)}."""
+    import jax
+
+    from mjx_visuomotor.learn import checkpoint
+
+    path = pathlib.Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"meta run {path}: no such folder")
+    ckpt = path if (path / "state").is_dir() else checkpoint.latest(path / "checkpoints", CHECKPOINT_PREFIX)
+    if ckpt is None:
+        raise checkpoint.CheckpointError(f"meta run {path}: no complete meta checkpoint in {path / 'checkpoints'} "
+                                         f"(run mjxv meta-train first)")
+    m = checkpoint.read_meta(ckpt)
+    if "meta_train" not in m:
+        raise checkpoint.CheckpointError(f"{ckpt} is not a meta-train checkpoint (no 'meta_train' config)")
+    cfg = config_from_dict(m["meta_train"])
+    base = load_baseline(m["baseline"])
+    theta, _ = meta.split_encoder(base["params"])
+    like = jax.eval_shape(lambda: {"meta_params": meta.init_meta_params(theta, cfg.meta)})
+    state, m = checkpoint.restore(ckpt, like, partial=True)
+    return {"checkpoint": ckpt, "meta_params": state["meta_params"], "meta": m, "config": cfg, "baseline": base}
+
+
+def _bar(total: int, enabled: bool):
+    if not enabled or total <= 0:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc="meta-train", unit="step")

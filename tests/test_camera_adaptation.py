@@ -1,0 +1,199 @@
+"""Camera adaptation end to end at smoke size: multi-view data, the real view loss, meta-training (resume
+exact), the three adaptation arms through the CLI, the frozen policy left bit-identical, and bad input."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import jax
+import numpy as np
+import pytest
+
+from mjx_visuomotor import cameras, cli
+from mjx_visuomotor.learn import adapt, checkpoint, meta, meta_train, views
+
+
+@pytest.fixture(scope="module")
+def baseline_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("adapt") / "smoke"
+    assert cli.main(["train-baseline", "--preset", "smoke", "--out", str(root), "--no-progress",
+                     "--eval-episodes", "2"]) == 0
+    return root
+
+
+@pytest.fixture(scope="module")
+def meta_run(baseline_run):
+    out = baseline_run.parent / "meta-smoke"
+    assert cli.main(["meta-train", "--baseline", str(baseline_run), "--preset", "smoke", "--out", str(out),
+                     "--no-progress"]) == 0
+    return out
+
+
+def _leaves_equal(a, b) -> bool:
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    return len(la) == len(lb) and all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb))
+
+
+def test_meta_run_folder_views_and_metrics(meta_run):
+    summary = json.loads((meta_run / "summary.json").read_text())
+    assert summary["train_cameras"] == [0, 2, 3, 4, 5] and summary["test_cameras"] == [1]
+    assert summary["zero_shot_loss"][0] == 0.0 and all(x > 0 for x in summary["zero_shot_loss"][1:])
+    v = views.ViewSet.load(meta_run / "data" / "views.hdf5")
+    assert v.images.shape[0] == 6 and v.num_episodes == 4
+    assert v.camera_index(cameras.CANONICAL[3]) == 3
+    # the baseline camera's re-render reproduces the collected trajectories' external view
+    from mjx_visuomotor import data
+
+    ep = data.read_episode(meta_run / "data" / "trajectories.hdf5", 0)
+    first = v.images[0][v.episode == 0]
+    assert np.mean(first != ep.images["external_0"]) < 1e-3
+    rows = (meta_run / "metrics.csv").read_text().splitlines()
+    assert len(rows) == 1 + 2 and rows[0].startswith("step,meta_loss")
+    assert (meta_run / "meta_curve.png").stat().st_size > 1000
+    assert checkpoint.latest(meta_run / "checkpoints", "step").name == "step_000004"
+
+
+def test_meta_training_leaves_the_policy_bit_identical_and_moves_only_the_external_encoder(baseline_run, meta_run):
+    m = meta_train.load_meta(meta_run)
+    base = m["baseline"]
+    theta0, frozen = meta.split_encoder(base["params"])
+    assert not _leaves_equal(m["meta_params"]["theta"], theta0)  # meta-training changed the initialisation
+    # the frozen part is an argument of the loss, never differentiated: grads have theta's structure only
+    v = views.ViewSet.load(meta_run / "data" / "views.hdf5")
+    tg = views.targets(base["params"], base["policy"], v)
+    theta, frozen = meta_train.frozen_pytree(base["params"], tg, False)
+    frozen_copy = jax.tree.map(np.array, frozen)
+    loss_fn = meta.view_loss(base["policy"])
+    tasks, _ = views.sample_tasks(np.random.default_rng(0), v, tg, [1, 2], 2, 4, 4)
+    _, grads = meta.meta_gradient(meta.init_meta_params(theta, meta.MetaConfig()), frozen, tasks, loss_fn)
+    assert jax.tree.structure(grads["theta"]) == jax.tree.structure(theta)
+    assert _leaves_equal(frozen, frozen_copy)
+    # after a fresh load the baseline checkpoint is exactly what it was
+    again = meta_train.load_baseline(baseline_run)
+    assert _leaves_equal(again["params"], base["params"])
+
+
+def test_meta_train_resume_is_exact(baseline_run, meta_run, tmp_path):
+    cfg = meta_train.preset("smoke")
+    full = tmp_path / "full"
+    meta_train.meta_train(cfg, baseline_run, full, progress=False, log=None)
+    killed = tmp_path / "killed"
+    meta_train.meta_train(cfg, baseline_run, killed, progress=False, log=None)
+    import shutil
+
+    shutil.rmtree(killed / "checkpoints" / "step_000004")  # as if killed between the two checkpoints
+    meta_train.meta_train(cfg, baseline_run, killed, resume=True, progress=False, log=None)
+    a = meta_train.load_meta(full)["meta_params"]
+    b = meta_train.load_meta(killed)["meta_params"]
+    assert _leaves_equal(a, b)
+    assert (full / "metrics.csv").read_text().splitlines()[1].split(",")[:3] == \
+        (killed / "metrics.csv").read_text().splitlines()[1].split(",")[:3]
+
+
+@pytest.mark.slow
+def test_adapt_arms_through_the_cli(meta_run, tmp_path, capsys):
+    outs = {}
+    for arm in ("none", "finetune", "maml"):
+        out = tmp_path / arm
+        rc = cli.main(["adapt", "--meta", str(meta_run), "--camera", "1", "--episodes", "0" if arm == "none" else "2",
+                       "--arm", arm, "--steps", "3", "--eval-episodes", "2", "--out", str(out), "--no-progress",
+                       "--workers", "1"])
+        text = capsys.readouterr().out
+        assert rc == 0
+        assert "closed-loop" in text and "action accuracy" in text and "baseline camera" in text
+        outs[arm] = json.loads((out / "summary.json").read_text())
+        assert outs[arm]["arm"] == arm
+    assert outs["none"]["steps"] == 0 and outs["finetune"]["steps"] == 3
+    # finetune starts from the baseline encoder, maml from the meta-learned one: their first losses differ
+    assert outs["finetune"]["loss_first"] != outs["maml"]["loss_first"]
+    # the adapted checkpoint is a policy checkpoint: mjxv evaluate reads it; its frozen parts are the baseline's
+    base = meta_train.load_meta(meta_run)["baseline"]
+    params, _, m = checkpoint.load_policy(tmp_path / "maml" / "checkpoint")
+    _, frozen_adapted = meta.split_encoder(params)
+    _, frozen_base = meta.split_encoder(base["params"])
+    assert _leaves_equal(frozen_adapted, frozen_base)
+    assert m["adapt"]["arm"] == "maml"
+    rc = cli.main(["evaluate", "--checkpoint", str(tmp_path / "maml" / "checkpoint"), "--camera", "90,30,0.9,50",
+                   "--episodes", "0", "--no-progress", "--workers", "1"])
+    assert rc == 0
+
+
+def test_adapt_fit_lowers_the_loss_and_keeps_the_frozen_part(meta_run):
+    m = meta_train.load_meta(meta_run)
+    base = m["baseline"]
+    v = views.ViewSet.load(meta_run / "data" / "views.hdf5")
+    tg = views.targets(base["params"], base["policy"], v)
+    theta, frozen = meta_train.frozen_pytree(base["params"], tg, False)
+    frozen_copy = jax.tree.map(np.array, frozen)
+    theta_copy = jax.tree.map(np.array, theta)
+    cfg = adapt.AdaptConfig(steps=25, lr=3e-3, batch_size=32)
+    new, info = adapt.fit(theta, frozen, v, tg, meta.view_loss(base["policy"]), cfg, camera=1)
+    assert np.mean(info["losses"][-5:]) < 0.8 * np.mean(info["losses"][:5])
+    assert _leaves_equal(frozen, frozen_copy) and _leaves_equal(theta, theta_copy)  # inputs untouched
+    assert not _leaves_equal(new, theta)
+
+
+def test_action_consistency_term(meta_run):
+    base = meta_train.load_meta(meta_run)["baseline"]
+    v = views.ViewSet.load(meta_run / "data" / "views.hdf5")
+    tg = views.targets(base["params"], base["policy"], v)
+    theta, frozen = meta_train.frozen_pytree(base["params"], tg, True)
+    idx = np.arange(16)
+    plain = meta.view_loss(base["policy"])
+    both = meta.view_loss(base["policy"], 0.5)
+    b = views.batch(v, tg, 2, idx, action=True)
+    lp, la = float(plain(theta, frozen, b)), float(both(theta, frozen, b))
+    assert la > lp > 0
+    # at the baseline camera the adapted encoder is the baseline one: both terms vanish
+    b0 = views.batch(v, tg, 0, idx, action=True)
+    assert float(both(theta, frozen, b0)) < 1e-10
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["adapt", "--baseline", "X", "--camera", "1", "--arm", "maml"], "--arm maml starts from a meta-learned"),
+    (["adapt", "--baseline", "X", "--camera", "9", "--arm", "none", "--episodes", "0"], "canonical camera index"),
+    (["adapt", "--baseline", "X", "--camera", "1", "--arm", "finetune", "--episodes", "0"], "--episodes must be >= 1"),
+    (["adapt", "--camera", "1"], "give exactly one of --meta"),
+    (["adapt", "--baseline", "X", "--camera", "90,30,0.0,50", "--arm", "none", "--episodes", "0"], "--camera"),
+    (["meta-train", "--baseline", "X", "--heldout-camera", "0"], "--heldout-camera 0"),
+    (["meta-train", "--baseline", "X", "--protocol", "sampled", "--heldout-camera", "2"], "applies to --protocol"),
+    (["meta-train", "--baseline", "X", "--meta-batch", "0"], "--meta-batch"),
+])
+def test_cli_refuses_bad_values_before_any_work(argv, message, capsys):
+    assert cli.main(argv) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_cli_missing_baseline_is_a_runtime_error(tmp_path, capsys):
+    assert cli.main(["meta-train", "--baseline", str(tmp_path / "nope"), "--preset", "smoke"]) == 1
+    assert "no such run folder" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert cli.main(["meta-train", "--baseline", str(tmp_path / "empty"), "--preset", "smoke",
+                     "--out", str(tmp_path / "o")]) == 1
+    assert "no complete round checkpoint" in capsys.readouterr().err
+
+
+def test_view_set_needs_an_external_camera(baseline_run, tmp_path):
+    from mjx_visuomotor import data
+
+    with pytest.raises(ValueError, match="no external camera"):
+        views.ViewSet.load(baseline_run / "data" / "heldout.hdf5").camera_index(cameras.CANONICAL[2])
+    bad = tmp_path / "bad.hdf5"
+    bad.write_bytes(b"not hdf5")
+    with pytest.raises(data.DatasetError):
+        views.ViewSet.load(bad)
+
+
+def test_protocol_cameras():
+    cams, train_ids, test_ids = meta_train.protocol_cameras(meta_train.preset("cpu", heldout_camera=3),
+                                                            cameras.BASELINE)
+    assert len(cams) == 6 and test_ids == [3] and 3 not in train_ids and 0 in train_ids
+    cams, train_ids, test_ids = meta_train.protocol_cameras(
+        meta_train.preset("cpu", protocol="sampled", train_cameras=3, test_cameras=2), cameras.BASELINE)
+    assert len(cams) == 6 and train_ids == [0, 1, 2, 3] and test_ids == [4, 5]
+    moved = cameras.CANONICAL[1]
+    with pytest.raises(ValueError, match="use protocol 'sampled'"):
+        meta_train.protocol_cameras(meta_train.preset("cpu"), moved)
+    with pytest.raises(ValueError, match="heldout_camera"):
+        meta_train.preset("cpu", heldout_camera=6)
