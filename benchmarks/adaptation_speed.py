@@ -28,14 +28,12 @@ WITHIN = 0.05  # success within this of the baseline camera's counts as recovere
 
 
 def plot(rows: list[dict], floor: dict, baseline: float | None, camera: dict, path: pathlib.Path) -> None:
-    import io
-
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mjx_visuomotor.data import atomic
+    from mjx_visuomotor.learn import curve
 
     fig, (ax, ax_t) = plt.subplots(1, 2, figsize=(11, 4))
     for arm, color in (("maml", "tab:blue"), ("finetune", "tab:orange")):
@@ -59,11 +57,7 @@ def plot(rows: list[dict], floor: dict, baseline: float | None, camera: dict, pa
     ax_t.set(xscale="log", xlabel="new episodes", ylabel="adaptation wall time, s (rendering included)",
              title="time")
     ax_t.grid(alpha=0.3)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    atomic.write_bytes(path, buf.getvalue())
+    curve.save_png(fig, path)
 
 
 def main(argv=None) -> int:

@@ -4,7 +4,6 @@ exact), the three adaptation arms through the CLI, the frozen policy left bit-id
 from __future__ import annotations
 
 import json
-import pathlib
 
 import jax
 import numpy as np
@@ -91,7 +90,6 @@ def test_meta_train_resume_is_exact(baseline_run, meta_run, tmp_path):
         (killed / "metrics.csv").read_text().splitlines()[1].split(",")[:3]
 
 
-@pytest.mark.slow
 def test_adapt_arms_through_the_cli(meta_run, tmp_path, capsys):
     outs = {}
     for arm in ("none", "finetune", "maml"):

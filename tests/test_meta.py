@@ -61,7 +61,8 @@ def test_second_order_meta_gradient_matches_finite_differences_and_first_order_d
         mp = meta.init_meta_params(theta, cfg)
         mp["lrs"] = jax.tree.map(lambda x: x.astype(jnp.float64), mp["lrs"])
         (value, _), grads = meta.meta_gradient(mp, frozen, tasks, tiny_loss)
-        f = lambda th: float(meta.meta_loss({"theta": th, "lrs": mp["lrs"]}, frozen, tasks, tiny_loss)[0])  # noqa: E731
+        jitted = jax.jit(lambda th: meta.meta_loss({"theta": th, "lrs": mp["lrs"]}, frozen, tasks, tiny_loss)[0])
+        f = lambda th: float(jitted(th))  # noqa: E731
         fd = _finite_difference(f, theta)
         second = _flat(grads["theta"])
         assert second.dtype == np.float64 and np.isclose(float(value), f(theta))

@@ -20,8 +20,6 @@ def plot(history: Sequence[dict], path: str | os.PathLike, title: str | None = N
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mjx_visuomotor.data import atomic
-
     fig, (ax, ax_loss) = plt.subplots(1, 2, figsize=(10, 4), gridspec_kw={"width_ratios": [3, 2]})
     x = [h["episodes"] for h in history]
     series = (("action_accuracy", "action accuracy (2 cm + gripper, held-out)", "tab:blue", "o"),
@@ -47,8 +45,17 @@ def plot(history: Sequence[dict], path: str | os.PathLike, title: str | None = N
     ax_loss.set(xlabel="expert-labelled episodes (aggregate)", ylabel="training loss (last epoch)", yscale="log",
                 title="loss")
     ax_loss.grid(alpha=0.3)
+    save_png(fig, path)
+
+
+def save_png(fig, path: str | os.PathLike, dpi: int = 110) -> None:
+    """Lay out, render and close a matplotlib figure, then write the PNG atomically (every plot of the project)."""
+    import matplotlib.pyplot as plt
+
+    from mjx_visuomotor.data import atomic
+
     fig.tight_layout()
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
+    fig.savefig(buf, format="png", dpi=dpi)
     plt.close(fig)
     atomic.write_bytes(path, buf.getvalue())

@@ -24,9 +24,7 @@ Run folder: config.json, data/, checkpoints/step_NNNNNN/, metrics.csv, metrics.j
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import io
 import json
 import os
 import pathlib
@@ -343,15 +341,9 @@ def _row_fields() -> list[str]:
 
 def write_metrics(layout: MetaLayout, history: list[dict]) -> None:
     """metrics.json, metrics.csv and meta_curve.png, each written atomically."""
-    from mjx_visuomotor.data import atomic
+    from mjx_visuomotor.learn import train
 
-    atomic.write_text(layout.metrics_json, json.dumps(history, indent=2) + "\n")
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=_row_fields(), extrasaction="ignore")
-    w.writeheader()
-    for row in history:
-        w.writerow({k: "" if row.get(k) is None else row[k] for k in _row_fields()})
-    atomic.write_text(layout.metrics_csv, buf.getvalue())
+    train.write_rows(layout.metrics_json, layout.metrics_csv, history, _row_fields())
     plot(history, layout.curve)
 
 
@@ -362,7 +354,7 @@ def plot(history: list[dict], path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mjx_visuomotor.data import atomic
+    from mjx_visuomotor.learn import curve
 
     fig, ax = plt.subplots(figsize=(7, 4))
     x = [h["step"] for h in history]
@@ -374,11 +366,7 @@ def plot(history: list[dict], path) -> None:
            title="perception-only MAML")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    atomic.write_bytes(path, buf.getvalue())
+    curve.save_png(fig, path)
 
 
 def _finish(cfg, layout, history, cams, train_ids, test_ids, zero_shot, base, seconds) -> dict:

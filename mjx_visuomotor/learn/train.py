@@ -566,17 +566,23 @@ def _round_line(row: dict) -> str:
     return ", ".join(parts)
 
 
-def write_metrics(layout: RunLayout, history: list[dict]) -> None:
-    """metrics.json, metrics.csv (one row per round) and learning_curve.png, each written atomically."""
+def write_rows(json_path: pathlib.Path, csv_path: pathlib.Path, rows: list[dict], fields: list[str]) -> None:
+    """Metric rows as JSON (every key) and CSV (`fields`, None as empty), each written atomically."""
     from mjx_visuomotor.data import atomic
 
-    atomic.write_text(layout.metrics_json, json.dumps(history, indent=2) + "\n")
+    atomic.write_text(json_path, json.dumps(rows, indent=2) + "\n")
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=_metrics_row_fields(), extrasaction="ignore")
+    w = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore")
     w.writeheader()
-    for row in history:
-        w.writerow({k: "" if row.get(k) is None else row.get(k, "") for k in _metrics_row_fields()})
-    atomic.write_text(layout.metrics_csv, buf.getvalue())
+    for row in rows:
+        w.writerow({k: "" if row.get(k) is None else row.get(k, "") for k in fields})
+    atomic.write_text(csv_path, buf.getvalue())
+
+
+def write_metrics(layout: RunLayout, history: list[dict]) -> None:
+    """metrics.json, metrics.csv (one row per round) and learning_curve.png, each written atomically."""
+
+    write_rows(layout.metrics_json, layout.metrics_csv, history, _metrics_row_fields())
     from mjx_visuomotor.learn import curve
 
     curve.plot(history, layout.curve)
