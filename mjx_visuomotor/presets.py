@@ -36,7 +36,8 @@ batch 64: 40 expert demos, then 4 DAgger rounds of 20 rollouts (beta 0.75, 0.5, 
 the growing aggregate (5,000 Adam steps in all), closed loop on 100 held-out configurations after every round.
 Measured (seed 0, Intel Xeon, 2 cores, partly shared): 1,751 s = 29 min in all; the two-encoder step 283-301 ms
 on a quiet machine (450 ms shared); final action accuracy 0.886, closed-loop success 0.80 [0.71, 0.87] (BC after
-round 0: 0.39); seed 1: 0.899 and 0.63 [0.53, 0.72]. Below the 0.90 closed-loop target (issue 9)."""
+round 0: 0.39); seed 1: 0.899 and 0.63 [0.53, 0.72]; seed 2: 0.929 and 0.81 [0.72, 0.87]. Below the
+0.90 closed-loop target (issue 9)."""
 
 PAPER = TrainConfig(keep_checkpoints=2)
 """The paper's numbers: ResNet-18 (width 64, average pooling, GroupNorm), 84 px, 6 rounds x 15 epochs, batch 250,

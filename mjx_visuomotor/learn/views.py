@@ -2,7 +2,7 @@
 
     views = ViewSet.load("meta/data/views.hdf5")            # collect.rerender output: external_0..external_{C-1}
     tg = targets(params, cfg, views, baseline=0)            # baseline features, computed once
-    tasks = sample_tasks(rng, views, tg, cameras=[1, 2, 3], meta_batch=4, support=32, query=32)
+    tasks, cams = sample_tasks(rng, views, tg, [1, 2, 3], meta_batch=4, support=32, query=32)
 
 A file holds episodes (one object configuration each) of baseline trajectories, every external camera rendered
 from the same stored simulator states (`collect.rerender`), plus the hand view. `targets` runs the frozen
@@ -173,9 +173,9 @@ def split_episodes(rng: np.random.Generator, num_episodes: int) -> tuple[np.ndar
 
 def sample_tasks(rng: np.random.Generator, views: ViewSet, tg: dict, cameras_: Sequence[int], meta_batch: int,
                  support: int, query: int, *, action: bool = False) -> dict:
-    """A meta-batch: {"support": batch, "query": batch} with a leading task axis (T = meta_batch); task t is
-    camera cameras_[j] (drawn without replacement while there are enough), its support and query states from
-    disjoint random halves of the episodes."""
+    """(meta-batch, cameras drawn): the meta-batch is {"support": batch, "query": batch} with a leading task axis
+    (T = meta_batch); each task is one of `cameras_` (drawn without replacement while there are enough), its
+    support and query states from disjoint random halves of the episodes."""
     cams = list(cameras_)
     if not cams:
         raise ValueError("sample_tasks: no cameras to draw tasks from")
