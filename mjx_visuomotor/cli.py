@@ -654,7 +654,7 @@ def _cmd_meta_train(args) -> Work:
     import dataclasses
 
     from mjx_visuomotor import cameras
-    from mjx_visuomotor.learn import meta, meta_train, train
+    from mjx_visuomotor.learn import meta_train
 
     if args.heldout_camera is not None and not 1 <= args.heldout_camera < len(cameras.CANONICAL):
         raise UsageError(f"--heldout-camera {args.heldout_camera}: must be a canonical camera index 1 to "
@@ -689,7 +689,6 @@ def _cmd_meta_train(args) -> Work:
         raise UsageError(f"run folder {out} exists and is not empty: pass --resume to continue it or --overwrite to "
                          f"start again")
     args.interrupt_hint = f"; checkpoints are kept in {out}: continue with the same command and --resume"
-    del meta, train
 
     def work() -> int:
         print(f"mjxv meta-train: preset {args.preset}, protocol {cfg.protocol}, baseline {args.baseline}, "
