@@ -9,14 +9,15 @@ images onto the frozen baseline encoder's features of the baseline camera's imag
 
 (the paper's squared L2 distance divided by the feature length D; s = 1, or with `normalize` the per-dimension
 std of the baseline features; `head` is the frozen policy MLP, its output xyz in policy.XYZ_SCALE units and the
-gripper logit). The baseline features are computed once per dataset (`views.ViewSet.targets`).
+gripper logit). The baseline features are computed once per dataset (`views.targets`).
 
 MAML (Finn et al., 2017), read top to bottom:
   inner loop  theta_{k+1} = theta_k - alpha_k * grad L(theta_k; support)      K steps, unrolled (`inner_loop`)
   outer loss  L(theta_K; query)                                               other object configurations
   meta-grad   d/dtheta_0 of the outer loss, `jax.grad` through the inner `jax.grad` (second order), or with the
-              inner gradient held constant (`first_order`, FOMAML); averaged over a `vmap` of the meta-batch's
-              tasks; `optax` (clipped Adam) applies it.
+              inner gradient held constant (`first_order`, FOMAML); averaged over the meta-batch's tasks (`vmap`
+              over `task_groups`, the tasks of a group in turn: see `meta_loss` for why on a CPU); `optax`
+              (clipped Adam) applies it.
   options     `learn_inner_lr`: alpha is one learned scalar per parameter leaf and inner step (Meta-SGD /
               MAML++'s per-layer, per-step rates), meta-learned with theta_0; `remat`: `jax.checkpoint` each
               inner step (recompute its activations in the backward pass: less memory, more time).
