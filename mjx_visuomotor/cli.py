@@ -252,14 +252,21 @@ def _cameras_file(path: pathlib.Path) -> list:
     return cameras_from_json(obj, where)
 
 
+def _camera_config(arg: _CameraArg, flag: str = "--camera"):
+    """A validated CameraConfig looking at the workspace centre from a --camera az,el,dist,fovy value."""
+    from mjx_visuomotor import cameras
+
+    v = arg.values
+    return _library_value(flag, arg.raw, lambda: cameras.CameraConfig(
+        target=cameras.WORKSPACE_CENTER, azimuth=v[0], elevation=v[1], distance=v[2], fovy=v[3], roll=0.0))
+
+
 def _external_cameras(args) -> list:
     """The external camera configs asked for by --camera, --cameras-file or --cameras (after `_check_camera_flags`)."""
     from mjx_visuomotor import cameras
 
     if args.camera:
-        return [_library_value("--camera", c.raw, lambda v=c.values: cameras.CameraConfig(
-            target=cameras.WORKSPACE_CENTER, azimuth=v[0], elevation=v[1], distance=v[2], fovy=v[3], roll=0.0))
-                for c in args.camera]
+        return [_camera_config(c) for c in args.camera]
     if args.cameras_file is not None:
         return _cameras_file(args.cameras_file)
     if args.cameras == "canonical":
@@ -736,9 +743,7 @@ def _cmd_adapt(args) -> Work:
                              f"or give az,el,dist,fovy")
         camera = cameras.CANONICAL[args.camera]
     else:
-        v = args.camera.values
-        camera = _library_value("--camera", args.camera.raw, lambda: cameras.CameraConfig(
-            target=cameras.WORKSPACE_CENTER, azimuth=v[0], elevation=v[1], distance=v[2], fovy=v[3], roll=0.0))
+        camera = _camera_config(args.camera)
     from mjx_visuomotor.learn import adapt, meta_train
 
     source = args.meta if args.meta is not None else args.baseline
