@@ -28,14 +28,12 @@ WITHIN = 0.05  # success within this of the baseline camera's counts as recovere
 
 
 def plot(rows: list[dict], floor: dict, baseline: float | None, camera: dict, path: pathlib.Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     from mjx_visuomotor.learn import curve
 
-    fig, (ax, ax_t) = plt.subplots(1, 2, figsize=(11, 4))
+    fig = Figure(figsize=(11, 4))
+    ax, ax_t = fig.subplots(1, 2)
     for arm, color in (("maml", "tab:blue"), ("finetune", "tab:orange")):
         pts = sorted((r["episodes"], r["closed_loop_success"], *r["closed_loop_ci95"], r["adaptation_s"])
                      for r in rows if r["arm"] == arm)

@@ -20,7 +20,9 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 import mjx_visuomotor
-from mjx_visuomotor.data.schema import external_index  # naming only: imports numpy, no JAX or h5py
+from mjx_visuomotor.data.schema import (
+    external_index,  # naming only: imports numpy, no JAX or h5py
+)
 
 SEED_MAX = 2**32 - 1  # seeds are uint32 (jax.random.PRNGKey, `seeding`)
 CAMERA_SETS = ("canonical", "baseline", "sampled")
@@ -38,6 +40,7 @@ EXAMPLES = {
     "evaluate": "mjxv evaluate --checkpoint runs/smoke",
     "meta-train": "mjxv meta-train --baseline runs/smoke --preset smoke",
     "adapt": "mjxv adapt --meta runs/meta-smoke --camera 1 --episodes 2 --arm maml",
+    "reproduce": "mjxv reproduce --preset smoke",
 }
 PRESET_NAMES = ("smoke", "cpu", "paper")
 
@@ -279,9 +282,7 @@ def _external_cameras(args) -> list:
 
 def _check_append_target(info, external, size: int) -> None:
     """Appending must keep the file's camera configs and image size: compare before simulating."""
-    from mjx_visuomotor import collect
-
-    from mjx_visuomotor import data
+    from mjx_visuomotor import collect, data
 
     want = collect.camera_configs_attr(external, size)
     have = info.camera_configs
@@ -714,6 +715,76 @@ def _cmd_meta_train(args) -> Work:
     return work
 
 
+def _int_list(text: str) -> tuple[int, ...]:
+    """argparse type of comma-separated ints (e.g. --episodes 5,10,20)."""
+    try:
+        vals = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+    return vals
+
+
+def _cmd_reproduce(args) -> Work:
+    _check_workers(args)
+    if args.resume is not None and args.overwrite:
+        raise UsageError("--resume and --overwrite contradict each other: --resume continues the study in its run "
+                         "folder, --overwrite deletes it")
+    if isinstance(args.resume, pathlib.Path):
+        if args.out is not None and args.out != args.resume:
+            raise UsageError(f"--resume {args.resume} and --out {args.out} name different run folders")
+        args.out = args.resume
+    import dataclasses
+
+    from mjx_visuomotor.study import reproduce
+
+    overrides = {}
+    for k in ("heldout_cameras", "episodes", "seeds"):
+        if getattr(args, k) is not None:
+            overrides[k] = getattr(args, k)
+    if args.arms is not None:
+        overrides["arms"] = tuple(a.strip() for a in args.arms.split(","))
+    try:
+        cfg = reproduce.preset(args.preset, **overrides)
+        if args.eval_episodes is not None:
+            cfg = dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, eval_episodes=args.eval_episodes))
+        if args.workers != "auto":
+            cfg = dataclasses.replace(
+                cfg, train=dataclasses.replace(cfg.train, render_workers=args.workers),
+                meta=dataclasses.replace(cfg.meta, render_workers=args.workers),
+                adapt=dataclasses.replace(cfg.adapt, render_workers=args.workers))
+    except ValueError as e:
+        flags = {k.replace("_", "-"): v for k, v in overrides.items()}
+        raise UsageError(f"--preset {args.preset}{f' with {flags}' if flags else ''}: {e}") from None
+    out = args.out or pathlib.Path("runs") / f"reproduce-{args.preset}"
+    args.out = out
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and args.resume is None and not args.overwrite:
+        raise UsageError(f"run folder {out} exists and is not empty: pass --resume to continue it or --overwrite to "
+                         f"start again")
+    if args.baseline is not None:
+        if not args.baseline.is_dir():
+            raise FileNotFoundError(f"--baseline {args.baseline}: no such train-baseline run folder")
+        reproduce.check_baseline(cfg, args.baseline)  # ValueError (exit 1) before any work
+    args.interrupt_hint = f"; finished cells are kept in {out}: continue with mjxv reproduce --resume {out}"
+
+    def work() -> int:
+        print(f"mjxv reproduce: preset {args.preset}, held-out cameras {list(cfg.heldout_cameras)}, N in "
+              f"{list(cfg.episodes)}, {cfg.seeds} seed(s), arms {list(cfg.arms)} -> {out}", file=sys.stderr)
+        from mjx_visuomotor.learn import train as trainm
+
+        try:
+            result = reproduce.reproduce(cfg, out, baseline=args.baseline, resume=args.resume is not None,
+                                         overwrite=args.overwrite, progress=not args.no_progress,
+                                         log=lambda m: print(m, file=sys.stderr))
+        except trainm.RunFolderError as e:
+            raise UsageError(str(e).replace("pass resume", "pass --resume").replace("or overwrite", "or --overwrite"))
+        print(json.dumps({k: v for k, v in result.items() if k != "rows"}, indent=2))
+        return 0
+
+    return work
+
+
 def _adapt_camera(text: str):
     """argparse type of adapt --camera: a canonical index (0-5) or az,el,dist,fovy."""
     if text.strip().isdigit():
@@ -821,7 +892,7 @@ def _add(sub, name: str, func, description: str, *examples: str) -> argparse.Arg
     s = sub.add_parser(name, help=description, description=description, epilog=_epilog(EXAMPLES[name], *examples),
                        formatter_class=_Formatter)
     s.set_defaults(func=func, parser=s, checks_interrupt=name in ("collect", "rerender", "train-baseline", "meta-train", "adapt",
-                                                                  "evaluate"))
+                                                                  "evaluate", "reproduce"))
     return s
 
 
@@ -1029,6 +1100,34 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", **workers)
     s.add_argument("--json", action="store_true", help="print everything as JSON")
     s.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+    s = _add(sub, "reproduce", _cmd_reproduce,
+             "The paper's study end to end: baseline, meta-training, then the scratch / fine-tune / MAML arms at "
+             "held-out cameras over an episode grid and seeds; results CSV, Figure 2 and report.md in one run "
+             "folder.",
+             "mjxv reproduce --preset cpu",
+             "mjxv reproduce --resume runs/reproduce-cpu",
+             "mjxv reproduce --preset cpu --baseline runs/cpu --heldout-cameras 1,2 --seeds 3")
+    s.add_argument("--preset", choices=PRESET_NAMES, default="smoke",
+                   help="smoke (toy sizes, minutes), cpu (2 cores, about 2 h), paper (the paper's settings, a GPU)")
+    s.add_argument("--out", type=pathlib.Path, default=None, help="run folder (default: runs/reproduce-PRESET)")
+    s.add_argument("--resume", type=pathlib.Path, nargs="?", const=True, default=None, metavar="RUN",
+                   help="continue the study in RUN (or in --out): finished cells are kept, the rest run")
+    s.add_argument("--overwrite", action="store_true", help="delete the run folder and start again")
+    s.add_argument("--baseline", type=pathlib.Path, default=None,
+                   help="use this finished train-baseline run (same TrainConfig as the preset's) instead of training "
+                        "one (default: train it in RUN/baseline)")
+    s.add_argument("--heldout-cameras", type=_int_list, default=None, metavar="K[,K...]",
+                   help="canonical camera indices 1-5 to adapt to (default: the preset's)")
+    s.add_argument("--episodes", type=_int_list, default=None, metavar="N[,N...]",
+                   help="the grid of new episodes N (default: the preset's)")
+    s.add_argument("--seeds", type=int, default=None, help="seeds per cell (default: the preset's)")
+    s.add_argument("--arms", default=None, metavar="ARM[,ARM...]",
+                   help="a subset of scratch,finetune,maml (default: all three)")
+    s.add_argument("--eval-episodes", type=int, default=None,
+                   help="closed-loop episodes per cell (default: the preset's)")
+    s.add_argument("--workers", **workers)
+    s.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 

@@ -1,8 +1,8 @@
 """The learning-curve PNG of a training run: both metrics per round, with their Wilson 95% intervals.
 
 Left: the paper's action accuracy (held-out expert observations) and closed-loop task success against the
-number of expert-labelled episodes; right: the training loss. Written atomically (matplotlib's Agg backend, no
-display needed).
+number of expert-labelled episodes; right: the training loss. Written atomically (a bare matplotlib Figure: no
+display, no backend switch).
 """
 
 from __future__ import annotations
@@ -15,12 +15,10 @@ from collections.abc import Sequence
 def plot(history: Sequence[dict], path: str | os.PathLike, title: str | None = None) -> None:
     """history: metrics rows (train.py's: episodes, action_accuracy(_lo/_hi), closed_loop_success(_lo/_hi),
     train_loss, beta); path: the PNG to write."""
-    import matplotlib
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (ax, ax_loss) = plt.subplots(1, 2, figsize=(10, 4), gridspec_kw={"width_ratios": [3, 2]})
+    fig = Figure(figsize=(10, 4))
+    ax, ax_loss = fig.subplots(1, 2, gridspec_kw={"width_ratios": [3, 2]})
     x = [h["episodes"] for h in history]
     series = (("action_accuracy", "action accuracy (2 cm + gripper, held-out)", "tab:blue", "o"),
               ("closed_loop_success", "closed-loop task success", "tab:orange", "s"))
@@ -49,13 +47,13 @@ def plot(history: Sequence[dict], path: str | os.PathLike, title: str | None = N
 
 
 def save_png(fig, path: str | os.PathLike, dpi: int = 110) -> None:
-    """Lay out, render and close a matplotlib figure, then write the PNG atomically (every plot of the project)."""
-    import matplotlib.pyplot as plt
-
+    """Lay out and render a matplotlib Figure, then write the PNG atomically (every plot of the project). Plots
+    build `matplotlib.figure.Figure` objects, never pyplot's, so they neither switch the caller's backend (a
+    notebook keeps showing its own figures) nor stay registered in pyplot."""
     from mjx_visuomotor.data import atomic
 
-    fig.tight_layout()
+    if fig.get_layout_engine() is None:
+        fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
-    plt.close(fig)
     atomic.write_bytes(path, buf.getvalue())

@@ -349,14 +349,12 @@ def write_metrics(layout: MetaLayout, history: list[dict]) -> None:
 
 def plot(history: list[dict], path) -> None:
     """Meta-train query loss and the held-out cameras' loss after K steps, from the meta-init vs the baseline."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     from mjx_visuomotor.learn import curve
 
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig = Figure(figsize=(7, 4))
+    ax = fig.subplots()
     x = [h["step"] for h in history]
     for key, label, style in (("meta_loss", "meta-train cameras: query loss after K steps", "-"),
                               ("test_loss_maml", "held-out camera: from the meta-learned init", "-"),

@@ -22,9 +22,11 @@ import optax
 from mjx_visuomotor.learn import policy as policym
 
 
+@functools.lru_cache(maxsize=16)
 def make_optimizer(learning_rate: float = 1e-3, *, grad_clip: float | None = 1.0,
                    weight_decay: float = 0.0) -> optax.GradientTransformation:
-    """Adam (AdamW when weight_decay > 0, never on BatchNorm statistics), after global-norm clipping."""
+    """Adam (AdamW when weight_decay > 0, never on BatchNorm statistics), after global-norm clipping. Cached, so
+    equal settings give the same object and `make_train_step` compiles once per process (the study's scratch runs)."""
     for name, v, lo in (("learning_rate", learning_rate, 0.0), ("weight_decay", weight_decay, 0.0)):
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < lo or \
                 (name == "learning_rate" and v == 0):

@@ -1,0 +1,387 @@
+"""The study's outputs, read only from its own cell results: tables, Figure 2, report.md.
+
+    out = report.write_all(cfg, layout, rows, base)   # rewritten after every cell by `reproduce`
+
+results.csv: one row per (camera, arm, N, seed), metrics only (both success metrics, and the arm's final training
+loss: latent matching for fine-tune / MAML, BC for scratch), so the same seed gives a byte-identical file;
+results.json adds timings. summary.csv: mean, std, min and max over seeds per (camera, arm, N), plus the mean over
+held-out cameras (camera "mean"). figure2.png: success against new episodes per arm, mean line, min-max band over
+seeds, the zero-shot floor and the baseline camera's level (5-point band), both metrics, the paper's points.
+report.md: how many episodes each arm needs to come within 5 points of the baseline camera's level, the
+comparison with the paper (meta-learning 0.82 at 40 episodes, about 80 without), and what explains a difference.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+METRICS = (("closed_loop_success", "closed-loop task success"),
+           ("action_accuracy", "action accuracy (the paper's success rate)"))
+RESULT_FIELDS = ["camera", "arm", "episodes", "seed", "closed_loop_success", "closed_loop_lo", "closed_loop_hi",
+                 "closed_loop_episodes", "action_accuracy", "action_accuracy_lo", "action_accuracy_hi", "final_loss"]
+SUMMARY_FIELDS = ["camera", "arm", "episodes", "seeds", *[f"{m}_{s}" for m, _ in METRICS
+                                                         for s in ("mean", "std", "min", "max")]]
+WITHIN = 0.05  # "reaches the baseline level": within 5 points
+PAPER = {"meta_episodes": 40, "meta_success": 0.82, "without_episodes": 80}
+COLORS = {"scratch": "tab:red", "finetune": "tab:blue", "maml": "tab:green"}
+LABELS = {"scratch": "scratch (perception + policy, BC + DAgger)", "finetune": "fine-tune (baseline encoder)",
+          "maml": "MAML init (meta-learned encoder)"}
+
+
+# --- numbers ------------------------------------------------------------------------------------------------
+def baseline_level(rows: Sequence[dict], base: dict | None = None) -> dict:
+    """The baseline system at the baseline camera: the zero-shot row of camera 0 (the same evaluation
+    configurations as every cell), else the baseline run's own summary."""
+    for r in rows:
+        if r["arm"] == "none" and r["camera"] == 0:
+            return {m: r[m] for m, _ in METRICS} | {"source": "zero-shot stage, camera 0"}
+    if base is not None and base.get("run") is not None and (base["run"] / "summary.json").is_file():
+        s = json.loads((base["run"] / "summary.json").read_text())
+        return {m: s.get(m) for m, _ in METRICS} | {"source": "baseline run summary"}
+    return {m: None for m, _ in METRICS} | {"source": None}
+
+
+def zero_shot(rows: Sequence[dict]) -> dict[int, dict]:
+    return {r["camera"]: r for r in rows if r["arm"] == "none"}
+
+
+def aggregate(rows: Sequence[dict], cameras_: Sequence[int]) -> list[dict]:
+    """Mean / std / min / max over seeds per (camera, arm, N); camera "mean": the per-camera means averaged over
+    the held-out cameras (only where every held-out camera has that cell)."""
+    out = []
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        if r["arm"] != "none":
+            groups.setdefault((r["camera"], r["arm"], r["episodes"]), []).append(r)
+    for (cam, arm, n), rs in sorted(groups.items()):
+        out.append(_stats(cam, arm, n, rs))
+    if len(cameras_) > 1:
+        for arm in sorted({k[1] for k in groups}):
+            for n in sorted({k[2] for k in groups if k[1] == arm}):
+                per = [s for s in out if s["arm"] == arm and s["episodes"] == n and s["camera"] in cameras_]
+                if len(per) != len(cameras_):
+                    continue
+                seeds = min(s["seeds"] for s in per)
+                by_seed = []
+                for seed in range(seeds):
+                    vals = [next((r for r in groups[(c, arm, n)] if r["seed"] == seed), None) for c in cameras_]
+                    if all(v is not None for v in vals):
+                        by_seed.append({m: _mean([v[m] for v in vals]) for m, _ in METRICS})
+                out.append(_stats("mean", arm, n, by_seed))
+    return out
+
+
+def _stats(cam, arm, n, rs) -> dict:
+    s: dict[str, Any] = {"camera": cam, "arm": arm, "episodes": n, "seeds": len(rs)}
+    for m, _ in METRICS:
+        v = np.array([r[m] for r in rs if r.get(m) is not None], dtype=float)
+        s.update({f"{m}_mean": _f(v.mean()) if v.size else None, f"{m}_std": _f(v.std()) if v.size else None,
+                  f"{m}_min": _f(v.min()) if v.size else None, f"{m}_max": _f(v.max()) if v.size else None})
+    return s
+
+
+def _mean(vals):
+    vals = [v for v in vals if v is not None]
+    return float(np.mean(vals)) if vals else None
+
+
+def _f(x) -> float:
+    return float(round(float(x), 6))
+
+
+def episodes_to_level(summary: Sequence[dict], camera, arm: str, metric: str, level: float | None) -> int | None:
+    """The smallest N of the grid whose seed-mean comes within WITHIN of the level (None: never, in the grid)."""
+    if level is None:
+        return None
+    for s in sorted((s for s in summary if s["camera"] == camera and s["arm"] == arm), key=lambda s: s["episodes"]):
+        v = s.get(f"{metric}_mean")
+        if v is not None and v >= level - WITHIN - 1e-9:
+            return s["episodes"]
+    return None
+
+
+def measured_up_to(summary: Sequence[dict], camera, arm: str) -> int | None:
+    """The largest N with a result for (camera, arm) so far (None: none yet)."""
+    ns = [s["episodes"] for s in summary if s["camera"] == camera and s["arm"] == arm]
+    return max(ns) if ns else None
+
+
+def verdict(maml_n: int | None, scratch_n: int | None, max_n: int, complete: bool = True) -> tuple[bool | None, str]:
+    """Does MAML reach the level with at most half of scratch's episodes? (True / False / None = undecided).
+    complete: every N of the grid has a result for both arms (else a "never" is only "not yet")."""
+    if not complete and (maml_n is None or scratch_n is None):
+        return None, "not every cell is in yet"
+    if maml_n is None:
+        return False, f"MAML does not reach it within N <= {max_n}"
+    if scratch_n is None:
+        if maml_n <= max_n / 2:
+            return True, (f"MAML reaches it at N = {maml_n}; scratch not within N <= {max_n}, so scratch needs more "
+                          f"than {max_n} >= 2 x {maml_n}")
+        return None, (f"MAML reaches it at N = {maml_n}; scratch not within N <= {max_n}: the grid is too short to "
+                      f"say whether that is at least 2x")
+    return maml_n <= scratch_n / 2, f"MAML at N = {maml_n}, scratch at N = {scratch_n}"
+
+
+# --- files --------------------------------------------------------------------------------------------------
+def write_all(cfg, layout, rows: list[dict], base: dict | None) -> dict:
+    """results.csv/json, summary.csv, figure2.png, report.md (each written atomically); returns their paths and
+    the episodes-to-level table."""
+    from mjx_visuomotor.learn import train
+
+    train.write_rows(layout.results_json, layout.results_csv, rows, RESULT_FIELDS)
+    summary = aggregate(rows, list(cfg.heldout_cameras))
+    _write_csv(layout.summary_csv, summary, SUMMARY_FIELDS)
+    level = baseline_level(rows, base)
+    history = _baseline_history(base)
+    plot(cfg, rows, summary, level, history, layout.figure)
+    reach = reach_table(cfg, summary, level)
+    text = markdown(cfg, rows, summary, level, reach, history, base)
+    from mjx_visuomotor.data import atomic
+
+    atomic.write_text(layout.report, text)
+    return {"results_csv": str(layout.results_csv), "summary_csv": str(layout.summary_csv),
+            "figure": str(layout.figure), "report": str(layout.report), "reach": reach, "level": level}
+
+
+def _write_csv(path, rows, fields) -> None:
+    import csv
+    import io
+
+    from mjx_visuomotor.data import atomic
+
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: "" if r.get(k) is None else r[k] for k in fields})
+    atomic.write_text(path, buf.getvalue())
+
+
+def _baseline_history(base: dict | None) -> list[dict]:
+    """The baseline run's rounds (expert-labelled episodes -> both metrics): training from scratch at the
+    baseline camera, a reference for the scratch arm at N beyond the grid."""
+    if base is None or base.get("run") is None or not (base["run"] / "metrics.json").is_file():
+        return []
+    return json.loads((base["run"] / "metrics.json").read_text())
+
+
+def reach_table(cfg, summary, level) -> dict:
+    """{camera or "mean": {metric: {arm: N or None}}, plus "verdict"}: episodes each arm needs."""
+    cams: list = list(cfg.heldout_cameras) + (["mean"] if len(cfg.heldout_cameras) > 1 else [])
+    max_n = max(cfg.episodes)
+    out: dict[str, Any] = {}
+    for cam in cams:
+        out[str(cam)] = {}
+        for m, _ in METRICS:
+            arms = {a: episodes_to_level(summary, cam, a, m, level.get(m)) for a in cfg.arms}
+            upto = {a: measured_up_to(summary, cam, a) for a in cfg.arms}
+            entry: dict[str, Any] = {"level": level.get(m), "episodes": arms, "measured_up_to": upto}
+            if "maml" in arms and "scratch" in arms:
+                complete = upto["maml"] == max_n and upto["scratch"] == max_n
+                ok, why = verdict(arms["maml"], arms["scratch"], max_n, complete)
+                entry.update(maml_half_of_scratch=ok, why=why)
+            out[str(cam)][m] = entry
+    return out
+
+
+def table_header() -> str:
+    return f"{'camera':>6} {'arm':>9} {'N':>4} {'seed':>4}  {'closed loop':>18}  {'action acc':>10}"
+
+
+def table_line(r: dict) -> str:
+    cl = r.get("closed_loop_success")
+    acc = r.get("action_accuracy")
+    cls = "-" if cl is None else f"{cl:.2f} [{r['closed_loop_lo']:.2f}, {r['closed_loop_hi']:.2f}]"
+    return (f"{r['camera']:>6} {r['arm']:>9} {r['episodes']:>4} {r['seed']:>4}  {cls:>18}  "
+            f"{'-' if acc is None else f'{acc:.3f}':>10}")
+
+
+# --- Figure 2 -----------------------------------------------------------------------------------------------
+def plot(cfg, rows, summary, level, history, path) -> None:
+    from matplotlib.figure import Figure
+
+    from mjx_visuomotor.learn import curve
+
+    cams: list = list(cfg.heldout_cameras) + (["mean"] if len(cfg.heldout_cameras) > 1 else [])
+    zs = zero_shot(rows)
+    fig = Figure(figsize=(11, 3.4 * len(cams) + 1.0), layout="constrained")
+    axes = fig.subplots(len(cams), 2, squeeze=False)
+    grid = list(cfg.episodes)
+    xs = grid + [PAPER["without_episodes"]] + [h["episodes"] for h in history]
+    xlim = (min(xs) / 1.4, max(xs) * 1.4)
+    for i, cam in enumerate(cams):
+        for j, (m, label) in enumerate(METRICS):
+            ax = axes[i][j]
+            lv = level.get(m)
+            if lv is not None:
+                ax.axhline(lv, color="0.3", ls="--", lw=1, label="baseline camera (within 5 points shaded)")
+                ax.axhspan(lv - WITHIN, lv, color="0.5", alpha=0.12)
+            floor = _zero_shot_value(zs, cam, cfg.heldout_cameras, m)
+            if floor is not None:
+                ax.axhline(floor, color="tab:purple", ls=":", lw=1.5, label="zero shot (no adaptation)")
+            for arm in cfg.arms:
+                pts = sorted((s for s in summary if s["camera"] == cam and s["arm"] == arm
+                              and s.get(f"{m}_mean") is not None), key=lambda s: s["episodes"])
+                if not pts:
+                    continue
+                x = [s["episodes"] for s in pts]
+                ax.plot(x, [s[f"{m}_mean"] for s in pts], marker="o", color=COLORS[arm], label=LABELS[arm])
+                ax.fill_between(x, [s[f"{m}_min"] for s in pts], [s[f"{m}_max"] for s in pts], color=COLORS[arm],
+                                alpha=0.15)
+            if history and any(h.get(m) is not None for h in history):
+                hx = [h["episodes"] for h in history if h.get(m) is not None]
+                ax.plot(hx, [h[m] for h in history if h.get(m) is not None], color="0.55", marker="x", lw=1,
+                        label="baseline run's rounds (scratch at the baseline camera)")
+            if m == "action_accuracy":
+                ax.plot([PAPER["meta_episodes"]], [PAPER["meta_success"]], marker="*", ms=14, color="k", ls="none",
+                        label="paper: meta-learning, 0.82 at 40")
+                ax.plot([PAPER["without_episodes"]], [PAPER["meta_success"]], marker="*", ms=12, mfc="none",
+                        color="k", ls="none", label="paper: without, ~80 for the same")
+            ax.set_xscale("log")
+            ticks = sorted(set(grid + [PAPER["without_episodes"]] + [h["episodes"] for h in history]))
+            ax.set_xticks(ticks)
+            ax.set_xticklabels([str(t) for t in ticks], fontsize=7)
+            ax.minorticks_off()
+            ax.set(ylim=(0, 1.02), xlim=xlim, xlabel="new episodes at the moved camera (N)", ylabel=label,
+                   title=f"{'mean over held-out cameras' if cam == 'mean' else f'held-out camera {cam}'}: "
+                         f"{label.split(' (')[0]}")
+            ax.grid(alpha=0.3)
+    handles = {}
+    for ax in axes[0]:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    fig.legend(list(handles.values()), list(handles), loc="outside lower center", ncol=3, fontsize=8)
+    fig.suptitle(f"Adapting to a moved camera: {cfg.seeds} seed(s), lines = mean, bands = min-max over seeds",
+                 fontsize=10)
+    curve.save_png(fig, path)
+
+
+def _zero_shot_value(zs, cam, heldout, m):
+    if cam == "mean":
+        vals = [zs[c][m] for c in heldout if c in zs and zs[c].get(m) is not None]
+        return float(np.mean(vals)) if len(vals) == len(heldout) else None
+    return zs[cam][m] if cam in zs else None
+
+
+# --- report.md ----------------------------------------------------------------------------------------------
+def _fmt(v, digits=2) -> str:
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
+
+
+def markdown(cfg, rows, summary, level, reach, history, base) -> str:
+    from mjx_visuomotor import cameras
+
+    n_cells = len([r for r in rows if r["arm"] != "none"])
+    planned = len(cfg.heldout_cameras) * len(cfg.episodes) * cfg.seeds * len(cfg.arms)
+    seconds = sum(r.get("seconds", 0) or 0 for r in rows)
+    L = ["# Adapting to a moved camera: the study (Figure 2)", ""]
+    L += [f"Cells finished: {n_cells} of {planned}" + ("" if n_cells == planned else " (the study is still "
+                                                                                     "running or was interrupted: "
+                                                                                     "continue with --resume)"),
+          f"Held-out cameras {list(cfg.heldout_cameras)}, N in {list(cfg.episodes)}, seeds 0..{cfg.seeds - 1}, arms "
+          f"{list(cfg.arms)}; closed loop on {cfg.eval_episodes} held-out object configurations per cell (the same "
+          f"for every arm); {seconds:.0f} s of cell time.", ""]
+    L += ["Every number below is read from this run's `cells/*.json` (also `results.csv`, `summary.csv`).",
+          "N counts every episode rendered from the new camera that an arm trains on: scratch's expert demos plus "
+          "its DAgger rollouts; fine-tune's and MAML's expert episodes. The arms are compared at the same data "
+          "budget and the same object configurations per seed.", ""]
+    # the baseline level and the zero-shot drop
+    L += ["## The baseline camera, and the drop at every other camera (no adaptation)", "",
+          f"Baseline level ({level.get('source')}): closed loop {_fmt(level.get('closed_loop_success'))}, action "
+          f"accuracy {_fmt(level.get('action_accuracy'), 3)}. \"Reaches the baseline level\" = the seed-mean comes "
+          f"within {round(WITHIN * 100)} points of it.", "",
+          "| camera | azimuth, elevation, distance, fovy | closed loop (zero shot) | action accuracy | held out |",
+          "|---|---|---|---|---|"]
+    zs = zero_shot(rows)
+    for c, cam in enumerate(cameras.CANONICAL):
+        r = zs.get(c)
+        pose = f"{cam.azimuth:g}, {cam.elevation:g}, {cam.distance:g}, {cam.fovy:g}"
+        L.append(f"| {c}{' (baseline)' if c == 0 else ''} | {pose} | "
+                 f"{_fmt(r and r['closed_loop_success'])} | {_fmt(r and r['action_accuracy'], 3)} | "
+                 f"{'yes' if c in cfg.heldout_cameras else ''} |")
+    L += ["", "The held-out cameras are fixed in the preset (`mjx_visuomotor/study/reproduce.py`, PRESETS): chosen "
+              "where the zero-shot closed loop falls furthest below the baseline's, so that adaptation has something "
+              "to recover.", ""]
+    # episodes needed
+    L += ["## Episodes needed to reach the baseline level", "",
+          "| camera | metric | level | " + " | ".join(cfg.arms) + " | MAML <= half of scratch? |",
+          "|---|---|---|" + "---|" * len(cfg.arms) + "---|"]
+    for cam, per in reach.items():
+        for m, label in METRICS:
+            e = per[m]
+            cells = [_needed(e["episodes"][a], e["measured_up_to"][a], max(cfg.episodes)) for a in cfg.arms]
+            ok = e.get("maml_half_of_scratch")
+            L.append(f"| {cam} | {label.split(' (')[0]} | {_fmt(e['level'], 3)} | " + " | ".join(cells) + " | "
+                     + ({True: "yes", False: "no", None: "undecided"}[ok] if "why" in e else "-")
+                     + (f" ({e['why']})" if "why" in e else "") + " |")
+    L.append("")
+    L += _comparison(cfg, reach, history)
+    # the tables
+    L += ["## Results (mean over seeds, [min, max])", ""]
+    for cam in [*cfg.heldout_cameras, *(["mean"] if len(cfg.heldout_cameras) > 1 else [])]:
+        L += [f"### {'mean over held-out cameras' if cam == 'mean' else f'camera {cam}'}", "",
+              "| arm | N | seeds | closed loop | action accuracy |", "|---|---|---|---|---|"]
+        for s in summary:
+            if s["camera"] != cam:
+                continue
+            L.append(f"| {s['arm']} | {s['episodes']} | {s['seeds']} | "
+                     f"{_fmt(s['closed_loop_success_mean'])} [{_fmt(s['closed_loop_success_min'])}, "
+                     f"{_fmt(s['closed_loop_success_max'])}] | {_fmt(s['action_accuracy_mean'], 3)} "
+                     f"[{_fmt(s['action_accuracy_min'], 3)}, {_fmt(s['action_accuracy_max'], 3)}] |")
+        L.append("")
+    if history:
+        L += ["## The baseline run's own rounds (training from scratch at the baseline camera)", "",
+              "| round | expert-labelled episodes | closed loop | action accuracy |", "|---|---|---|---|"]
+        L += [f"| {h['round']} | {h['episodes']} | {_fmt(h.get('closed_loop_success'))} | "
+              f"{_fmt(h.get('action_accuracy'), 3)} |" for h in history]
+        L.append("")
+    L += ["![Figure 2](figure2.png)", ""]
+    return "\n".join(L)
+
+
+def _needed(n: int | None, upto: int | None, max_n: int) -> str:
+    """An arm's episodes-to-level as the report prints it: N, "> N" (never, in the grid), or what is known so far."""
+    if n is not None:
+        return str(n)
+    if upto is None:
+        return "no result yet"
+    return f"> {upto}" + ("" if upto == max_n else " (so far)")
+
+
+def _comparison(cfg, reach, history) -> list[str]:
+    """The paper's numbers beside ours, and the reasons they can differ, stated from the measured table."""
+    key = "mean" if "mean" in reach else str(cfg.heldout_cameras[0])
+    acc = reach[key]["action_accuracy"]["episodes"]
+    cl = reach[key]["closed_loop_success"]["episodes"]
+    max_n = max(cfg.episodes)
+    upto_acc = reach[key]["action_accuracy"]["measured_up_to"]
+    upto_cl = reach[key]["closed_loop_success"]["measured_up_to"]
+
+    L = ["## Against the paper", "",
+         f"The paper (its metric is action accuracy): with meta-learning {PAPER['meta_success']} at "
+         f"{PAPER['meta_episodes']} new episodes, about {PAPER['without_episodes']} without; training from scratch "
+         f"slightly ahead beyond 100.", "",
+         f"Here ({'mean over held-out cameras' if key == 'mean' else f'camera {key}'}), episodes to the baseline "
+         f"level: action accuracy " + ", ".join(f"{a} {_needed(acc.get(a), upto_acc[a], max_n)}" for a in cfg.arms)
+         + "; closed loop " + ", ".join(f"{a} {_needed(cl.get(a), upto_cl[a], max_n)}" for a in cfg.arms) + ".", ""]
+    why = []
+    if "maml" in cl and "finetune" in cl and cl.get("maml") is not None and cl.get("finetune") is not None \
+            and cl["maml"] >= cl["finetune"]:
+        why.append("fine-tuning the baseline encoder with the same latent-matching loss already needs no more "
+                   "episodes than the meta-learned start: the paper's 'without meta-learning' arm retrains the whole "
+                   "system (our `scratch`); the meta-learned initialisation earns its keep only against that arm")
+    if "scratch" in cl and cl.get("scratch") is None and upto_cl.get("scratch") == max_n:
+        why.append(f"scratch does not reach the baseline level within N <= {max_n}; the baseline itself was trained "
+                   f"on {history[-1]['episodes'] if history else '?'} expert-labelled episodes at its camera (table "
+                   f"above), so a scratch arm needs a grid beyond {max_n} to show where it catches up")
+    why.append(f"sizes: the paper's figure is ResNet-18 at width 64 on a GPU with 80-120-episode cells; this run's "
+               f"preset uses the encoder in its TrainConfig (width {cfg.train.policy.encoder.width}, "
+               f"{cfg.train.image_size} px) and {cfg.seeds} seed(s); its closed-loop metric is stricter than the "
+               f"paper's action accuracy (see the README)")
+    L += [f"- {w}." for w in why] + [""]
+    return L

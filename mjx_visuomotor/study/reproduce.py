@@ -1,0 +1,477 @@
+"""The paper's study end to end (Figure 2): how many new episodes each arm needs at a moved camera.
+
+    result = reproduce.reproduce(reproduce.preset("smoke"), "runs/reproduce-smoke")   # or: mjxv reproduce
+
+Read top to bottom; every stage is resumable, and one finished cell is never run again:
+  1. baseline: BC + DAgger at the baseline camera (`train.train`, the study's TrainConfig), or an existing
+     train-baseline run with the same config (`baseline=`).
+  2. zero shot: the baseline system unchanged at every canonical camera (arm `none`, N = 0): the floor, and the
+     drop that shows whether a held-out camera is far enough from the baseline to say anything.
+  3. per held-out camera: meta-training with that camera left out (`meta_train`, leave_one_out protocol), then
+     every cell (arm, N, seed) of the grid through one adaptation + evaluation path:
+       scratch   perception + policy retrained from nothing at the new camera: BC + DAgger (`train.train`) on
+                 N episodes in all (the paper's "without meta-learning");
+       finetune  the baseline external encoder adapted by latent matching on N episodes (`adapt.adapt`);
+       maml      the same adaptation from the meta-learned initialisation.
+     Every arm is scored by `adapt.evaluate_at`: closed loop on the baseline run's held-out object
+     configurations at the new camera, action accuracy on its held-out episodes re-rendered there.
+  4. outputs, rewritten after every cell: results.csv / results.json (one row per camera, arm, N, seed),
+     summary.csv (mean, std, min, max over seeds), figure2.png and report.md (`study.report`).
+
+Data budget: N counts every episode rendered from the new camera that an arm trains on. For `scratch` that is
+its expert demonstrations plus its DAgger rollouts; for `finetune` / `maml` the N expert episodes (each also
+rendered from the baseline camera, whose frozen features are the targets). The same seed gives the same N object
+configurations to every arm.
+
+Run folder: config.json, baseline/, meta-cam<K>/, cells/<camera>-<arm>-n<N>-s<seed>.json, work/ (a cell in
+progress), results.csv, results.json, summary.csv, figure2.png, report.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import pathlib
+import shutil
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+
+from mjx_visuomotor import cameras, configs, interrupt, presets
+from mjx_visuomotor.learn import adapt, meta_train, train
+
+ARMS = ("scratch", "finetune", "maml")
+ZERO_SHOT = "none"
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyConfig:
+    """The whole study. train: the baseline's (and every scratch run's) TrainConfig; meta: the meta-training
+    template (its heldout_camera is set per held-out camera); heldout_cameras: canonical indices (1-5) adapted to;
+    episodes: the grid of N; seeds: seeds 0..seeds-1 per cell; adapt: the finetune / maml adaptation (its
+    episodes and seed are set per cell); scratch_epochs: epochs per round of every scratch run (None: the
+    baseline's); scratch_rounds: BC + DAgger rounds of a scratch run (fewer when N is smaller);
+    zero_shot_episodes: closed-loop episodes per canonical camera in the zero-shot stage (None: adapt's)."""
+
+    train: train.TrainConfig = presets.SMOKE  # noqa: RUF009 - frozen
+    meta: meta_train.MetaTrainConfig = meta_train.PRESETS["smoke"]  # noqa: RUF009 - frozen
+    heldout_cameras: tuple[int, ...] = (1,)
+    episodes: tuple[int, ...] = (1, 2)
+    seeds: int = 2
+    arms: tuple[str, ...] = ARMS
+    adapt: adapt.AdaptConfig = adapt.AdaptConfig()  # noqa: RUF009 - frozen
+    scratch_epochs: int | None = None
+    scratch_rounds: int = 2
+    zero_shot_episodes: int | None = None
+
+    def __post_init__(self):
+        if not isinstance(self.train, train.TrainConfig):
+            raise ValueError(f"StudyConfig.train must be a train.TrainConfig, got {type(self.train).__name__}")
+        if not isinstance(self.meta, meta_train.MetaTrainConfig):
+            raise ValueError(f"StudyConfig.meta must be a meta_train.MetaTrainConfig, got {type(self.meta).__name__}")
+        if not isinstance(self.adapt, adapt.AdaptConfig):
+            raise ValueError(f"StudyConfig.adapt must be an adapt.AdaptConfig, got {type(self.adapt).__name__}")
+        n = len(cameras.CANONICAL)
+        cams = tuple(self.heldout_cameras)
+        if not cams or any(isinstance(c, bool) or not isinstance(c, int) or not 1 <= c < n for c in cams) \
+                or len(set(cams)) != len(cams):
+            raise ValueError(f"StudyConfig.heldout_cameras={self.heldout_cameras!r} must be distinct canonical "
+                             f"camera indices 1 to {n - 1} (0 is the baseline camera)")
+        eps = tuple(self.episodes)
+        if not eps or any(isinstance(e, bool) or not isinstance(e, int) or e < 1 for e in eps) \
+                or list(eps) != sorted(set(eps)):
+            raise ValueError(f"StudyConfig.episodes={self.episodes!r} must be increasing distinct ints >= 1 (the "
+                             f"grid of new episodes N; N = 0 is the zero-shot stage)")
+        if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or not 1 <= self.seeds <= 100:
+            raise ValueError(f"StudyConfig.seeds={self.seeds!r} must be an int in [1, 100]")
+        arms = tuple(self.arms)
+        if not arms or any(a not in ARMS for a in arms) or len(set(arms)) != len(arms):
+            raise ValueError(f"StudyConfig.arms={self.arms!r} must be distinct names from {ARMS}")
+        for name, lo in (("scratch_epochs", 1), ("zero_shot_episodes", 1)):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < lo):
+                raise ValueError(f"StudyConfig.{name}={v!r} must be None or an int >= {lo}")
+        if isinstance(self.scratch_rounds, bool) or not isinstance(self.scratch_rounds, int) or \
+                not 1 <= self.scratch_rounds <= 20:
+            raise ValueError(f"StudyConfig.scratch_rounds={self.scratch_rounds!r} must be an int in [1, 20]")
+        if self.adapt.eval_episodes < 1:
+            raise ValueError("StudyConfig.adapt.eval_episodes must be >= 1: every cell is scored closed loop")
+        if self.meta.protocol != "leave_one_out":
+            raise ValueError(f"StudyConfig.meta.protocol={self.meta.protocol!r}: the study holds canonical cameras "
+                             f"out (leave_one_out)")
+        if not np.allclose(self.train.camera.as_array(), cameras.CANONICAL[0].as_array(), atol=1e-6):
+            raise ValueError("StudyConfig.train.camera must be the baseline camera cameras.CANONICAL[0] (the "
+                             "held-out cameras are the other canonical views)")
+
+    def to_dict(self) -> dict:
+        return {"train": self.train.to_dict(), "meta": self.meta.to_dict(),
+                "heldout_cameras": list(self.heldout_cameras),
+                "episodes": list(self.episodes), "seeds": self.seeds, "arms": list(self.arms),
+                "adapt": dataclasses.asdict(self.adapt), "scratch_epochs": self.scratch_epochs,
+                "scratch_rounds": self.scratch_rounds, "zero_shot_episodes": self.zero_shot_episodes}
+
+    @property
+    def eval_episodes(self) -> int:
+        return self.adapt.eval_episodes
+
+    @property
+    def zero_shot_eval_episodes(self) -> int:
+        return self.zero_shot_episodes or self.adapt.eval_episodes
+
+
+def config_from_dict(d: Mapping) -> StudyConfig:
+    """A StudyConfig from `StudyConfig.to_dict()` output (e.g. a run folder's config.json)."""
+    kw = configs.json_fields(d, StudyConfig, "a reproduce config")
+    if "train" in kw:
+        kw["train"] = train.config_from_dict(kw["train"])
+    if "meta" in kw:
+        kw["meta"] = meta_train.config_from_dict(kw["meta"])
+    if "adapt" in kw:
+        kw["adapt"] = adapt.AdaptConfig(**configs.json_fields(kw["adapt"], adapt.AdaptConfig, "an adapt config"))
+    for k in ("heldout_cameras", "episodes", "arms"):
+        if k in kw:
+            kw[k] = tuple(kw[k])
+    return StudyConfig(**kw)
+
+
+PRESETS: dict[str, StudyConfig] = {
+    "smoke": StudyConfig(
+        train=dataclasses.replace(presets.SMOKE, demos=8, epochs=40), meta=meta_train.PRESETS["smoke"],
+        heldout_cameras=(1,), episodes=(1, 2), seeds=2,
+        adapt=adapt.AdaptConfig(steps=10, batch_size=32, eval_episodes=4, render_workers=1), zero_shot_episodes=4),
+    "cpu": StudyConfig(
+        train=presets.CPU, meta=meta_train.PRESETS["cpu"], heldout_cameras=(1, 2), episodes=(5, 10, 20, 40),
+        seeds=3, adapt=adapt.AdaptConfig(steps=200, eval_episodes=50)),
+    "paper": StudyConfig(
+        train=presets.PAPER, meta=meta_train.PRESETS["paper"], heldout_cameras=(1, 2, 3, 4, 5),
+        episodes=(1, 2, 5, 10, 20, 40, 80, 120), seeds=5, scratch_rounds=6,
+        adapt=adapt.AdaptConfig(steps=500, eval_episodes=100)),
+}
+"""smoke: the whole path at toy size (README's main job, about 2 min on 2 cores): the `smoke` baseline on 8 demos x
+40 epochs (so its action accuracy leaves 0), 1 held-out camera, N in 1, 2, 2 seeds. It proves the plumbing; its
+numbers mean nothing (a width-4 network, 4 closed-loop episodes per cell).
+cpu: the `cpu` baseline (ResNet-18 topology at width 16) and meta-training, held-out cameras 1 and 2 (the azimuth
+extremes, 90 and 10 degrees against the baseline's 50; zero-shot closed loop 0.10 and 0.08 against 0.80 at the
+baseline camera on the measured cpu baseline; camera 4, elevation 15, fell as far, 0.04), N in 5..40, 3 seeds, 50
+closed-loop episodes per cell.
+paper: the paper's settings and grid (meant for a GPU)."""
+
+
+def preset(name: str, **overrides) -> StudyConfig:
+    """The named study preset with any StudyConfig fields replaced (ValueError naming an unknown one)."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown reproduce preset {name!r}; choose one of {sorted(PRESETS)}")
+    bad = sorted(set(overrides) - {f.name for f in dataclasses.fields(StudyConfig)})
+    if bad:
+        raise ValueError(f"unknown StudyConfig field(s) {bad}")
+    return dataclasses.replace(PRESETS[name], **overrides) if overrides else PRESETS[name]
+
+
+# --- the run folder -------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class StudyLayout:
+    root: pathlib.Path
+
+    config = property(lambda self: self.root / "config.json")
+    baseline = property(lambda self: self.root / "baseline")
+    cells = property(lambda self: self.root / "cells")
+    work = property(lambda self: self.root / "work")
+    results_csv = property(lambda self: self.root / "results.csv")
+    results_json = property(lambda self: self.root / "results.json")
+    summary_csv = property(lambda self: self.root / "summary.csv")
+    figure = property(lambda self: self.root / "figure2.png")
+    report = property(lambda self: self.root / "report.md")
+
+    def meta(self, camera: int) -> pathlib.Path:
+        return self.root / f"meta-cam{camera}"
+
+    def cell(self, camera: int, arm: str, n: int, seed: int) -> pathlib.Path:
+        return self.cells / f"cam{camera}-{arm}-n{n}-s{seed}.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class Cell:
+    """One unit of the study: an arm at a canonical camera with N new episodes and a seed (N = 0: zero shot)."""
+
+    camera: int
+    arm: str
+    episodes: int
+    seed: int
+
+
+def plan(cfg: StudyConfig) -> list[tuple[str, Any]]:
+    """The study's tasks in run order: ("baseline", None), ("zero_shot", Cell) per canonical camera, then per
+    held-out camera ("meta", camera) and its cells (seed-major, so an interrupted study has whole seeds)."""
+    tasks: list[tuple[str, Any]] = [("baseline", None)]
+    tasks += [("zero_shot", Cell(c, ZERO_SHOT, 0, 0)) for c in range(len(cameras.CANONICAL))]
+    for cam in cfg.heldout_cameras:
+        if "maml" in cfg.arms:
+            tasks.append(("meta", cam))
+        for s in range(cfg.seeds):
+            for n in cfg.episodes:
+                tasks += [("cell", Cell(cam, arm, n, s)) for arm in cfg.arms]
+    return tasks
+
+
+def task_cost(cfg: StudyConfig, kind: str, what: Any) -> float:
+    """A rough cost of each task in two-encoder training-step equivalents (for the study's ETA only)."""
+    t = cfg.train
+    steps_per_ep = t.env.episode_length
+    eval_cost = cfg.eval_episodes * steps_per_ep / 64
+    if kind == "baseline":
+        return _train_cost(t, t.epochs) + t.rounds * t.eval_episodes * steps_per_ep / 64
+    if kind == "zero_shot":
+        return cfg.zero_shot_eval_episodes * steps_per_ep / 64
+    if kind == "meta":
+        m = cfg.meta.meta
+        return m.meta_steps * m.meta_batch * (1 + m.inner_steps) * (m.support + m.query) / 128
+    if what.arm == "scratch":
+        return _train_cost(scratch_config(cfg, what), scratch_config(cfg, what).epochs) + eval_cost
+    return 0.5 * cfg.adapt.steps * cfg.adapt.batch_size / 64 + what.episodes * steps_per_ep / 64 + eval_cost
+
+
+def _train_cost(t: train.TrainConfig, epochs: int) -> float:
+    total = 0.0
+    for r in range(t.rounds):
+        sl = train.round_slice(t, r)
+        total += epochs * math.ceil(sl.stop * t.env.episode_length / t.batch_size)
+    return total + t.total_episodes * t.env.episode_length / 32
+
+
+def scratch_config(cfg: StudyConfig, cell: Cell) -> train.TrainConfig:
+    """The scratch arm's TrainConfig: the baseline's, at the new camera, on N episodes in all (BC on the first
+    ceil(N / R) expert demos, then R - 1 DAgger rounds sharing the rest), with the adaptation arms' object
+    configurations for this seed; no closed-loop evaluation inside (the study scores every arm alike)."""
+    t, n = cfg.train, cell.episodes
+    rounds = max(1, min(cfg.scratch_rounds, n))
+    per = n // rounds if rounds > 1 else 0
+    demos = n - (rounds - 1) * per
+    batch = min(t.batch_size, demos * t.env.episode_length)
+    return dataclasses.replace(
+        t, camera=cameras.CANONICAL[cell.camera], demos=demos, rounds=rounds, episodes_per_round=per,
+        epochs=cfg.scratch_epochs or t.epochs, batch_size=batch, beta=train.LinearBeta(max(1, rounds - 1)),
+        seed=adapt_seed(cfg, cell.seed), heldout_episodes=1, eval_episodes=0, keep_checkpoints=1)
+
+
+def adapt_seed(cfg: StudyConfig, seed: int) -> int:
+    """The object-configuration seed of a cell's new episodes (what `adapt.adaptation_data` uses)."""
+    return cfg.train.seed + seed + adapt.ADAPT_SEED_OFFSET
+
+
+# --- the study ------------------------------------------------------------------------------------------------
+def reproduce(cfg: StudyConfig, run_dir, *, baseline=None, resume: bool = False, overwrite: bool = False,
+              progress: bool = True, log: Callable[[str], None] | None = print) -> dict:
+    """Run (or continue) the study into run_dir; return {"rows", "summary", "report", "figure", ...}.
+
+    baseline: an existing train-baseline run folder to use instead of training one (its config must equal
+    cfg.train); otherwise run_dir/baseline is trained (resumed when it exists)."""
+    from mjx_visuomotor.study import report
+
+    say = log or (lambda _: None)
+    layout = StudyLayout(pathlib.Path(run_dir))
+    base_dir = pathlib.Path(baseline).absolute() if baseline is not None else layout.baseline.absolute()
+    if baseline is not None:
+        check_baseline(cfg, base_dir)
+    train.prepare_folder(layout.root, "reproduce", {**cfg.to_dict(), "baseline": str(base_dir)}, resume=resume,
+                         overwrite=overwrite, subfolders=(layout.cells,))
+    t_run = time.perf_counter()
+    tasks = plan(cfg)
+    costs = [task_cost(cfg, k, w) for k, w in tasks]
+    bar = _bar(sum(costs), progress)
+    if bar is not None:  # log lines above the bar, not through it
+        say = _above(bar, say)
+    state: dict[str, Any] = {"base": None, "meta": {}}
+    rows = _done_rows(layout)
+    say(f"reproduce: {len(tasks)} tasks ({sum(k == 'cell' for k, _ in tasks)} cells) -> {layout.root}"
+        + (f"; {len(rows)} result(s) already there" if rows else ""))
+    if rows:
+        say(report.table_header())
+        for row in rows:
+            say(report.table_line(row))
+    try:
+        for (kind, what), cost in zip(tasks, costs):
+            ran = True
+            if kind == "baseline":
+                ran = _run_baseline(cfg, base_dir, baseline is None, say)
+                state["base"] = meta_train.load_baseline(base_dir)
+            elif kind == "meta":
+                ran, state["meta"][what] = _run_meta(cfg, layout, base_dir, what, say)
+            else:
+                path = layout.cell(what.camera, what.arm, what.episodes, what.seed)
+                ran = not path.is_file()
+                if ran:
+                    row = run_cell(cfg, layout, state, what, say)
+                    _write_cell(path, row)
+                    rows = _done_rows(layout)
+                    report.write_all(cfg, layout, rows, state["base"])
+                    say(report.table_line(row))
+                    interrupt.check()
+            if bar is not None:
+                if ran:
+                    bar.update(cost)
+                else:  # done before this call: the ETA is over what is left
+                    bar.total = max(bar.n, bar.total - cost)
+                    bar.refresh()
+    finally:
+        if bar is not None:
+            bar.close()
+    rows = _done_rows(layout)
+    out = report.write_all(cfg, layout, rows, state["base"])
+    if layout.work.exists():
+        shutil.rmtree(layout.work, ignore_errors=True)
+    say(f"reproduce: done in {time.perf_counter() - t_run:.0f} s this call; {layout.report}, {layout.figure}")
+    return {"run_dir": str(layout.root), "rows": rows, **out,
+            "seconds_this_call": round(time.perf_counter() - t_run, 1)}
+
+
+def check_baseline(cfg: StudyConfig, run: pathlib.Path) -> None:
+    """An existing baseline must be a finished train-baseline run with exactly the study's TrainConfig."""
+    if not (run / "config.json").is_file():
+        raise ValueError(f"--baseline {run}: not a train-baseline run folder (no config.json)")
+    try:
+        have = json.loads((run / "config.json").read_text())["train"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"--baseline {run}: unreadable config.json ({e})") from None
+    diff = train.config_diff(have, json.loads(json.dumps(cfg.train.to_dict())))
+    if diff:
+        raise ValueError(f"--baseline {run}: its TrainConfig differs from the study's: {'; '.join(diff[:6])}"
+                         + (f" (+{len(diff) - 6} more)" if len(diff) > 6 else ""))
+    meta_train.baseline_checkpoint(run)  # a complete checkpoint
+
+
+def _run_baseline(cfg: StudyConfig, run: pathlib.Path, own: bool, say) -> None:
+    from mjx_visuomotor.learn import checkpoint
+
+    done = checkpoint.rounds(run / "checkpoints")
+    if done and max(done) == cfg.train.rounds - 1 and (run / "summary.json").is_file():
+        return False
+    if not own:
+        raise ValueError(f"baseline {run} is not finished ({len(done)} of {cfg.train.rounds} rounds): finish it "
+                         f"with mjxv train-baseline --resume first")
+    say(f"baseline: BC + DAgger at the baseline camera ({cfg.train.total_episodes} expert-labelled episodes) -> {run}")
+    train.train(cfg.train, run, resume=run.is_dir() and (run / "config.json").is_file(), progress=False,
+                log=lambda m: say(f"  baseline {m}"))
+    return True
+
+
+def _run_meta(cfg: StudyConfig, layout: StudyLayout, base_dir: pathlib.Path, camera: int, say) -> tuple[bool, dict]:
+    """(whether it ran now, `meta_train.load_meta` of the finished meta run with `camera` held out)."""
+    mcfg = dataclasses.replace(cfg.meta, heldout_camera=camera)
+    run = layout.meta(camera)
+    summary = run / "summary.json"
+    finished = False
+    if summary.is_file():
+        try:
+            finished = json.loads(summary.read_text()).get("meta_steps") == mcfg.meta.meta_steps
+        except ValueError:
+            finished = False
+    if not finished:
+        say(f"meta-training with camera {camera} held out ({mcfg.meta.meta_steps} meta-steps) -> {run}")
+        meta_train.meta_train(mcfg, base_dir, run, resume=(run / "config.json").is_file(), progress=False,
+                              log=lambda m: say(f"  meta {m}"))
+    return not finished, meta_train.load_meta(run)
+
+
+def run_cell(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, say) -> dict:
+    """One cell through the shared path; returns its result row (metrics + timing + what it trained on)."""
+    base = state["base"]
+    camera = cameras.CANONICAL[cell.camera]
+    t0 = time.perf_counter()
+    acfg = dataclasses.replace(cfg.adapt, episodes=cell.episodes, seed=cell.seed)
+    if cell.arm == ZERO_SHOT:
+        acfg = dataclasses.replace(acfg, eval_episodes=cfg.zero_shot_eval_episodes)
+        res = adapt.adapt(base, camera, acfg, arm="none")
+        row = _row(cell, res["action_accuracy"], res["action_accuracy_ci95"], res["closed_loop_success"],
+                   res["closed_loop_ci95"], res["closed_loop_episodes"])
+    elif cell.arm in ("finetune", "maml"):
+        init = None
+        if cell.arm == "maml":
+            m = state["meta"][cell.camera]
+            init = m["meta_params"]["theta"]
+            acfg = dataclasses.replace(acfg, normalize=m["config"].meta.normalize,
+                                       action_weight=m["config"].meta.action_weight)
+        else:
+            acfg = dataclasses.replace(acfg, normalize=cfg.meta.meta.normalize,
+                                       action_weight=cfg.meta.meta.action_weight)
+        res = adapt.adapt(base, camera, acfg, arm=cell.arm, init=init)
+        row = _row(cell, res["action_accuracy"], res["action_accuracy_ci95"], res["closed_loop_success"],
+                   res["closed_loop_ci95"], res["closed_loop_episodes"])
+        row.update(final_loss=res["loss_last"], loss_first=res["loss_first"])
+    else:
+        row = _scratch(cfg, layout, base, cell, acfg, say)
+    row["seconds"] = round(time.perf_counter() - t0, 2)
+    return row
+
+
+def _scratch(cfg: StudyConfig, layout: StudyLayout, base: dict, cell: Cell, acfg, say) -> dict:
+    """BC + DAgger from scratch at the new camera in work/ (resumed after an interruption), scored like the rest."""
+    import tempfile
+
+    from mjx_visuomotor.learn import checkpoint
+
+    tcfg = scratch_config(cfg, cell)
+    run = layout.work / f"scratch-cam{cell.camera}-n{cell.episodes}-s{cell.seed}"
+    resume = (run / "config.json").is_file()
+    if not resume and run.exists():
+        shutil.rmtree(run)
+    summary = train.train(tcfg, run, resume=resume, progress=False, log=None)
+    params, pcfg, _ = checkpoint.load_policy(checkpoint.latest(run / "checkpoints"))
+    scored = {**base, "policy": pcfg}
+    with tempfile.TemporaryDirectory(prefix="mjxv-study-") as tmp:
+        metrics = adapt.evaluate_at(params, scored, cameras.CANONICAL[cell.camera], acfg, pathlib.Path(tmp))
+    acc, cl = metrics["action_accuracy"], metrics["closed_loop"]
+    shutil.rmtree(run, ignore_errors=True)
+    row = _row(cell, acc["accuracy"], list(acc["accuracy_ci"]), cl["success_rate"], list(cl["success_ci"]),
+               cl["episodes"])
+    row["final_loss"] = summary["history"][-1]["train_loss"]
+    return row
+
+
+def _row(cell: Cell, acc, acc_ci, cl, cl_ci, cl_n) -> dict:
+    return {"camera": cell.camera, "arm": cell.arm, "episodes": cell.episodes, "seed": cell.seed,
+            "closed_loop_success": cl, "closed_loop_lo": cl_ci[0], "closed_loop_hi": cl_ci[1],
+            "closed_loop_episodes": cl_n, "action_accuracy": acc,
+            "action_accuracy_lo": None if acc_ci is None else acc_ci[0],
+            "action_accuracy_hi": None if acc_ci is None else acc_ci[1]}
+
+
+def _write_cell(path: pathlib.Path, row: dict) -> None:
+    from mjx_visuomotor.data import atomic
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic.write_text(path, json.dumps(row, indent=2) + "\n")
+
+
+def _done_rows(layout: StudyLayout) -> list[dict]:
+    """Every finished cell's row, in a fixed order (camera, arm, N, seed), whatever order they ran in."""
+    rows = []
+    if layout.cells.is_dir():
+        for p in layout.cells.glob("*.json"):
+            try:
+                rows.append(json.loads(p.read_text()))
+            except ValueError as e:
+                raise ValueError(f"{p}: unreadable cell result ({e}); delete it to run the cell again") from None
+    order = {a: i for i, a in enumerate((ZERO_SHOT, *ARMS))}
+    return sorted(rows, key=lambda r: (r["camera"], order.get(r["arm"], 99), r["episodes"], r["seed"]))
+
+
+def _bar(total: float, enabled: bool):
+    if not enabled or total <= 0:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=round(total), desc="reproduce", unit="work",
+                bar_format="{l_bar}{bar}| {percentage:3.0f}% [{elapsed}<{remaining}]")
+
+
+def _above(bar, log: Callable[[str], None]) -> Callable[[str], None]:
+    """`log`, with the progress bar cleared while it writes and redrawn after."""
+
+    def write(message: str) -> None:
+        with bar.external_write_mode(file=bar.fp):
+            log(message)
+
+    return write

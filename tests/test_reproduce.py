@@ -1,0 +1,216 @@
+"""`mjxv reproduce`: the study's config and data budget, its report arithmetic, and a small slice of the smoke
+study end to end: same seed -> byte-identical results.csv, and a run SIGKILLed midway then resumed -> the same."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from mjx_visuomotor import cli
+from mjx_visuomotor.learn import adapt, train
+from mjx_visuomotor.sim import objects
+from mjx_visuomotor.study import report, reproduce
+
+SLICE = {"episodes": (1,), "seeds": 1}
+SLICE_FLAGS = ["--episodes", "1", "--seeds", "1", "--eval-episodes", "2"]
+
+
+def _slice():
+    cfg = reproduce.preset("smoke", **SLICE)
+    return dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, eval_episodes=2))
+
+
+# --- config and data budget ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("field, value, words", [
+    ("heldout_cameras", (0,), "heldout_cameras=(0,)"),
+    ("heldout_cameras", (1, 1), "distinct"),
+    ("heldout_cameras", (6,), "1 to 5"),
+    ("episodes", (5, 2), "increasing"),
+    ("episodes", (0, 1), ">= 1"),
+    ("seeds", 0, "seeds=0"),
+    ("arms", ("maml", "magic"), "magic"),
+    ("scratch_rounds", 0, "scratch_rounds=0"),
+])
+def test_study_config_names_the_bad_value(field, value, words):
+    with pytest.raises(ValueError, match="StudyConfig") as e:
+        reproduce.preset("smoke", **{field: value})
+    assert words in str(e.value)
+
+
+def test_unknown_preset_and_field():
+    with pytest.raises(ValueError, match="unknown reproduce preset 'gpu'"):
+        reproduce.preset("gpu")
+    with pytest.raises(ValueError, match="unknown StudyConfig field"):
+        reproduce.preset("smoke", epochs=3)
+
+
+def test_config_round_trips_through_json():
+    for name in reproduce.PRESETS:
+        cfg = reproduce.preset(name)
+        assert reproduce.config_from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 5, 10, 40, 120])
+@pytest.mark.parametrize("rounds", [1, 2, 6])
+def test_scratch_trains_on_exactly_n_new_episodes_with_the_adaptation_arms_configs(n, rounds):
+    cfg = reproduce.preset("cpu", scratch_rounds=rounds)
+    cell = reproduce.Cell(camera=2, arm="scratch", episodes=n, seed=1)
+    t = reproduce.scratch_config(cfg, cell)
+    assert t.total_episodes == n  # demos + DAgger rollouts: N in all
+    assert t.rounds == min(rounds, n) and t.camera == reproduce.cameras.CANONICAL[2]
+    assert t.eval_episodes == 0 and t.epochs == cfg.train.epochs
+    # the same object configurations as the fine-tune / MAML arms' N episodes for this seed
+    seed = cfg.train.seed + 1 + adapt.ADAPT_SEED_OFFSET
+    np.testing.assert_array_equal(train.train_object_configs(t), objects.sample_object_configs(seed, n))
+
+
+def test_plan_runs_zero_shot_then_meta_then_whole_seeds():
+    cfg = reproduce.preset("cpu")
+    tasks = reproduce.plan(cfg)
+    kinds = [k for k, _ in tasks]
+    assert kinds[0] == "baseline" and kinds[1:7] == ["zero_shot"] * 6 and kinds[7] == "meta"
+    cells = [w for k, w in tasks if k == "cell"]
+    assert len(cells) == 2 * 4 * 3 * 3 and len(set(cells)) == len(cells)
+    assert [c.seed for c in cells[:12]] == [0] * 12  # seed-major within a camera
+    assert all(reproduce.task_cost(cfg, k, w) > 0 for k, w in tasks)
+
+
+# --- report arithmetic on known numbers ---------------------------------------------------------------------
+def _rows():
+    rows = [{"camera": 0, "arm": "none", "episodes": 0, "seed": 0, "closed_loop_success": 0.8,
+             "action_accuracy": 0.9}]
+    table = {"scratch": {5: 0.1, 10: 0.3, 20: 0.5, 40: 0.6}, "finetune": {5: 0.5, 10: 0.7, 20: 0.78, 40: 0.8},
+             "maml": {5: 0.6, 10: 0.76, 20: 0.8, 40: 0.82}}
+    for cam, shift in ((1, 0.0), (2, 0.03)):
+        rows.append({"camera": cam, "arm": "none", "episodes": 0, "seed": 0, "closed_loop_success": 0.1,
+                     "action_accuracy": 0.4})
+        for arm, by_n in table.items():
+            for n, v in by_n.items():
+                for seed, d in enumerate((-0.02, 0.02)):
+                    rows.append({"camera": cam, "arm": arm, "episodes": n, "seed": seed,
+                                 "closed_loop_success": v + d - shift, "action_accuracy": min(1, v + 0.1 + d)})
+    return rows
+
+
+def test_aggregate_reach_and_verdict_from_known_numbers():
+    cfg = reproduce.preset("cpu")
+    rows = _rows()
+    summary = report.aggregate(rows, [1, 2])
+    s = next(s for s in summary if s["camera"] == 1 and s["arm"] == "maml" and s["episodes"] == 10)
+    assert s["seeds"] == 2 and math.isclose(s["closed_loop_success_mean"], 0.76)
+    assert math.isclose(s["closed_loop_success_min"], 0.74) and math.isclose(s["closed_loop_success_max"], 0.78)
+    m = next(s for s in summary if s["camera"] == "mean" and s["arm"] == "maml" and s["episodes"] == 10)
+    assert math.isclose(m["closed_loop_success_mean"], 0.745)  # cameras 1 and 2: 0.76 and 0.73
+    level = report.baseline_level(rows)
+    assert level["closed_loop_success"] == 0.8
+    reach = report.reach_table(cfg, summary, level)
+    cl = reach["1"]["closed_loop_success"]
+    assert cl["episodes"] == {"scratch": None, "finetune": 20, "maml": 10}  # within 5 points of 0.80
+    assert cl["maml_half_of_scratch"] is True  # scratch never within N <= 40, MAML at 10 <= 40 / 2
+    assert reach["mean"]["closed_loop_success"]["episodes"]["maml"] == 20  # 0.745 at 10 is not within 0.05 of 0.80
+    assert report.verdict(40, None, 40)[0] is None
+    assert report.verdict(20, 20, 40)[0] is False and report.verdict(10, 20, 40)[0] is True
+    assert report.verdict(None, 10, 40)[0] is False
+
+
+# --- end to end -------------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def smoke_baseline(tmp_path_factory):
+    run = tmp_path_factory.mktemp("study") / "baseline"
+    train.train(_slice().train, run, progress=False, log=None)
+    return run
+
+
+@pytest.fixture(scope="module")
+def study_a(smoke_baseline):
+    out = smoke_baseline.parent / "a"
+    reproduce.reproduce(_slice(), out, baseline=smoke_baseline, progress=False, log=None)
+    return out
+
+
+def test_study_outputs_are_read_from_its_cells(study_a):
+    rows = json.loads((study_a / "results.json").read_text())
+    assert sorted((r["camera"], r["arm"]) for r in rows if r["arm"] == "none") == [(c, "none") for c in range(6)]
+    arms = {r["arm"]: r for r in rows if r["arm"] != "none"}
+    assert set(arms) == {"scratch", "finetune", "maml"} and all(r["episodes"] == 1 for r in arms.values())
+    losses = [arms[a]["final_loss"] for a in ("scratch", "finetune", "maml")]
+    assert all(math.isfinite(v) and v > 0 for v in losses) and len(set(losses)) == 3
+    assert all(r["closed_loop_episodes"] == 2 for r in arms.values())
+    csv = (study_a / "results.csv").read_text().splitlines()
+    assert csv[0].startswith("camera,arm,episodes,seed,closed_loop_success") and len(csv) == 1 + 6 + 3
+    text = (study_a / "report.md").read_text()
+    assert "Episodes needed to reach the baseline level" in text and "Cells finished: 3 of 3" in text
+    assert (study_a / "figure2.png").stat().st_size > 10_000 and not (study_a / "work").exists()
+
+
+def test_same_seed_gives_a_byte_identical_csv(smoke_baseline, study_a):
+    out = smoke_baseline.parent / "b"
+    reproduce.reproduce(_slice(), out, baseline=smoke_baseline, progress=False, log=None)
+    assert (out / "results.csv").read_bytes() == (study_a / "results.csv").read_bytes()
+    assert (out / "summary.csv").read_bytes() == (study_a / "summary.csv").read_bytes()
+
+
+@pytest.mark.slow
+def test_sigkill_midway_then_resume_gives_the_same_csv(smoke_baseline, study_a):
+    out = smoke_baseline.parent / "killed"
+    cmd = [sys.executable, "-m", "mjx_visuomotor.cli", "reproduce", "--preset", "smoke", "--baseline",
+           str(smoke_baseline), *SLICE_FLAGS, "--out", str(out), "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        if len(list((out / "cells").glob("*.json"))) >= 7 if (out / "cells").is_dir() else False:
+            break  # the zero-shot stage and one cell are done
+        time.sleep(0.1)
+    assert proc.poll() is None, f"the study finished before it could be killed: {proc.stderr.read().decode()[-2000:]}"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = len(list((out / "cells").glob("*.json")))
+    assert 7 <= done < 9
+    assert cli.main(["reproduce", "--resume", str(out), "--preset", "smoke", "--baseline", str(smoke_baseline),
+                     *SLICE_FLAGS, "--no-progress"]) == 0
+    assert (out / "results.csv").read_bytes() == (study_a / "results.csv").read_bytes()
+
+
+# --- the command line refuses bad values before any work ----------------------------------------------------
+@pytest.mark.parametrize("argv, words", [
+    (["--heldout-cameras", "0"], "heldout_cameras=(0,)"),
+    (["--heldout-cameras", "1,x"], "comma-separated integers"),
+    (["--episodes", "10,5"], "increasing"),
+    (["--arms", "maml,nope"], "nope"),
+    (["--seeds", "0"], "seeds=0"),
+    (["--eval-episodes", "0"], "eval_episodes"),
+    (["--resume", "--overwrite"], "contradict"),
+])
+def test_cli_refuses_bad_values(argv, words, tmp_path, capsys):
+    try:
+        rc = cli.main(["reproduce", "--out", str(tmp_path / "r"), *argv])
+    except SystemExit as e:  # argparse's own type errors
+        rc = e.code
+    assert rc == 2
+    assert words in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+
+
+def test_cli_baseline_problems_are_named(smoke_baseline, tmp_path, capsys):
+    assert cli.main(["reproduce", "--baseline", str(tmp_path / "nope"), "--out", str(tmp_path / "r")]) == 1
+    assert "no such train-baseline run folder" in capsys.readouterr().err
+    # a baseline trained with another TrainConfig than the preset's
+    assert cli.main(["reproduce", "--preset", "cpu", "--baseline", str(smoke_baseline), "--out",
+                     str(tmp_path / "r")]) == 1
+    err = capsys.readouterr().err
+    assert "TrainConfig differs from the study's" in err and "demos: 8 vs 40" in err
+    assert not (tmp_path / "r").exists()
+    # a non-empty run folder needs --resume or --overwrite
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "x").write_text("x")
+    assert cli.main(["reproduce", "--out", str(tmp_path / "r")]) == 2
+    assert "pass --resume" in capsys.readouterr().err
