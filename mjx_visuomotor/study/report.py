@@ -243,7 +243,8 @@ def plot(cfg, rows, summary, level, history, path) -> None:
                 ax.plot([PAPER["without_episodes"]], [PAPER["meta_success"]], marker="*", ms=12, mfc="none",
                         color="k", ls="none", label="paper: without, ~80 for the same")
             ax.set_xscale("log")
-            ticks = sorted(set(grid + [PAPER["without_episodes"]] + [h["episodes"] for h in history]))
+            ticks = sorted(set(grid + [PAPER["meta_episodes"], PAPER["without_episodes"]]
+                               + [h["episodes"] for h in history]))
             ax.set_xticks(ticks)
             ax.set_xticklabels([str(t) for t in ticks], fontsize=7)
             ax.minorticks_off()
