@@ -71,7 +71,7 @@ def _at_least(args, lo: int, *dests: str) -> None:
 
 
 def _check_seed(args) -> None:
-    if not 0 <= args.seed <= SEED_MAX:
+    if args.seed is not None and not 0 <= args.seed <= SEED_MAX:
         raise UsageError(f"--seed must be in [0, {SEED_MAX}], got {args.seed}")
 
 
@@ -487,12 +487,44 @@ def _cmd_render_grid(args) -> Work:
     return work
 
 
+def _config_file(args, section: str, from_dict: Callable):
+    """--config FILE: the typed config saved in a run folder's config.json (its `section`), or a bare config
+    object; None without --config. Refuses --config together with --preset."""
+    if args.config is None:
+        if args.preset is None:
+            args.preset = "smoke"
+        return None
+    if args.preset is not None:
+        raise UsageError("give --preset or --config, not both (--config re-runs a saved config; flags still override "
+                         "its fields)")
+    path = args.config / "config.json" if args.config.is_dir() else args.config
+    if not path.is_file():
+        raise UsageError(f"--config {args.config}: no such file (a run folder's config.json, or the folder)")
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise UsageError(f"--config {path}: not readable JSON ({e})") from None
+    if isinstance(d, dict) and section in d:
+        d = d[section]
+    if isinstance(d, dict):
+        d = {k: v for k, v in d.items() if k != "baseline"}  # where it was run from, not a config field
+    try:
+        cfg = from_dict(d)
+    except (ValueError, TypeError, KeyError) as e:
+        raise UsageError(f"--config {path}: not a valid {section} config: {e}") from None
+    args.preset = f"from {path}"
+    args.config_name = path.parent.name if path.name == "config.json" else path.stem
+    return cfg
+
+
 def _run_dir_default(args) -> pathlib.Path:
     return pathlib.Path("runs") / (args.preset + ("-bc" if args.bc else "") + (f"-{args.head}" if args.head else "")
                                    + (f"-seed{args.seed}" if args.seed else ""))
 
 
 def _cmd_train_baseline(args) -> Work:
+    import dataclasses
+
     _check_seed(args)
     _check_workers(args)
     _at_least(args, 1, "rounds", "epochs", "demos", "batch_size")
@@ -503,6 +535,7 @@ def _cmd_train_baseline(args) -> Work:
     from mjx_visuomotor import presets
     from mjx_visuomotor.learn import train
 
+    saved = _config_file(args, "train", train.config_from_dict)
     overrides = {k: getattr(args, k) for k in ("seed", "rounds", "epochs", "demos", "episodes_per_round",
                                                "eval_episodes", "batch_size") if getattr(args, k) is not None}
     if args.workers != "auto":
@@ -510,17 +543,15 @@ def _cmd_train_baseline(args) -> Work:
     if args.bc:
         overrides["beta"] = train.ConstantBeta(1.0)
     if args.head is not None:
-        import dataclasses
-
-        base = presets.get(args.preset).policy
+        base = (saved or presets.get(args.preset)).policy
         overrides["policy"] = dataclasses.replace(
             base, encoder=dataclasses.replace(base.encoder, head=args.head),
             encoder_overrides=tuple((n, dataclasses.replace(c, head=args.head)) for n, c in base.encoder_overrides))
     try:
-        cfg = presets.get(args.preset, **overrides)
+        cfg = presets.get(args.preset, **overrides) if saved is None else dataclasses.replace(saved, **overrides)
     except ValueError as e:
         raise UsageError(f"--preset {args.preset} with {overrides}: {e}") from None
-    out = args.out or _run_dir_default(args)
+    out = args.out or (_run_dir_default(args) if saved is None else pathlib.Path("runs") / f"{args.config_name}-rerun")
     args.out = out
     try:
         layout = train.prepare_run_folder(cfg, out, resume=args.resume, overwrite=args.overwrite)
@@ -667,13 +698,16 @@ def _cmd_meta_train(args) -> Work:
     if args.heldout_camera is not None and not 1 <= args.heldout_camera < len(cameras.CANONICAL):
         raise UsageError(f"--heldout-camera {args.heldout_camera}: must be a canonical camera index 1 to "
                          f"{len(cameras.CANONICAL) - 1} (0 is the baseline camera)")
-    base = meta_train.PRESETS[args.preset]
+    saved = _config_file(args, "meta_train", meta_train.config_from_dict)
+    base = meta_train.PRESETS[args.preset] if saved is None else saved
     mfields = {k: getattr(args, k) for k in ("inner_steps", "inner_lr", "meta_steps", "meta_batch", "support", "query",
                                              "eval_every", "outer_lr", "action_weight") if getattr(args, k) is not None}
     for flag in ("first_order", "learn_inner_lr", "remat", "normalize"):
         if getattr(args, flag):
             mfields[flag] = True
-    overrides = {"protocol": args.protocol, "seed": args.seed}
+    overrides = {k: getattr(args, k) for k in ("protocol", "seed") if getattr(args, k) is not None}
+    if saved is None:
+        overrides = {"protocol": args.protocol or "leave_one_out", "seed": args.seed or 0}
     for k in ("heldout_camera", "episodes"):
         if getattr(args, k) is not None:
             overrides[k] = getattr(args, k)
@@ -686,7 +720,8 @@ def _cmd_meta_train(args) -> Work:
     if not args.baseline.exists():
         raise FileNotFoundError(f"--baseline {args.baseline}: no such run folder or checkpoint")
     meta_train.baseline_checkpoint(args.baseline)  # CheckpointError (exit 1) before any work
-    out = args.out or pathlib.Path("runs") / (f"meta-{args.preset}" + (f"-cam{cfg.heldout_camera}"
+    out = args.out or (pathlib.Path("runs") / f"{args.config_name}-rerun" if saved is not None else None) \
+        or pathlib.Path("runs") / (f"meta-{args.preset}" + (f"-cam{cfg.heldout_camera}"
                                               if cfg.protocol == "leave_one_out" and args.heldout_camera else "")
                                               + ("-sampled" if cfg.protocol == "sampled" else "")
                                               + (f"-seed{args.seed}" if args.seed else ""))
@@ -743,8 +778,9 @@ def _cmd_reproduce(args) -> Work:
             overrides[k] = getattr(args, k)
     if args.arms is not None:
         overrides["arms"] = tuple(a.strip() for a in args.arms.split(","))
+    saved = _config_file(args, "reproduce", reproduce.config_from_dict)
     try:
-        cfg = reproduce.preset(args.preset, **overrides)
+        cfg = reproduce.preset(args.preset, **overrides) if saved is None else dataclasses.replace(saved, **overrides)
         if args.eval_episodes is not None:
             cfg = dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, eval_episodes=args.eval_episodes))
         if args.workers != "auto":
@@ -755,7 +791,8 @@ def _cmd_reproduce(args) -> Work:
     except ValueError as e:
         flags = {k.replace("_", "-"): v for k, v in overrides.items()}
         raise UsageError(f"--preset {args.preset}{f' with {flags}' if flags else ''}: {e}") from None
-    out = args.out or pathlib.Path("runs") / f"reproduce-{args.preset}"
+    out = args.out or pathlib.Path("runs") / (f"reproduce-{args.preset}" if saved is None else
+                                              f"{args.config_name}-rerun")
     args.out = out
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} exists and is not a folder")
@@ -884,6 +921,22 @@ class _Formatter(argparse.RawDescriptionHelpFormatter):
         return text + " (default: %(default)s)"
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with a "did you mean" on an invalid choice (subcommand, preset, arm, ...)."""
+
+    def error(self, message: str):
+        import difflib
+        import re
+
+        m = re.search(r"invalid choice: '?([^'\s]+)'? \(choose from (.*)\)", message)
+        if m:
+            choices = [c.strip(" '\"") for c in m.group(2).split(",")]
+            close = difflib.get_close_matches(m.group(1), choices, n=1, cutoff=0.5)
+            if close:
+                message += f"; did you mean {close[0]!r}?"
+        super().error(message)
+
+
 def _epilog(*examples: str) -> str:
     return "example" + ("s" if len(examples) > 1 else "") + ":\n" + "\n".join(f"  {e}" for e in examples)
 
@@ -920,7 +973,7 @@ def _add_cameras(s, default: str) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="mjxv", formatter_class=_Formatter,
         description="Meta-learning for multi-view visuomotor systems on MuJoCo/MJX: scene, expert, datasets.",
         epilog="examples (one per command; `mjxv COMMAND --help` for more):\n"
@@ -990,9 +1043,12 @@ def build_parser() -> argparse.ArgumentParser:
              "mjxv train-baseline --preset cpu --seed 1",
              "mjxv train-baseline --preset cpu --bc   # plain BC on as many expert episodes",
              "mjxv train-baseline --preset cpu --resume   # continue an interrupted run")
-    s.add_argument("--preset", choices=PRESET_NAMES, default="smoke",
+    s.add_argument("--preset", choices=PRESET_NAMES, default=None,
                    help="smoke (CI-sized, ~30 s), cpu (ResNet-18 topology at width 16, <= 30 min on 2 cores), paper "
-                        "(width 64, 6 x 15 epochs, batch 250; for a GPU)")
+                        "(width 64, 6 x 15 epochs, batch 250; for a GPU) (default: smoke)")
+    s.add_argument("--config", type=pathlib.Path, default=None, metavar="FILE",
+                   help="re-run a saved config: a run folder's config.json (or the folder); flags override its "
+                        "fields (default: none)")
     s.add_argument("--out", type=pathlib.Path, default=None,
                    help="run folder (default: runs/PRESET[-bc][-HEAD][-seedN])")
     s.add_argument("--resume", action="store_true", help="continue the run in --out after its last finished round")
@@ -1000,7 +1056,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--bc", action="store_true",
                    help="plain behaviour cloning: every round adds expert demonstrations (beta 1) instead of "
                         "learner rollouts (the DAgger comparison at the same number of expert-labelled episodes)")
-    s.add_argument("--seed", type=int, default=0, help=f"random seed, 0 to {SEED_MAX}: data, init, batches")
+    s.add_argument("--seed", type=int, default=None,
+                   help=f"random seed, 0 to {SEED_MAX}: data, init, batches (default: 0, or the --config's)")
     s.add_argument("--head", choices=("avgpool", "spatial_softmax"), default=None,
                    help="encoder feature head for both cameras: avgpool (the paper's) or spatial_softmax "
                         "(default: the preset's)")
@@ -1042,15 +1099,18 @@ def build_parser() -> argparse.ArgumentParser:
              "mjxv meta-train --baseline runs/cpu --preset cpu --protocol sampled")
     s.add_argument("--baseline", type=pathlib.Path, required=True,
                    help="a train-baseline run folder (its newest checkpoint) or a round checkpoint")
-    s.add_argument("--preset", choices=PRESET_NAMES, default="smoke",
-                   help="smoke (CI-sized), cpu (2 cores, the cpu baseline), paper (K=5, for a GPU)")
+    s.add_argument("--preset", choices=PRESET_NAMES, default=None,
+                   help="smoke (CI-sized), cpu (2 cores, the cpu baseline), paper (K=5, for a GPU) (default: smoke)")
+    s.add_argument("--config", type=pathlib.Path, default=None, metavar="FILE",
+                   help="re-run a saved config: a run folder's config.json (or the folder); flags override its "
+                        "fields (default: none)")
     s.add_argument("--out", type=pathlib.Path, default=None,
                    help="run folder (default: runs/meta-PRESET[-camK][-sampled][-seedN])")
     s.add_argument("--resume", action="store_true", help="continue the run in --out after its last checkpoint")
     s.add_argument("--overwrite", action="store_true", help="delete --out and start again")
-    s.add_argument("--protocol", choices=("leave_one_out", "sampled"), default="leave_one_out",
+    s.add_argument("--protocol", choices=("leave_one_out", "sampled"), default=None,
                    help="leave_one_out: the 6 canonical cameras, one held out; sampled: random cameras, meta-test "
-                        "on unseen ones")
+                        "on unseen ones (default: leave_one_out, or the --config's)")
     s.add_argument("--heldout-camera", type=int, default=None,
                    help="leave_one_out: canonical camera index held out for meta-test, 1-5 (default: 1)")
     s.add_argument("--episodes", type=int, default=None,
@@ -1069,7 +1129,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--remat", action="store_true", help="jax.checkpoint each inner step (less memory, more time)")
     s.add_argument("--normalize", action="store_true",
                    help="divide feature errors by the baseline features' per-dimension std")
-    s.add_argument("--seed", type=int, default=0, help=f"random seed, 0 to {SEED_MAX}: tasks, sampled cameras")
+    s.add_argument("--seed", type=int, default=None,
+                   help=f"random seed, 0 to {SEED_MAX}: tasks, sampled cameras (default: 0, or the --config's)")
     s.add_argument("--workers", **workers)
     s.add_argument("--no-progress", action="store_true", help="no progress bars")
 
@@ -1108,11 +1169,16 @@ def build_parser() -> argparse.ArgumentParser:
              "mjxv reproduce --preset cpu",
              "mjxv reproduce --resume runs/reproduce-cpu",
              "mjxv reproduce --preset cpu --baseline runs/cpu --heldout-cameras 1,2 --seeds 3")
-    s.add_argument("--preset", choices=PRESET_NAMES, default="smoke",
-                   help="smoke (toy sizes, minutes), cpu (2 cores, about 2 h), paper (the paper's settings, a GPU)")
+    s.add_argument("--preset", choices=PRESET_NAMES, default=None,
+                   help="smoke (toy sizes, minutes), cpu (2 cores, about 2 h), paper (the paper's settings, a GPU) "
+                        "(default: smoke)")
+    s.add_argument("--config", type=pathlib.Path, default=None, metavar="FILE",
+                   help="re-run a saved config: a run folder's config.json (or the folder); flags override its "
+                        "fields (default: none)")
     s.add_argument("--out", type=pathlib.Path, default=None, help="run folder (default: runs/reproduce-PRESET)")
     s.add_argument("--resume", type=pathlib.Path, nargs="?", const=True, default=None, metavar="RUN",
-                   help="continue the study in RUN (or in --out): finished cells are kept, the rest run")
+                   help="continue the study in RUN (or in --out): finished cells are kept, the rest run (default: start "
+                        "a new study)")
     s.add_argument("--overwrite", action="store_true", help="delete the run folder and start again")
     s.add_argument("--baseline", type=pathlib.Path, default=None,
                    help="use this finished train-baseline run (same TrainConfig as the preset's) instead of training "
@@ -1160,11 +1226,14 @@ def main(argv=None) -> int:
         left = "" if out is None else f"; {out} {'left unchanged' if existed else 'not written'}"
         left = getattr(args, "interrupt_hint", left)
         print(f"\n{name}: interrupted{left}", file=sys.stderr)
+        import signal
+
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C during shutdown: no traceback from atexit
         return 130
     except BrokenPipeError:  # e.g. `mjxv info FILE | head`: the reader left; say nothing more
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
-    except (CommandError, OSError, ValueError, RuntimeError) as e:  # DatasetError is a ValueError
+    except (CommandError, OSError, ValueError, RuntimeError, FloatingPointError) as e:  # DatasetError: a ValueError
         print(f"{name}: error: {e}", file=sys.stderr)
         return 1
 

@@ -57,7 +57,7 @@ def test_help_lists_every_command_with_an_example():
     for name, example in cli.EXAMPLES.items():
         assert name in out and example in out
     assert set(cli.EXAMPLES) == {"scene", "expert", "collect", "rerender", "info", "render-grid", "train-baseline",
-                                 "evaluate", "meta-train", "adapt"}
+                                 "evaluate", "meta-train", "adapt", "reproduce"}
 
 
 def _subparsers():

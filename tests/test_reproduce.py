@@ -14,6 +14,8 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mjx_visuomotor import cli
 from mjx_visuomotor.learn import adapt, train
@@ -214,3 +216,44 @@ def test_cli_baseline_problems_are_named(smoke_baseline, tmp_path, capsys):
     (tmp_path / "r" / "x").write_text("x")
     assert cli.main(["reproduce", "--out", str(tmp_path / "r")]) == 2
     assert "pass --resume" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_saved_config_reruns_to_the_same_csv(smoke_baseline, study_a):
+    out = smoke_baseline.parent / "rerun"
+    assert cli.main(["reproduce", "--config", str(study_a / "config.json"), "--baseline", str(smoke_baseline),
+                     "--out", str(out), "--no-progress"]) == 0
+    assert (out / "results.csv").read_bytes() == (study_a / "results.csv").read_bytes()
+    saved = json.loads((out / "config.json").read_text())["reproduce"]
+    assert saved == json.loads((study_a / "config.json").read_text())["reproduce"]
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["reproduce", "--preset", "smok"], "did you mean 'smoke'?"),
+    (["reproduc"], "did you mean 'reproduce'?"),
+    (["reproduce", "--preset", "cpu", "--config", "x.json"], "give --preset or --config, not both"),
+    (["reproduce", "--config", "no/such/config.json"], "--config no/such/config.json: no such file"),
+])
+def test_cli_names_close_choices_and_config_problems(argv, words, capsys):
+    try:
+        rc = cli.main(argv)
+    except SystemExit as e:
+        rc = e.code
+    assert rc == 2 and words in capsys.readouterr().err
+
+
+# --- property: the study config validator accepts exactly the valid grids ----------------------------------
+@settings(max_examples=200, deadline=None)
+@given(cams=st.lists(st.integers(-2, 8), min_size=0, max_size=6), eps=st.lists(st.integers(-3, 200), max_size=8),
+       seeds=st.integers(-2, 120))
+def test_study_config_accepts_exactly_valid_values(cams, eps, seeds):
+    valid = (bool(cams) and all(1 <= c <= 5 for c in cams) and len(set(cams)) == len(cams)
+             and bool(eps) and all(e >= 1 for e in eps) and eps == sorted(set(eps)) and 1 <= seeds <= 100)
+    try:
+        cfg = reproduce.preset("smoke", heldout_cameras=tuple(cams), episodes=tuple(eps), seeds=seeds)
+    except ValueError as e:
+        assert not valid, e
+        assert "StudyConfig." in str(e)
+    else:
+        assert valid
+        assert reproduce.config_from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg

@@ -306,6 +306,7 @@ def prepare_folder(root: pathlib.Path, section: str, config: Mapping, *, resume:
         raise RunFolderError(f"run folder {root} exists and is not a folder")
     if resume and overwrite:
         raise RunFolderError("resume and overwrite contradict each other")
+    hold_folder(root)
     want = json.loads(json.dumps(config))
     config_path = root / "config.json"
     if resume:
@@ -333,6 +334,34 @@ def prepare_folder(root: pathlib.Path, section: str, config: Mapping, *, resume:
     from mjx_visuomotor import sysinfo
 
     atomic.write_text(config_path, json.dumps({section: want, "machine": sysinfo.machine_info()}, indent=2) + "\n")
+
+
+_HELD: dict[str, int] = {}  # run folder -> fd of its lock, held by this process until it exits
+
+
+def hold_folder(root: pathlib.Path) -> None:
+    """Claim a run folder for this process: an exclusive flock on `.<name>.lock` beside it (it survives
+    --overwrite), released only when the process ends, however it ends. A second process pointed at the same
+    folder gets a RunFolderError naming the holder, instead of interleaved files."""
+    import fcntl
+
+    from mjx_visuomotor.data import atomic
+
+    key = os.path.realpath(root)
+    if key in _HELD:
+        return
+    root.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(atomic.lock_path(root), os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.read(fd, 64).decode(errors="replace").strip() or "?"
+        os.close(fd)
+        raise RunFolderError(f"run folder {root} is in use by another process (pid {holder}); wait for it to "
+                             f"finish or stop it, then --resume") from None
+    os.ftruncate(fd, 0)
+    os.write(fd, str(os.getpid()).encode())
+    _HELD[key] = fd
 
 
 # --- seeds and object configurations -------------------------------------------------------------------------
@@ -512,6 +541,7 @@ def _fit(cfg: TrainConfig, train_step, params, opt_state, files, r: int, k_train
                     if i % 10 == 0:
                         bar.set_postfix(loss=f"{float(m['loss']):.4f}")
                 interrupt.check()
+            _check_finite(epoch_metrics, r, e)
             last_metrics = epoch_metrics
         jax.block_until_ready(params)
     finally:
@@ -526,6 +556,19 @@ def _fit(cfg: TrainConfig, train_step, params, opt_state, files, r: int, k_train
                                "train_gripper_accuracy": mean["gripper_accuracy"],
                                "step_ms": 1000 * float(np.median(times)) if times else float("nan"),
                                "compile_s": compile_s}
+
+
+def _check_finite(epoch_metrics: list, r: int, e: int) -> None:
+    """Stop at the first non-finite training loss of an epoch, naming where; nothing of this round is saved, so
+    the run folder keeps the previous round's checkpoint (the last good one)."""
+    for i, m in enumerate(epoch_metrics):
+        v = float(m["loss"])
+        if not math.isfinite(v):
+            raise FloatingPointError(f"training round {r}, epoch {e}, step {i}: the loss is {v} (a parameter or "
+                                     f"gradient overflowed); nothing of round {r} was saved, the last good "
+                                     f"checkpoint is round {r - 1}" if r else
+                                     f"training round 0, epoch {e}, step {i}: the loss is {v} (a parameter or "
+                                     f"gradient overflowed); no checkpoint was written")
 
 
 def _complete_dataset(path: pathlib.Path, n: int) -> bool:
