@@ -778,6 +778,9 @@ def _cmd_reproduce(args) -> Work:
             overrides[k] = getattr(args, k)
     if args.arms is not None:
         overrides["arms"] = tuple(a.strip() for a in args.arms.split(","))
+    if args.resume is not None and args.config is None and args.preset is None and args.out is not None \
+            and (args.out / "config.json").is_file():
+        args.config = args.out / "config.json"  # --resume RUN alone continues RUN's own config
     saved = _config_file(args, "reproduce", reproduce.config_from_dict)
     try:
         cfg = reproduce.preset(args.preset, **overrides) if saved is None else dataclasses.replace(saved, **overrides)

@@ -177,8 +177,7 @@ def test_sigkill_midway_then_resume_gives_the_same_csv(smoke_baseline, study_a):
     proc.wait()
     done = len(list((out / "cells").glob("*.json")))
     assert 7 <= done < 9
-    assert cli.main(["reproduce", "--resume", str(out), "--preset", "smoke", "--baseline", str(smoke_baseline),
-                     *SLICE_FLAGS, "--no-progress"]) == 0
+    assert cli.main(["reproduce", "--resume", str(out), "--no-progress"]) == 0  # its own config and baseline
     assert (out / "results.csv").read_bytes() == (study_a / "results.csv").read_bytes()
 
 

@@ -356,7 +356,11 @@ def _needed(n: int | None, upto: int | None, max_n: int) -> str:
 
 def _comparison(cfg, reach, history) -> list[str]:
     """The paper's numbers beside ours, and the reasons they can differ, stated from the measured table."""
-    key = "mean" if "mean" in reach else str(cfg.heldout_cameras[0])
+    def has_data(k):
+        return any(v is not None for v in reach[k]["closed_loop_success"]["measured_up_to"].values())
+
+    key = next((k for k in (["mean"] if "mean" in reach else []) + [str(c) for c in cfg.heldout_cameras]
+                if has_data(k)), "mean" if "mean" in reach else str(cfg.heldout_cameras[0]))
     acc = reach[key]["action_accuracy"]["episodes"]
     cl = reach[key]["closed_loop_success"]["episodes"]
     max_n = max(cfg.episodes)
@@ -377,9 +381,20 @@ def _comparison(cfg, reach, history) -> list[str]:
                    "episodes than the meta-learned start: the paper's 'without meta-learning' arm retrains the whole "
                    "system (our `scratch`); the meta-learned initialisation earns its keep only against that arm")
     if "scratch" in cl and cl.get("scratch") is None and upto_cl.get("scratch") == max_n:
-        why.append(f"scratch does not reach the baseline level within N <= {max_n}; the baseline itself was trained "
-                   f"on {history[-1]['episodes'] if history else '?'} expert-labelled episodes at its camera (table "
-                   f"above), so a scratch arm needs a grid beyond {max_n} to show where it catches up")
+        why.append(f"scratch does not reach the baseline level within N <= {max_n}: retraining both encoders and the "
+                   f"policy from nothing needs more data than the grid holds")
+    if history:
+        lv = reach[key]["closed_loop_success"]["level"]
+        own = next((h["episodes"] for h in history if lv is not None and h.get("closed_loop_success") is not None
+                    and h["closed_loop_success"] >= lv - WITHIN - 1e-9), None)
+        maml = cl.get("maml")
+        if own is not None:
+            why.append(f"a proxy for scratch beyond the grid: the baseline run, trained from scratch at its own camera "
+                       f"with the same recipe, first came within {round(WITHIN * 100)} points of this level at {own} "
+                       f"expert-labelled episodes (its rounds, above; {history[0].get('closed_loop_episodes') or '?'} "
+                       f"closed-loop episodes each)"
+                       + (f"; MAML's {maml} is {'at most' if 2 * maml <= own else 'more than'} half of that"
+                          if maml is not None else ""))
     why.append(f"sizes: the paper's figure is ResNet-18 at width 64 on a GPU with 80-120-episode cells; this run's "
                f"preset uses the encoder in its TrainConfig (width {cfg.train.policy.encoder.width}, "
                f"{cfg.train.image_size} px) and {cfg.seeds} seed(s); its closed-loop metric is stricter than the "

@@ -272,6 +272,8 @@ def reproduce(cfg: StudyConfig, run_dir, *, baseline=None, resume: bool = False,
 
     say = log or (lambda _: None)
     layout = StudyLayout(pathlib.Path(run_dir))
+    if resume and baseline is None:
+        baseline = _saved_baseline(layout)
     base_dir = pathlib.Path(baseline).absolute() if baseline is not None else layout.baseline.absolute()
     if baseline is not None:
         check_baseline(cfg, base_dir)
@@ -325,6 +327,16 @@ def reproduce(cfg: StudyConfig, run_dir, *, baseline=None, resume: bool = False,
     say(f"reproduce: done in {time.perf_counter() - t_run:.0f} s this call; {layout.report}, {layout.figure}")
     return {"run_dir": str(layout.root), "rows": rows, **out,
             "seconds_this_call": round(time.perf_counter() - t_run, 1)}
+
+
+def _saved_baseline(layout: StudyLayout) -> str | None:
+    """On resume: the external baseline run the study was started with (None: its own RUN/baseline)."""
+    try:
+        saved = json.loads(layout.config.read_text())["reproduce"].get("baseline")
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None  # prepare_folder names the problem
+    own = layout.baseline.absolute()
+    return saved if saved and pathlib.Path(saved) != own else None
 
 
 def check_baseline(cfg: StudyConfig, run: pathlib.Path) -> None:
