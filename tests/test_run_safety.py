@@ -54,3 +54,66 @@ def test_the_cli_reports_a_numerical_fault_as_a_runtime_error(tmp_path, capsys, 
     err = capsys.readouterr().err
     assert "mjxv train-baseline: error: training round 0" in err and "Traceback" not in err
     assert os.path.isdir(tmp_path / "run")
+
+
+def _kill_when(cmd: list[str], ready, timeout: float = 300) -> None:
+    """Run cmd in its own process group and SIGKILL it as soon as ready() holds (it must still be running)."""
+    import signal
+    import time
+
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    deadline = time.time() + timeout
+    while time.time() < deadline and proc.poll() is None and not ready():
+        time.sleep(0.05)
+    assert proc.poll() is None, f"finished before the kill: {proc.stderr.read().decode()[-1500:]}"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+
+
+def _same_leaves(a, b) -> bool:
+    import jax
+    import numpy as np
+
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    return len(la) == len(lb) and all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb))
+
+
+METRIC_COLUMNS = ("round", "episodes", "samples", "train_loss", "action_accuracy", "closed_loop_success")
+
+
+@pytest.mark.slow
+def test_train_baseline_sigkilled_after_a_round_resumes_to_the_same_parameters(tmp_path):
+    import csv
+
+    flags = ["train-baseline", "--preset", "smoke", "--eval-episodes", "2", "--no-progress"]
+    assert cli.main([*flags, "--out", str(tmp_path / "ref")]) == 0
+    killed = tmp_path / "killed"
+    _kill_when([sys.executable, "-m", "mjx_visuomotor.cli", *flags, "--out", str(killed)],
+               lambda: checkpoint.latest(killed / "checkpoints") is not None)
+    assert checkpoint.rounds(killed / "checkpoints") == [0]
+    assert cli.main([*flags, "--out", str(killed), "--resume"]) == 0
+    ref, res = (checkpoint.load_policy(checkpoint.latest(d / "checkpoints"))[0] for d in (tmp_path / "ref", killed))
+    assert _same_leaves(ref, res)
+    rows = [[{k: r[k] for k in METRIC_COLUMNS} for r in csv.DictReader(open(d / "metrics.csv"))]
+            for d in (tmp_path / "ref", killed)]
+    assert rows[0] == rows[1] and len(rows[0]) == 2
+
+
+@pytest.mark.slow
+def test_meta_train_sigkilled_midway_resumes_to_the_same_meta_parameters(tmp_path):
+    from mjx_visuomotor.learn import meta_train
+
+    base = tmp_path / "base"
+    assert cli.main(["train-baseline", "--preset", "smoke", "--eval-episodes", "0", "--out", str(base),
+                     "--no-progress"]) == 0
+    flags = ["meta-train", "--baseline", str(base), "--preset", "smoke", "--meta-steps", "12", "--eval-every", "2",
+             "--no-progress"]
+    assert cli.main([*flags, "--out", str(tmp_path / "ref")]) == 0
+    killed = tmp_path / "killed"
+    _kill_when([sys.executable, "-m", "mjx_visuomotor.cli", *flags, "--out", str(killed)],
+               lambda: checkpoint.latest(killed / "checkpoints", "step") is not None)
+    assert 2 in checkpoint.rounds(killed / "checkpoints", "step") and not (killed / "summary.json").exists()
+    assert cli.main([*flags, "--out", str(killed), "--resume"]) == 0
+    a, b = (meta_train.load_meta(d)["meta_params"] for d in (tmp_path / "ref", killed))
+    assert _same_leaves(a, b)
+    assert (tmp_path / "ref" / "metrics.csv").read_text().count("\n") == (killed / "metrics.csv").read_text().count("\n")
