@@ -256,3 +256,16 @@ def test_study_config_accepts_exactly_valid_values(cams, eps, seeds):
     else:
         assert valid
         assert reproduce.config_from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+
+
+def test_a_finished_meta_run_of_another_config_is_refused(study_a, tmp_path):
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(study_a, copy)
+    cfg_path = copy / "meta-cam1" / "config.json"
+    saved = json.loads(cfg_path.read_text())
+    saved["meta_train"]["seed"] = 5
+    cfg_path.write_text(json.dumps(saved))
+    with pytest.raises(ValueError, match=r"finished meta-train run of another config: seed: 5 vs 0"):
+        reproduce.reproduce(_slice(), copy, resume=True, progress=False, log=None)

@@ -380,6 +380,16 @@ def _run_meta(cfg: StudyConfig, layout: StudyLayout, base_dir: pathlib.Path, cam
             finished = json.loads(summary.read_text()).get("meta_steps") == mcfg.meta.meta_steps
         except ValueError:
             finished = False
+    if finished:  # a finished run is used as is only if it is this study's (same config, same baseline)
+        want = json.loads(json.dumps({**mcfg.to_dict(), "baseline": str(meta_train.baseline_checkpoint(base_dir))}))
+        try:
+            have = json.loads((run / "config.json").read_text())["meta_train"]
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"{run}: a finished meta-train run without a readable config.json ({e})") from None
+        diff = train.config_diff(have, want)
+        if diff:
+            raise ValueError(f"{run} is a finished meta-train run of another config: {'; '.join(diff[:6])}; delete it "
+                             f"to meta-train again")
     if not finished:
         say(f"meta-training with camera {camera} held out ({mcfg.meta.meta_steps} meta-steps) -> {run}")
         meta_train.meta_train(mcfg, base_dir, run, resume=(run / "config.json").is_file(), progress=False,
