@@ -344,9 +344,14 @@ def check_baseline(cfg: StudyConfig, run: pathlib.Path) -> None:
     if not (run / "config.json").is_file():
         raise ValueError(f"--baseline {run}: not a train-baseline run folder (no config.json)")
     try:
-        have = json.loads((run / "config.json").read_text())["train"]
-    except (OSError, ValueError, KeyError, TypeError) as e:
+        saved = json.loads((run / "config.json").read_text())
+    except (OSError, ValueError) as e:
         raise ValueError(f"--baseline {run}: unreadable config.json ({e})") from None
+    if not isinstance(saved, dict) or "train" not in saved:
+        sections = sorted(k for k in saved if k != "machine") if isinstance(saved, dict) else []
+        raise ValueError(f"--baseline {run}: not a train-baseline run folder (its config.json holds {sections}, "
+                         f"not 'train')")
+    have = saved["train"]
     diff = train.config_diff(have, json.loads(json.dumps(cfg.train.to_dict())))
     if diff:
         raise ValueError(f"--baseline {run}: its TrainConfig differs from the study's: {'; '.join(diff[:6])}"
