@@ -289,10 +289,9 @@ def reproduce(cfg: StudyConfig, run_dir, *, baseline=None, resume: bool = False,
     rows = _done_rows(layout)
     say(f"reproduce: {len(tasks)} tasks ({sum(k == 'cell' for k, _ in tasks)} cells) -> {layout.root}"
         + (f"; {len(rows)} result(s) already there" if rows else ""))
-    if rows:
-        say(report.table_header())
-        for row in rows:
-            say(report.table_line(row))
+    say(report.table_header())
+    for row in rows:
+        say(report.table_line(row))
     try:
         for (kind, what), cost in zip(tasks, costs):
             ran = True
