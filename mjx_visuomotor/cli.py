@@ -952,6 +952,14 @@ def _add(sub, name: str, func, description: str, *examples: str) -> argparse.Arg
     return s
 
 
+def _add_preset_config(s, presets_help: str) -> None:
+    """--preset NAME or --config FILE (a saved run config) of the commands that write run folders."""
+    s.add_argument("--preset", choices=PRESET_NAMES, default=None, help=f"{presets_help} (default: smoke)")
+    s.add_argument("--config", type=pathlib.Path, default=None, metavar="FILE",
+                   help="re-run a saved config: a run folder's config.json (or the folder); flags override its "
+                        "fields (default: none)")
+
+
 def _add_out(s, default: pathlib.Path | None, what: str) -> None:
     if default is None:
         s.add_argument("--out", type=pathlib.Path, required=True, help=f"{what} to write (required)")
@@ -1046,12 +1054,8 @@ def build_parser() -> argparse.ArgumentParser:
              "mjxv train-baseline --preset cpu --seed 1",
              "mjxv train-baseline --preset cpu --bc   # plain BC on as many expert episodes",
              "mjxv train-baseline --preset cpu --resume   # continue an interrupted run")
-    s.add_argument("--preset", choices=PRESET_NAMES, default=None,
-                   help="smoke (CI-sized, ~30 s), cpu (ResNet-18 topology at width 16, <= 30 min on 2 cores), paper "
-                        "(width 64, 6 x 15 epochs, batch 250; for a GPU) (default: smoke)")
-    s.add_argument("--config", type=pathlib.Path, default=None, metavar="FILE",
-                   help="re-run a saved config: a run folder's config.json (or the folder); flags override its "
-                        "fields (default: none)")
+    _add_preset_config(s, "smoke (CI-sized, ~30 s), cpu (ResNet-18 topology at width 16, <= 30 min on 2 cores), "
+                          "paper (width 64, 6 x 15 epochs, batch 250; for a GPU)")
     s.add_argument("--out", type=pathlib.Path, default=None,
                    help="run folder (default: runs/PRESET[-bc][-HEAD][-seedN])")
     s.add_argument("--resume", action="store_true", help="continue the run in --out after its last finished round")
@@ -1102,11 +1106,7 @@ def build_parser() -> argparse.ArgumentParser:
              "mjxv meta-train --baseline runs/cpu --preset cpu --protocol sampled")
     s.add_argument("--baseline", type=pathlib.Path, required=True,
                    help="a train-baseline run folder (its newest checkpoint) or a round checkpoint")
-    s.add_argument("--preset", choices=PRESET_NAMES, default=None,
-                   help="smoke (CI-sized), cpu (2 cores, the cpu baseline), paper (K=5, for a GPU) (default: smoke)")
-    s.add_argument("--config", type=pathlib.Path, default=None, metavar="FILE",
-                   help="re-run a saved config: a run folder's config.json (or the folder); flags override its "
-                        "fields (default: none)")
+    _add_preset_config(s, "smoke (CI-sized), cpu (2 cores, the cpu baseline), paper (K=5, for a GPU)")
     s.add_argument("--out", type=pathlib.Path, default=None,
                    help="run folder (default: runs/meta-PRESET[-camK][-sampled][-seedN])")
     s.add_argument("--resume", action="store_true", help="continue the run in --out after its last checkpoint")
@@ -1172,12 +1172,7 @@ def build_parser() -> argparse.ArgumentParser:
              "mjxv reproduce --preset cpu",
              "mjxv reproduce --resume runs/reproduce-cpu",
              "mjxv reproduce --preset cpu --baseline runs/cpu --heldout-cameras 1,2 --seeds 3")
-    s.add_argument("--preset", choices=PRESET_NAMES, default=None,
-                   help="smoke (toy sizes, minutes), cpu (2 cores, about 2 h), paper (the paper's settings, a GPU) "
-                        "(default: smoke)")
-    s.add_argument("--config", type=pathlib.Path, default=None, metavar="FILE",
-                   help="re-run a saved config: a run folder's config.json (or the folder); flags override its "
-                        "fields (default: none)")
+    _add_preset_config(s, "smoke (toy sizes, minutes), cpu (2 cores, hours), paper (the paper's settings, a GPU)")
     s.add_argument("--out", type=pathlib.Path, default=None, help="run folder (default: runs/reproduce-PRESET)")
     s.add_argument("--resume", type=pathlib.Path, nargs="?", const=True, default=None, metavar="RUN",
                    help="continue the study in RUN (or in --out): finished cells are kept, the rest run (default: start "
