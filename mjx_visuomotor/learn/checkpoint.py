@@ -108,6 +108,8 @@ def restore(path: str | os.PathLike, like: Any, *, partial: bool = False) -> tup
     ocp = _ocp()
     meta = read_meta(path)
     path = _check_path(path)
+    if partial:
+        _check_items_match(path, like)
     device = jax.sharding.SingleDeviceSharding(jax.devices()[0])  # restored onto this process's first device
     abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype, sharding=device), like)
     ckpt = ocp.Checkpointer(ocp.CompositeCheckpointHandler())
@@ -122,6 +124,31 @@ def restore(path: str | os.PathLike, like: Any, *, partial: bool = False) -> tup
     finally:
         ckpt.close()
     return state, meta
+
+
+def _leaf_shapes(tree) -> dict[str, tuple]:
+    return {jax.tree_util.keystr(k): tuple(np.shape(v) if not hasattr(v, "shape") else v.shape)
+            for k, v in jax.tree_util.tree_flatten_with_path(tree)[0]}
+
+
+def _check_items_match(path: pathlib.Path, like: Any) -> None:
+    """A partial restore may leave out whole top-level items (e.g. the optimiser state), nothing inside one: every
+    item of `like` must match the stored item array for array (orbax would silently restore a subset)."""
+    ocp = _ocp()
+    try:
+        stored = _leaf_shapes(ocp.PyTreeCheckpointHandler().metadata(path / "state").tree)
+    except Exception as e:  # noqa: BLE001
+        raise CheckpointError(f"checkpoint {path}: cannot read its array metadata: {e}") from None
+    want = _leaf_shapes(like)
+    items = {k.split("]", 1)[0] + "]" for k in want}
+    have = {k: v for k, v in stored.items() if k.split("]", 1)[0] + "]" in items}
+    problems = [f"{k}: stored {have[k]} vs expected {want[k]}" for k in sorted(want) if k in have and have[k] != want[k]]
+    problems += [f"{k}: expected, not stored" for k in sorted(set(want) - set(have))]
+    problems += [f"{k}: stored, not expected" for k in sorted(set(have) - set(want))]
+    if problems:
+        raise CheckpointError(f"checkpoint {path}: its arrays do not fit the model its config describes (another "
+                              f"width, head, camera set or image size?): {'; '.join(problems[:4])}"
+                              + (f" (+{len(problems) - 4} more)" if len(problems) > 4 else ""))
 
 
 def load_policy(path: str | os.PathLike):
