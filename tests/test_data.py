@@ -15,6 +15,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from mjx_visuomotor import data as D
 from mjx_visuomotor.data import DatasetError, DemoLoader, Episode
@@ -502,3 +504,23 @@ def test_loader_drop_last_rounds_and_cameras(two_files):
         DemoLoader(two_files, ["external_3"], batch_size=4, seed=0)
     with pytest.raises(ValueError, match="no samples"):
         DemoLoader(two_files, CAMERAS, batch_size=4, seed=0, rounds=[5])
+
+
+# --- Property: a damaged file is refused with a DatasetError, never another exception --------------------------
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(cut=st.one_of(st.none(), st.floats(0.0, 0.999)),
+       flips=st.lists(st.tuples(st.floats(0.0, 0.999), st.integers(1, 255)), max_size=8))
+def test_a_damaged_file_reads_or_fails_with_a_dataset_error(valid_file, tmp_path, cut, flips):
+    path = tmp_path / f"damaged-{abs(hash((cut, tuple(flips))))}.hdf5"
+    raw = bytearray(valid_file.read_bytes())
+    for where, xor in flips:
+        raw[int(where * len(raw))] ^= xor
+    if cut is not None:
+        raw = raw[: int(cut * len(raw))]
+    path.write_bytes(bytes(raw))
+    try:
+        info = D.validate_dataset(path, deep=True)
+        for i in range(info.num_episodes):
+            D.read_episode(path, i)
+    except DatasetError as e:
+        assert str(path) in str(e)

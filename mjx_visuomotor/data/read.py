@@ -72,6 +72,9 @@ def _open_h5(path: str | os.PathLike, **kwargs) -> h5py.File:
         raise DatasetError(f"{path}: truncated or corrupt HDF5 file ({size} bytes on disk): {e}") from e
 
 
+H5_ERRORS = (KeyError, OSError, RuntimeError, ValueError, TypeError)  # what h5py raises on damaged structure
+
+
 def _attr(attrs: h5py.AttributeManager, name: str, where: str, kind: str) -> Any:
     """Fetch a required attribute and check its kind: 'int', 'bool', 'str' or 'json'."""
     if name not in attrs:
@@ -111,6 +114,8 @@ def _inspect(f: h5py.File, path: str) -> DatasetInfo:
         return _inspect_unprefixed(f, path)
     except DatasetError as e:
         raise DatasetError(f"{path}: {e}") from None
+    except H5_ERRORS as e:  # h5py's own, from a damaged object header or B-tree
+        raise DatasetError(f"{path}: damaged HDF5 structure ({type(e).__name__}: {e})") from None
 
 
 def _inspect_unprefixed(f: h5py.File, path: str) -> DatasetInfo:
@@ -196,6 +201,15 @@ def _inspect_unprefixed(f: h5py.File, path: str) -> DatasetInfo:
 
 def _deep_check(f: h5py.File, info: DatasetInfo) -> None:
     """Read every chunk (verifying checksums and decompression) and check floats are finite."""
+    try:
+        _deep_check_unwrapped(f, info)
+    except DatasetError:
+        raise
+    except H5_ERRORS as e:
+        raise DatasetError(f"{info.path}: damaged HDF5 structure ({type(e).__name__}: {e})") from None
+
+
+def _deep_check_unwrapped(f: h5py.File, info: DatasetInfo) -> None:
     for i in range(info.num_episodes):
         g = f[DATA_GROUP][demo_name(i)]
         keys = [spec.key for spec in FIELDS.values()] + [f"{OBS_GROUP}/{image_key(c)}" for c in info.cameras]
@@ -261,7 +275,7 @@ def read_episode(path_or_handle: str | os.PathLike | h5py.File, i: int, *, camer
             episode_success=_attr(g.attrs, ATTR_SUCCESS, name, "bool"),
             round=_attr(g.attrs, ATTR_ROUND, name, "int"),
         )
-    except (DatasetError, KeyError) as e:
+    except (DatasetError, *H5_ERRORS) as e:
         raise DatasetError(f"{where}: {e}") from e
 
 
