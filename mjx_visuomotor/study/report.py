@@ -28,6 +28,7 @@ SUMMARY_FIELDS = ["camera", "arm", "episodes", "seeds", *[f"{m}_{s}" for m, _ in
                                                          for s in ("mean", "std", "min", "max")]]
 WITHIN = 0.05  # "reaches the baseline level": within 5 points
 PAPER = {"meta_episodes": 40, "meta_success": 0.82, "without_episodes": 80}
+ARMS = ("scratch", "finetune", "maml")
 COLORS = {"scratch": "tab:red", "finetune": "tab:blue", "maml": "tab:green"}
 LABELS = {"scratch": "scratch (perception + policy, BC + DAgger)", "finetune": "fine-tune (baseline encoder)",
           "maml": "MAML init (meta-learned encoder)"}
@@ -321,7 +322,7 @@ def markdown(cfg, rows, summary, level, reach, history, base) -> str:
                      + ({True: "yes", False: "no", None: "undecided"}[ok] if "why" in e else "-")
                      + (f" ({e['why']})" if "why" in e else "") + " |")
     L.append("")
-    L += _comparison(cfg, reach, history)
+    L += _comparison(cfg, rows, summary, reach, history)
     # the tables
     L += ["## Results (mean over seeds, [min, max])", ""]
     for cam in [*cfg.heldout_cameras, *(["mean"] if len(cfg.heldout_cameras) > 1 else [])]:
@@ -354,7 +355,7 @@ def _needed(n: int | None, upto: int | None, max_n: int) -> str:
     return f"> {upto}" + ("" if upto == max_n else " (so far)")
 
 
-def _comparison(cfg, reach, history) -> list[str]:
+def _comparison(cfg, rows, summary, reach, history) -> list[str]:
     """The paper's numbers beside ours, and the reasons they can differ, stated from the measured table."""
     def has_data(k):
         return any(v is not None for v in reach[k]["closed_loop_success"]["measured_up_to"].values())
@@ -375,6 +376,17 @@ def _comparison(cfg, reach, history) -> list[str]:
          f"level: action accuracy " + ", ".join(f"{a} {_needed(acc.get(a), upto_acc[a], max_n)}" for a in cfg.arms)
          + "; closed loop " + ", ".join(f"{a} {_needed(cl.get(a), upto_cl[a], max_n)}" for a in cfg.arms) + ".", ""]
     why = []
+    at = PAPER["meta_episodes"]
+    accs = {a: next((s["action_accuracy_mean"] for s in summary if s["camera"] == (key if key == "mean" else int(key))
+                     and s["arm"] == a and s["episodes"] == at), None) for a in cfg.arms}
+    if any(v is not None for v in accs.values()):
+        why.append(f"the paper's own number, action accuracy {PAPER['meta_success']} at N = {at} with meta-learning: "
+                   f"here " + ", ".join(f"{a} {v:.3f}" for a, v in accs.items() if v is not None) + f" at N = {at}; "
+                   f"the level used above is this baseline's own accuracy at its camera "
+                   f"({_fmt(reach[key]['action_accuracy']['level'], 3)})")
+    if cl.get("maml") is not None and cl.get("finetune") is not None and cl["maml"] < cl["finetune"]:
+        why.append(f"MAML's initialisation reaches the closed-loop level at N = {cl['maml']}, fine-tuning the baseline "
+                   f"encoder at N = {cl['finetune']}: read it against the resolution below before calling it a gain")
     if "maml" in cl and "finetune" in cl and cl.get("maml") is not None and cl.get("finetune") is not None \
             and cl["maml"] >= cl["finetune"]:
         why.append("fine-tuning the baseline encoder with the same latent-matching loss already needs no more "
@@ -395,6 +407,12 @@ def _comparison(cfg, reach, history) -> list[str]:
                        f"closed-loop episodes each)"
                        + (f"; MAML's {maml} is {'at most' if 2 * maml <= own else 'more than'} half of that"
                           if maml is not None else ""))
+    half = [(r["closed_loop_hi"] - r["closed_loop_lo"]) / 2 for r in rows
+            if r["arm"] in ARMS and r.get("closed_loop_hi") is not None]
+    if half:
+        why.append(f"resolution: one cell's closed loop has a 95% interval of +-{np.median(half):.2f} (Wilson, "
+                   f"{cfg.eval_episodes} episodes) and seeds spread as wide (tables below), so arms whose "
+                   f"seed-means differ by less than about that at one N are not told apart by this run")
     why.append(f"sizes: the paper's figure is ResNet-18 at width 64 on a GPU with 80-120-episode cells; this run's "
                f"preset uses the encoder in its TrainConfig (width {cfg.train.policy.encoder.width}, "
                f"{cfg.train.image_size} px) and {cfg.seeds} seed(s); its closed-loop metric is stricter than the "
