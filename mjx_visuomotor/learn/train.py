@@ -614,12 +614,19 @@ def write_rows(json_path: pathlib.Path, csv_path: pathlib.Path, rows: list[dict]
     from mjx_visuomotor.data import atomic
 
     atomic.write_text(json_path, json.dumps(rows, indent=2) + "\n")
+    write_csv(csv_path, rows, fields)
+
+
+def write_csv(path: pathlib.Path, rows: list[dict], fields: list[str]) -> None:
+    """Rows as CSV (`fields` only, None or missing as empty), written atomically."""
+    from mjx_visuomotor.data import atomic
+
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore")
     w.writeheader()
     for row in rows:
         w.writerow({k: "" if row.get(k) is None else row.get(k, "") for k in fields})
-    atomic.write_text(csv_path, buf.getvalue())
+    atomic.write_text(path, buf.getvalue())
 
 
 def write_metrics(layout: RunLayout, history: list[dict]) -> None:

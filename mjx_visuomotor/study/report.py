@@ -136,7 +136,7 @@ def write_all(cfg, layout, rows: list[dict], base: dict | None) -> dict:
 
     train.write_rows(layout.results_json, layout.results_csv, rows, RESULT_FIELDS)
     summary = aggregate(rows, list(cfg.heldout_cameras))
-    _write_csv(layout.summary_csv, summary, SUMMARY_FIELDS)
+    train.write_csv(layout.summary_csv, summary, SUMMARY_FIELDS)
     level = baseline_level(rows, base)
     history = _baseline_history(base)
     plot(cfg, rows, summary, level, history, layout.figure)
@@ -147,20 +147,6 @@ def write_all(cfg, layout, rows: list[dict], base: dict | None) -> dict:
     atomic.write_text(layout.report, text)
     return {"results_csv": str(layout.results_csv), "summary_csv": str(layout.summary_csv),
             "figure": str(layout.figure), "report": str(layout.report), "reach": reach, "level": level}
-
-
-def _write_csv(path, rows, fields) -> None:
-    import csv
-    import io
-
-    from mjx_visuomotor.data import atomic
-
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore")
-    w.writeheader()
-    for r in rows:
-        w.writerow({k: "" if r.get(k) is None else r[k] for k in fields})
-    atomic.write_text(path, buf.getvalue())
 
 
 def _baseline_history(base: dict | None) -> list[dict]:
