@@ -152,22 +152,42 @@ def baseline_figures(base: dict) -> dict:
             "closed_loop_ci95": s.get("closed_loop_ci95"), "closed_loop_episodes": s.get("closed_loop_episodes")}
 
 
-def evaluate_at(params: dict, base: dict, camera: cameras.CameraConfig, cfg: AdaptConfig, tmp: pathlib.Path, *,
-                progress: bool = False) -> dict:
-    """Both metrics of `params` at `camera`, with the baseline run's held-out episodes and evaluation configs."""
+def heldout_at(base: dict, camera: cameras.CameraConfig, path: pathlib.Path, render_workers: int | str = "auto", *,
+               progress: bool = False) -> pathlib.Path | None:
+    """The baseline run's held-out episodes with an external view at `camera`: the file itself when it has one,
+    else a re-rendered copy written (atomically) to `path`; None when the run kept no held-out episodes."""
     from mjx_visuomotor import collect, data
+    from mjx_visuomotor.learn import train
+
+    src = train.RunLayout(base["run"]).heldout if base.get("run") is not None else None
+    if src is None or not src.is_file():
+        return None
+    if data.find_cameras(src, camera):
+        return src
+    return pathlib.Path(collect.rerender(src, path, [camera], image_size=base["image_size"],
+                                         render_workers=render_workers, overwrite=True,
+                                         progress=progress)["path"])
+
+
+def evaluate_at(params: dict, base: dict, camera: cameras.CameraConfig, cfg: AdaptConfig, tmp: pathlib.Path, *,
+                heldout: pathlib.Path | None = None, progress: bool = False) -> dict:
+    """Both metrics of `params` at `camera`, with the baseline run's held-out episodes and evaluation configs.
+
+    heldout: those episodes already re-rendered at `camera` (`heldout_at`), so that a study scoring many cells
+    at one camera renders them once; default: re-rendered into tmp here."""
+    from mjx_visuomotor import data
     from mjx_visuomotor.learn import evaluate, train
     from mjx_visuomotor.sim import env as envm
 
     tcfg = base["train"]
     size = base["image_size"]
-    heldout = train.RunLayout(base["run"]).heldout if base.get("run") is not None else None
+    src = heldout
+    if src is None:
+        src = heldout_at(base, camera, tmp / "heldout.hdf5", cfg.render_workers, progress=progress)
+    elif not data.find_cameras(src, camera):
+        raise ValueError(f"evaluate_at: heldout={str(src)!r} has no external view at {camera}")
     acc = None
-    if heldout is not None and heldout.is_file():
-        src = heldout
-        if not data.find_cameras(src, camera):
-            src = collect.rerender(src, tmp / "heldout.hdf5", [camera], image_size=size,
-                                   render_workers=cfg.render_workers, overwrite=True, progress=progress)["path"]
+    if src is not None:
         acc = evaluate.action_accuracy(params, base["policy"], src, camera_config=camera, tolerance=cfg.tolerance,
                                        image_size=size)
     cl = None
@@ -185,9 +205,11 @@ def evaluate_at(params: dict, base: dict, camera: cameras.CameraConfig, cfg: Ada
 
 
 def adapt(base: dict, camera: cameras.CameraConfig, cfg: AdaptConfig, *, arm: str, init: Any = None,
-          out_dir: str | None = None, progress: bool = False, log: Callable[[str], None] | None = None) -> dict:
+          out_dir: str | None = None, heldout: pathlib.Path | None = None, progress: bool = False,
+          log: Callable[[str], None] | None = None) -> dict:
     """Run one arm at `camera` (see the module docstring). base: `meta_train.load_baseline`'s dict; init: the
-    meta-learned theta (arm "maml"). Writes out_dir/{data/adapt.hdf5, checkpoint/, summary.json} when given."""
+    meta-learned theta (arm "maml"); heldout: see `evaluate_at`. Writes out_dir/{data/adapt.hdf5, checkpoint/,
+    summary.json} when given."""
     import tempfile
 
     from mjx_visuomotor.data import atomic
@@ -235,7 +257,7 @@ def adapt(base: dict, camera: cameras.CameraConfig, cfg: AdaptConfig, *, arm: st
         params = meta.join_encoder(theta, frozen)
         t0 = time.perf_counter()
         say(f"{arm}: evaluating at the new camera")
-        metrics = evaluate_at(params, base, camera, cfg, tmp, progress=progress)
+        metrics = evaluate_at(params, base, camera, cfg, tmp, heldout=heldout, progress=progress)
         timing["eval_s"] = time.perf_counter() - t0
     acc, cl = metrics["action_accuracy"], metrics["closed_loop"]
     result = {"arm": arm, "camera": camera.to_dict(), "episodes": cfg.episodes if arm != "none" else 0,

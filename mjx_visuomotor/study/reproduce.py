@@ -143,7 +143,7 @@ PRESETS: dict[str, StudyConfig] = {
         heldout_cameras=(1,), episodes=(1, 2), seeds=2,
         adapt=adapt.AdaptConfig(steps=10, batch_size=32, eval_episodes=4, render_workers=1), zero_shot_episodes=4),
     "cpu": StudyConfig(
-        train=presets.CPU, meta=meta_train.PRESETS["cpu"], heldout_cameras=(1, 2), episodes=(5, 10, 20, 40),
+        train=presets.CPU, meta=meta_train.PRESETS["cpu"], heldout_cameras=(1, 2), episodes=(10, 20, 40),
         seeds=3, adapt=adapt.AdaptConfig(steps=200, eval_episodes=50)),
     "paper": StudyConfig(
         train=presets.PAPER, meta=meta_train.PRESETS["paper"], heldout_cameras=(1, 2, 3, 4, 5),
@@ -287,7 +287,7 @@ def reproduce(cfg: StudyConfig, run_dir, *, baseline=None, resume: bool = False,
     bar = _bar(sum(costs), progress)
     if bar is not None:  # log lines above the bar, not through it
         say = _above(bar, say)
-    state: dict[str, Any] = {"base": None, "meta": {}}
+    state: dict[str, Any] = {"base": None, "meta": {}, "heldout": {}}
     rows = _done_rows(layout)
     say(f"reproduce: {len(tasks)} tasks ({sum(k == 'cell' for k, _ in tasks)} cells) -> {layout.root}"
         + (f"; {len(rows)} result(s) already there" if rows else ""))
@@ -411,7 +411,7 @@ def run_cell(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, say
     acfg = dataclasses.replace(cfg.adapt, episodes=cell.episodes, seed=cell.seed)
     if cell.arm == ZERO_SHOT:
         acfg = dataclasses.replace(acfg, eval_episodes=cfg.zero_shot_eval_episodes)
-        res = adapt.adapt(base, camera, acfg, arm="none")
+        res = adapt.adapt(base, camera, acfg, arm="none", heldout=_heldout(cfg, layout, state, cell.camera))
         row = _row(cell, res["action_accuracy"], res["action_accuracy_ci95"], res["closed_loop_success"],
                    res["closed_loop_ci95"], res["closed_loop_episodes"])
     elif cell.arm in ("finetune", "maml"):
@@ -424,22 +424,35 @@ def run_cell(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, say
         else:
             acfg = dataclasses.replace(acfg, normalize=cfg.meta.meta.normalize,
                                        action_weight=cfg.meta.meta.action_weight)
-        res = adapt.adapt(base, camera, acfg, arm=cell.arm, init=init)
+        res = adapt.adapt(base, camera, acfg, arm=cell.arm, init=init,
+                          heldout=_heldout(cfg, layout, state, cell.camera))
         row = _row(cell, res["action_accuracy"], res["action_accuracy_ci95"], res["closed_loop_success"],
                    res["closed_loop_ci95"], res["closed_loop_episodes"])
         row.update(final_loss=res["loss_last"], loss_first=res["loss_first"])
     else:
-        row = _scratch(cfg, layout, base, cell, acfg, say)
+        row = _scratch(cfg, layout, state, cell, acfg, say)
     row["seconds"] = round(time.perf_counter() - t0, 2)
     return row
 
 
-def _scratch(cfg: StudyConfig, layout: StudyLayout, base: dict, cell: Cell, acfg, say) -> dict:
+def _heldout(cfg: StudyConfig, layout: StudyLayout, state: dict, camera: int) -> pathlib.Path | None:
+    """The baseline's held-out episodes at canonical `camera`, rendered once per study call into work/ (every
+    cell at that camera scores on the same file, so it is the same pixels whichever cell renders it)."""
+    if camera not in state["heldout"]:
+        layout.work.mkdir(parents=True, exist_ok=True)
+        state["heldout"][camera] = adapt.heldout_at(state["base"], cameras.CANONICAL[camera],
+                                                    layout.work / f"heldout-cam{camera}.hdf5",
+                                                    cfg.adapt.render_workers)
+    return state["heldout"][camera]
+
+
+def _scratch(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, acfg, say) -> dict:
     """BC + DAgger from scratch at the new camera in work/ (resumed after an interruption), scored like the rest."""
     import tempfile
 
     from mjx_visuomotor.learn import checkpoint
 
+    base = state["base"]
     tcfg = scratch_config(cfg, cell)
     run = layout.work / f"scratch-cam{cell.camera}-n{cell.episodes}-s{cell.seed}"
     resume = (run / "config.json").is_file()
@@ -449,7 +462,8 @@ def _scratch(cfg: StudyConfig, layout: StudyLayout, base: dict, cell: Cell, acfg
     params, pcfg, _ = checkpoint.load_policy(checkpoint.latest(run / "checkpoints"))
     scored = {**base, "policy": pcfg}
     with tempfile.TemporaryDirectory(prefix="mjxv-study-") as tmp:
-        metrics = adapt.evaluate_at(params, scored, cameras.CANONICAL[cell.camera], acfg, pathlib.Path(tmp))
+        metrics = adapt.evaluate_at(params, scored, cameras.CANONICAL[cell.camera], acfg, pathlib.Path(tmp),
+                                    heldout=_heldout(cfg, layout, state, cell.camera))
     acc, cl = metrics["action_accuracy"], metrics["closed_loop"]
     shutil.rmtree(run, ignore_errors=True)
     row = _row(cell, acc["accuracy"], list(acc["accuracy_ci"]), cl["success_rate"], list(cl["success_ci"]),
