@@ -193,6 +193,18 @@ def _object_configs(args, start: int = 0):
     own noise (ids key every random draw) instead of copies of the file's first ones."""
     from mjx_visuomotor.sim import objects
 
+    if getattr(args, "objects_file", None) is not None:
+        try:
+            oc = objects.read_object_configs(args.objects_file)
+        except ValueError as e:
+            raise UsageError(f"--objects-file: {e}") from None
+        n = len(oc) if args.episodes is None else args.episodes
+        if n > len(oc):
+            raise UsageError(f"--episodes {n}: --objects-file {args.objects_file} holds only {len(oc)} object "
+                             f"configurations")
+        return oc[:n], list(range(start, start + n))
+    if args.episodes is None:
+        args.episodes = 20
     if args.canonical:
         if args.episodes > objects.N_CANONICAL:
             raise UsageError(f"--episodes with --canonical takes the first N of the {objects.N_CANONICAL} canonical "
@@ -837,6 +849,9 @@ def _cmd_adapt(args) -> Work:
     _at_least(args, 0, "episodes", "steps", "eval_episodes")
     _at_least(args, 1, "batch_size")
     _check_seed(args)
+    if args.camera is None:
+        raise UsageError("give --camera INDEX|AZ,EL,DIST,FOVY: the moved external camera (or --config of an earlier "
+                         "run)")
     if (args.meta is None) == (args.baseline is None):
         raise UsageError("give exactly one of --meta RUN (a meta-train run; every arm) or --baseline RUN (a "
                          "train-baseline run; arms finetune and none)")
@@ -886,6 +901,14 @@ def _cmd_adapt(args) -> Work:
             shutil.rmtree(out)
         r = adapt.adapt(base, camera, cfg, arm=args.arm, init=init, out_dir=out, progress=not args.no_progress,
                         log=lambda s: print(s, file=sys.stderr))
+        from mjx_visuomotor.data import atomic
+
+        saved = {"meta": None if args.meta is None else str(args.meta.absolute()),
+                 "baseline": None if args.baseline is None else str(args.baseline.absolute()),
+                 "camera": str(args.camera) if isinstance(args.camera, int) else args.camera.raw,
+                 **{k: getattr(args, k) for k in RERUN_FIELDS["adapt"] if k not in ("meta", "baseline", "camera")}}
+        atomic.write_text(out / "config.json", json.dumps({"adapt": saved}, indent=2) + "\n")
+        r["config_file"] = str(out / "config.json")
         if args.json:
             print(json.dumps(r, indent=2, default=str))
             return 0
@@ -1005,8 +1028,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = _add(sub, "expert", _cmd_expert, "Run the scripted expert closed loop and report its success rate.",
              "mjxv expert --episodes 100 --seed 3 --backend mujoco")
-    s.add_argument("--episodes", type=int, default=20, help="episodes (with --canonical: the first N, N <= 20)")
-    s.add_argument("--canonical", action="store_true", help="use the canonical object configurations, else sample")
+    s.add_argument("--episodes", type=int, default=None,
+                   help="episodes (default: 20; with --canonical: the first N, N <= 20; with --objects-file: the first "
+                        "N of the file, default all)")
+    og = s.add_mutually_exclusive_group()
+    og.add_argument("--canonical", action="store_true", help="use the canonical object configurations, else sample")
+    og.add_argument("--objects-file", type=pathlib.Path, default=None, metavar="FILE",
+                    help="object configurations to run: a JSON list of {cube_x, cube_y, cube_yaw, target_x, "
+                         "target_y} (or of those 5 numbers), or a .npy (N, 5) array; each is validated (default: "
+                         "none, sample them from --seed)")
     s.add_argument("--backend", **backend)
     s.add_argument("--seed", **seed)
 
@@ -1018,8 +1048,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--append", action="store_true",
                    help="add the episodes to the existing --out (crash-safe; same cameras and --size; sampled "
                         "object configurations continue --seed's sequence after the file's episodes)")
-    s.add_argument("--episodes", type=int, default=20, help="episodes (with --canonical: the first N, N <= 20)")
-    s.add_argument("--canonical", action="store_true", help="use the canonical object configurations, else sample")
+    s.add_argument("--episodes", type=int, default=None,
+                   help="episodes (default: 20; with --canonical: the first N, N <= 20; with --objects-file: the first "
+                        "N of the file, default all)")
+    og = s.add_mutually_exclusive_group()
+    og.add_argument("--canonical", action="store_true", help="use the canonical object configurations, else sample")
+    og.add_argument("--objects-file", type=pathlib.Path, default=None, metavar="FILE",
+                    help="object configurations to run: a JSON list of {cube_x, cube_y, cube_yaw, target_x, "
+                         "target_y} (or of those 5 numbers), or a .npy (N, 5) array; each is validated (default: "
+                         "none, sample them from --seed)")
     _add_cameras(s, "canonical")
     s.add_argument("--size", type=int, default=84, help="image height = width, px")
     s.add_argument("--noise", type=float, default=0.0, help="std of the executed-action noise, m (labels stay clean)")
@@ -1147,8 +1184,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--meta", type=pathlib.Path, default=None, help="a meta-train run folder, for any arm (default: none)")
     g.add_argument("--baseline", type=pathlib.Path, default=None,
                    help="a train-baseline run folder, for arms finetune and none without meta-training (default: none)")
-    s.add_argument("--camera", type=_adapt_camera, required=True, metavar="INDEX|AZ,EL,DIST,FOVY",
-                   help="the moved external camera: a canonical index 0-5 or azimuth,elevation,distance,fovy")
+    s.add_argument("--camera", type=_adapt_camera, default=None, metavar="INDEX|AZ,EL,DIST,FOVY",
+                   help="the moved external camera: a canonical index 0-5 or azimuth,elevation,distance,fovy "
+                        "(required, unless --config gives it; default: none)")
     s.add_argument("--episodes", type=int, default=10, help="new episodes rendered at the camera")
     s.add_argument("--arm", choices=("maml", "finetune", "none"), default="maml",
                    help="maml: start from the meta-learned encoder; finetune: from the baseline encoder; none: no "
@@ -1164,6 +1202,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", **workers)
     s.add_argument("--json", action="store_true", help="print everything as JSON")
     s.add_argument("--no-progress", action="store_true", help="no progress bars")
+    s.add_argument("--config", type=pathlib.Path, default=None, metavar="FILE",
+                   help="re-run a saved adaptation: the config.json of an earlier --out (or the folder); flags given "
+                        "here override its values (default: none)")
 
     s = _add(sub, "reproduce", _cmd_reproduce,
              "The paper's study end to end: baseline, meta-training, then the scratch / fine-tune / MAML arms at "
@@ -1198,8 +1239,60 @@ def build_parser() -> argparse.ArgumentParser:
 # ---------------------------------------------------------------------------------------------------------
 # Entry point
 # ---------------------------------------------------------------------------------------------------------
+# Commands re-run from the config.json saved in their output folder (`--config`): the fields it holds (argparse
+# dests; a flag given on the command line overrides the file's value).
+RERUN_FIELDS = {"adapt": ("meta", "baseline", "camera", "episodes", "arm", "steps", "lr", "batch_size", "eval_episodes",
+                          "seed", "workers")}
+
+
+def _rerun_config(args, argv) -> dict:
+    """The saved invocation of `--config FILE` (an output folder's config.json, or the folder), validated; a
+    source flag (--meta / --baseline) on the command line replaces the file's source."""
+    fields = RERUN_FIELDS[args.command]
+    path = args.config / "config.json" if args.config.is_dir() else args.config
+    if not path.is_file():
+        raise UsageError(f"--config {args.config}: no such file (the config.json of an `mjxv {args.command}` output "
+                         f"folder, or the folder)")
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise UsageError(f"--config {path}: not readable JSON ({e})") from None
+    section = d.get(args.command) if isinstance(d, dict) else None
+    if not isinstance(section, dict):
+        have = sorted(d) if isinstance(d, dict) else type(d).__name__
+        raise UsageError(f"--config {path}: no {args.command!r} section (it holds {have}); give the config.json "
+                         f"that `mjxv {args.command}` wrote")
+    unknown = sorted(set(section) - set(fields))
+    if unknown:
+        raise UsageError(f"--config {path}: unknown field(s) {unknown} for mjxv {args.command}; the fields are "
+                         f"{list(fields)}")
+    actions = {a.dest: a for a in args.parser._actions}
+    out = {}
+    for k, v in section.items():
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float, str))):
+            raise UsageError(f"--config {path}: {k}={json.dumps(v)} must be a number or a string")
+        choices = actions[k].choices
+        if choices is not None and v is not None and v not in choices:
+            raise UsageError(f"--config {path}: {k}={v!r} must be one of {list(choices)}")
+        out[k] = v  # argparse converts a string default through the flag's type, as if typed on the command line
+    given = sys.argv[1:] if argv is None else [str(a) for a in argv]
+    if any(a.split("=")[0] in ("--meta", "--baseline") for a in given):
+        out.pop("meta", None)
+        out.pop("baseline", None)
+    return out
+
+
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command in RERUN_FIELDS and args.config is not None:
+        try:  # the file's values become the defaults, so flags on the command line still win
+            args.parser.set_defaults(**_rerun_config(args, argv))
+        except UsageError as e:
+            args.parser.print_usage(sys.stderr)
+            print(f"mjxv {args.command}: error: {e}", file=sys.stderr)
+            return 2
+        args = parser.parse_args(argv)
     name = f"mjxv {args.command}"
     out = getattr(args, "out", None)
     existed = out is not None and out.exists()

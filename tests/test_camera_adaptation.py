@@ -115,6 +115,43 @@ def test_adapt_arms_through_the_cli(meta_run, tmp_path, capsys):
     rc = cli.main(["evaluate", "--checkpoint", str(tmp_path / "maml" / "checkpoint"), "--camera", "90,30,0.9,50",
                    "--episodes", "0", "--no-progress", "--workers", "1"])
     assert rc == 0
+    # the saved config re-runs the same adaptation: same data, same steps, same metrics
+    saved = json.loads((tmp_path / "maml" / "config.json").read_text())["adapt"]
+    assert saved["arm"] == "maml" and saved["camera"] == "1" and saved["steps"] == 3 and saved["baseline"] is None
+    rc = cli.main(["adapt", "--config", str(tmp_path / "maml"), "--out", str(tmp_path / "again"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    again = json.loads((tmp_path / "again" / "summary.json").read_text())
+    for k in ("loss_first", "loss_last", "action_accuracy", "closed_loop_success", "episodes", "steps"):
+        assert again[k] == outs["maml"][k], k
+    # a flag overrides the file's value; a source flag replaces the file's source
+    rc = cli.main(["adapt", "--config", str(tmp_path / "maml"), "--arm", "none", "--episodes", "0",
+                   "--eval-episodes", "1", "--out", str(tmp_path / "over"), "--json", "--no-progress"])
+    assert rc == 0 and json.loads(capsys.readouterr().out)["arm"] == "none"
+    base_run = str(meta_train.load_meta(meta_run)["baseline"]["run"])
+    rc = cli.main(["adapt", "--config", str(tmp_path / "maml"), "--baseline", base_run, "--arm", "finetune",
+                   "--eval-episodes", "0", "--out", str(tmp_path / "src"), "--no-progress"])
+    assert rc == 0
+    assert json.loads((tmp_path / "src" / "config.json").read_text())["adapt"]["baseline"] == base_run
+    # bad config files: exit 2 before any work, naming the file and the field
+    (tmp_path / "bad").mkdir()
+    cases = {"notjson": ("{", "not readable JSON"),
+             "other": (json.dumps({"train": {}}), "no 'adapt' section (it holds ['train'])"),
+             "unknown": (json.dumps({"adapt": {"stepz": 3}}), "unknown field(s) ['stepz']"),
+             "arm": (json.dumps({"adapt": {**saved, "arm": "mam"}}), "arm='mam' must be one of"),
+             "list": (json.dumps({"adapt": {**saved, "steps": [3]}}), "steps=[3] must be a number or a string"),
+             "neg": (json.dumps({"adapt": {**saved, "steps": -1}}), "--steps must be >= 0, got -1")}
+    for name, (text, message) in cases.items():
+        f = tmp_path / "bad" / f"{name}.json"
+        f.write_text(text)
+        rc = cli.main(["adapt", "--config", str(f), "--out", str(tmp_path / "never")])
+        err = capsys.readouterr().err
+        assert rc == 2 and message in err, (name, err)
+    rc = cli.main(["adapt", "--config", str(tmp_path / "nowhere"), "--out", str(tmp_path / "never")])
+    assert rc == 2 and "no such file" in capsys.readouterr().err
+    assert cli.main(["adapt", "--meta", str(meta_run), "--out", str(tmp_path / "never")]) == 2
+    assert "give --camera" in capsys.readouterr().err
+    assert not (tmp_path / "never").exists()
 
 
 def test_adapt_fit_lowers_the_loss_and_keeps_the_frozen_part(meta_run):

@@ -6,6 +6,7 @@ this test: orbax's partial restore silently restored a subset when the config as
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import jax
 import numpy as np
@@ -60,4 +61,4 @@ def test_a_checkpoint_loads_only_into_the_model_it_was_saved_from(saved, edit):
     # loss weight, which image key feeds an encoder; the latter fails at use, naming the missing camera)
     assert jax.tree.structure(loaded) == jax.tree.structure(params)
     assert all(np.shape(a) == np.shape(b) for a, b in zip(jax.tree.leaves(loaded), jax.tree.leaves(params)))
-    assert cfg == policy.config_from_dict(meta_policy)
+    assert cfg == dataclasses.replace(policy.config_from_dict(meta_policy), image_size=SIZE)

@@ -354,3 +354,58 @@ def test_ctrl_c_stops_promptly_and_leaves_the_old_output(tmp_path, dataset):
     assert "Traceback" not in "".join(err) and "KeyboardInterrupt" not in "".join(err)
     assert out.read_bytes() == before
     assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(temp)]
+
+
+def test_an_objects_file_is_validated_entry_by_entry_before_any_work(tmp_path, no_work, capsys):
+    """Unreachable, overlapping, NaN, malformed or unknown-key object configurations: exit 2, naming the entry."""
+    good = {"cube_x": 0.45, "cube_y": -0.1, "cube_yaw": 0.2, "target_x": 0.58, "target_y": 0.12}
+    files = {
+        "off_table.json": [good, {**good, "cube_x": 0.9}],
+        "overlap.json": [{**good, "target_x": 0.46, "target_y": -0.09}],
+        "nan.json": [[0.45, -0.1, "NaN", 0.58, 0.12]],
+        "short.json": [[0.45, -0.1, 0.2]],
+        "typo.json": [{**{k: v for k, v in good.items() if k != "cube_yaw"}, "cube_yw": 0.2}],
+        "yaw.json": {"object_configs": [{**good, "cube_yaw": 1.5}]},
+        "empty.json": [],
+        "scalar.json": 3,
+    }
+    for name, obj in files.items():
+        (tmp_path / name).write_text(json.dumps(obj))
+    (tmp_path / "bad.json").write_text("[{")
+    np.save(tmp_path / "wide.npy", np.zeros((2, 6)))
+    cases = [
+        ("off_table.json", "entry 1: object config field cube_x=0.9000 is unreachable: must be in [0.38, 0.62] m"),
+        ("overlap.json", "entry 0: object config overlaps: cube (0.450, -0.100) is within"),
+        ("nan.json", "entry 0: expected 5 numbers"),
+        ("short.json", "entry 0: expected 5 numbers ['cube_x', 'cube_y', 'cube_yaw', 'target_x', 'target_y']"),
+        ("typo.json", "entry 0: unknown key(s) ['cube_yw']; missing ['cube_yaw']"),
+        ("yaw.json", "entry 0: object config field cube_yaw=1.5000 must be in [-0.5236, 0.5236] rad"),
+        ("empty.json", "holds no object configs"),
+        ("scalar.json", "expected a JSON list of object configs"),
+        ("bad.json", "not readable JSON"),
+        ("wide.npy", "expected a numeric (N, 5) array"),
+        ("missing.json", "no such file"),
+    ]
+    out = tmp_path / "out" / "o.hdf5"
+    for name, message in cases:
+        rc = cli.main(["collect", "--objects-file", str(tmp_path / name), "--out", str(out)])
+        err = capsys.readouterr().err
+        assert rc == 2 and "--objects-file: " in err and message in err, (name, err)
+    np.save(tmp_path / "two.npy", np.array([list(good.values())] * 2))
+    rc = cli.main(["collect", "--objects-file", str(tmp_path / "two.npy"), "--episodes", "3", "--out", str(out)])
+    assert rc == 2 and "holds only 2 object configurations" in capsys.readouterr().err
+    rc, _, err, _ = mjxv("collect", "--objects-file", tmp_path / "two.npy", "--canonical", "--out", out)
+    assert rc == 2 and "not allowed with argument" in err
+    assert not out.parent.exists()
+
+
+def test_collect_from_an_objects_file_records_those_configurations(tmp_path):
+    rows = [[0.40, 0.15, -0.3, 0.60, -0.15], [0.55, -0.18, 0.0, 0.40, 0.10]]
+    (tmp_path / "oc.json").write_text(json.dumps(rows))
+    path = tmp_path / "d.hdf5"
+    rc, _, err, _ = mjxv("collect", "--objects-file", tmp_path / "oc.json", "--episodes", "1", "--cameras",
+                         "baseline", *SMALL, "--out", path)
+    assert rc == 0, err
+    info = data.validate_dataset(path)
+    assert info.num_episodes == 1
+    assert list(data.read_episode(path, 0).object_config.values()) == pytest.approx(rows[0])

@@ -40,3 +40,67 @@ def test_batch_validation_names_the_index():
         objects.validate_object_configs(rows)
     with pytest.raises(ValueError, match="shape"):
         objects.validate_object_configs(rows[:, :4])
+
+
+# --- properties: the validator is sound (what it accepts is physically a valid start), the file reader total ----
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+SPECIAL = st.sampled_from([np.nan, np.inf, -np.inf])
+# ranges a little wider than the spawn region (x 0.38-0.62, y +-0.2, yaw +-0.52), so both sides of every bound occur
+X = st.one_of(st.floats(0.34, 0.66), SPECIAL)
+Y = st.one_of(st.floats(-0.24, 0.24), SPECIAL)
+YAW = st.one_of(st.floats(-0.6, 0.6), SPECIAL)
+ROWS = st.tuples(X, Y, YAW, X, Y)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(row=ROWS)
+def test_an_accepted_object_config_resets_to_a_clear_reachable_start(c_env, row):
+    import jax
+
+    from mjx_visuomotor.sim import scene
+
+    row = np.array(row, np.float64)
+    try:
+        objects.validate_object_config(row)
+    except ValueError as e:
+        assert any(f"{f}=" in str(e) for f in objects.FIELDS) or "overlaps" in str(e), str(e)
+        return
+    s = c_env.reset(jax.random.PRNGKey(0), row[None])
+    sc = scene.SceneConfig()
+    cube, target = np.asarray(s.cube_pos)[0], np.asarray(s.target_pos)[0]
+    np.testing.assert_allclose(cube[:2], row[:2], atol=1e-6)
+    np.testing.assert_allclose(target[:2], row[3:], atol=1e-6)
+    assert np.all(objects.SPAWN_LOW - 1e-9 <= cube[:2]) and np.all(cube[:2] <= objects.SPAWN_HIGH + 1e-9)
+    # no point of the (yawed) cube's footprint lies on the target square
+    u = np.linspace(-1, 1, 15) * sc.cube_half_size
+    gx, gy = np.meshgrid(u, u)
+    c, sn = np.cos(row[2]), np.sin(row[2])
+    pts = np.stack([cube[0] + c * gx - sn * gy, cube[1] + sn * gx + c * gy], -1).reshape(-1, 2)
+    assert not np.any(np.all(np.abs(pts - target[:2]) <= sc.target_half_size, axis=-1))
+
+
+JSON_VALUE = st.recursive(st.one_of(st.none(), st.booleans(), st.floats(-1, 1), st.integers(-2, 2),
+                                    st.sampled_from(list(objects.FIELDS) + ["x"])),
+                          lambda inner: st.lists(inner, max_size=6)
+                          | st.dictionaries(st.sampled_from(list(objects.FIELDS) + ["x", "object_configs"]), inner,
+                                            max_size=6), max_leaves=30)
+GOOD = [0.40, 0.15, -0.3, 0.60, -0.15]
+
+
+@settings(max_examples=200, deadline=None)
+@given(obj=st.one_of(JSON_VALUE, st.lists(st.one_of(st.just(GOOD), st.lists(st.floats(0.3, 0.7), min_size=5,
+                                                                               max_size=5)), max_size=4)))
+def test_an_objects_file_either_loads_valid_rows_or_names_the_file(tmp_path_factory, obj):
+    import json
+
+    path = tmp_path_factory.mktemp("oc") / "oc.json"
+    path.write_text(json.dumps(obj))
+    try:
+        rows = objects.read_object_configs(path)
+    except ValueError as e:
+        assert str(path) in str(e), str(e)
+        return
+    assert rows.dtype == np.float64 and rows.ndim == 2 and rows.shape[1] == 5 and len(rows) >= 1
+    objects.validate_object_configs(rows)

@@ -186,3 +186,31 @@ def test_config_mappings_become_hashable_pairs():
     assert cfg.cameras == (("external_1", "external"), ("hand", "hand"))
     assert cfg.encoder_config("hand") is GN and cfg.encoder_config("external") == nets.EncoderConfig()
     assert hash(cfg) == hash(policy.PolicyConfig(cameras=cfg.cameras, encoder_overrides=cfg.encoder_overrides))
+
+
+def test_a_loaded_policy_refuses_frames_of_another_size_before_any_work():
+    """The pooled heads run at any resolution, so without `image_size` a wrong size would give wrong actions."""
+    from mjx_visuomotor.learn import evaluate
+
+    free = policy.PolicyConfig(encoder=GN, hidden=(8,))
+    cfg = policy.PolicyConfig(encoder=GN, hidden=(8,), image_size=SIZE)
+    params = policy.init(KEY, cfg)
+    assert jax.tree.structure(params) == jax.tree.structure(policy.init(KEY, free, SIZE))
+    small = {k: v for k, v in _batch(2, size=64).items() if k != "actions"}
+    assert jax.eval_shape(policy.make_act(free), params, small).shape == (2, 4)  # what the check is for
+    assert jax.eval_shape(policy.make_act(cfg), params, {k: v for k, v in _batch(2).items()
+                                                          if k != "actions"}).shape == (2, 4)
+    with pytest.raises(ValueError, match=r"obs\['images'\]\['hand'\] is 64x64 pixels; this policy was trained on "
+                                         r"84x84 frames"):
+        policy.make_act(cfg)(params, small)
+    with pytest.raises(ValueError, match="64x64"):
+        policy.loss(params, _batch(2, size=64), cfg)
+    with pytest.raises(ValueError, match=r"image_size=64 but this policy was trained on 84x84"):
+        evaluate.closed_loop_success(params, cfg, cameras.BASELINE, 2, image_size=64)
+    with pytest.raises(ValueError, match=r"image_size=\(64, 64\) but PolicyConfig.image_size=84"):
+        policy.init(KEY, cfg, (64, 64))
+    for bad in (0, 8.5, True, "84"):
+        with pytest.raises(ValueError, match=r"PolicyConfig.image_size="):
+            policy.PolicyConfig(image_size=bad)
+    assert policy.config_from_dict(policy.config_to_dict(cfg)) == cfg
+    assert "image_size" not in policy.config_to_dict(free)  # configs saved before the field read back unchanged

@@ -81,8 +81,9 @@ def test_plan_runs_zero_shot_then_meta_then_whole_seeds():
     kinds = [k for k, _ in tasks]
     assert kinds[0] == "baseline" and kinds[1:7] == ["zero_shot"] * 6 and kinds[7] == "meta"
     cells = [w for k, w in tasks if k == "cell"]
-    assert len(cells) == 2 * 4 * 3 * 3 and len(set(cells)) == len(cells)
-    assert [c.seed for c in cells[:12]] == [0] * 12  # seed-major within a camera
+    n = len(cfg.episodes)
+    assert len(cells) == len(cfg.heldout_cameras) * n * 3 * cfg.seeds and len(set(cells)) == len(cells)
+    assert [c.seed for c in cells[:3 * n]] == [0] * 3 * n and cells[3 * n].seed == 1  # seed-major per camera
     assert all(reproduce.task_cost(cfg, k, w) > 0 for k, w in tasks)
 
 
@@ -269,3 +270,23 @@ def test_a_finished_meta_run_of_another_config_is_refused(study_a, tmp_path):
     cfg_path.write_text(json.dumps(saved))
     with pytest.raises(ValueError, match=r"finished meta-train run of another config: seed: 5 vs 0"):
         reproduce.reproduce(_slice(), copy, resume=True, progress=False, log=None)
+
+
+def test_cells_at_one_camera_share_one_rendering_of_the_heldout_episodes(smoke_baseline, tmp_path):
+    """`adapt.heldout_at` renders the baseline's held-out episodes once; scoring on it equals the per-call path."""
+    from mjx_visuomotor import cameras, data
+    from mjx_visuomotor.learn import meta_train
+
+    base = meta_train.load_baseline(smoke_baseline)
+    cfg = dataclasses.replace(_slice().adapt, eval_episodes=0, render_workers=1)
+    own = train.RunLayout(smoke_baseline).heldout
+    assert adapt.heldout_at(base, cameras.CANONICAL[0], tmp_path / "h0.hdf5") == own  # has that view already
+    assert not (tmp_path / "h0.hdf5").exists()
+    shared = adapt.heldout_at(base, cameras.CANONICAL[1], tmp_path / "h1.hdf5", 1)
+    assert shared == tmp_path / "h1.hdf5" and data.find_cameras(shared, cameras.CANONICAL[1])
+    a = adapt.evaluate_at(base["params"], base, cameras.CANONICAL[1], cfg, tmp_path)
+    b = adapt.evaluate_at(base["params"], base, cameras.CANONICAL[1], cfg, tmp_path, heldout=shared)
+    assert a["action_accuracy"]["correct"] == b["action_accuracy"]["correct"]
+    assert a["action_accuracy"]["n"] == b["action_accuracy"]["n"] > 0
+    with pytest.raises(ValueError, match="has no external view at"):
+        adapt.evaluate_at(base["params"], base, cameras.CANONICAL[2], cfg, tmp_path, heldout=shared)

@@ -159,7 +159,7 @@ def test_dagger_stores_the_experts_label_not_the_executed_action(full_run):
 def test_checkpoints_load_as_a_policy(full_run):
     root, _ = full_run
     params, cfg, meta = checkpoint.load_policy(checkpoint.latest(train.RunLayout(root).checkpoints))
-    assert cfg == TINY.policy and meta["round"] == 1 and meta["image_size"] == TINY.image_size
+    assert cfg == dataclasses.replace(TINY.policy, image_size=TINY.image_size) and meta["round"] == 1 and meta["image_size"] == TINY.image_size
     like = policy.init(jax.random.PRNGKey(0), TINY.policy, TINY.image_size)
     assert jax.tree.structure(params) == jax.tree.structure(like)
     with pytest.raises(checkpoint.CheckpointError, match="not a checkpoint folder"):

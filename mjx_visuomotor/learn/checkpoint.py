@@ -11,6 +11,7 @@ mid-save leaves no half checkpoint under `path`; `latest(folder)` only ever sees
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import pathlib
 import re
@@ -163,6 +164,13 @@ def load_policy(path: str | os.PathLike):
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"checkpoint {path}: bad policy config: {e}") from None
     size = meta.get("image_size", 84)
+    if cfg.image_size is not None and cfg.image_size != size:
+        raise CheckpointError(f"checkpoint {path}: its policy config says image_size {cfg.image_size} but its meta "
+                              f"says {size}")
+    try:
+        cfg = dataclasses.replace(cfg, image_size=size)
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"checkpoint {path}: bad image_size {size!r} in its meta: {e}") from None
     like = jax.eval_shape(lambda: policy.init(jax.random.PRNGKey(0), cfg, size))
     state, meta = restore(path, {"params": like}, partial=True)
     return state["params"], cfg, meta

@@ -148,8 +148,8 @@ def action_accuracy(params: dict, cfg: policym.PolicyConfig, heldout, *, camera_
     """Action-prediction accuracy (the paper's "success rate") on every step of the held-out dataset(s).
 
     heldout: a path or paths (HDF5 of `collect.collect`); camera_config: see `camera_selection`. Batches of
-    `batch_size` (the last one padded, so one compile; the padding is not counted). image_size (optional)
-    requires that frame size. cache_bytes: `DemoLoader`'s RAM cache (default 0: one pass reads each frame once;
+    `batch_size` (the last one padded, so one compile; the padding is not counted). image_size (optional;
+    default: the size a loaded policy was trained on, `PolicyConfig.image_size`) requires that frame size. cache_bytes: `DemoLoader`'s RAM cache (default 0: one pass reads each frame once;
     None: its automatic budget).
     Returns {n, correct, accuracy, accuracy_ci, xyz_within, xyz_within_rate, xyz_within_ci, gripper_agree,
     gripper_agreement, gripper_agreement_ci, xyz_error_mean_m, tolerance_m, paths, cameras (per file: observation
@@ -162,6 +162,9 @@ def action_accuracy(params: dict, cfg: policym.PolicyConfig, heldout, *, camera_
     batch_size = _check_int("batch_size", batch_size, 1)
     if image_size is not None:
         image_size = _check_int("image_size", image_size, 1)
+        _check_trained_size(cfg, image_size)
+    else:
+        image_size = cfg.image_size  # a loaded policy: the loader then refuses frames of another size up front
     prefetch = _check_int("prefetch", prefetch, 0)
     if cache_bytes is not None:
         cache_bytes = _check_int("cache_bytes", cache_bytes, 0)
@@ -220,6 +223,12 @@ def _object_configs(object_configs, seed: int) -> np.ndarray:
     return oc
 
 
+def _check_trained_size(cfg, image_size: int) -> None:
+    if isinstance(cfg, policym.PolicyConfig) and cfg.image_size not in (None, image_size):
+        raise ValueError(f"image_size={image_size} but this policy was trained on {cfg.image_size}x{cfg.image_size} "
+                         f"frames (its checkpoint's image_size): evaluate it at that size")
+
+
 def _check_closed_loop(cfg, camera_config, object_configs, seed, batch_size, image_size, n_steps, renderer):
     """Validated (object configs (N, 5), seed, batch_size, image_size, n_steps) of a closed-loop evaluation."""
     policym._check_cfg(cfg)
@@ -234,6 +243,7 @@ def _check_closed_loop(cfg, camera_config, object_configs, seed, batch_size, ima
     seed = _check_int("seed", seed, 0, 2**32 - 1)
     batch_size = _check_int("batch_size", batch_size, 1, 4096)
     image_size = _check_int("image_size", image_size, 1, 8192)
+    _check_trained_size(cfg, image_size)
     if n_steps is not None:
         n_steps = _check_int("n_steps", n_steps, 1, 10_000)
     if renderer is not None and (renderer.height, renderer.width) != (image_size, image_size):

@@ -69,6 +69,9 @@ class PolicyConfig:
     differ. cameras: ((observation image key, encoder name), ...), in feature order (default hand, then the
     first external camera); a mapping is accepted. hidden: the MLP's hidden layer sizes (ReLU).
     xyz_weight, gripper_weight: loss weights (see the module docstring for the units).
+    image_size: the square frame size the encoders were trained on; the encoders' heads pool over space, so any
+    size would run, and a wrong one would silently give wrong actions: when set, every entry point refuses other
+    sizes (`checkpoint.load_policy` sets it from the checkpoint; None: unchecked, for a fresh policy).
     """
 
     encoder: nets.EncoderConfig = nets.EncoderConfig()  # noqa: RUF009 - frozen, so sharing it is safe
@@ -77,6 +80,7 @@ class PolicyConfig:
     xyz_weight: float = 1.0
     gripper_weight: float = 1.0
     encoder_overrides: tuple[tuple[str, nets.EncoderConfig], ...] = ()
+    image_size: int | None = None
 
     def __post_init__(self):
         if not isinstance(self.encoder, nets.EncoderConfig):
@@ -114,6 +118,10 @@ class PolicyConfig:
         object.__setattr__(self, "gripper_weight", _weight("gripper_weight", self.gripper_weight))
         if self.xyz_weight == 0 and self.gripper_weight == 0:
             raise ValueError("PolicyConfig: xyz_weight and gripper_weight are both 0: the loss would be constant")
+        size = self.image_size
+        if size is not None and (isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1):
+            raise ValueError(f"PolicyConfig.image_size={size!r} must be a frame size in pixels (int >= 1) or None")
+        object.__setattr__(self, "image_size", None if size is None else int(size))
 
     @property
     def encoder_names(self) -> tuple[str, ...]:
@@ -148,10 +156,14 @@ def _check_cfg(cfg) -> PolicyConfig:
     return cfg
 
 
-def init(key: jax.Array, cfg: PolicyConfig, image_size: int | tuple[int, int] = 84) -> dict:
+def init(key: jax.Array, cfg: PolicyConfig, image_size: int | tuple[int, int] | None = None) -> dict:
     """Fresh parameters {"encoders": {name: nets variables}, "head": MLP params}; BatchNorm encoders carry their
-    "batch_stats" inside their own variables."""
+    "batch_stats" inside their own variables. image_size: default cfg.image_size, else 84."""
     cfg = _check_cfg(cfg)
+    if image_size is None:
+        image_size = cfg.image_size or 84
+    elif cfg.image_size is not None and tuple(np.broadcast_to(image_size, 2)) != (cfg.image_size,) * 2:
+        raise ValueError(f"init: image_size={image_size!r} but PolicyConfig.image_size={cfg.image_size}")
     k_enc, k_head = jax.random.split(key)
     encoders = nets.init_encoders(k_enc, {n: cfg.encoder_config(n) for n in cfg.encoder_names},
                                   image_size=image_size)
@@ -176,6 +188,11 @@ def _check_obs(obs, cfg: PolicyConfig) -> int:
         b = obs["images"][k].shape[0] if b is None else b
         if obs["images"][k].shape[0] != b:
             raise ValueError(f"camera batches differ: {[tuple(obs['images'][c].shape) for c, _ in cfg.cameras]}")
+        hw = tuple(obs["images"][k].shape[1:3])
+        if cfg.image_size is not None and hw != (cfg.image_size, cfg.image_size):
+            raise ValueError(f"obs['images'][{k!r}] is {hw[0]}x{hw[1]} pixels; this policy was trained on "
+                             f"{cfg.image_size}x{cfg.image_size} frames (PolicyConfig.image_size): render or resize "
+                             f"to that size")
     for k, d in (("ee_pos", 3), ("gripper", 1)):
         shape = tuple(np.shape(obs[k]))
         if shape != (b, d):
@@ -327,7 +344,8 @@ def config_to_dict(cfg: PolicyConfig) -> dict:
                      for k, v in dataclasses.asdict(c).items()}
     return {"encoder": enc(cfg.encoder), "cameras": [list(p) for p in cfg.cameras], "hidden": list(cfg.hidden),
             "xyz_weight": cfg.xyz_weight, "gripper_weight": cfg.gripper_weight,
-            "encoder_overrides": [[n, enc(c)] for n, c in cfg.encoder_overrides]}
+            "encoder_overrides": [[n, enc(c)] for n, c in cfg.encoder_overrides],
+            **({} if cfg.image_size is None else {"image_size": cfg.image_size})}
 
 
 def config_from_dict(d: Mapping) -> PolicyConfig:

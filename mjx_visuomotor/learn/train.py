@@ -143,6 +143,9 @@ class TrainConfig:
         if not isinstance(self.beta, (LinearBeta, ConstantBeta)):
             raise ValueError(f"TrainConfig.beta must be a LinearBeta or ConstantBeta, got {self.beta!r}")
         _int("image_size", self.image_size, 32, 512)
+        if self.policy.image_size not in (None, self.image_size):
+            raise ValueError(f"TrainConfig.policy.image_size={self.policy.image_size} but TrainConfig.image_size="
+                             f"{self.image_size}: the policy is trained on the frames it sees (leave it None)")
         for name in ("demos", "rounds", "epochs", "batch_size", "rollout_batch", "heldout_episodes"):
             _int(name, getattr(self, name), 1)
         _int("episodes_per_round", self.episodes_per_round, 0)

@@ -118,3 +118,57 @@ def sample_object_configs(seed: int, n: int) -> np.ndarray:
 def canonical_object_configs() -> np.ndarray:
     """The fixed set of 20 object configurations used across camera configurations (the paper's 20)."""
     return sample_object_configs(CANONICAL_SEED, N_CANONICAL)
+
+
+def read_object_configs(path) -> np.ndarray:
+    """(N, 5) validated object configurations from a file a user wrote: JSON, a list whose entries are objects
+    {cube_x, cube_y, cube_yaw, target_x, target_y} (`ObjectConfig.to_dict`) or lists of those 5 numbers in that
+    order, optionally under a top-level "object_configs" key; or a .npy array (N, 5). ValueError naming the
+    file, the entry and the bad field (unknown or missing keys, non-numbers, NaN, unreachable, overlapping)."""
+    import json
+    import pathlib
+
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise ValueError(f"object configs file {str(path)!r}: no such file")
+    if path.suffix == ".npy":
+        try:
+            rows = np.load(path, allow_pickle=False)
+        except (OSError, ValueError) as e:
+            raise ValueError(f"object configs file {str(path)!r}: not a readable .npy array ({e})") from None
+        if not np.issubdtype(rows.dtype, np.number) or rows.ndim != 2 or rows.shape[1] != 5:
+            raise ValueError(f"object configs file {str(path)!r}: expected a numeric (N, 5) array {FIELDS}, got "
+                             f"{rows.dtype} {rows.shape}")
+        entries = [(i, r) for i, r in enumerate(rows)]
+    else:
+        try:
+            obj = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, ValueError) as e:
+            raise ValueError(f"object configs file {str(path)!r}: not readable JSON ({e})") from None
+        if isinstance(obj, dict) and set(obj) == {"object_configs"}:
+            obj = obj["object_configs"]
+        if not isinstance(obj, list):
+            raise ValueError(f"object configs file {str(path)!r}: expected a JSON list of object configs (or "
+                             f"{{\"object_configs\": [...]}}), got {type(obj).__name__}")
+        entries = []
+        for i, e in enumerate(obj):
+            if isinstance(e, dict):
+                unknown, missing = sorted(set(e) - set(FIELDS)), [f for f in FIELDS if f not in e]
+                if unknown or missing:
+                    raise ValueError(f"object configs file {str(path)!r}, entry {i}: "
+                                     + (f"unknown key(s) {unknown}; " if unknown else "")
+                                     + (f"missing {missing}; " if missing else "") + f"the fields are {list(FIELDS)}")
+                e = [e[f] for f in FIELDS]
+            if not isinstance(e, list) or len(e) != 5 or any(
+                    isinstance(v, bool) or not isinstance(v, (int, float)) for v in e):
+                raise ValueError(f"object configs file {str(path)!r}, entry {i}: expected 5 numbers {list(FIELDS)} "
+                                 f"or an object with those keys, got {json.dumps(e)[:80]}")
+            entries.append((i, np.asarray(e, dtype=np.float64)))
+    if not entries:
+        raise ValueError(f"object configs file {str(path)!r} holds no object configs")
+    for i, row in entries:
+        try:
+            validate_object_config(row)
+        except ValueError as err:
+            raise ValueError(f"object configs file {str(path)!r}, entry {i}: {err}") from None
+    return np.stack([r for _, r in entries]).astype(np.float64)
