@@ -1186,7 +1186,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a train-baseline run folder, for arms finetune and none without meta-training (default: none)")
     s.add_argument("--camera", type=_adapt_camera, default=None, metavar="INDEX|AZ,EL,DIST,FOVY",
                    help="the moved external camera: a canonical index 0-5 or azimuth,elevation,distance,fovy "
-                        "(required, unless --config gives it; default: none)")
+                        "(default: none; required unless --config gives it)")
     s.add_argument("--episodes", type=int, default=10, help="new episodes rendered at the camera")
     s.add_argument("--arm", choices=("maml", "finetune", "none"), default="maml",
                    help="maml: start from the meta-learned encoder; finetune: from the baseline encoder; none: no "
