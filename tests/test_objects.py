@@ -1,5 +1,7 @@
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from mjx_visuomotor.sim import objects
 
@@ -43,8 +45,6 @@ def test_batch_validation_names_the_index():
 
 
 # --- properties: the validator is sound (what it accepts is physically a valid start), the file reader total ----
-from hypothesis import HealthCheck, given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
 
 SPECIAL = st.sampled_from([np.nan, np.inf, -np.inf])
 # ranges a little wider than the spawn region (x 0.38-0.62, y +-0.2, yaw +-0.52), so both sides of every bound occur
