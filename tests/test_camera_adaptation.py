@@ -76,7 +76,9 @@ def test_meta_training_leaves_the_policy_bit_identical_and_moves_only_the_extern
 def test_meta_train_resume_is_exact(baseline_run, meta_run, tmp_path):
     cfg = meta_train.preset("smoke")
     full = tmp_path / "full"
-    meta_train.meta_train(cfg, baseline_run, full, progress=False, log=None)
+    fractions = []
+    meta_train.meta_train(cfg, baseline_run, full, progress=False, log=None, on_progress=fractions.append)
+    assert fractions == [(s + 1) / cfg.meta.meta_steps for s in range(cfg.meta.meta_steps)]
     killed = tmp_path / "killed"
     meta_train.meta_train(cfg, baseline_run, killed, progress=False, log=None)
     import shutil

@@ -290,3 +290,22 @@ def test_cells_at_one_camera_share_one_rendering_of_the_heldout_episodes(smoke_b
     assert a["action_accuracy"]["n"] == b["action_accuracy"]["n"] > 0
     with pytest.raises(ValueError, match="has no external view at"):
         adapt.evaluate_at(base["params"], base, cameras.CANONICAL[2], cfg, tmp_path, heldout=shared)
+
+
+def test_the_study_bar_moves_inside_a_long_task():
+    """The baseline and meta-training report fractions; the bar sits at (tasks before + fraction x cost)."""
+    import io
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=10.0, file=io.StringIO())
+    bar.update(3.0)
+    advance = reproduce._advancer(bar, 4.0)
+    advance(0.25)
+    assert bar.n == pytest.approx(4.0)
+    advance(0.25)  # repeated or stale fractions never move it back
+    advance(0.1)
+    assert bar.n == pytest.approx(4.0)
+    advance(1.0)
+    assert bar.n == pytest.approx(7.0)
+    reproduce._advancer(None, 4.0)(0.5)  # no bar: nothing to do

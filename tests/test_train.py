@@ -25,11 +25,19 @@ def _leaves_equal(a, b) -> bool:
     return len(la) == len(lb) and all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb))
 
 
+PROGRESS: list[float] = []  # what full_run's on_progress received
+
+
 @pytest.fixture(scope="module")
 def full_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("run") / "full"
-    summary = train.train(TINY, root, progress=False, log=None)
+    summary = train.train(TINY, root, progress=False, log=None, on_progress=PROGRESS.append)
     return root, summary
+
+
+def test_progress_is_reported_after_every_round(full_run):
+    assert PROGRESS == train.round_progress(TINY) and len(PROGRESS) == TINY.rounds
+    assert all(a < b for a, b in zip(PROGRESS, PROGRESS[1:])) and PROGRESS[-1] == 1.0
 
 
 def test_beta_schedules():

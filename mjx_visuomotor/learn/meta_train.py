@@ -204,8 +204,10 @@ def eval_tasks(views_, tg: dict, test: list[int], cfg: meta.MetaConfig, seed: in
 
 
 def meta_train(cfg: MetaTrainConfig, baseline, run_dir, *, resume: bool = False, overwrite: bool = False,
-               progress: bool = True, log: Callable[[str], None] | None = print) -> dict:
-    """Run meta-training into run_dir (see the module docstring); return the summary."""
+               progress: bool = True, log: Callable[[str], None] | None = print,
+               on_progress: Callable[[float], None] | None = None) -> dict:
+    """Run meta-training into run_dir (see the module docstring); return the summary. on_progress(fraction of
+    the meta-steps done) is called after every meta-step."""
     import jax
 
     from mjx_visuomotor.learn import checkpoint, train
@@ -275,6 +277,8 @@ def meta_train(cfg: MetaTrainConfig, baseline, run_dir, *, resume: bool = False,
                 bar.update(1)
                 bar.set_postfix(loss=f"{float(metrics['meta_loss']):.4f}")
             done = s + 1
+            if on_progress is not None:
+                on_progress(done / mc.meta_steps)
             if done % mc.eval_every == 0 or done == mc.meta_steps:
                 row = {"step": done, "meta_loss": float(metrics["meta_loss"]),
                        "support_loss_before": float(metrics["support_loss_before"]),

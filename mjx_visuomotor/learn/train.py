@@ -408,9 +408,18 @@ def _metrics_row_fields() -> list[str]:
             "compile_s"]
 
 
+def round_progress(cfg: TrainConfig) -> list[float]:
+    """The fraction of a run's training work done after each round (round r trains on the first
+    round_slice(r).stop episodes for `epochs` epochs): what a caller's progress bar can show between rounds."""
+    work = np.cumsum([round_slice(cfg, r).stop for r in range(cfg.rounds)], dtype=np.float64)
+    return list(work / work[-1])
+
+
 def train(cfg: TrainConfig, run_dir: str | os.PathLike, *, resume: bool = False, overwrite: bool = False,
-          progress: bool = True, log: Callable[[str], None] | None = print) -> dict:
-    """Run BC + DAgger into run_dir; return the summary (final metrics, per-round history, paths)."""
+          progress: bool = True, log: Callable[[str], None] | None = print,
+          on_progress: Callable[[float], None] | None = None) -> dict:
+    """Run BC + DAgger into run_dir; return the summary (final metrics, per-round history, paths).
+    on_progress(fraction) is called after each round's checkpoint (`round_progress`)."""
     import jax
 
     from mjx_visuomotor import collect, render
@@ -507,6 +516,8 @@ def train(cfg: TrainConfig, run_dir: str | os.PathLike, *, resume: bool = False,
                             {"params": params, "opt_state": opt_state}, ckpt_meta, overwrite=True)
             checkpoint.prune(layout.checkpoints, cfg.keep_checkpoints)
             write_metrics(layout, history)
+            if on_progress is not None:
+                on_progress(round_progress(cfg)[r])
             interrupt.check()
     finally:
         renderer.close()

@@ -297,11 +297,12 @@ def reproduce(cfg: StudyConfig, run_dir, *, baseline=None, resume: bool = False,
     try:
         for (kind, what), cost in zip(tasks, costs):
             ran = True
+            advance = _advancer(bar, cost)
             if kind == "baseline":
-                ran = _run_baseline(cfg, base_dir, baseline is None, say)
+                ran = _run_baseline(cfg, base_dir, baseline is None, say, advance)
                 state["base"] = meta_train.load_baseline(base_dir)
             elif kind == "meta":
-                ran, state["meta"][what] = _run_meta(cfg, layout, base_dir, what, say)
+                ran, state["meta"][what] = _run_meta(cfg, layout, base_dir, what, say, advance)
             else:
                 path = layout.cell(what.camera, what.arm, what.episodes, what.seed)
                 ran = not path.is_file()
@@ -314,7 +315,7 @@ def reproduce(cfg: StudyConfig, run_dir, *, baseline=None, resume: bool = False,
                     interrupt.check()
             if bar is not None:
                 if ran:
-                    bar.update(cost)
+                    advance(1.0)
                 else:  # done before this call: the ETA is over what is left
                     bar.total = max(bar.n, bar.total - cost)
                     bar.refresh()
@@ -360,7 +361,18 @@ def check_baseline(cfg: StudyConfig, run: pathlib.Path) -> None:
     meta_train.baseline_checkpoint(run)  # a complete checkpoint
 
 
-def _run_baseline(cfg: StudyConfig, run: pathlib.Path, own: bool, say) -> None:
+def _advancer(bar, cost: float) -> Callable[[float], None]:
+    """fraction of this task done -> the study bar at (tasks before it + fraction * its cost)."""
+    start = bar.n if bar is not None else 0.0
+
+    def advance(fraction: float) -> None:
+        if bar is not None:
+            bar.update(max(0.0, start + fraction * cost - bar.n))
+
+    return advance
+
+
+def _run_baseline(cfg: StudyConfig, run: pathlib.Path, own: bool, say, advance=None) -> bool:
     from mjx_visuomotor.learn import checkpoint
 
     done = checkpoint.rounds(run / "checkpoints")
@@ -371,11 +383,12 @@ def _run_baseline(cfg: StudyConfig, run: pathlib.Path, own: bool, say) -> None:
                          f"with mjxv train-baseline --resume first")
     say(f"baseline: BC + DAgger at the baseline camera ({cfg.train.total_episodes} expert-labelled episodes) -> {run}")
     train.train(cfg.train, run, resume=run.is_dir() and (run / "config.json").is_file(), progress=False,
-                log=lambda m: say(f"  baseline {m}"))
+                log=lambda m: say(f"  baseline {m}"), on_progress=advance)
     return True
 
 
-def _run_meta(cfg: StudyConfig, layout: StudyLayout, base_dir: pathlib.Path, camera: int, say) -> tuple[bool, dict]:
+def _run_meta(cfg: StudyConfig, layout: StudyLayout, base_dir: pathlib.Path, camera: int, say,
+              advance=None) -> tuple[bool, dict]:
     """(whether it ran now, `meta_train.load_meta` of the finished meta run with `camera` held out)."""
     mcfg = dataclasses.replace(cfg.meta, heldout_camera=camera)
     run = layout.meta(camera)
@@ -399,7 +412,7 @@ def _run_meta(cfg: StudyConfig, layout: StudyLayout, base_dir: pathlib.Path, cam
     if not finished:
         say(f"meta-training with camera {camera} held out ({mcfg.meta.meta_steps} meta-steps) -> {run}")
         meta_train.meta_train(mcfg, base_dir, run, resume=(run / "config.json").is_file(), progress=False,
-                              log=lambda m: say(f"  meta {m}"))
+                              log=lambda m: say(f"  meta {m}"), on_progress=advance)
     return not finished, meta_train.load_meta(run)
 
 
