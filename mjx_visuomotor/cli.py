@@ -385,7 +385,9 @@ def _cmd_collect(args) -> Work:
 
     def work() -> int:
         summary = collect.collect(args.out, oc, external, env_cfg, cfg, object_config_ids=ids,
-                                  dagger_round=args.round, append=args.append, overwrite=args.overwrite)
+                                  dagger_round=args.round, append=args.append, overwrite=args.overwrite,
+                                  command={**_invocation(args), "args": {**_invocation(args)["args"],
+                                                                         "append": args.append}})
         print(json.dumps(summary, indent=2))
         return 0
 
@@ -393,6 +395,8 @@ def _cmd_collect(args) -> Work:
 
 
 def _cmd_rerender(args) -> Work:
+    if args.src is None:
+        raise UsageError("give the dataset to re-render (SRC), or --config with a dataset an earlier rerender wrote")
     _check_seed(args)
     _check_workers(args)
     _check_camera_flags(args, default="sampled")
@@ -409,7 +413,7 @@ def _cmd_rerender(args) -> Work:
         from mjx_visuomotor import collect
 
         summary = collect.rerender(args.src, args.out, external, image_size=args.size,
-                                   render_workers=args.workers, overwrite=args.overwrite)
+                                   render_workers=args.workers, overwrite=args.overwrite, command=_invocation(args))
         print(json.dumps(summary, indent=2))
         return 0
 
@@ -903,11 +907,7 @@ def _cmd_adapt(args) -> Work:
                         log=lambda s: print(s, file=sys.stderr))
         from mjx_visuomotor.data import atomic
 
-        saved = {"meta": None if args.meta is None else str(args.meta.absolute()),
-                 "baseline": None if args.baseline is None else str(args.baseline.absolute()),
-                 "camera": str(args.camera) if isinstance(args.camera, int) else args.camera.raw,
-                 **{k: getattr(args, k) for k in RERUN_FIELDS["adapt"] if k not in ("meta", "baseline", "camera")}}
-        atomic.write_text(out / "config.json", json.dumps({"adapt": saved}, indent=2) + "\n")
+        atomic.write_text(out / "config.json", json.dumps({"adapt": _invocation(args)["args"]}, indent=2) + "\n")
         r["config_file"] = str(out / "config.json")
         if args.json:
             print(json.dumps(r, indent=2, default=str))
@@ -1064,16 +1064,23 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", **workers)
     s.add_argument("--round", type=int, default=0, help="DAgger round recorded with the episodes")
     s.add_argument("--seed", **seed)
+    s.add_argument("--config", type=pathlib.Path, default=None, metavar="DATASET",
+                   help="collect again what DATASET was collected with (its recorded invocation; not its appends); "
+                        "flags given here override those values (default: none)")
 
     s = _add(sub, "rerender", _cmd_rerender,
              "Re-render a dataset's stored states from new external cameras (no re-simulation).",
              "mjxv rerender data/demos.hdf5 --camera 120,40,1.0,50 --out data/side.hdf5")
-    s.add_argument("src", type=pathlib.Path, help="dataset to re-render")
+    s.add_argument("src", type=pathlib.Path, nargs="?", default=None,
+                   help="dataset to re-render (required unless --config gives it)")
     _add_out(s, None, "dataset")
     _add_cameras(s, "sampled")
     s.add_argument("--size", type=int, default=None, help="image height = width, px (default: the source's)")
     s.add_argument("--workers", **workers)
     s.add_argument("--seed", **seed)
+    s.add_argument("--config", type=pathlib.Path, default=None, metavar="DATASET",
+                   help="re-render as DATASET (an earlier rerender's output) was: its source and cameras; flags "
+                        "given here override them (default: none)")
 
     s = _add(sub, "info", _cmd_info, "Summarise a dataset: episodes, success, rounds, cameras, backend, size.",
              "mjxv info data/demos.hdf5 --json")
@@ -1239,20 +1246,56 @@ def build_parser() -> argparse.ArgumentParser:
 # ---------------------------------------------------------------------------------------------------------
 # Entry point
 # ---------------------------------------------------------------------------------------------------------
-# Commands re-run from the config.json saved in their output folder (`--config`): the fields it holds (argparse
-# dests; a flag given on the command line overrides the file's value).
-RERUN_FIELDS = {"adapt": ("meta", "baseline", "camera", "episodes", "arm", "steps", "lr", "batch_size", "eval_episodes",
-                          "seed", "workers")}
+# Commands re-run from what they saved (`--config`): adapt's config.json in its output folder, collect's and
+# rerender's invocation inside the dataset (`data.ATTR_COMMANDS`). The fields are argparse dests; a flag given on
+# the command line overrides the saved value (and a flag of a mutually exclusive group replaces the whole group).
+RERUN_FIELDS = {
+    "adapt": ("meta", "baseline", "camera", "episodes", "arm", "steps", "lr", "batch_size", "eval_episodes", "seed",
+              "workers"),
+    "collect": ("episodes", "canonical", "objects_file", "cameras", "camera", "cameras_file", "n_cameras", "size",
+                "noise", "backend", "workers", "round", "seed"),
+    "rerender": ("src", "cameras", "camera", "cameras_file", "n_cameras", "size", "workers", "seed"),
+}
 
 
-def _rerun_config(args, argv) -> dict:
-    """The saved invocation of `--config FILE` (an output folder's config.json, or the folder), validated; a
-    source flag (--meta / --baseline) on the command line replaces the file's source."""
+def _saved_value(v):
+    """An argparse value as JSON that argparse turns back into the same value (strings go through the type)."""
+    if isinstance(v, pathlib.Path):
+        return str(v.absolute())
+    if isinstance(v, _CameraArg):
+        return v.raw
+    if isinstance(v, (list, tuple)):
+        return [_saved_value(x) for x in v]
+    return v
+
+
+def _invocation(args) -> dict:
+    """What `--config` re-runs: {"command": name, "args": {dest: saved value}}."""
     fields = RERUN_FIELDS[args.command]
-    path = args.config / "config.json" if args.config.is_dir() else args.config
-    if not path.is_file():
-        raise UsageError(f"--config {args.config}: no such file (the config.json of an `mjxv {args.command}` output "
-                         f"folder, or the folder)")
+    saved = {k: _saved_value(getattr(args, k)) for k in fields}
+    if args.command == "adapt" and isinstance(args.camera, int):
+        saved["camera"] = str(args.camera)
+    return {"command": args.command, "args": saved}
+
+
+def _saved_invocation(args, path: pathlib.Path) -> dict:
+    """The saved args of `--config PATH`: a dataset's recorded invocation or an output folder's config.json."""
+    if path.suffix in (".hdf5", ".h5"):
+        from mjx_visuomotor import data
+
+        try:
+            commands = data.read_commands(path)
+        except (OSError, ValueError) as e:  # DatasetError included
+            raise UsageError(f"--config {path}: {e}") from None
+        mine = [c for c in commands if c.get("command") == args.command]
+        if args.command == "collect":  # the invocation that made the file, not a later --append
+            mine = [c for c in mine if not c["args"].get("append")]
+        if not mine:
+            raise UsageError(f"--config {path}: the file records no `mjxv {args.command}` invocation (it records "
+                             f"{[c.get('command') for c in commands]}; files written before version 0.3 record none)")
+        if args.command == "collect":
+            return {k: v for k, v in mine[0]["args"].items() if k != "append"}
+        return mine[-1]["args"]
     try:
         d = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, ValueError) as e:
@@ -1262,6 +1305,18 @@ def _rerun_config(args, argv) -> dict:
         have = sorted(d) if isinstance(d, dict) else type(d).__name__
         raise UsageError(f"--config {path}: no {args.command!r} section (it holds {have}); give the config.json "
                          f"that `mjxv {args.command}` wrote")
+    return section
+
+
+def _rerun_config(args, argv) -> dict:
+    """Parser defaults from `--config FILE` (see RERUN_FIELDS), validated; the groups of flags given on the
+    command line are left out, so that those flags replace the saved choice."""
+    fields = RERUN_FIELDS[args.command]
+    path = args.config / "config.json" if args.config.is_dir() else args.config
+    if not path.is_file():
+        what = "a dataset it wrote" if args.command in ("collect", "rerender") else "the config.json of its --out"
+        raise UsageError(f"--config {args.config}: no such file (for mjxv {args.command}: {what})")
+    section = _saved_invocation(args, path)
     unknown = sorted(set(section) - set(fields))
     if unknown:
         raise UsageError(f"--config {path}: unknown field(s) {unknown} for mjxv {args.command}; the fields are "
@@ -1269,16 +1324,27 @@ def _rerun_config(args, argv) -> dict:
     actions = {a.dest: a for a in args.parser._actions}
     out = {}
     for k, v in section.items():
-        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float, str))):
+        a = actions[k]
+        if a.nargs == 0:  # a switch
+            if not isinstance(v, bool):
+                raise UsageError(f"--config {path}: {k}={json.dumps(v)} must be true or false")
+        elif isinstance(v, list) and isinstance(a, argparse._AppendAction):
+            if not all(isinstance(x, str) for x in v):
+                raise UsageError(f"--config {path}: {k}={json.dumps(v)} must be a list of strings")
+            try:
+                v = [a.type(x) if a.type else x for x in v]  # argparse converts string defaults only
+            except (argparse.ArgumentTypeError, ValueError, UsageError) as e:
+                raise UsageError(f"--config {path}: {k}: {e}") from None
+        elif v is not None and (isinstance(v, bool) or not isinstance(v, (int, float, str))):
             raise UsageError(f"--config {path}: {k}={json.dumps(v)} must be a number or a string")
-        choices = actions[k].choices
-        if choices is not None and v is not None and v not in choices:
-            raise UsageError(f"--config {path}: {k}={v!r} must be one of {list(choices)}")
+        if a.choices is not None and v is not None and not isinstance(v, list) and v not in a.choices:
+            raise UsageError(f"--config {path}: {k}={v!r} must be one of {list(a.choices)}")
         out[k] = v  # argparse converts a string default through the flag's type, as if typed on the command line
-    given = sys.argv[1:] if argv is None else [str(a) for a in argv]
-    if any(a.split("=")[0] in ("--meta", "--baseline") for a in given):
-        out.pop("meta", None)
-        out.pop("baseline", None)
+    given = {a.split("=")[0] for a in (sys.argv[1:] if argv is None else [str(x) for x in argv]) if a.startswith("--")}
+    for group in args.parser._mutually_exclusive_groups:
+        if any(set(a.option_strings) & given for a in group._group_actions):
+            for a in group._group_actions:
+                out.pop(a.dest, None)
     return out
 
 

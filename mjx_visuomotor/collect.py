@@ -23,7 +23,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
-from typing import Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -102,14 +102,15 @@ def collect(out_path, object_configs, camera_configs: Sequence[cameras.CameraCon
             env_cfg: envm.EnvConfig = envm.EnvConfig(), cfg: CollectConfig = CollectConfig(),
             object_config_ids: Sequence[int] | None = None, dagger_round: int = 0, append: bool = False,
             overwrite: bool = False, progress: bool = True, env=None, renderer=None, policy=None, params=None,
-            beta: float | None = None) -> dict:
+            beta: float | None = None, command: Mapping[str, Any] | None = None) -> dict:
     """Run the expert (or a learner/expert mix) on every object configuration, render, and write (or append) an
     HDF5 dataset; the stored actions are always the expert's clean labels at the visited states.
 
     object_configs: (N, 5); object_config_ids (default 0..N-1, unique) also key each episode's noise.
     policy, params, beta: a DAgger round (`rollout.rollout`'s arguments: beta = probability of executing the
     expert's action); None = the expert alone. env, renderer: reuse open ones (not closed here); the renderer
-    must render cfg.image_size images of env's scene for batches of cfg.batch_size.
+    must render cfg.image_size images of env's scene for batches of cfg.batch_size. command: the invocation to
+    record in the file (`data.ATTR_COMMANDS`; the CLI's, so that `--config FILE` re-runs it).
     Returns a summary dict (episodes, success rate, frames, bytes, seconds). An existing `out_path` is replaced
     only with `overwrite`; `append` needs an existing file with the same camera configs (both checked before
     simulating).
@@ -170,10 +171,11 @@ def collect(out_path, object_configs, camera_configs: Sequence[cameras.CameraCon
 
     try:
         if append:
-            data.append_episodes(out_path, episodes(), round=dagger_round, camera_configs=attr)
+            data.append_episodes(out_path, episodes(), round=dagger_round, camera_configs=attr, command=command)
         else:
             data.write_dataset(out_path, episodes(), env_args=env.env_args(), overwrite=overwrite,
-                               camera_configs=attr, state_spec=envm.STATE_SPEC_NAME)
+                               camera_configs=attr, state_spec=envm.STATE_SPEC_NAME,
+                               commands=[] if command is None else [command])
     finally:
         if own_renderer:
             renderer.close()
@@ -240,13 +242,15 @@ def _check_append_env(out_path, env_args: dict) -> None:
 
 
 def rerender(src_path, out_path, camera_configs: Sequence[cameras.CameraConfig], image_size: int | None = None,
-             render_workers: int | str = "auto", overwrite: bool = False, progress: bool = True) -> dict:
+             render_workers: int | str = "auto", overwrite: bool = False, progress: bool = True,
+             command: Mapping[str, Any] | None = None) -> dict:
     """Write a copy of `src_path` whose external images are re-rendered from `camera_configs`.
 
     Low-dimensional data, actions, states and the hand view are copied unchanged (the hand camera moves with
     the robot); the external images are rendered from the stored simulator states, without re-simulating.
     With the original cameras the external pixels match the source except for ~0.01% of edge pixels (the
-    tile layout differs from collection's, see the module docstring).
+    tile layout differs from collection's, see the module docstring). The source's recorded invocations
+    (`data.ATTR_COMMANDS`) are kept and `command`, when given, is added after them.
     """
     t0 = time.perf_counter()
     _check_output(out_path, False, overwrite)
@@ -287,7 +291,8 @@ def rerender(src_path, out_path, camera_configs: Sequence[cameras.CameraConfig],
 
     try:
         data.write_dataset(out_path, episodes(), env_args=info.env_args, overwrite=overwrite,
-                           camera_configs=camera_configs_attr(external, size), state_spec=info.state_spec)
+                           camera_configs=camera_configs_attr(external, size), state_spec=info.state_spec,
+                           commands=[*data.read_commands(src_path), *([] if command is None else [command])])
     finally:
         renderer.close()
         if bar is not None:

@@ -409,3 +409,72 @@ def test_collect_from_an_objects_file_records_those_configurations(tmp_path):
     info = data.validate_dataset(path)
     assert info.num_episodes == 1
     assert list(data.read_episode(path, 0).object_config.values()) == pytest.approx(rows[0])
+
+
+def _arrays(path):
+    ep = data.read_episode(path, 0)
+    return ep.states, ep.actions, {k: v for k, v in ep.images.items()}
+
+
+def test_a_dataset_records_its_invocation_and_config_collects_it_again(tmp_path, dataset):
+    """`collect --config DATASET` re-runs the recorded invocation: the same episodes, bit for bit."""
+    d = tmp_path / "d.hdf5"
+    rc, _, err, _ = mjxv("collect", "--episodes", "1", "--seed", "3", "--noise", "0.01", "--camera", CAM_A, *SMALL,
+                         "--out", d)
+    assert rc == 0, err
+    (cmd,) = data.read_commands(d)
+    assert cmd["command"] == "collect" and cmd["args"]["seed"] == 3 and cmd["args"]["camera"] == [CAM_A]
+    again = tmp_path / "again.hdf5"
+    rc, _, err, _ = mjxv("collect", "--config", d, "--out", again)
+    assert rc == 0, err
+    for a, b in zip(_arrays(d)[:2], _arrays(again)[:2]):
+        np.testing.assert_array_equal(a, b)
+    assert all(np.array_equal(v, _arrays(again)[2][k]) for k, v in _arrays(d)[2].items())
+    assert data.read_commands(again)[0]["args"] == cmd["args"]
+    # a flag overrides; a camera flag replaces the saved camera choice; appends are recorded, not re-run
+    rc, _, err, _ = mjxv("collect", "--config", d, "--camera", CAM_B, "--seed", "4", "--out", tmp_path / "b.hdf5")
+    assert rc == 0, err
+    args_b = data.read_commands(tmp_path / "b.hdf5")[0]["args"]
+    assert args_b["camera"] == [CAM_B] and args_b["seed"] == 4 and args_b["noise"] == 0.01
+    rc, _, err, _ = mjxv("collect", "--append", "--episodes", "1", "--seed", "3", "--camera", CAM_A, *SMALL,
+                         "--out", d)
+    assert rc == 0, err
+    assert [c["args"]["append"] for c in data.read_commands(d)] == [False, True]
+    rc, _, err, _ = mjxv("collect", "--config", d, "--out", tmp_path / "c.hdf5")
+    assert rc == 0 and data.validate_dataset(tmp_path / "c.hdf5").num_episodes == 1
+    # rerender records its own invocation after the source's; --config re-renders the same way
+    r = tmp_path / "r.hdf5"
+    rc, _, err, _ = mjxv("rerender", again, "--camera", CAM_B, "--workers", "1", "--out", r)
+    assert rc == 0, err
+    assert [c["command"] for c in data.read_commands(r)] == ["collect", "rerender"]
+    rc, _, err, _ = mjxv("rerender", "--config", r, "--out", tmp_path / "r2.hdf5")
+    assert rc == 0, err
+    assert all(np.array_equal(v, _arrays(tmp_path / "r2.hdf5")[2][k]) for k, v in _arrays(r)[2].items())
+
+
+def test_config_files_that_cannot_be_rerun_are_named(tmp_path, dataset, no_work, capsys):
+    import h5py
+
+    old = tmp_path / "old.hdf5"
+    shutil.copy(dataset, old)
+    with h5py.File(old, "r+") as f:
+        del f["data"].attrs[data.ATTR_COMMANDS]
+    bad = tmp_path / "bad.hdf5"
+    shutil.copy(dataset, bad)
+    with h5py.File(bad, "r+") as f:
+        f["data"].attrs[data.ATTR_COMMANDS] = json.dumps([{"command": "collect", "args": {"sead": 1}}])
+    (tmp_path / "notes.json").write_text("[")
+    out = tmp_path / "out" / "o.hdf5"
+    cases = [
+        (["collect", "--config", old], "records no `mjxv collect` invocation"),
+        (["rerender", "--config", dataset], "records no `mjxv rerender` invocation (it records ['collect']"),
+        (["collect", "--config", bad], "unknown field(s) ['sead'] for mjxv collect"),
+        (["collect", "--config", tmp_path / "notes.json"], "not readable JSON"),
+        (["collect", "--config", tmp_path / "none.hdf5"], "no such file (for mjxv collect: a dataset it wrote)"),
+        (["rerender", "--out", out], "give the dataset to re-render (SRC), or --config"),
+    ]
+    for argv, message in cases:
+        rc = cli.main([*map(str, argv), *([] if "--out" in argv else ["--out", str(out)])])
+        err = capsys.readouterr().err
+        assert rc == 2 and message in err, (argv, err)
+    assert not out.parent.exists()

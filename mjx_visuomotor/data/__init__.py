@@ -8,8 +8,8 @@ Modules: `schema` (the layout, documented field by field, camera identity, the i
 
 from mjx_visuomotor.data.atomic import atomic_replace, write_bytes, write_text, write_with
 from mjx_visuomotor.data.loader import DemoLoader
-from mjx_visuomotor.data.read import (DatasetInfo, dataset_summary, find_cameras, open_dataset, read_episode,
-                                      validate_dataset)
+from mjx_visuomotor.data.read import (DatasetInfo, dataset_summary, find_cameras, open_dataset, read_commands,
+                                      read_episode, validate_dataset)
 from mjx_visuomotor.data.schema import *  # noqa: F403 - the layout names
 from mjx_visuomotor.data.schema import DatasetError, Episode
 from mjx_visuomotor.data.write import append_episodes, write_dataset

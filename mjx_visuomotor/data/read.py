@@ -322,3 +322,20 @@ def dataset_summary(path: str | os.PathLike) -> dict:
         "state_dim": info.state_dim,
         "bytes_on_disk": os.path.getsize(path),
     }
+
+
+def read_commands(path: str | os.PathLike) -> list[dict]:
+    """The invocations recorded in a dataset (`ATTR_COMMANDS`), oldest first; [] for a file without them."""
+    validate_dataset(path)
+    with _open_h5(path) as f:
+        raw = f[DATA_GROUP].attrs.get(ATTR_COMMANDS)
+    if raw is None:
+        return []
+    try:
+        commands = json.loads(raw)
+    except (TypeError, ValueError) as e:
+        raise DatasetError(f"{path}: attribute {ATTR_COMMANDS!r} is not valid JSON ({e})") from None
+    if not isinstance(commands, list) or not all(isinstance(c, dict) and isinstance(c.get("args"), dict)
+                                                 for c in commands):
+        raise DatasetError(f"{path}: attribute {ATTR_COMMANDS!r} must be a list of {{'command', 'args'}} objects")
+    return commands

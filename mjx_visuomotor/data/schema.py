@@ -69,7 +69,7 @@ has the file open keeps its old snapshot after a replace.
 
 from __future__ import annotations
 
-__all__ = ['HAND', 'EXTERNAL_NAME_RE', 'external_name', 'external_index', 'ACTIONS', 'ACTION_DIM', 'ATTR_CAMERA_CONFIGS', 'ATTR_ENV_ARGS', 'ATTR_NUM_SAMPLES', 'ATTR_OBJECT_CONFIG', 'ATTR_OBJECT_CONFIG_ID', 'ATTR_ROUND', 'ATTR_SCHEMA_VERSION', 'ATTR_STATE_SPEC', 'ATTR_SUCCESS', 'ATTR_TOTAL', 'CONFIG_ATOL', 'COMPRESSIONS', 'RESOLUTION_KEYS', 'DATA_GROUP', 'DEFAULT_STATE_SPEC', 'DEMO_PREFIX', 'DatasetError', 'EE_POS', 'EE_POS_DIM', 'EXECUTED_ACTIONS', 'Episode', 'camera_config_diff', 'camera_config_dict', 'FIELDS', 'GRIPPER', 'GRIPPER_DIM', 'IMAGE_CHANNELS', 'IMAGE_SUFFIX', 'LIFTED', 'MASK_GROUP', 'OBS_GROUP', 'SCHEMA_VERSION', 'STATES', 'SUCCESS', 'SUPPORTED_SCHEMA_VERSIONS', 'demo_name', 'image_key']
+__all__ = ['HAND', 'EXTERNAL_NAME_RE', 'external_name', 'external_index', 'ACTIONS', 'ACTION_DIM', 'ATTR_CAMERA_CONFIGS', 'ATTR_COMMANDS', 'ATTR_ENV_ARGS', 'ATTR_NUM_SAMPLES', 'ATTR_OBJECT_CONFIG', 'ATTR_OBJECT_CONFIG_ID', 'ATTR_ROUND', 'ATTR_SCHEMA_VERSION', 'ATTR_STATE_SPEC', 'ATTR_SUCCESS', 'ATTR_TOTAL', 'CONFIG_ATOL', 'COMPRESSIONS', 'RESOLUTION_KEYS', 'DATA_GROUP', 'DEFAULT_STATE_SPEC', 'DEMO_PREFIX', 'DatasetError', 'EE_POS', 'EE_POS_DIM', 'EXECUTED_ACTIONS', 'Episode', 'camera_config_diff', 'camera_config_dict', 'FIELDS', 'GRIPPER', 'GRIPPER_DIM', 'IMAGE_CHANNELS', 'IMAGE_SUFFIX', 'LIFTED', 'MASK_GROUP', 'OBS_GROUP', 'SCHEMA_VERSION', 'STATES', 'SUCCESS', 'SUPPORTED_SCHEMA_VERSIONS', 'demo_name', 'image_key']
 
 import json
 import re
@@ -97,6 +97,9 @@ ATTR_ENV_ARGS = "env_args"
 ATTR_CAMERA_CONFIGS = "camera_configs"
 ATTR_STATE_SPEC = "state_spec"
 ATTR_TOTAL = "total"
+# Optional: JSON list of the `mjxv` invocations that wrote the file, oldest first ({"command": name, "args":
+# {flag dest: value}}): what `mjxv collect --config FILE` / `mjxv rerender --config FILE` re-run.
+ATTR_COMMANDS = "mjxv_commands"
 
 # Demo-level attributes of `data/demo_<i>`.
 ATTR_NUM_SAMPLES = "num_samples"

@@ -13,7 +13,7 @@ import h5py
 import numpy as np
 
 from mjx_visuomotor.data import atomic
-from mjx_visuomotor.data.read import validate_dataset
+from mjx_visuomotor.data.read import read_commands, validate_dataset
 from mjx_visuomotor.data.schema import *  # noqa: F403 - the layout names
 from mjx_visuomotor.data.schema import _check_camera_config, _check_camera_configs, _json_dumps, _is_int
 
@@ -85,8 +85,10 @@ def _write_episodes(data: h5py.Group, episodes: Iterable[Episode], start: int, c
 
 def write_dataset(path: str | os.PathLike, episodes: Iterable[Episode], env_args: Mapping[str, Any],
                   camera_configs: Mapping[str, Mapping[str, Any]], *, state_spec: str = DEFAULT_STATE_SPEC,
-                  compression: str = "gzip", compression_opts: int | None = 4, overwrite: bool = False) -> int:
-    """Write a new dataset file atomically; return the number of demos written.
+                  compression: str = "gzip", compression_opts: int | None = 4, overwrite: bool = False,
+                  commands: Iterable[Mapping[str, Any]] = ()) -> int:
+    """Write a new dataset file atomically; return the number of demos written. commands: the invocations that
+    made it (`ATTR_COMMANDS`), recorded when given.
 
     `episodes` is consumed lazily, so a generator streams episodes to disk one at a time. All
     episodes must share the camera set, frame shapes and state width. Until the final rename
@@ -97,6 +99,7 @@ def write_dataset(path: str | os.PathLike, episodes: Iterable[Episode], env_args
     if not isinstance(env_args, Mapping):
         raise DatasetError(f"env_args: expected mapping, got {type(env_args).__name__}")
     env_json = _json_dumps(dict(env_args), "env_args")
+    commands_json = _commands_json(commands)
     cams_json = _check_camera_configs(camera_configs)
     if not isinstance(state_spec, str) or not state_spec:
         raise DatasetError(f"state_spec: expected non-empty str, got {state_spec!r}")
@@ -115,9 +118,19 @@ def write_dataset(path: str | os.PathLike, episodes: Iterable[Episode], env_args
                 data.attrs[ATTR_CAMERA_CONFIGS] = cams_json
                 data.attrs[ATTR_STATE_SPEC] = state_spec
                 data.attrs[ATTR_TOTAL] = 0
+                if commands_json is not None:
+                    data.attrs[ATTR_COMMANDS] = commands_json
                 n, total = _write_episodes(data, episodes, 0, _Compat(camera_configs), image_kwargs, None)
                 data.attrs[ATTR_TOTAL] = total
     return n
+
+
+def _commands_json(commands) -> str | None:
+    commands = list(commands)
+    for c in commands:
+        if not isinstance(c, Mapping) or not isinstance(c.get("command"), str) or not isinstance(c.get("args"), Mapping):
+            raise DatasetError(f"commands: expected {{'command': str, 'args': mapping}} entries, got {c!r}")
+    return _json_dumps(commands, "commands") if commands else None
 
 
 def _check_same_camera_configs(path: str, stored: Mapping[str, Any], given: Mapping[str, Any]) -> None:
@@ -140,8 +153,10 @@ def _check_same_camera_configs(path: str, stored: Mapping[str, Any], given: Mapp
 
 def append_episodes(path: str | os.PathLike, episodes: Iterable[Episode], *, round: int | None = None,
                     compression: str = "gzip", compression_opts: int | None = 4,
-                    camera_configs: Mapping[str, Mapping[str, Any]] | None = None) -> range:
-    """Append episodes to an existing, valid dataset by copy-on-write; return the new demo indices.
+                    camera_configs: Mapping[str, Mapping[str, Any]] | None = None,
+                    command: Mapping[str, Any] | None = None) -> range:
+    """Append episodes to an existing, valid dataset by copy-on-write; return the new demo indices. command: the
+    invocation that appends them, added to the file's `ATTR_COMMANDS` when given.
 
     `round` (e.g. the DAgger round k) overrides each episode's `round` when given. `camera_configs`, the
     configs the episodes were rendered with, must then equal the file's for every camera (height/width
@@ -166,5 +181,7 @@ def append_episodes(path: str | os.PathLike, episodes: Iterable[Episode], *, rou
                 data = f[DATA_GROUP]
                 n, added = _write_episodes(data, episodes, info.num_episodes, compat, image_kwargs, round)
                 data.attrs[ATTR_TOTAL] = info.total + added
+                if command is not None:
+                    data.attrs[ATTR_COMMANDS] = _commands_json([*read_commands(path), command])
     return range(info.num_episodes, info.num_episodes + n)
 

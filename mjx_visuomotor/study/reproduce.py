@@ -155,10 +155,10 @@ PRESETS: dict[str, StudyConfig] = {
 numbers mean nothing (a width-4 network, 4 closed-loop episodes per cell).
 cpu: the `cpu` baseline (ResNet-18 topology at width 16) and meta-training, held-out cameras 1 and 2 (the azimuth
 extremes, 90 and 10 degrees against the baseline's 50; zero-shot closed loop 0.10 and 0.08 against 0.80 at the
-baseline camera on the measured cpu baseline; camera 4, elevation 15, fell as far, 0.04), N in 5..40, 3 seeds, 50
-closed-loop episodes per cell. Measured (Intel Xeon, 2 cores, quiet): 14.3 min per (camera, seed) of cells, 8.8 min
-per meta-training, so about 2 h 15 min from nothing with the 29-min baseline (over the 2 h target; README has the
-results).
+baseline camera on the measured cpu baseline; camera 4, elevation 15, fell as far, 0.04), N in 10, 20, 40, 3 seeds,
+50 closed-loop episodes per cell. Measured from nothing (Intel Xeon, 2 cores): 2 h 02 min, with a 28-min baseline,
+8-9 min per meta-training, and 12-13.5 min per (camera, seed) of cells. N = 5 was dropped to make the 2 h; it added
+13 min. README has the results.
 paper: the paper's settings and grid (meant for a GPU)."""
 
 
