@@ -991,6 +991,19 @@ def _add_out(s, default: pathlib.Path | None, what: str) -> None:
     s.add_argument("--overwrite", action="store_true", help="replace --out if it exists (else refused)")
 
 
+def _add_object_configs(s) -> None:
+    """--episodes with --canonical | --objects-file | (sampled from --seed): where the cube and target start."""
+    s.add_argument("--episodes", type=int, default=None,
+                   help="episodes (default: 20; with --canonical: the first N, N <= 20; with --objects-file: the first "
+                        "N of the file, default all)")
+    og = s.add_mutually_exclusive_group()
+    og.add_argument("--canonical", action="store_true", help="use the canonical object configurations, else sample")
+    og.add_argument("--objects-file", type=pathlib.Path, default=None, metavar="FILE",
+                    help="object configurations to run: a JSON list of {cube_x, cube_y, cube_yaw, target_x, "
+                         "target_y} (or of those 5 numbers), or a .npy (N, 5) array; each is validated (default: "
+                         "none, sample them from --seed)")
+
+
 def _add_cameras(s, default: str) -> None:
     g = s.add_mutually_exclusive_group()
     g.add_argument("--cameras", choices=CAMERA_SETS, default=None,
@@ -1028,15 +1041,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = _add(sub, "expert", _cmd_expert, "Run the scripted expert closed loop and report its success rate.",
              "mjxv expert --episodes 100 --seed 3 --backend mujoco")
-    s.add_argument("--episodes", type=int, default=None,
-                   help="episodes (default: 20; with --canonical: the first N, N <= 20; with --objects-file: the first "
-                        "N of the file, default all)")
-    og = s.add_mutually_exclusive_group()
-    og.add_argument("--canonical", action="store_true", help="use the canonical object configurations, else sample")
-    og.add_argument("--objects-file", type=pathlib.Path, default=None, metavar="FILE",
-                    help="object configurations to run: a JSON list of {cube_x, cube_y, cube_yaw, target_x, "
-                         "target_y} (or of those 5 numbers), or a .npy (N, 5) array; each is validated (default: "
-                         "none, sample them from --seed)")
+    _add_object_configs(s)
     s.add_argument("--backend", **backend)
     s.add_argument("--seed", **seed)
 
@@ -1048,15 +1053,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--append", action="store_true",
                    help="add the episodes to the existing --out (crash-safe; same cameras and --size; sampled "
                         "object configurations continue --seed's sequence after the file's episodes)")
-    s.add_argument("--episodes", type=int, default=None,
-                   help="episodes (default: 20; with --canonical: the first N, N <= 20; with --objects-file: the first "
-                        "N of the file, default all)")
-    og = s.add_mutually_exclusive_group()
-    og.add_argument("--canonical", action="store_true", help="use the canonical object configurations, else sample")
-    og.add_argument("--objects-file", type=pathlib.Path, default=None, metavar="FILE",
-                    help="object configurations to run: a JSON list of {cube_x, cube_y, cube_yaw, target_x, "
-                         "target_y} (or of those 5 numbers), or a .npy (N, 5) array; each is validated (default: "
-                         "none, sample them from --seed)")
+    _add_object_configs(s)
     _add_cameras(s, "canonical")
     s.add_argument("--size", type=int, default=84, help="image height = width, px")
     s.add_argument("--noise", type=float, default=0.0, help="std of the executed-action noise, m (labels stay clean)")
