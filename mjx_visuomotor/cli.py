@@ -1289,7 +1289,8 @@ def _saved_invocation(args, path: pathlib.Path) -> dict:
             mine = [c for c in mine if not c["args"].get("append")]
         if not mine:
             raise UsageError(f"--config {path}: the file records no `mjxv {args.command}` invocation (it records "
-                             f"{[c.get('command') for c in commands]}; files written before version 0.3 record none)")
+                             f"{[c.get('command') for c in commands]}; datasets written before mjxv recorded its invocations "
+                             f"have none)")
         if args.command == "collect":
             return {k: v for k, v in mine[0]["args"].items() if k != "append"}
         return mine[-1]["args"]
