@@ -384,10 +384,11 @@ def _cmd_collect(args) -> Work:
     _output_folder(args.out)
 
     def work() -> int:
+        command = _invocation(args)
+        command["args"]["append"] = args.append  # recorded so that --config re-runs the collect that made the file
         summary = collect.collect(args.out, oc, external, env_cfg, cfg, object_config_ids=ids,
                                   dagger_round=args.round, append=args.append, overwrite=args.overwrite,
-                                  command={**_invocation(args), "args": {**_invocation(args)["args"],
-                                                                         "append": args.append}})
+                                  command=command)
         print(json.dumps(summary, indent=2))
         return 0
 
@@ -1289,8 +1290,8 @@ def _saved_invocation(args, path: pathlib.Path) -> dict:
             mine = [c for c in mine if not c["args"].get("append")]
         if not mine:
             raise UsageError(f"--config {path}: the file records no `mjxv {args.command}` invocation (it records "
-                             f"{[c.get('command') for c in commands]}; datasets written before mjxv recorded its invocations "
-                             f"have none)")
+                             f"{[c.get('command') for c in commands]}; datasets written before mjxv recorded its "
+                             f"invocations have none)")
         if args.command == "collect":
             return {k: v for k, v in mine[0]["args"].items() if k != "append"}
         return mine[-1]["args"]

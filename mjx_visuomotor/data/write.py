@@ -128,7 +128,7 @@ def write_dataset(path: str | os.PathLike, episodes: Iterable[Episode], env_args
 def _commands_json(commands) -> str | None:
     commands = list(commands)
     for c in commands:
-        if not isinstance(c, Mapping) or not isinstance(c.get("command"), str) or not isinstance(c.get("args"), Mapping):
+        if not (isinstance(c, Mapping) and isinstance(c.get("command"), str) and isinstance(c.get("args"), Mapping)):
             raise DatasetError(f"commands: expected {{'command': str, 'args': mapping}} entries, got {c!r}")
     return _json_dumps(commands, "commands") if commands else None
 

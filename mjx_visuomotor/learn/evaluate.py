@@ -149,8 +149,8 @@ def action_accuracy(params: dict, cfg: policym.PolicyConfig, heldout, *, camera_
 
     heldout: a path or paths (HDF5 of `collect.collect`); camera_config: see `camera_selection`. Batches of
     `batch_size` (the last one padded, so one compile; the padding is not counted). image_size (optional;
-    default: the size a loaded policy was trained on, `PolicyConfig.image_size`) requires that frame size. cache_bytes: `DemoLoader`'s RAM cache (default 0: one pass reads each frame once;
-    None: its automatic budget).
+    default: the size a loaded policy was trained on, `PolicyConfig.image_size`) requires that frame size.
+    cache_bytes: `DemoLoader`'s RAM cache (default 0: one pass reads each frame once; None: its automatic budget).
     Returns {n, correct, accuracy, accuracy_ci, xyz_within, xyz_within_rate, xyz_within_ci, gripper_agree,
     gripper_agreement, gripper_agreement_ci, xyz_error_mean_m, tolerance_m, paths, cameras (per file: observation
     key -> stored camera), seconds}.
