@@ -17,16 +17,17 @@ import pathlib
 import sys
 import time
 from collections.abc import Callable
-from typing import NamedTuple
 
 import mjx_visuomotor
+from mjx_visuomotor import command_configs
+from mjx_visuomotor.command_configs import (  # the flags of every command, as frozen dataclasses
+    DEFAULT_N_SAMPLED,
+    SEED_MAX,
+)
+from mjx_visuomotor.command_configs import CameraArg as _CameraArg
 from mjx_visuomotor.data.schema import (
     external_index,  # naming only: imports numpy, no JAX or h5py
 )
-
-SEED_MAX = 2**32 - 1  # seeds are uint32 (jax.random.PRNGKey, `seeding`)
-CAMERA_SETS = ("canonical", "baseline", "sampled")
-DEFAULT_N_SAMPLED = 6
 
 # One example per subcommand, shown by `mjxv --help` (each subcommand's --help has more).
 EXAMPLES = {
@@ -42,7 +43,6 @@ EXAMPLES = {
     "adapt": "mjxv adapt --meta runs/meta-smoke --camera 1 --episodes 2 --arm maml",
     "reproduce": "mjxv reproduce --preset smoke",
 }
-PRESET_NAMES = ("smoke", "cpu", "paper")
 
 
 class UsageError(Exception):
@@ -75,38 +75,9 @@ def _check_seed(args) -> None:
         raise UsageError(f"--seed must be in [0, {SEED_MAX}], got {args.seed}")
 
 
-def _workers(text: str) -> int | str:
-    """argparse type of --workers: 'auto' or an int (range checked in `_check_workers`)."""
-    if text == "auto":
-        return text
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1 or 'auto', got {text!r}") from None
-
-
 def _check_workers(args) -> None:
     if args.workers != "auto" and args.workers < 1:
         raise UsageError(f"--workers must be >= 1 or 'auto', got {args.workers}")
-
-
-class _CameraArg(NamedTuple):
-    """A parsed `--camera az,el,dist,fovy`, with the text as typed for error messages."""
-
-    raw: str
-    values: tuple[float, ...]  # azimuth (deg), elevation (deg), distance (m), fovy (deg)
-
-
-def _camera_arg(text: str) -> _CameraArg:
-    """argparse type of --camera: 4 comma-separated numbers (validated as a CameraConfig later)."""
-    try:
-        values = tuple(float(p) for p in text.split(","))
-    except ValueError:
-        values = ()
-    if len(values) != 4:
-        raise argparse.ArgumentTypeError(
-            f"expected az,el,dist,fovy (4 numbers: azimuth deg, elevation deg, distance m, fovy deg), got {text!r}")
-    return _CameraArg(text, values)
 
 
 def _check_camera_flags(args, default: str) -> None:
@@ -311,6 +282,29 @@ def _check_append_target(info, external, size: int) -> None:
                          f"--cameras-file {info.path} --size {sizes[0] if len(sizes) == 1 else 'N'}")
 
 
+def _report_out(args) -> None:
+    """expert's and evaluate's optional --out report: refuse an existing one unless --overwrite; can we write?"""
+    if args.out is None:
+        if args.overwrite:
+            raise UsageError("--overwrite applies to --out, which is not given")
+        return
+    if args.out.suffix != ".json":
+        raise UsageError(f"--out {args.out}: the report is JSON; give a .json path")
+    _refuse_existing(args)
+    _output_folder(args.out)
+
+
+def _write_report(args, result: dict) -> None:
+    """Write --out (if given) atomically: {COMMAND: the invocation `--config FILE` re-runs, "result": ...}."""
+    if args.out is None:
+        return
+    from mjx_visuomotor.data import atomic
+
+    body = {args.command: _invocation(args)["args"], "result": result}
+    atomic.write_text(args.out, json.dumps(body, indent=2, default=str) + "\n")
+    print(f"wrote {args.out}", file=sys.stderr)
+
+
 # ---------------------------------------------------------------------------------------------------------
 # Subcommands: each validates everything and returns the work to run (which prints and returns 0)
 # ---------------------------------------------------------------------------------------------------------
@@ -337,6 +331,7 @@ def _cmd_expert(args) -> Work:
 
     oc, _ = _object_configs(args)
     cfg = envm.EnvConfig(backend=args.backend)
+    _report_out(args)
 
     def work() -> int:
         import numpy as np
@@ -353,12 +348,14 @@ def _cmd_expert(args) -> Work:
             if hasattr(env, "close"):
                 env.close()
         s = res.summary()
-        print(json.dumps({"backend": env.backend, "episodes": len(oc), "success_rate": s["success_rate"],
-                          "lifted_rate": s["lifted_rate"], "seconds": round(dt, 2),
-                          "control_steps": int(len(oc) * cfg.episode_length)}, indent=2))
         failed = np.flatnonzero(~res.success[:, -1])
+        report = {"backend": env.backend, "episodes": len(oc), "success_rate": s["success_rate"],
+                  "lifted_rate": s["lifted_rate"], "seconds": round(dt, 2),
+                  "control_steps": int(len(oc) * cfg.episode_length)}
+        print(json.dumps(report, indent=2))
         if len(failed):
             print(f"failed episodes: {failed.tolist()}", file=sys.stderr)
+        _write_report(args, {**report, "failed_episodes": failed.tolist()})
         return 0
 
     return work
@@ -431,6 +428,7 @@ def _cmd_info(args) -> Work:
         if not isinstance(summary.get("cameras"), dict):  # older summaries list camera names only
             summary.setdefault("camera_configs", info.camera_configs)
         summary.setdefault("env_args", info.env_args)
+        summary["commands"] = data.read_commands(args.file)
         print(json.dumps(summary, indent=2, default=str) if args.json else "\n".join(info_lines(info, summary)))
         return 0
 
@@ -467,6 +465,9 @@ def info_lines(info, summary: dict) -> list[str]:
     lines.append(f"  state         {info.state_spec}" + (f", S={info.state_dim}" if info.state_dim else ""))
     size = summary.get("bytes_on_disk", summary.get("bytes", os.path.getsize(info.path)))
     lines.append(f"  size          {size / 1e6:.1f} MB ({size} bytes)")
+    commands = [c for c in summary.get("commands", []) if c.get("command") in command_configs.COMMANDS]
+    for i, c in enumerate(commands):  # oldest first; `mjxv collect --config FILE` re-runs the first collect
+        lines.append(f"  {'written by' if i == 0 else '':<14}{command_configs.command_line(c['command'], c['args'])}")
     return lines
 
 
@@ -498,7 +499,9 @@ def _cmd_render_grid(args) -> Work:
     def work() -> int:
         from mjx_visuomotor.figures import render_grid
 
-        print(f"wrote {render_grid.write_render_grid(args.out, size=args.size)}")
+        path = render_grid.write_render_grid(args.out, size=args.size,
+                                             text={PNG_COMMAND_KEY: json.dumps(_invocation(args))})
+        print(f"wrote {path}")
         return 0
 
     return work
@@ -615,6 +618,9 @@ def _cmd_evaluate(args) -> Work:
         raise FileNotFoundError(f"--heldout {args.heldout}: no such dataset")
     if args.camera and len(args.camera) > 1:
         raise UsageError("evaluate takes one external camera: give --camera once")
+    if args.checkpoint is None:
+        raise UsageError("give --checkpoint RUN|CHECKPOINT (or --config with an earlier evaluate --out report)")
+    _report_out(args)
     ckpt = _checkpoint_path(args.checkpoint)
     from mjx_visuomotor.learn import checkpoint
 
@@ -676,9 +682,14 @@ def _cmd_evaluate(args) -> Work:
                 if env is not None and hasattr(env, "close"):
                     env.close()
         acc, cl = result["action_accuracy"], result["closed_loop"]
+        if src != heldout:  # the temporary file is gone: name where its episodes came from
+            acc["paths"] = [f"{heldout} re-rendered at the camera" if heldout is not None and heldout.is_file()
+                            else "10 expert episodes collected at the camera"]
+        full = {"checkpoint": str(ckpt), "round": meta.get("round"), "camera": camera.to_dict(), "seed": seed,
+                **result}
+        _write_report(args, full)
         if args.json:
-            print(json.dumps({"checkpoint": str(ckpt), "round": meta.get("round"), "camera": camera.to_dict(),
-                              **result}, indent=2, default=str))
+            print(json.dumps(full, indent=2, default=str))
             return 0
         print(f"checkpoint        {ckpt} (round {meta.get('round')})")
         print(f"camera            az {camera.azimuth:g} el {camera.elevation:g} dist {camera.distance:g} "
@@ -767,15 +778,6 @@ def _cmd_meta_train(args) -> Work:
     return work
 
 
-def _int_list(text: str) -> tuple[int, ...]:
-    """argparse type of comma-separated ints (e.g. --episodes 5,10,20)."""
-    try:
-        vals = tuple(int(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
-    return vals
-
-
 def _cmd_reproduce(args) -> Work:
     _check_workers(args)
     if args.resume is not None and args.overwrite:
@@ -840,13 +842,6 @@ def _cmd_reproduce(args) -> Work:
         return 0
 
     return work
-
-
-def _adapt_camera(text: str):
-    """argparse type of adapt --camera: a canonical index (0-5) or az,el,dist,fovy."""
-    if text.strip().isdigit():
-        return int(text)
-    return _camera_arg(text)
 
 
 def _cmd_adapt(args) -> Work:
@@ -968,59 +963,42 @@ def _epilog(*examples: str) -> str:
     return "example" + ("s" if len(examples) > 1 else "") + ":\n" + "\n".join(f"  {e}" for e in examples)
 
 
-def _add(sub, name: str, func, description: str, *examples: str) -> argparse.ArgumentParser:
-    s = sub.add_parser(name, help=description, description=description, epilog=_epilog(EXAMPLES[name], *examples),
-                       formatter_class=_Formatter)
-    s.set_defaults(func=func, parser=s, checks_interrupt=name in ("collect", "rerender", "train-baseline", "meta-train", "adapt",
-                                                                  "evaluate", "reproduce"))
-    return s
-
-
-def _add_preset_config(s, presets_help: str) -> None:
-    """--preset NAME or --config FILE (a saved run config) of the commands that write run folders."""
-    s.add_argument("--preset", choices=PRESET_NAMES, default=None, help=f"{presets_help} (default: smoke)")
-    s.add_argument("--config", type=pathlib.Path, default=None, metavar="FILE",
-                   help="re-run a saved config: a run folder's config.json (or the folder); flags override its "
-                        "fields (default: none)")
-
-
-def _add_out(s, default: pathlib.Path | None, what: str) -> None:
-    if default is None:
-        s.add_argument("--out", type=pathlib.Path, required=True, help=f"{what} to write (required)")
-    else:
-        s.add_argument("--out", type=pathlib.Path, default=default, help=f"{what} to write; its folder is created")
-    s.add_argument("--overwrite", action="store_true", help="replace --out if it exists (else refused)")
-
-
-def _add_object_configs(s) -> None:
-    """--episodes with --canonical | --objects-file | (sampled from --seed): where the cube and target start."""
-    s.add_argument("--episodes", type=int, default=None,
-                   help="episodes (default: 20; with --canonical: the first N, N <= 20; with --objects-file: the first "
-                        "N of the file, default all)")
-    og = s.add_mutually_exclusive_group()
-    og.add_argument("--canonical", action="store_true", help="use the canonical object configurations, else sample")
-    og.add_argument("--objects-file", type=pathlib.Path, default=None, metavar="FILE",
-                    help="object configurations to run: a JSON list of {cube_x, cube_y, cube_yaw, target_x, "
-                         "target_y} (or of those 5 numbers), or a .npy (N, 5) array; each is validated (default: "
-                         "none, sample them from --seed)")
-
-
-def _add_cameras(s, default: str) -> None:
-    g = s.add_mutually_exclusive_group()
-    g.add_argument("--cameras", choices=CAMERA_SETS, default=None,
-                   help=f"external camera set: canonical (6 fixed views), baseline (1), sampled (--n-cameras drawn "
-                        f"from --seed) (default: {default})")
-    g.add_argument("--camera", type=_camera_arg, action="append", metavar="AZ,EL,DIST,FOVY",
-                   help="a custom external camera looking at the workspace centre (degrees, metres; roll 0); "
-                        "repeat for several (default: none)")
-    g.add_argument("--cameras-file", type=pathlib.Path, metavar="FILE",
-                   help="external cameras from a JSON list of CameraConfig dicts, an object {name: dict}, or a "
-                        "dataset's camera_configs (a .json file, or the .hdf5 itself) (default: none)")
-    s.add_argument("--n-cameras", type=int, default=None,
-                   help=f"how many cameras --cameras sampled draws (default: {DEFAULT_N_SAMPLED})")
+# The handler of each command (its flags: `command_configs.COMMANDS`) and the examples its --help shows after
+# the one in EXAMPLES.
+HANDLERS: dict[str, tuple[Callable, tuple[str, ...]]] = {
+    "scene": (_cmd_scene, ("mjxv scene --overwrite   # regenerate assets/pick_place_scene.xml",)),
+    "expert": (_cmd_expert, ("mjxv expert --episodes 100 --seed 3 --backend mujoco",
+                             ("mjxv expert --episodes 50 --seed 3 --out /tmp/expert.json   # mjxv expert --config "
+                              "/tmp/expert.json re-runs it"))),
+    "collect": (_cmd_collect, (
+        "mjxv collect --episodes 2 --camera 50,30,0.9,50 --camera 90,30,0.9,50 --size 48 --out /tmp/two.hdf5",
+        "mjxv collect --episodes 10 --seed 1 --noise 0.005 --round 1 --append --out data/demos.hdf5")),
+    "rerender": (_cmd_rerender, ("mjxv rerender data/demos.hdf5 --camera 120,40,1.0,50 --out data/side.hdf5",)),
+    "info": (_cmd_info, ("mjxv info data/demos.hdf5 --json",)),
+    "render-grid": (_cmd_render_grid, ("mjxv render-grid --size 128 --out /tmp/grid.png",)),
+    "train-baseline": (_cmd_train_baseline, (
+        "mjxv train-baseline --preset cpu --seed 1",
+        "mjxv train-baseline --preset cpu --bc   # plain BC on as many expert episodes",
+        "mjxv train-baseline --preset cpu --resume   # continue an interrupted run")),
+    "evaluate": (_cmd_evaluate, ("mjxv evaluate --checkpoint runs/cpu --camera 90,30,0.9,50 --episodes 50",
+                                 "mjxv evaluate --checkpoint runs/cpu/checkpoints/round_002 --json",
+                                 ("mjxv evaluate --checkpoint runs/cpu --out runs/cpu/eval.json   # re-run: "
+                                  "--config runs/cpu/eval.json"))),
+    "meta-train": (_cmd_meta_train, ("mjxv meta-train --baseline runs/cpu --preset cpu --heldout-camera 2",
+                                     "mjxv meta-train --baseline runs/cpu --preset cpu --first-order --inner-steps 3",
+                                     "mjxv meta-train --baseline runs/cpu --preset cpu --protocol sampled")),
+    "adapt": (_cmd_adapt, ("mjxv adapt --meta runs/meta-cpu --camera 1 --episodes 10 --arm maml",
+                           "mjxv adapt --meta runs/meta-cpu --camera 1 --episodes 10 --arm finetune",
+                           "mjxv adapt --baseline runs/cpu --camera 90,30,0.9,50 --arm none --episodes 0")),
+    "reproduce": (_cmd_reproduce, ("mjxv reproduce --preset cpu", "mjxv reproduce --resume runs/reproduce-cpu",
+                                   "mjxv reproduce --preset cpu --baseline runs/cpu --heldout-cameras 1,2 --seeds 3")),
+}
+# Commands that check interrupt.check() at safe points (elsewhere Ctrl-C raises at once).
+CHECKS_INTERRUPT = ("collect", "rerender", "train-baseline", "meta-train", "adapt", "evaluate", "reproduce")
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """`mjxv` and one subparser per command, its options generated from the command's frozen config dataclass."""
     p = _Parser(
         prog="mjxv", formatter_class=_Formatter,
         description="Meta-learning for multi-view visuomotor systems on MuJoCo/MJX: scene, expert, datasets.",
@@ -1031,246 +1009,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"%(prog)s {mjx_visuomotor.__version__}",
                    help="print the version and exit")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    backend = {"choices": ["auto", "mujoco", "mjx"], "default": "auto",
-               "help": "physics backend: mujoco (C, threads), mjx (JAX), auto (mujoco on CPU, mjx on accelerators)"}
-    seed = {"type": int, "default": 0, "help": f"random seed, 0 to {SEED_MAX}"}
-    workers = {"type": _workers, "default": "auto", "help": "render processes: 1, 2, ... or auto (one per core, <= 8)"}
-
-    s = _add(sub, "scene", _cmd_scene, "Write the generated scene as MJCF (with its meshes) for inspection.",
-             "mjxv scene --overwrite   # regenerate assets/pick_place_scene.xml")
-    _add_out(s, pathlib.Path("assets/pick_place_scene.xml"), "MJCF file")
-
-    s = _add(sub, "expert", _cmd_expert, "Run the scripted expert closed loop and report its success rate.",
-             "mjxv expert --episodes 100 --seed 3 --backend mujoco")
-    _add_object_configs(s)
-    s.add_argument("--backend", **backend)
-    s.add_argument("--seed", **seed)
-
-    s = _add(sub, "collect", _cmd_collect,
-             "Record expert demonstrations (images + full simulator states) to an HDF5 dataset.",
-             "mjxv collect --episodes 2 --camera 50,30,0.9,50 --camera 90,30,0.9,50 --size 48 --out /tmp/two.hdf5",
-             "mjxv collect --episodes 10 --seed 1 --noise 0.005 --round 1 --append --out data/demos.hdf5")
-    _add_out(s, pathlib.Path("data/demos.hdf5"), "dataset")
-    s.add_argument("--append", action="store_true",
-                   help="add the episodes to the existing --out (crash-safe; same cameras and --size; sampled "
-                        "object configurations continue --seed's sequence after the file's episodes)")
-    _add_object_configs(s)
-    _add_cameras(s, "canonical")
-    s.add_argument("--size", type=int, default=84, help="image height = width, px")
-    s.add_argument("--noise", type=float, default=0.0, help="std of the executed-action noise, m (labels stay clean)")
-    s.add_argument("--backend", **backend)
-    s.add_argument("--workers", **workers)
-    s.add_argument("--round", type=int, default=0, help="DAgger round recorded with the episodes")
-    s.add_argument("--seed", **seed)
-    s.add_argument("--config", type=pathlib.Path, default=None, metavar="DATASET",
-                   help="collect again what DATASET was collected with (its recorded invocation; not its appends); "
-                        "flags given here override those values (default: none)")
-
-    s = _add(sub, "rerender", _cmd_rerender,
-             "Re-render a dataset's stored states from new external cameras (no re-simulation).",
-             "mjxv rerender data/demos.hdf5 --camera 120,40,1.0,50 --out data/side.hdf5")
-    s.add_argument("src", type=pathlib.Path, nargs="?", default=None,
-                   help="dataset to re-render (required unless --config gives it)")
-    _add_out(s, None, "dataset")
-    _add_cameras(s, "sampled")
-    s.add_argument("--size", type=int, default=None, help="image height = width, px (default: the source's)")
-    s.add_argument("--workers", **workers)
-    s.add_argument("--seed", **seed)
-    s.add_argument("--config", type=pathlib.Path, default=None, metavar="DATASET",
-                   help="re-render as DATASET (an earlier rerender's output) was: its source and cameras; flags "
-                        "given here override them (default: none)")
-
-    s = _add(sub, "info", _cmd_info, "Summarise a dataset: episodes, success, rounds, cameras, backend, size.",
-             "mjxv info data/demos.hdf5 --json")
-    s.add_argument("file", type=pathlib.Path, help="dataset to summarise")
-    s.add_argument("--json", action="store_true", help="print the summary as JSON")
-
-    s = _add(sub, "render-grid", _cmd_render_grid,
-             "PNG of the 6 canonical external views and the hand view of one expert state (the README picture).",
-             "mjxv render-grid --size 128 --out /tmp/grid.png")
-    _add_out(s, pathlib.Path("assets/render_grid.png"), "PNG")
-    s.add_argument("--size", type=int, default=256, help="tile height = width, px")
-
-    s = _add(sub, "train-baseline", _cmd_train_baseline,
-             "Train the baseline policy: expert demos, BC, DAgger rounds, both metrics per round, into a run folder.",
-             "mjxv train-baseline --preset cpu --seed 1",
-             "mjxv train-baseline --preset cpu --bc   # plain BC on as many expert episodes",
-             "mjxv train-baseline --preset cpu --resume   # continue an interrupted run")
-    _add_preset_config(s, "smoke (CI-sized, ~30 s), cpu (ResNet-18 topology at width 16, <= 30 min on 2 cores), "
-                          "paper (width 64, 6 x 15 epochs, batch 250; for a GPU)")
-    s.add_argument("--out", type=pathlib.Path, default=None,
-                   help="run folder (default: runs/PRESET[-bc][-HEAD][-seedN])")
-    s.add_argument("--resume", action="store_true", help="continue the run in --out after its last finished round")
-    s.add_argument("--overwrite", action="store_true", help="delete --out and start again")
-    s.add_argument("--bc", action="store_true",
-                   help="plain behaviour cloning: every round adds expert demonstrations (beta 1) instead of "
-                        "learner rollouts (the DAgger comparison at the same number of expert-labelled episodes)")
-    s.add_argument("--seed", type=int, default=None,
-                   help=f"random seed, 0 to {SEED_MAX}: data, init, batches (default: 0, or the --config's)")
-    s.add_argument("--head", choices=("avgpool", "spatial_softmax"), default=None,
-                   help="encoder feature head for both cameras: avgpool (the paper's) or spatial_softmax "
-                        "(default: the preset's)")
-    for flag, what in (("rounds", "training rounds, round 0 (BC) included"), ("epochs", "epochs per round"),
-                       ("demos", "expert episodes of round 0"), ("episodes-per-round", "rollouts per DAgger round"),
-                       ("eval-episodes", "closed-loop episodes after each round (0: skip)"),
-                       ("batch-size", "minibatch size")):
-        s.add_argument(f"--{flag}", type=int, default=None, help=f"{what} (default: the preset's)")
-    s.add_argument("--workers", **workers)
-    s.add_argument("--no-progress", action="store_true", help="no progress bars")
-
-    s = _add(sub, "evaluate", _cmd_evaluate,
-             "Both metrics of a checkpoint at a camera: action accuracy on held-out steps, closed-loop success.",
-             "mjxv evaluate --checkpoint runs/cpu --camera 90,30,0.9,50 --episodes 50",
-             "mjxv evaluate --checkpoint runs/cpu/checkpoints/round_002 --json")
-    s.add_argument("--checkpoint", type=pathlib.Path, required=True,
-                   help="a round checkpoint folder, or a run folder (its newest round)")
-    g = s.add_mutually_exclusive_group()
-    g.add_argument("--camera", type=_camera_arg, action="append", metavar="AZ,EL,DIST,FOVY",
-                   help="the external camera (default: the one the checkpoint was trained at)")
-    g.add_argument("--cameras-file", type=pathlib.Path, metavar="FILE",
-                   help="the external camera from a JSON file or dataset holding exactly one (default: none)")
-    s.add_argument("--heldout", type=pathlib.Path, default=None,
-                   help="held-out dataset for action accuracy (default: the run's data/heldout.hdf5, re-rendered "
-                        "from --camera when it holds another view)")
-    s.add_argument("--episodes", type=int, default=100, help="closed-loop episodes (0: skip)")
-    s.add_argument("--seed", type=int, default=None,
-                   help="seed of the closed-loop object configurations (default: the run's evaluation seed)")
-    s.add_argument("--tolerance", type=float, default=0.02, help="action accuracy: xyz tolerance, m")
-    s.add_argument("--workers", **workers)
-    s.add_argument("--json", action="store_true", help="print everything as JSON")
-    s.add_argument("--no-progress", action="store_true", help="no progress bars")
-
-    s = _add(sub, "meta-train", _cmd_meta_train,
-             "Meta-learn the external encoder's initialisation across camera configurations (perception-only "
-             "MAML; the policy stays frozen).",
-             "mjxv meta-train --baseline runs/cpu --preset cpu --heldout-camera 2",
-             "mjxv meta-train --baseline runs/cpu --preset cpu --first-order --inner-steps 3",
-             "mjxv meta-train --baseline runs/cpu --preset cpu --protocol sampled")
-    s.add_argument("--baseline", type=pathlib.Path, required=True,
-                   help="a train-baseline run folder (its newest checkpoint) or a round checkpoint")
-    _add_preset_config(s, "smoke (CI-sized), cpu (2 cores, the cpu baseline), paper (K=5, for a GPU)")
-    s.add_argument("--out", type=pathlib.Path, default=None,
-                   help="run folder (default: runs/meta-PRESET[-camK][-sampled][-seedN])")
-    s.add_argument("--resume", action="store_true", help="continue the run in --out after its last checkpoint")
-    s.add_argument("--overwrite", action="store_true", help="delete --out and start again")
-    s.add_argument("--protocol", choices=("leave_one_out", "sampled"), default=None,
-                   help="leave_one_out: the 6 canonical cameras, one held out; sampled: random cameras, meta-test "
-                        "on unseen ones (default: leave_one_out, or the --config's)")
-    s.add_argument("--heldout-camera", type=int, default=None,
-                   help="leave_one_out: canonical camera index held out for meta-test, 1-5 (default: 1)")
-    s.add_argument("--episodes", type=int, default=None,
-                   help="baseline trajectories, i.e. object configurations (default: the preset's; 20 = the "
-                        "paper's canonical set)")
-    for flag, kind, what in (("inner-steps", int, "K, inner SGD steps"), ("inner-lr", float, "inner learning rate"),
-                             ("meta-steps", int, "meta-gradient steps"), ("meta-batch", int, "tasks per meta-step"),
-                             ("support", int, "support states per task"), ("query", int, "query states per task"),
-                             ("eval-every", int, "meta-steps between evaluations and checkpoints"),
-                             ("outer-lr", float, "outer Adam learning rate"),
-                             ("action-weight", float, "weight of the action-consistency term")):
-        s.add_argument(f"--{flag}", type=kind, default=None, help=f"{what} (default: the preset's)")
-    s.add_argument("--first-order", action="store_true", help="first-order MAML (no second derivatives)")
-    s.add_argument("--learn-inner-lr", action="store_true",
-                   help="meta-learn per-layer, per-step inner learning rates (Meta-SGD / MAML++)")
-    s.add_argument("--remat", action="store_true", help="jax.checkpoint each inner step (less memory, more time)")
-    s.add_argument("--normalize", action="store_true",
-                   help="divide feature errors by the baseline features' per-dimension std")
-    s.add_argument("--seed", type=int, default=None,
-                   help=f"random seed, 0 to {SEED_MAX}: tasks, sampled cameras (default: 0, or the --config's)")
-    s.add_argument("--workers", **workers)
-    s.add_argument("--no-progress", action="store_true", help="no progress bars")
-
-    s = _add(sub, "adapt", _cmd_adapt,
-             "Adapt the external encoder to a moved camera from N new episodes; print the adaptation time and both "
-             "metrics there, next to the baseline camera's; save the adapted policy.",
-             "mjxv adapt --meta runs/meta-cpu --camera 1 --episodes 10 --arm maml",
-             "mjxv adapt --meta runs/meta-cpu --camera 1 --episodes 10 --arm finetune",
-             "mjxv adapt --baseline runs/cpu --camera 90,30,0.9,50 --arm none --episodes 0")
-    g = s.add_mutually_exclusive_group()
-    g.add_argument("--meta", type=pathlib.Path, default=None, help="a meta-train run folder, for any arm (default: none)")
-    g.add_argument("--baseline", type=pathlib.Path, default=None,
-                   help="a train-baseline run folder, for arms finetune and none without meta-training (default: none)")
-    s.add_argument("--camera", type=_adapt_camera, default=None, metavar="INDEX|AZ,EL,DIST,FOVY",
-                   help="the moved external camera: a canonical index 0-5 or azimuth,elevation,distance,fovy "
-                        "(default: none; required unless --config gives it)")
-    s.add_argument("--episodes", type=int, default=10, help="new episodes rendered at the camera")
-    s.add_argument("--arm", choices=("maml", "finetune", "none"), default="maml",
-                   help="maml: start from the meta-learned encoder; finetune: from the baseline encoder; none: no "
-                        "adaptation (the floor)")
-    s.add_argument("--steps", type=int, default=200, help="adaptation steps (clipped Adam)")
-    s.add_argument("--lr", type=float, default=1e-3, help="adaptation learning rate")
-    s.add_argument("--batch-size", type=int, default=64, help="adaptation minibatch")
-    s.add_argument("--eval-episodes", type=int, default=100, help="closed-loop episodes at the camera (0: skip)")
-    s.add_argument("--seed", type=int, default=0, help=f"seed of the new episodes and minibatches, 0 to {SEED_MAX}")
-    s.add_argument("--out", type=pathlib.Path, default=None,
-                   help="output folder (default: runs/adapt-ARM-CAMERA-nN): data, adapted checkpoint, summary.json")
-    s.add_argument("--overwrite", action="store_true", help="replace --out")
-    s.add_argument("--workers", **workers)
-    s.add_argument("--json", action="store_true", help="print everything as JSON")
-    s.add_argument("--no-progress", action="store_true", help="no progress bars")
-    s.add_argument("--config", type=pathlib.Path, default=None, metavar="FILE",
-                   help="re-run a saved adaptation: the config.json of an earlier --out (or the folder); flags given "
-                        "here override its values (default: none)")
-
-    s = _add(sub, "reproduce", _cmd_reproduce,
-             "The paper's study end to end: baseline, meta-training, then the scratch / fine-tune / MAML arms at "
-             "held-out cameras over an episode grid and seeds; results CSV, Figure 2 and report.md in one run "
-             "folder.",
-             "mjxv reproduce --preset cpu",
-             "mjxv reproduce --resume runs/reproduce-cpu",
-             "mjxv reproduce --preset cpu --baseline runs/cpu --heldout-cameras 1,2 --seeds 3")
-    _add_preset_config(s, "smoke (toy sizes, minutes), cpu (2 cores, hours), paper (the paper's settings, a GPU)")
-    s.add_argument("--out", type=pathlib.Path, default=None, help="run folder (default: runs/reproduce-PRESET)")
-    s.add_argument("--resume", type=pathlib.Path, nargs="?", const=True, default=None, metavar="RUN",
-                   help="continue the study in RUN (or in --out): finished cells are kept, the rest run (default: start "
-                        "a new study)")
-    s.add_argument("--overwrite", action="store_true", help="delete the run folder and start again")
-    s.add_argument("--baseline", type=pathlib.Path, default=None,
-                   help="use this finished train-baseline run (same TrainConfig as the preset's) instead of training "
-                        "one (default: train it in RUN/baseline)")
-    s.add_argument("--heldout-cameras", type=_int_list, default=None, metavar="K[,K...]",
-                   help="canonical camera indices 1-5 to adapt to (default: the preset's)")
-    s.add_argument("--episodes", type=_int_list, default=None, metavar="N[,N...]",
-                   help="the grid of new episodes N (default: the preset's)")
-    s.add_argument("--seeds", type=int, default=None, help="seeds per cell (default: the preset's)")
-    s.add_argument("--arms", default=None, metavar="ARM[,ARM...]",
-                   help="a subset of scratch,finetune,maml (default: all three)")
-    s.add_argument("--eval-episodes", type=int, default=None,
-                   help="closed-loop episodes per cell (default: the preset's)")
-    s.add_argument("--workers", **workers)
-    s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    for name, config_class in command_configs.COMMANDS.items():
+        func, examples = HANDLERS[name]
+        description = command_configs.description(config_class)
+        s = sub.add_parser(name, help=description, description=description,
+                           epilog=_epilog(EXAMPLES[name], *examples), formatter_class=_Formatter)
+        s.set_defaults(func=func, parser=s, config_class=config_class, checks_interrupt=name in CHECKS_INTERRUPT)
+        command_configs.add_arguments(s, config_class)
     return p
 
 
 # ---------------------------------------------------------------------------------------------------------
 # Entry point
 # ---------------------------------------------------------------------------------------------------------
-# Commands re-run from what they saved (`--config`): adapt's config.json in its output folder, collect's and
-# rerender's invocation inside the dataset (`data.ATTR_COMMANDS`). The fields are argparse dests; a flag given on
+# Commands re-run from what they saved (`--config`): adapt's config.json in its output folder, expert's and
+# evaluate's --out report, collect's and rerender's invocation inside the dataset (`data.ATTR_COMMANDS`),
+# render-grid's inside the PNG (a text chunk, `PNG_COMMAND_KEY`). The fields are argparse dests; a flag given on
 # the command line overrides the saved value (and a flag of a mutually exclusive group replaces the whole group).
-RERUN_FIELDS = {
-    "adapt": ("meta", "baseline", "camera", "episodes", "arm", "steps", "lr", "batch_size", "eval_episodes", "seed",
-              "workers"),
-    "collect": ("episodes", "canonical", "objects_file", "cameras", "camera", "cameras_file", "n_cameras", "size",
-                "noise", "backend", "workers", "round", "seed"),
-    "rerender": ("src", "cameras", "camera", "cameras_file", "n_cameras", "size", "workers", "seed"),
-}
-
-
-def _saved_value(v):
-    """An argparse value as JSON that argparse turns back into the same value (strings go through the type)."""
-    if isinstance(v, pathlib.Path):
-        return str(v.absolute())
-    if isinstance(v, _CameraArg):
-        return v.raw
-    if isinstance(v, (list, tuple)):
-        return [_saved_value(x) for x in v]
-    return v
+RERUN_FIELDS = {name: command_configs.rerun_fields(command_configs.COMMANDS[name])
+                for name in ("expert", "collect", "rerender", "render-grid", "evaluate", "adapt")}
 
 
 def _invocation(args) -> dict:
     """What `--config` re-runs: {"command": name, "args": {dest: saved value}}."""
-    fields = RERUN_FIELDS[args.command]
-    saved = {k: _saved_value(getattr(args, k)) for k in fields}
+    saved = command_configs.saved(command_configs.from_namespace(args.config_class, args))
     if args.command == "adapt" and isinstance(args.camera, int):
         saved["camera"] = str(args.camera)
     return {"command": args.command, "args": saved}
@@ -1295,6 +1057,8 @@ def _saved_invocation(args, path: pathlib.Path) -> dict:
         if args.command == "collect":
             return {k: v for k, v in mine[0]["args"].items() if k != "append"}
         return mine[-1]["args"]
+    if path.suffix == ".png":
+        return _png_invocation(args, path)
     try:
         d = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, ValueError) as e:
@@ -1302,9 +1066,36 @@ def _saved_invocation(args, path: pathlib.Path) -> dict:
     section = d.get(args.command) if isinstance(d, dict) else None
     if not isinstance(section, dict):
         have = sorted(d) if isinstance(d, dict) else type(d).__name__
-        raise UsageError(f"--config {path}: no {args.command!r} section (it holds {have}); give the config.json "
-                         f"that `mjxv {args.command}` wrote")
+        raise UsageError(f"--config {path}: no {args.command!r} section (it holds {have}); give {_SAVED[args.command]}")
     return section
+
+
+PNG_COMMAND_KEY = "mjxv_command"  # the PNG text chunk holding render-grid's invocation
+_SAVED = {"collect": "a dataset it wrote", "rerender": "a dataset it wrote", "render-grid": "a PNG it wrote",
+          "expert": "the report its --out wrote", "evaluate": "the report its --out wrote",
+          "adapt": "the config.json of its --out"}
+
+
+def _png_invocation(args, path: pathlib.Path) -> dict:
+    """The args of the invocation recorded in a PNG that `mjxv render-grid` wrote."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            im.load()
+            text = getattr(im, "text", {}).get(PNG_COMMAND_KEY)
+    except (OSError, SyntaxError, ValueError) as e:
+        raise UsageError(f"--config {path}: not a readable PNG ({e})") from None
+    if text is None:
+        raise UsageError(f"--config {path}: the PNG records no `mjxv {args.command}` invocation (PNGs written before "
+                         f"mjxv recorded its invocations have none)")
+    try:
+        d = json.loads(text)
+    except ValueError as e:
+        raise UsageError(f"--config {path}: its {PNG_COMMAND_KEY} text is not JSON ({e})") from None
+    if not isinstance(d, dict) or d.get("command") != args.command or not isinstance(d.get("args"), dict):
+        raise UsageError(f"--config {path}: its {PNG_COMMAND_KEY} text is not an `mjxv {args.command}` invocation")
+    return d["args"]
 
 
 def _rerun_config(args, argv) -> dict:
@@ -1313,8 +1104,7 @@ def _rerun_config(args, argv) -> dict:
     fields = RERUN_FIELDS[args.command]
     path = args.config / "config.json" if args.config.is_dir() else args.config
     if not path.is_file():
-        what = "a dataset it wrote" if args.command in ("collect", "rerender") else "the config.json of its --out"
-        raise UsageError(f"--config {args.config}: no such file (for mjxv {args.command}: {what})")
+        raise UsageError(f"--config {args.config}: no such file (for mjxv {args.command}: {_SAVED[args.command]})")
     section = _saved_invocation(args, path)
     unknown = sorted(set(section) - set(fields))
     if unknown:

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import mjx_visuomotor
-from mjx_visuomotor import cameras, cli, data
+from mjx_visuomotor import cameras, cli, command_configs, data
 
 MJXV = pathlib.Path(sys.executable).parent / "mjxv"
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -282,6 +282,9 @@ def test_info_summarises_a_dataset(dataset):
     summary = json.loads(out)
     assert rc == 0 and summary["episodes"] == 1 and summary["samples"] == 80
     assert summary["bytes_on_disk"] == dataset.stat().st_size
+    assert [c["command"] for c in summary["commands"]] == ["collect"]
+    assert (f"written by mjxv collect --episodes 1 --canonical --camera {CAM_A} --camera {CAM_B} --size 48 --backend "
+            "mujoco --workers 1") in text
 
 
 def test_rerender_with_a_cameras_file_in_the_dataset_format(tmp_path, dataset):
@@ -478,3 +481,93 @@ def test_config_files_that_cannot_be_rerun_are_named(tmp_path, dataset, no_work,
         err = capsys.readouterr().err
         assert rc == 2 and message in err, (argv, err)
     assert not out.parent.exists()
+
+
+# ---- one typed config per command: the parser is generated from it --------------------------------------------
+@pytest.mark.parametrize("name", list(cli.EXAMPLES))
+def test_each_parser_is_generated_from_its_frozen_config(name):
+    """The options are exactly the config's fields, in order; parsing gives a frozen, typed config back."""
+    import dataclasses
+
+    config_class = command_configs.COMMANDS[name]
+    sub = _subparsers()[name]
+    dests = [a.dest for a in sub._actions if a.dest != "help"]
+    assert dests == [f.name for f in dataclasses.fields(config_class)]
+    assert sub.description == command_configs.description(config_class)
+    argv = {"rerender": ["src.hdf5", "--out", "x.hdf5"], "info": ["f.hdf5"], "evaluate": ["--checkpoint", "runs/r"],
+            "meta-train": ["--baseline", "runs/b"]}.get(name, [])
+    config = command_configs.from_namespace(config_class, sub.parse_args(argv))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        config.overwrite = True  # a frozen config takes no assignment at all
+    given = {a[2:].replace("-", "_") for a in argv if a.startswith("--")} | {"src", "file"}  # and the positionals
+    for f in dataclasses.fields(config_class):
+        if f.default is not dataclasses.MISSING and f.name not in given:
+            assert getattr(config, f.name) == f.default, f.name
+
+
+def test_repeated_and_typed_flags_parse_into_the_config():
+    sub = _subparsers()["collect"]
+    config = command_configs.from_namespace(command_configs.CollectConfig, sub.parse_args(
+        ["--camera", CAM_A, "--camera", CAM_B, "--size", "48", "--workers", "2", "--noise", "0.01", "--out", "a.h5"]))
+    assert [c.raw for c in config.camera] == [CAM_A, CAM_B] and isinstance(config.camera, tuple)
+    assert config.camera[1].values == (90.0, 30.0, 0.9, 50.0)
+    assert (config.size, config.workers, config.noise, config.out) == (48, 2, 0.01, pathlib.Path("a.h5"))
+    saved = command_configs.saved(config)
+    assert "out" not in saved and saved["camera"] == [CAM_A, CAM_B]
+    r = command_configs.from_namespace(command_configs.ReproduceConfig, _subparsers()["reproduce"].parse_args(
+        ["--episodes", "5,10", "--resume"]))
+    assert r.episodes == (5, 10) and r.resume is True
+    with pytest.raises(SystemExit):
+        _subparsers()["reproduce"].parse_args(["--episodes", "5,x"])
+
+
+def test_command_line_of_a_saved_invocation_parses_back_to_it():
+    sub = _subparsers()["collect"]
+    argv = ["--episodes", "3", "--camera", CAM_A, "--camera", "90,30,0.9,50", "--size", "48", "--noise", "0.01",
+            "--seed", "7", "--backend", "mujoco", "--round", "2"]
+    saved = command_configs.saved(command_configs.from_namespace(command_configs.CollectConfig, sub.parse_args(argv)))
+    line = command_configs.command_line("collect", saved)
+    import shlex
+
+    words = shlex.split(line)
+    assert words[:2] == ["mjxv", "collect"]
+    again = command_configs.from_namespace(command_configs.CollectConfig, sub.parse_args(words[2:]))
+    assert command_configs.saved(again) == saved
+
+
+def test_expert_out_records_its_config_and_config_reruns_it(tmp_path):
+    report = tmp_path / "r" / "expert.json"
+    rc, out, err, _ = mjxv("expert", "--episodes", "2", "--seed", "9", "--backend", "mujoco", "--out", report)
+    assert rc == 0, err
+    saved = json.loads(report.read_text())
+    assert saved["expert"] == {"episodes": 2, "canonical": False, "objects_file": None, "backend": "mujoco", "seed": 9}
+    assert saved["result"]["success_rate"] == json.loads(out)["success_rate"]
+    assert saved["result"]["failed_episodes"] == []
+    rc, out, err, _ = mjxv("expert", "--config", report, "--episodes", "1")
+    assert rc == 0, err
+    assert json.loads(out)["episodes"] == 1 and json.loads(out)["backend"] == "mujoco"
+    for argv, message in [(["--out", report], "exists; pass --overwrite"), (["--overwrite"], "--overwrite applies to"),
+                          (["--out", tmp_path / "e.txt"], "give a .json path"),
+                          (["--config", tmp_path / "none.json"], "no such file (for mjxv expert: the report its --out")]:
+        rc, _, err, _ = mjxv("expert", *argv)
+        assert rc == 2 and message in err, (argv, err)
+
+
+def test_render_grid_records_its_invocation_in_the_png(tmp_path):
+    from PIL import Image
+
+    png = tmp_path / "grid.png"
+    rc, _, err, _ = mjxv("render-grid", "--size", "32", "--out", png)
+    assert rc == 0, err
+    with Image.open(png) as im:
+        assert json.loads(im.text["mjxv_command"]) == {"command": "render-grid", "args": {"size": 32}}
+    rc, _, err, _ = mjxv("render-grid", "--config", png, "--out", tmp_path / "again.png")
+    assert rc == 0, err
+    assert (tmp_path / "again.png").read_bytes() == png.read_bytes()
+    Image.new("RGB", (4, 4)).save(tmp_path / "plain.png")
+    (tmp_path / "broken.png").write_bytes(b"not a png")
+    for config, message in [(tmp_path / "plain.png", "the PNG records no `mjxv render-grid` invocation"),
+                            (tmp_path / "broken.png", "not a readable PNG")]:
+        rc, _, err, _ = mjxv("render-grid", "--config", config, "--out", tmp_path / "x.png")
+        assert rc == 2 and message in err, err
+    assert not (tmp_path / "x.png").exists()

@@ -73,6 +73,38 @@ def test_evaluate_prints_both_metrics(smoke_run, capsys):
     assert res["action_accuracy"]["n"] > 0 and res["closed_loop"]["episodes"] == 1
 
 
+def _untimed(result: dict) -> dict:
+    """An evaluate result without its wall-clock fields."""
+    return {k: _untimed(v) if isinstance(v, dict) else v for k, v in result.items() if k != "seconds"}
+
+
+def test_evaluate_out_records_its_config_and_config_reruns_it(smoke_run, tmp_path, capsys):
+    report = tmp_path / "reports" / "eval.json"
+    rc, out, _ = _run(capsys, "evaluate", "--checkpoint", str(smoke_run), "--episodes", "2", "--camera",
+                      "90,30,0.9,50", "--seed", "7", "--out", str(report), "--json", "--no-progress")
+    assert rc == 0
+    saved = json.loads(report.read_text())
+    assert saved["evaluate"]["camera"] == ["90,30,0.9,50"] and saved["evaluate"]["seed"] == 7
+    assert saved["evaluate"]["checkpoint"] == str(smoke_run.absolute())
+    assert saved["result"] == json.loads(out)
+    # re-run from the report, from another folder: the same metrics
+    rc, again, _ = _run(capsys, "evaluate", "--config", str(report), "--json", "--no-progress")
+    again, first = _untimed(json.loads(again)), _untimed(saved["result"])
+    assert rc == 0 and {k: again[k] for k in again if again[k] != first[k]} == {}
+    # a flag overrides one saved value; the rest (camera, seed) stays
+    rc, one, _ = _run(capsys, "evaluate", "--config", str(report), "--episodes", "1", "--json", "--no-progress")
+    one = json.loads(one)
+    assert rc == 0 and one["closed_loop"]["episodes"] == 1 and one["camera"]["azimuth"] == 90 and one["seed"] == 7
+    rc, _, err = _run(capsys, "evaluate", "--checkpoint", str(smoke_run), "--out", str(report))
+    assert rc == 2 and "exists; pass --overwrite" in err
+    rc, _, err = _run(capsys, "evaluate", "--checkpoint", str(smoke_run), "--out", str(tmp_path / "eval.txt"))
+    assert rc == 2 and "give a .json path" in err
+    rc, _, err = _run(capsys, "evaluate", "--episodes", "1")
+    assert rc == 2 and "give --checkpoint" in err
+    rc, _, err = _run(capsys, "evaluate", "--config", str(smoke_run / "config.json"))
+    assert rc == 2 and "no 'evaluate' section" in err and "the report its --out wrote" in err
+
+
 def test_evaluate_refusals(smoke_run, tmp_path, capsys):
     rc, _, err = _run(capsys, "evaluate", "--checkpoint", str(tmp_path / "nope"))
     assert rc == 1 and "no such checkpoint" in err

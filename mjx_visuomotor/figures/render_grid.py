@@ -27,10 +27,11 @@ def expert_mid_episode_state(seed: int = 0) -> np.ndarray:
     return res.states[0, min(t, res.n_steps - 1)]
 
 
-def write_render_grid(path, state_vector=None, size: int = 256) -> pathlib.Path:
+def write_render_grid(path, state_vector=None, size: int = 256, text: dict[str, str] | None = None) -> pathlib.Path:
     """PNG grid of the 6 canonical external views and the hand view of one state (default: the expert
-    mid-episode with the cube lifted). Returns the path written."""
-    from PIL import Image, ImageDraw
+    mid-episode with the cube lifted), with `text` as PNG text chunks (mjxv records its invocation there).
+    Returns the path written."""
+    from PIL import Image, ImageDraw, PngImagePlugin
 
     from mjx_visuomotor import cameras
 
@@ -49,4 +50,7 @@ def write_render_grid(path, state_vector=None, size: int = 256) -> pathlib.Path:
         x, y = pad + (i % cols) * (size + pad), pad + (i // cols) * (size + pad)
         grid.paste(Image.fromarray(tile), (x, y))
         draw.text((x + 3, y + 2), label, fill=(255, 255, 255))
-    return atomic.write_with(path, lambda tmp: grid.save(tmp, format="PNG"))
+    info = PngImagePlugin.PngInfo()
+    for key, value in (text or {}).items():
+        info.add_text(key, value)
+    return atomic.write_with(path, lambda tmp: grid.save(tmp, format="PNG", pnginfo=info))
