@@ -548,7 +548,7 @@ def _cmd_train_baseline(args) -> Work:
     _check_seed(args)
     _check_workers(args)
     _at_least(args, 1, "rounds", "epochs", "demos", "batch_size")
-    _at_least(args, 0, "episodes_per_round", "eval_episodes")
+    _at_least(args, 0, "episodes_per_round", "eval_episodes", "shift")
     if args.resume and args.overwrite:
         raise UsageError("--resume and --overwrite contradict each other: --resume continues the run in --out, "
                          "--overwrite deletes it")
@@ -557,7 +557,8 @@ def _cmd_train_baseline(args) -> Work:
 
     saved = _config_file(args, "train", train.config_from_dict)
     overrides = {k: getattr(args, k) for k in ("seed", "rounds", "epochs", "demos", "episodes_per_round",
-                                               "eval_episodes", "batch_size") if getattr(args, k) is not None}
+                                               "eval_episodes", "batch_size", "lr_schedule", "shift")
+                 if getattr(args, k) is not None}
     if args.workers != "auto":
         overrides["render_workers"] = args.workers
     if args.bc:

@@ -396,6 +396,9 @@ class TrainBaselineConfig:
     episodes_per_round: int | None = flag(None, "rollouts per DAgger round (default: the preset's)")
     eval_episodes: int | None = flag(None, "closed-loop episodes after each round (0: skip) (default: the preset's)")
     batch_size: int | None = flag(None, "minibatch size (default: the preset's)")
+    lr_schedule: str | None = flag(None, "learning rate over the run: constant, or cosine (down to 1%% over all "
+                                         "rounds' steps) (default: the preset's)", choices=("constant", "cosine"))
+    shift: int | None = flag(None, "random-shift augmentation, px (0: none) (default: the preset's)")
     workers: int | str = _workers()
     no_progress: bool = _no_progress()
 

@@ -23,10 +23,12 @@ from mjx_visuomotor.learn import policy as policym
 
 
 @functools.lru_cache(maxsize=16)
-def make_optimizer(learning_rate: float = 1e-3, *, grad_clip: float | None = 1.0,
-                   weight_decay: float = 0.0) -> optax.GradientTransformation:
+def make_optimizer(learning_rate: float = 1e-3, *, grad_clip: float | None = 1.0, weight_decay: float = 0.0,
+                   decay_steps: int | None = None) -> optax.GradientTransformation:
     """Adam (AdamW when weight_decay > 0, never on BatchNorm statistics), after global-norm clipping. Cached, so
-    equal settings give the same object and `make_train_step` compiles once per process (the study's scratch runs)."""
+    equal settings give the same object and `make_train_step` compiles once per process (the study's scratch runs).
+    decay_steps: the rate follows a cosine from learning_rate down to 1% of it over that many steps (then stays);
+    None: constant. The step count lives in the optimiser state, so a resumed run continues the curve."""
     for name, v, lo in (("learning_rate", learning_rate, 0.0), ("weight_decay", weight_decay, 0.0)):
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < lo or \
                 (name == "learning_rate" and v == 0):
@@ -34,11 +36,15 @@ def make_optimizer(learning_rate: float = 1e-3, *, grad_clip: float | None = 1.0
     if grad_clip is not None and (isinstance(grad_clip, bool) or not isinstance(grad_clip, (int, float))
                                   or not math.isfinite(grad_clip) or grad_clip <= 0):
         raise ValueError(f"grad_clip={grad_clip!r} must be None or a finite number > 0")
+    if decay_steps is not None and (isinstance(decay_steps, bool) or not isinstance(decay_steps, int)
+                                    or decay_steps < 1):
+        raise ValueError(f"decay_steps={decay_steps!r} must be None or an integer >= 1")
+    rate = learning_rate if decay_steps is None else optax.cosine_decay_schedule(learning_rate, decay_steps, alpha=0.01)
     parts = [] if grad_clip is None else [optax.clip_by_global_norm(float(grad_clip))]
     if weight_decay:
-        parts.append(optax.adamw(learning_rate, weight_decay=weight_decay, mask=policym.trainable_mask))
+        parts.append(optax.adamw(rate, weight_decay=weight_decay, mask=policym.trainable_mask))
     else:
-        parts.append(optax.adam(learning_rate))
+        parts.append(optax.adam(rate))
     return optax.chain(*parts)
 
 

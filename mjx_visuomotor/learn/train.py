@@ -81,6 +81,7 @@ class ConstantBeta:
 
 
 BETA_SCHEDULES = {"linear": LinearBeta, "constant": ConstantBeta}
+LR_SCHEDULES = ("constant", "cosine")  # TrainConfig.lr_schedule
 
 
 def _int(name: str, v, lo: int, hi: int | None = None) -> int:
@@ -105,6 +106,7 @@ class TrainConfig:
     rollouts. epochs: passes over the aggregate per round. beta: the DAgger schedule (see LinearBeta).
     action_noise: std (m) of noise on the executed xyz in every data rollout (labels stay clean).
     shift: random-shift augmentation (px). heldout_episodes: expert episodes for the action-accuracy metric;
+    lr_schedule: "constant", or "cosine" (from learning_rate to 1% of it over `total_steps`, across rounds).
     eval_episodes: closed-loop episodes (held-out object configurations; 0 = skip), after every round when
     eval_every_round, else after the last. keep_checkpoints: newest round checkpoints kept (None = all).
     """
@@ -118,6 +120,7 @@ class TrainConfig:
     epochs: int = 15
     batch_size: int = 250
     learning_rate: float = 1e-3
+    lr_schedule: str = "constant"
     grad_clip: float | None = 1.0
     weight_decay: float = 0.0
     shift: int = 4
@@ -153,6 +156,8 @@ class TrainConfig:
         _int("shift", self.shift, 0, 32)
         _int("seed", self.seed, 0, SEED_MAX)
         _num("learning_rate", self.learning_rate, 0.0, open_lo=True)
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"TrainConfig.lr_schedule={self.lr_schedule!r} must be one of {list(LR_SCHEDULES)}")
         _num("weight_decay", self.weight_decay, 0.0)
         _num("tolerance", self.tolerance, 0.0, open_lo=True)
         if self.grad_clip is not None:
@@ -174,6 +179,13 @@ class TrainConfig:
         if any(k not in CAMERA_KEYS for k in names):
             raise ValueError(f"TrainConfig: the policy reads cameras {names}; training records 'hand' and "
                                  f"'external_0' (the one external camera)")
+
+    @property
+    def total_steps(self) -> int:
+        """Adam steps over the whole run: round r trains `epochs` epochs of full batches over its aggregate
+        (episodes of `env.episode_length` steps). The cosine schedule decays over this many."""
+        return sum(self.epochs * (round_slice(self, r).stop * self.env.episode_length // self.batch_size)
+                   for r in range(self.rounds))
 
     @property
     def total_episodes(self) -> int:
@@ -430,7 +442,8 @@ def train(cfg: TrainConfig, run_dir: str | os.PathLike, *, resume: bool = False,
     t_run = time.perf_counter()
     key = jax.random.PRNGKey(cfg.seed)
     k_init, k_train = jax.random.split(key)
-    optimizer = stepm.make_optimizer(cfg.learning_rate, grad_clip=cfg.grad_clip, weight_decay=cfg.weight_decay)
+    optimizer = stepm.make_optimizer(cfg.learning_rate, grad_clip=cfg.grad_clip, weight_decay=cfg.weight_decay,
+                                     decay_steps=cfg.total_steps if cfg.lr_schedule == "cosine" else None)
     train_step = stepm.make_train_step(cfg.policy, optimizer, cfg.shift)
     params = policym.init(k_init, cfg.policy, cfg.image_size)
     opt_state = optimizer.init(params)
