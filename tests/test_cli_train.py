@@ -122,13 +122,14 @@ def test_evaluate_refusals(smoke_run, tmp_path, capsys):
 def test_head_and_bc_flags_reach_the_saved_config(tmp_path):
     out = tmp_path / "run"
     args = cli.build_parser().parse_args(["train-baseline", "--preset", "cpu", "--head", "avgpool", "--bc",
-                                          "--seed", "7", "--epochs", "3", "--out", str(out)])
+                                          "--seed", "7", "--epochs", "3", "--lr-schedule", "cosine", "--shift", "0",
+                                          "--out", str(out)])
     work = args.func(args)  # validates and prepares the run folder; the work itself is not run here
     assert callable(work)
     cfg = json.loads((out / "config.json").read_text())["train"]
     assert cfg["policy"]["encoder"]["head"] == "avgpool" and cfg["policy"]["encoder"]["width"] == 16
     assert cfg["beta"] == {"schedule": "constant", "value": 1.0}
-    assert (cfg["seed"], cfg["epochs"]) == (7, 3)
+    assert (cfg["seed"], cfg["epochs"], cfg["lr_schedule"], cfg["shift"]) == (7, 3, "cosine", 0)
     default = cli._run_dir_default(cli.build_parser().parse_args(["train-baseline", "--preset", "cpu", "--bc",
                                                                   "--seed", "2"]))
     assert str(default) == "runs/cpu-bc-seed2"

@@ -40,6 +40,33 @@ def test_progress_is_reported_after_every_round(full_run):
     assert all(a < b for a, b in zip(PROGRESS, PROGRESS[1:])) and PROGRESS[-1] == 1.0
 
 
+def test_total_steps_is_what_a_run_takes(full_run):
+    _, summary = full_run
+    assert sum(h["steps"] for h in summary["history"]) == TINY.total_steps
+    assert presets.CPU.total_steps == 5000  # 10 epochs x (3200 + 4800 + 6400 + 8000 + 9600) / 64
+    assert "lr_schedule" not in presets.CPU.to_dict()  # run folders saved before the field compare equal
+    cosine = dataclasses.replace(presets.CPU, lr_schedule="cosine")
+    assert train.config_from_dict(json.loads(json.dumps(cosine.to_dict()))) == cosine
+
+
+def test_cosine_schedule_decays_adams_step_to_one_percent():
+    """With a constant gradient Adam's step is the learning rate, so the steps trace the schedule."""
+    opt = step.make_optimizer(1e-2, grad_clip=None, decay_steps=10)
+    params = {"w": jnp.zeros(())}
+    state = opt.init(params)
+    steps = []
+    for _ in range(12):
+        updates, state = opt.update({"w": jnp.ones(())}, state, params)
+        steps.append(-float(updates["w"]))
+    want = [1e-2 * (0.01 + 0.99 * 0.5 * (1 + np.cos(np.pi * t / 10))) for t in range(10)] + [1e-4, 1e-4]
+    np.testing.assert_allclose(steps, want, rtol=1e-3)
+    const = step.make_optimizer(1e-2, grad_clip=None)
+    st = const.init(params)
+    assert all(abs(-float(const.update({"w": jnp.ones(())}, st, params)[0]["w"]) - 1e-2) < 1e-5 for _ in range(2))
+    with pytest.raises(ValueError, match="decay_steps=0"):
+        step.make_optimizer(1e-2, decay_steps=0)
+
+
 def test_beta_schedules():
     lin = train.LinearBeta(4)
     assert [lin(r) for r in range(6)] == [1.0, 0.75, 0.5, 0.25, 0.0, 0.0]
@@ -56,6 +83,7 @@ def test_beta_schedules():
     ("learning_rate", float("nan"), "learning_rate=nan"), ("action_noise", 0.5, "action_noise=0.5"),
     ("seed", -1, "seed=-1"), ("image_size", 16, "image_size=16"), ("beta", 0.5, "beta must be"),
     ("batch_size", 10_000, "fewer than batch_size=10000"), ("episodes_per_round", 0, "episodes_per_round=0"),
+    ("lr_schedule", "cos", "lr_schedule='cos' must be one of"),
 ])
 def test_config_refuses_bad_values(field, value, match):
     with pytest.raises(ValueError, match=match):

@@ -200,6 +200,8 @@ class TrainConfig:
         d["env"] = _plain(self.env)
         d["beta"] = {"schedule": next(k for k, c in BETA_SCHEDULES.items() if isinstance(self.beta, c)),
                      **dataclasses.asdict(self.beta)}
+        if self.lr_schedule == "constant":  # written only when set, so configs saved before the field still match
+            del d["lr_schedule"]
         return d
 
 
