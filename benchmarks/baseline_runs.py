@@ -3,7 +3,7 @@
     uv run python benchmarks/baseline_runs.py runs/cpu runs/cpu-bc runs/cpu-seed1 runs/cpu-bc-seed1 ...
 
 An arm is (preset-sized config minus seed): DAgger and plain BC (`--bc`) at the same number of expert-labelled
-episodes, or two encoder heads, group apart. Reads each folder's config.json and metrics.json (the numbers the
+episodes, two encoder heads, or two learning-rate schedules, group apart. Reads each folder's config.json and metrics.json (the numbers the
 run itself measured; nothing is recomputed), prints a markdown table and writes results/baseline_runs.json.
 """
 
@@ -23,7 +23,8 @@ def _arm(train: dict) -> str:
     beta = train["beta"]
     algo = "BC" if beta["schedule"] == "constant" and beta.get("value") == 1.0 else "DAgger"
     enc = train["policy"]["encoder"]
-    return f"{algo}, width {enc['width']} {enc['head']}, {train['image_size']} px"
+    lr = ", cosine lr" if train.get("lr_schedule", "constant") == "cosine" else ""
+    return f"{algo}, width {enc['width']} {enc['head']}, {train['image_size']} px{lr}"
 
 
 def load(folder: pathlib.Path) -> dict:

@@ -992,7 +992,9 @@ HANDLERS: dict[str, tuple[Callable, tuple[str, ...]]] = {
                            "mjxv adapt --meta runs/meta-cpu --camera 1 --episodes 10 --arm finetune",
                            "mjxv adapt --baseline runs/cpu --camera 90,30,0.9,50 --arm none --episodes 0")),
     "reproduce": (_cmd_reproduce, ("mjxv reproduce --preset cpu", "mjxv reproduce --resume runs/reproduce-cpu",
-                                   "mjxv reproduce --preset cpu --baseline runs/cpu --heldout-cameras 1,2 --seeds 3")),
+                                   ("mjxv reproduce --preset cpu --baseline runs/cpu-constant --heldout-cameras 1,2 "
+                                    "--seeds 3   # a train-baseline run with the study's TrainConfig: --preset cpu "
+                                    "--lr-schedule constant"))),
 }
 # Commands that check interrupt.check() at safe points (elsewhere Ctrl-C raises at once).
 CHECKS_INTERRUPT = ("collect", "rerender", "train-baseline", "meta-train", "adapt", "evaluate", "reproduce")

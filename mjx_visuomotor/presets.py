@@ -30,14 +30,14 @@ CPU = TrainConfig(
     policy=policy.PolicyConfig(encoder=nets.EncoderConfig(width=16, groups=16, head="spatial_softmax",
                                                           keypoints=32)),
     image_size=84, demos=40, rounds=5, episodes_per_round=20, epochs=10, batch_size=64, heldout_episodes=10,
-    eval_episodes=100, beta=LinearBeta(4), keep_checkpoints=None)
+    eval_episodes=100, beta=LinearBeta(4), keep_checkpoints=None, lr_schedule="cosine")
 """ResNet-18 topology at width 16 (0.70M parameters per encoder), spatial-softmax heads (32 keypoints), 84 px,
 batch 64: 40 expert demos, then 4 DAgger rounds of 20 rollouts (beta 0.75, 0.5, 0.25, 0), 10 epochs per round on
-the growing aggregate (5,000 Adam steps in all), closed loop on 100 held-out configurations after every round.
-Measured (seed 0, Intel Xeon, 2 cores, partly shared): 1,751 s = 29 min in all; the two-encoder step 283-301 ms
-on a quiet machine (450 ms shared); final action accuracy 0.886, closed-loop success 0.80 [0.71, 0.87] (BC after
-round 0: 0.39); seed 1: 0.899 and 0.63 [0.53, 0.72]; seed 2: 0.929 and 0.81 [0.72, 0.87]. Below the
-0.90 closed-loop target (issue 9)."""
+the growing aggregate (5,000 Adam steps in all, the rate following a cosine from 1e-3 to 1e-5 over them), closed
+loop on 100 held-out configurations after every round. Measured (Intel Xeon, 2 cores): seed 0 1,730 s = 29 min in
+all, final action accuracy 0.949, closed-loop success 0.89 [0.81, 0.94]; seed 1 1,585 s, 0.968 and 0.98
+[0.93, 0.99]; the two-encoder step 277-313 ms. With a constant rate (the preset before, which the cpu study keeps:
+`study.reproduce.CPU_STUDY_BASELINE`) the same seeds gave 0.886 / 0.80 and 0.899 / 0.63 (seed 2: 0.929 / 0.81)."""
 
 PAPER = TrainConfig(keep_checkpoints=2)
 """The paper's numbers: ResNet-18 (width 64, average pooling, GroupNorm), 84 px, 6 rounds x 15 epochs, batch 250,

@@ -7,6 +7,7 @@ import dataclasses
 import json
 import math
 import os
+import pathlib
 import signal
 import subprocess
 import sys
@@ -17,7 +18,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mjx_visuomotor import cli
+from mjx_visuomotor import cli, presets
 from mjx_visuomotor.learn import adapt, train
 from mjx_visuomotor.sim import objects
 from mjx_visuomotor.study import report, reproduce
@@ -309,3 +310,14 @@ def test_the_study_bar_moves_inside_a_long_task():
     advance(1.0)
     assert bar.n == pytest.approx(7.0)
     reproduce._advancer(None, 4.0)(0.5)  # no bar: nothing to do
+
+
+def test_the_cpu_study_preset_is_the_config_its_committed_results_were_measured_with():
+    """benchmarks/results/reproduce_cpu is what `mjxv reproduce --preset cpu` produces: same StudyConfig (the
+    training preset moved to a cosine rate since; the study keeps the constant-rate baseline it measured)."""
+    saved = json.loads((pathlib.Path(__file__).resolve().parents[1] / "benchmarks/results/reproduce_cpu/config.json")
+                       .read_text())["reproduce"]
+    saved = {k: v for k, v in saved.items() if k != "baseline"}
+    cfg = reproduce.preset("cpu")
+    assert train.config_diff(saved, json.loads(json.dumps(cfg.to_dict()))) == []
+    assert cfg.train.lr_schedule == "constant" and presets.CPU.lr_schedule == "cosine"

@@ -44,9 +44,10 @@ def test_total_steps_is_what_a_run_takes(full_run):
     _, summary = full_run
     assert sum(h["steps"] for h in summary["history"]) == TINY.total_steps
     assert presets.CPU.total_steps == 5000  # 10 epochs x (3200 + 4800 + 6400 + 8000 + 9600) / 64
-    assert "lr_schedule" not in presets.CPU.to_dict()  # run folders saved before the field compare equal
-    cosine = dataclasses.replace(presets.CPU, lr_schedule="cosine")
-    assert train.config_from_dict(json.loads(json.dumps(cosine.to_dict()))) == cosine
+    constant = dataclasses.replace(presets.CPU, lr_schedule="constant")
+    assert "lr_schedule" not in constant.to_dict()  # run folders saved before the field compare equal
+    assert presets.CPU.lr_schedule == "cosine"
+    assert train.config_from_dict(json.loads(json.dumps(presets.CPU.to_dict()))) == presets.CPU
 
 
 def test_cosine_schedule_decays_adams_step_to_one_percent():

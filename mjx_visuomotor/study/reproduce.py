@@ -137,13 +137,19 @@ def config_from_dict(d: Mapping) -> StudyConfig:
     return StudyConfig(**kw)
 
 
+# The cpu study was measured (README, benchmarks/results/reproduce_cpu) on the `cpu` training preset as it was then,
+# with a constant learning rate. The preset has since moved to a cosine schedule (0.80 -> 0.89 closed loop at seed
+# 0); the study keeps the constant-rate baseline so that `mjxv reproduce --preset cpu` still gives its published
+# numbers. Re-measuring the study on the cosine baseline (about 2 h here) is open work.
+CPU_STUDY_BASELINE = dataclasses.replace(presets.CPU, lr_schedule="constant")
+
 PRESETS: dict[str, StudyConfig] = {
     "smoke": StudyConfig(
         train=dataclasses.replace(presets.SMOKE, demos=8, epochs=40), meta=meta_train.PRESETS["smoke"],
         heldout_cameras=(1,), episodes=(1, 2), seeds=2,
         adapt=adapt.AdaptConfig(steps=10, batch_size=32, eval_episodes=4, render_workers=1), zero_shot_episodes=4),
     "cpu": StudyConfig(
-        train=presets.CPU, meta=meta_train.PRESETS["cpu"], heldout_cameras=(1, 2), episodes=(10, 20, 40),
+        train=CPU_STUDY_BASELINE, meta=meta_train.PRESETS["cpu"], heldout_cameras=(1, 2), episodes=(10, 20, 40),
         seeds=3, adapt=adapt.AdaptConfig(steps=200, eval_episodes=50)),
     "paper": StudyConfig(
         train=presets.PAPER, meta=meta_train.PRESETS["paper"], heldout_cameras=(1, 2, 3, 4, 5),
@@ -153,7 +159,8 @@ PRESETS: dict[str, StudyConfig] = {
 """smoke: the whole path at toy size (README's main job, about 2 min on 2 cores): the `smoke` baseline on 8 demos x
 40 epochs (so its action accuracy leaves 0), 1 held-out camera, N in 1, 2, 2 seeds. It proves the plumbing; its
 numbers mean nothing (a width-4 network, 4 closed-loop episodes per cell).
-cpu: the `cpu` baseline (ResNet-18 topology at width 16) and meta-training, held-out cameras 1 and 2 (the azimuth
+cpu: the `cpu` baseline (ResNet-18 topology at width 16; with the constant learning rate it was measured with,
+`CPU_STUDY_BASELINE`) and meta-training, held-out cameras 1 and 2 (the azimuth
 extremes, 90 and 10 degrees against the baseline's 50; zero-shot closed loop 0.10 and 0.08 against 0.80 at the
 baseline camera on the measured cpu baseline; camera 4, elevation 15, fell as far, 0.04), N in 10, 20, 40, 3 seeds,
 50 closed-loop episodes per cell. Measured from nothing (Intel Xeon, 2 cores): 2 h 02 min, with a 28-min baseline,
