@@ -81,7 +81,7 @@ for ax, f, t in zip(axes, frames, range(0, len(ep.actions), max(1, len(ep.action
 # %% [markdown]
 # ## 3. A tiny baseline: behaviour cloning, then DAgger
 # Two ResNet encoders (hand, external) and the policy MLP, trained at the baseline camera. At smoke size it learns
-# little; the `cpu` preset (`mjxv train-baseline --preset cpu`, about 30 minutes) reaches 0.75 closed loop.
+# little; the `cpu` preset (`mjxv train-baseline --preset cpu`, about 30 minutes) reaches 0.93 closed loop.
 
 # %%
 baseline_dir = work / "baseline"
