@@ -703,6 +703,10 @@ def _cmd_evaluate(args) -> Work:
             lo, hi = cl["success_ci"]
             print(f"closed-loop       {cl['success_rate']:.3f} [{lo:.3f}, {hi:.3f}]  ({cl['successes']}/"
                   f"{cl['episodes']} episodes, seed {seed}; lifted {cl['lifted_rate']:.2f})")
+            op = cl["on_policy"]
+            lo, hi = op["accuracy_ci"]
+            print(f"on-policy acc.    {op['accuracy']:.3f} [{lo:.3f}, {hi:.3f}]  ({op['correct']}/{op['n']} steps the "
+                  f"policy visited, scored against the expert's labels there)")
         return 0
 
     return work

@@ -64,13 +64,14 @@ def test_resume_of_a_finished_run_does_nothing(smoke_run, capsys):
 def test_evaluate_prints_both_metrics(smoke_run, capsys):
     rc, out, _ = _run(capsys, "evaluate", "--checkpoint", str(smoke_run), "--episodes", "2", "--no-progress")
     assert rc == 0
-    assert "action accuracy" in out and "closed-loop" in out and "round 1" in out
+    assert "action accuracy" in out and "closed-loop" in out and "round 1" in out and "on-policy acc." in out
     rc, out, err = _run(capsys, "evaluate", "--checkpoint", str(smoke_run / "checkpoints" / "round_000"),
                         "--episodes", "1", "--camera", "90,30,0.9,50", "--json", "--no-progress")
     assert rc == 0 and "re-rendering" in err
     res = json.loads(out)
     assert res["round"] == 0 and res["camera"]["azimuth"] == 90
     assert res["action_accuracy"]["n"] > 0 and res["closed_loop"]["episodes"] == 1
+    assert res["closed_loop"]["on_policy"]["n"] == res["closed_loop"]["n_steps"]  # one episode: each step scored
 
 
 def _untimed(result: dict) -> dict:

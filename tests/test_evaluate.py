@@ -7,7 +7,7 @@ import jax
 import numpy as np
 import pytest
 
-from mjx_visuomotor import cameras, collect, render
+from mjx_visuomotor import cameras, collect, render, rollout
 from mjx_visuomotor.data import schema
 from mjx_visuomotor.learn import evaluate, nets, policy
 from mjx_visuomotor.sim import objects
@@ -195,6 +195,35 @@ def test_closed_loop_of_an_untrained_policy(c_env, params, renderers):
     c_env.reset(jax.random.PRNGKey(0), objects.sample_object_configs(4, 1))  # the caller's env is still open
 
 
+def test_on_policy_accuracy_scores_the_states_the_policy_visited(c_env, params):
+    """The learner's actions in its own closed-loop episodes, scored against the expert's labels at those states:
+    recomputed here with numpy from an independent rollout of the same (constant) policy."""
+    const = forced(params, CENTER + [0.0, 0.0, 0.1], -3.0)  # hovers 10 cm above the workspace centre, gripper open
+    oc = objects.sample_object_configs(evaluate.EVAL_SEED, 3)
+    res = evaluate.closed_loop_success(const, CFG, cameras.BASELINE, oc, batch_size=2, image_size=SIZE, n_steps=6,
+                                       env=c_env, render_workers=1, tolerance=0.08)
+    with render.Renderer(c_env.model, SIZE, SIZE, workers=1) as r:
+        ref = rollout.rollout(c_env, r, [cameras.BASELINE], oc, policy=policy.make_act(CFG), params=const, beta=0.0,
+                              seed=evaluate.EVAL_SEED, n_steps=6, record_images=False)
+    labels, learner = ref.actions.reshape(-1, 4).astype(np.float64), ref.learner_actions.reshape(-1, 4)
+    np.testing.assert_allclose(learner[:, :3], np.broadcast_to(CENTER + [0.0, 0.0, 0.1], (18, 3)), atol=1e-5)
+    assert not learner[:, 3].any()  # open, every step
+    within = np.linalg.norm(labels[:, :3] - learner[:, :3], axis=1) <= 0.08
+    agree = labels[:, 3] <= policy.GRIPPER_CLOSE_THRESHOLD
+    op = res["on_policy"]
+    assert op["n"] == 18 and op["tolerance_m"] == 0.08
+    assert op["correct"] == int((within & agree).sum()) and op["accuracy"] == pytest.approx((within & agree).mean())
+    assert op["xyz_within_rate"] == pytest.approx(within.mean()) and op["gripper_agreement"] == pytest.approx(
+        agree.mean())
+    assert 0 < op["correct"] < 18  # the tolerance separates: some labels are near the hover point, some are not
+    assert op["accuracy_ci"] == list(evaluate.wilson_interval(op["correct"], 18))
+    closing = forced(params, CENTER + [0.0, 0.0, 0.1], 3.0)  # the same hover, gripper closed: never the label
+    shut = evaluate.closed_loop_success(closing, CFG, cameras.BASELINE, oc, batch_size=2, image_size=SIZE,
+                                        n_steps=6, env=c_env, render_workers=1, tolerance=0.08)["on_policy"]
+    assert shut["correct"] == 0 and shut["gripper_agreement"] == 0.0 and shut["xyz_within_rate"] == op[
+        "xyz_within_rate"]
+
+
 def test_closed_loop_closes_what_it_made_when_the_policy_fails(c_env, params, renderers):
     wrong = policy.init(jax.random.PRNGKey(1), policy.PolicyConfig(encoder=CFG.encoder, hidden=(8,)), SIZE)
     with pytest.raises(Exception):  # noqa: B017 - flax's shape error; what matters is the cleanup
@@ -211,6 +240,7 @@ def test_closed_loop_closes_what_it_made_when_the_policy_fails(c_env, params, re
     ({"n_steps": 0}, "n_steps=0"),
     ({"batch_size": 0}, "batch_size=0"),
     ({"seed": -1}, "seed=-1"),
+    ({"tolerance": 0.0}, "tolerance=0.0"),
     ({"image_size": 84, "renderer": type("R", (), {"height": 48, "width": 48})()}, "48x48 images but image_size=84"),
 ])
 def test_closed_loop_refuses_bad_input(params, kwargs, match):

@@ -166,6 +166,7 @@ def test_run_folder_has_every_output(full_run):
     for h in history:
         assert 0 <= h["action_accuracy_lo"] <= h["action_accuracy"] <= h["action_accuracy_hi"] <= 1
         assert h["closed_loop_episodes"] == TINY.eval_episodes and h["samples"] > 0
+        assert 0 <= h["on_policy_lo"] <= h["on_policy_accuracy"] <= h["on_policy_hi"] <= 1
     assert layout.metrics_csv.read_text().splitlines()[0].startswith("round,beta,episodes")
     assert layout.curve.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert summary["rounds"] == 2 and summary["checkpoint"].endswith("round_001")

@@ -1,7 +1,8 @@
 """The learning-curve PNG of a training run: both metrics per round, with their Wilson 95% intervals.
 
-Left: the paper's action accuracy (held-out expert observations) and closed-loop task success against the
-number of expert-labelled episodes; right: the training loss. Written atomically (a bare matplotlib Figure: no
+Left: the paper's action accuracy (held-out expert observations), closed-loop task success and the action
+accuracy on the states the policy itself visits in those closed-loop episodes, against the number of
+expert-labelled episodes; right: the training loss. Written atomically (a bare matplotlib Figure: no
 display, no backend switch).
 """
 
@@ -13,19 +14,19 @@ from collections.abc import Sequence
 
 
 def plot(history: Sequence[dict], path: str | os.PathLike, title: str | None = None) -> None:
-    """history: metrics rows (train.py's: episodes, action_accuracy(_lo/_hi), closed_loop_success(_lo/_hi),
-    train_loss, beta); path: the PNG to write."""
+    """history: metrics rows (train.py's: episodes, action_accuracy(_lo/_hi), closed_loop_success(closed_loop_lo/
+    _hi), on_policy_accuracy(on_policy_lo/_hi; absent in older runs), train_loss, beta); path: the PNG to write."""
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(10, 4))
     ax, ax_loss = fig.subplots(1, 2, gridspec_kw={"width_ratios": [3, 2]})
     x = [h["episodes"] for h in history]
-    series = (("action_accuracy", "action accuracy (2 cm + gripper, held-out)", "tab:blue", "o"),
-              ("closed_loop_success", "closed-loop task success", "tab:orange", "s"))
-    for key, label, color, marker in series:
-        pts = [(h["episodes"], h[key], h.get(key.replace("_success", "") + "_lo"), h.get(key.replace("_success", "")
-                                                                                        + "_hi"))
-               for h in history if h.get(key) is not None]
+    series = (("action_accuracy", "action_accuracy", "action accuracy (2 cm + gripper, held-out expert states)",
+               "tab:blue", "o"),
+              ("closed_loop_success", "closed_loop", "closed-loop task success", "tab:orange", "s"),
+              ("on_policy_accuracy", "on_policy", "action accuracy on the policy's own states", "tab:purple", "^"))
+    for key, ci, label, color, marker in series:
+        pts = [(h["episodes"], h[key], h.get(ci + "_lo"), h.get(ci + "_hi")) for h in history if h.get(key) is not None]
         if not pts:
             continue
         xs, ys, lo, hi = zip(*pts)

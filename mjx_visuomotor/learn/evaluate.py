@@ -10,7 +10,11 @@ Two metrics, each count with a Wilson 95% interval:
   prediction is correct when its xyz is within `tolerance` (Euclidean, m) of the expert's label and its gripper
   command (logit > 0 = close) equals the label's (label > `policy.GRIPPER_CLOSE_THRESHOLD` = close).
 - `closed_loop_success`: the policy alone (beta 0) drives the env on held-out object configurations through
-  `rollout.rollout`; an episode succeeds when the cube rests on the target at its last step.
+  `rollout.rollout`; an episode succeeds when the cube rests on the target at its last step. Beside it, the
+  same rollouts give the *on-policy* action accuracy: the expert labels every state the learner itself visits
+  (as in a DAgger round, but nothing is trained) and the learner's action is scored as above. It is the
+  quantity DAgger minimises (Ross et al. 2011: the error under the learner's own state distribution), where the
+  paper's metric scores the expert's states, the distribution plain BC trains on.
 
 Both return plain JSON values (ints, floats, lists), so a CLI can print them and a run folder can store them.
 """
@@ -255,7 +259,7 @@ def _check_closed_loop(cfg, camera_config, object_configs, seed, batch_size, ima
 def closed_loop_success(params: dict, cfg: policym.PolicyConfig, camera_config: cameras.CameraConfig,
                         object_configs=50, *, seed: int = EVAL_SEED, batch_size: int = 50, image_size: int = 84,
                         n_steps: int | None = None, env=None, renderer=None, render_workers: int | str = "auto",
-                        progress: bool = False) -> dict:
+                        tolerance: float = TOLERANCE, progress: bool = False) -> dict:
     """Closed-loop task success of the policy alone (beta 0) seen through `camera_config` (the external view).
 
     object_configs: (N, 5) held-out configurations, or an int N: the first N of
@@ -264,15 +268,19 @@ def closed_loop_success(params: dict, cfg: policym.PolicyConfig, camera_config: 
     length). image_size must be the size the policy was trained on. env (default `make_env(EnvConfig())`) and
     renderer (default one of env's scene at image_size) are made, and then closed, here when not given.
     Returns {episodes, successes, success_rate, success_ci, lifted (episodes lifted at any step), lifted_rate,
-    lifted_ci, episode_success (list of bool), seed, n_steps, image_size, camera_config, seconds}.
+    lifted_ci, episode_success (list of bool), on_policy (the learner's action against the expert's label at every
+    visited step, within `tolerance` m and the same gripper command: {n, correct, accuracy, accuracy_ci,
+    xyz_within_rate, gripper_agreement, xyz_error_mean_m, tolerance_m}), seed, n_steps, image_size,
+    camera_config, seconds}.
     """
     t0 = time.perf_counter()
     _check_params(params)
+    tolerance = _check_tolerance(tolerance)
     oc, seed, batch_size, image_size, n_steps = _check_closed_loop(cfg, camera_config, object_configs, seed,
                                                                    batch_size, image_size, n_steps, renderer)
     own_env, own_renderer = env is None, renderer is None
     act = policym.make_act(cfg)
-    success, lifted = [], []
+    success, lifted, within, agree, err = [], [], [], [], []
     bar = None
     try:
         env = envm.make_env(envm.EnvConfig()) if own_env else env
@@ -290,6 +298,9 @@ def closed_loop_success(params: dict, cfg: policym.PolicyConfig, camera_config: 
                                   on_step=None if bar is None else lambda t, nb=b1 - b0: bar.update(nb))
             success.append(res.success[:, -1])
             lifted.append(res.lifted.any(axis=1))
+            learner, labels = res.learner_actions.reshape(-1, 4), res.actions.reshape(-1, 4)
+            w, g, e = prediction_hits(learner[:, :3], learner[:, 3] - 0.5, labels, tolerance)  # act's 1/0 -> +-0.5
+            within.append(w), agree.append(g), err.append(e)
     finally:
         if bar is not None:
             bar.close()
@@ -298,9 +309,14 @@ def closed_loop_success(params: dict, cfg: policym.PolicyConfig, camera_config: 
         if own_env and env is not None and hasattr(env, "close"):
             env.close()
     success, lifted = np.concatenate(success), np.concatenate(lifted)
-    n = len(oc)
+    within, agree, err = np.concatenate(within), np.concatenate(agree), np.concatenate(err)
+    n, m = len(oc), len(err)
+    on_policy = {"n": m, **_rate(int((within & agree).sum()), m, "correct", "accuracy"),
+                 "xyz_within_rate": float(within.mean()), "gripper_agreement": float(agree.mean()),
+                 "xyz_error_mean_m": float(err.mean()), "tolerance_m": tolerance}
     return {"episodes": n, **_rate(int(success.sum()), n, "successes", "success_rate"),
             **_rate(int(lifted.sum()), n, "lifted", "lifted_rate"), "episode_success": [bool(s) for s in success],
+            "on_policy": on_policy,
             "seed": seed, "n_steps": int(t_max), "image_size": image_size, "camera_config": camera_config.to_dict(),
             "seconds": round(time.perf_counter() - t0, 3)}
 
@@ -335,7 +351,7 @@ def evaluate(params: dict, cfg: policym.PolicyConfig, *, heldout=None, camera_co
     closed = None if object_configs is None else closed_loop_success(
         params, cfg, camera_config, object_configs, seed=seed, batch_size=rollout_batch_size,
         image_size=image_size, n_steps=n_steps, env=env, renderer=renderer, render_workers=render_workers,
-        progress=progress)
+        tolerance=tolerance, progress=progress)
     return {"action_accuracy": accuracy, "closed_loop": closed}
 
 

@@ -417,7 +417,7 @@ def _metrics_row_fields() -> list[str]:
     return ["round", "beta", "episodes", "expert_labelled_episodes", "samples", "epochs", "steps", "train_loss",
             "train_xyz_error_m", "train_gripper_accuracy", "action_accuracy", "action_accuracy_lo",
             "action_accuracy_hi", "closed_loop_success", "closed_loop_lo", "closed_loop_hi", "closed_loop_episodes",
-            "closed_loop_lifted",
+            "closed_loop_lifted", "on_policy_accuracy", "on_policy_lo", "on_policy_hi",
             "rollout_success", "rollout_expert_fraction", "collect_s", "train_s", "eval_s", "step_ms",
             "compile_s"]
 
@@ -519,7 +519,9 @@ def train(cfg: TrainConfig, run_dir: str | os.PathLike, *, resume: bool = False,
                                                   batch_size=cfg.rollout_batch, progress=progress)
                 row.update(closed_loop_success=cl["success_rate"], closed_loop_lo=cl["success_ci"][0],
                            closed_loop_hi=cl["success_ci"][1], closed_loop_episodes=cl["episodes"],
-                           closed_loop_lifted=cl["lifted_rate"])
+                           closed_loop_lifted=cl["lifted_rate"], on_policy_accuracy=cl["on_policy"]["accuracy"],
+                           on_policy_lo=cl["on_policy"]["accuracy_ci"][0],
+                           on_policy_hi=cl["on_policy"]["accuracy_ci"][1])
             row["eval_s"] = time.perf_counter() - t0
             history.append({k: _json_num(v) for k, v in row.items()})
             say(_round_line(row))
@@ -678,6 +680,7 @@ def _finish(cfg: TrainConfig, layout: RunLayout, history: list[dict], params, se
                "closed_loop_success": final.get("closed_loop_success"),
                "closed_loop_ci95": [final.get("closed_loop_lo"), final.get("closed_loop_hi")],
                "closed_loop_episodes": final.get("closed_loop_episodes"),
+               "on_policy_accuracy": final.get("on_policy_accuracy"),
                "checkpoint": str(checkpoint.latest(layout.checkpoints)), "seconds_this_call": round(seconds, 1),
                "metrics_csv": str(layout.metrics_csv), "learning_curve": str(layout.curve), "history": history}
     atomic.write_text(layout.summary, json.dumps(summary, indent=2) + "\n")
