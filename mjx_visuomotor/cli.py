@@ -676,8 +676,11 @@ def _cmd_evaluate(args) -> Work:
 
                 env = envm.make_env(env_cfg)
             try:
+                # the run's rollout batch: the renderer's tile layout follows it, and llvmpipe's edge pixels
+                # with it, so this reproduces the closed-loop figure training measured on the same configs
                 result = evaluate.evaluate(params, pcfg, heldout=src, camera_config=camera, object_configs=oc,
                                            tolerance=args.tolerance, seed=seed, image_size=size, env=env,
+                                           rollout_batch_size=tcfg.rollout_batch if tcfg is not None else 50,
                                            render_workers=args.workers, progress=not args.no_progress)
             finally:
                 if env is not None and hasattr(env, "close"):
