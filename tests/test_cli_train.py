@@ -74,6 +74,15 @@ def test_evaluate_prints_both_metrics(smoke_run, capsys):
     assert res["closed_loop"]["on_policy"]["n"] == res["closed_loop"]["n_steps"]  # one episode: each step scored
 
 
+def test_evaluate_reproduces_what_training_measured(smoke_run, capsys):
+    """The same held-out configurations, seed and rollout batch: evaluate's closed loop is training's last one."""
+    summary = json.loads((smoke_run / "summary.json").read_text())
+    rc, out, _ = _run(capsys, "evaluate", "--checkpoint", str(smoke_run), "--episodes", "2", "--json", "--no-progress")
+    cl = json.loads(out)["closed_loop"]
+    assert rc == 0 and cl["success_rate"] == summary["closed_loop_success"]
+    assert cl["on_policy"]["accuracy"] == summary["on_policy_accuracy"] and cl["on_policy"]["n"] == 2 * 40
+
+
 def _untimed(result: dict) -> dict:
     """An evaluate result without its wall-clock fields."""
     return {k: _untimed(v) if isinstance(v, dict) else v for k, v in result.items() if k != "seconds"}
