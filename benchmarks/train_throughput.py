@@ -8,11 +8,13 @@ configuration, achieved GFLOP/s against a matmul peak measured in the same run, 
 JAX: `step.make_train_step(cfg, step.make_optimizer(1e-3), shift=4)` on a DemoLoader-shaped batch
 {"images": {"hand", "external_0": (B, H, W, 3) uint8}, "ee_pos", "gripper", "actions"}, compiled ahead of time
 (compile time reported apart, persistent compilation cache off), timed as the median of warm steps. It runs
-once per XLA flag setting, each in its own process (XLA reads XLA_FLAGS when its backend starts): the
-package's flags (`mjx_visuomotor._xla`), and those plus `--xla_cpu_experimental_ynn_fusion_type=
--individual_convolution,-reduce` (convolutions and reductions left to XLA's own kernels instead of YNNPACK).
-One MJX env step (batch 64) is timed under both settings too, since a flag adopted package-wide must not slow
-the simulator. PyTorch (optional `bench-torch` extra; skipped with a message when torch is missing): the same
+once per XLA flag setting, each in its own process (XLA reads XLA_FLAGS when its backend starts), both
+spelled out in full (MJXV_KEEP_XLA_FLAGS=1): `ynn_off`, the package's flags (`mjx_visuomotor._xla`: no fusion
+emitters, and `--xla_cpu_experimental_ynn_fusion_type=-individual_convolution,-reduce`, which leaves
+convolutions and reductions to XLA's own kernels), and `ynn_on`, the same without the YNN flag (jaxlib 0.10's
+default: YNNPACK; the package's flags before the A/B of benchmarks/xla_flag_ab.py). One MJX env step (batch
+64) is timed under both settings too, since a flag adopted package-wide must not slow the simulator.
+PyTorch (optional `bench-torch` extra; skipped with a message when torch is missing): the same
 topology in torch.nn (torchvision's ResNet-18 BasicBlock trunk without fc, GroupNorm with min(groups, C) groups,
 same heads, MLP, MSE + BCE loss, global-norm clipping + Adam, the same random shift), NCHW and channels_last.
 
@@ -59,10 +61,11 @@ SHIFT = 4  # random-shift augmentation, px
 MATMUL_N = 2048
 ENCODERS = (("hand", "hand"), ("external_0", "external"))  # observation key -> encoder name (PolicyConfig default)
 
-PACKAGE = "package"
-YNN_OFF = "package+ynn_off"
+YNN_ON = "ynn_on"
+YNN_OFF = "ynn_off"
+BASE_FLAG = "--xla_cpu_use_fusion_emitters=false"  # MJX needs it (mjx_visuomotor._xla)
 YNN_FLAG = "--xla_cpu_experimental_ynn_fusion_type=-individual_convolution,-reduce"
-FLAG_SETTINGS = {PACKAGE: "", YNN_OFF: YNN_FLAG}  # mjx_visuomotor._xla appends the package's own flags to both
+FLAG_SETTINGS = {YNN_ON: BASE_FLAG, YNN_OFF: f"{BASE_FLAG} {YNN_FLAG}"}  # exactly these; YNN_OFF = the package's
 
 
 # ------------------------------------------------------------------------------------------ shared helpers
@@ -539,9 +542,9 @@ def run_worker(kind: str, spec: dict, env: dict | None = None) -> dict:
 
 
 def jax_env(setting: str) -> dict:
-    """Environment of a JAX worker: exactly this setting's XLA_FLAGS (the package adds its own on import), no
-    persistent compilation cache (compile times are measured)."""
-    return {"XLA_FLAGS": FLAG_SETTINGS[setting], "JAX_COMPILATION_CACHE_DIR": "", "MJXV_KEEP_XLA_FLAGS": ""}
+    """Environment of a JAX worker: exactly this setting's XLA_FLAGS (MJXV_KEEP_XLA_FLAGS: the package adds none
+    of its own), no persistent compilation cache (compile times are measured)."""
+    return {"XLA_FLAGS": FLAG_SETTINGS[setting], "JAX_COMPILATION_CACHE_DIR": "", "MJXV_KEEP_XLA_FLAGS": "1"}
 
 
 def torch_available() -> str | None:
@@ -570,7 +573,7 @@ def summarize(rows: list[dict], peaks: dict, flops: dict) -> list[dict]:
     for (name, batch), f in flops.items():
         mine = [r for r in rows if (r["config"], r["batch"]) == (name, batch)]
         get = lambda impl: next((r for r in mine if r["impl"] == impl), None)  # noqa: E731
-        pkg, ynn = get(f"jax {PACKAGE}"), get(f"jax {YNN_OFF}")
+        pkg, ynn = get(f"jax {YNN_ON}"), get(f"jax {YNN_OFF}")
         torch_rows = [r for r in mine if r["impl"].startswith("torch")]
         jax_best = min((r for r in (pkg, ynn) if r), key=lambda r: r["step_ms"], default=None)
         torch_best = min(torch_rows, key=lambda r: r["step_ms"], default=None)
@@ -666,7 +669,7 @@ def main(argv=None):
     if torch_result:
         peaks["torch"] = torch_result["peak"]["gflops"]
         rows += [{**r, "setting": "torch"} for r in torch_result["rows"]]
-    pkg_rows = {(r["config"], r["batch"]): r for r in results[PACKAGE]["rows"]}
+    pkg_rows = {(r["config"], r["batch"]): r for r in results[YNN_ON]["rows"]}
     flops = {}
     for k, r in pkg_rows.items():
         f = analytic_flops(next(c for c in configs if (c["name"], c["batch"]) == k))
@@ -685,15 +688,15 @@ def main(argv=None):
     mjx = None
     if not args.no_mjx:
         mjx = {s: results[s]["mjx"] for s in FLAG_SETTINGS}
-        mjx["ynn_off_speedup"] = mjx[PACKAGE]["step_ms"] / mjx[YNN_OFF]["step_ms"]
-        print(f"\nMJX env step, batch 64: package flags {mjx[PACKAGE]['step_ms']:.1f} ms, +ynn_off "
+        mjx["ynn_off_speedup"] = mjx[YNN_ON]["step_ms"] / mjx[YNN_OFF]["step_ms"]
+        print(f"\nMJX env step, batch 64: YNNPACK on {mjx[YNN_ON]['step_ms']:.1f} ms, off (the package) "
               f"{mjx[YNN_OFF]['step_ms']:.1f} ms (speedup {mjx['ynn_off_speedup']:.2f}x); first call "
-              f"{mjx[PACKAGE]['first_call_s']:.1f} / {mjx[YNN_OFF]['first_call_s']:.1f} s")
+              f"{mjx[YNN_ON]['first_call_s']:.1f} / {mjx[YNN_OFF]['first_call_s']:.1f} s")
     profile = None
     if do_profile:
         profile = {s: results[s]["profile"] for s in FLAG_SETTINGS}
         conv_rows = []
-        for i, layer in enumerate(profile[PACKAGE]["convolutions"]):
+        for i, layer in enumerate(profile[YNN_ON]["convolutions"]):
             row = {k: layer[k] for k in ("layer", "h_in", "c_in", "c_out", "count")}
             for s in FLAG_SETTINGS:
                 lay = profile[s]["convolutions"][i]

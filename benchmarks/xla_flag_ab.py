@@ -1,4 +1,5 @@
-"""Should the package turn YNNPACK off? An alternating A/B of the two XLA flag settings on everything that jits.
+"""Should the package turn YNNPACK off? An alternating A/B of the two XLA flag settings on everything that jits
+(it does since this A/B: `mjx_visuomotor._xla`).
 
     uv run python benchmarks/xla_flag_ab.py [--rounds 2] [--min-time 3] [--out PATH]
 
@@ -98,7 +99,7 @@ def main(argv=None) -> None:
     for part in PARTS:
         med = {s: statistics.median(x[part] for x in rows if x["setting"] == s) for s in settings}
         verdict.append({"part": part, **{s: med[s] for s in settings},
-                        "speedup_without_ynn": med[tt.PACKAGE] / med[tt.YNN_OFF]})
+                        "speedup_without_ynn": med[tt.YNN_ON] / med[tt.YNN_OFF]})
     print()
     print_table(rows, ["round", "setting", "mjx_step_ms", "train_step_ms", "train_compile_s", "act_ms", "load_avg_end"])
     print()

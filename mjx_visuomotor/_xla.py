@@ -1,8 +1,16 @@
 """XLA flags the project needs on CPU, set before JAX creates its backend.
 
 `--xla_cpu_use_fusion_emitters=false`: with XLA's new CPU fusion emitters MJX steps ~35x slower on the Panda
-(compile and run time grow with kinematic-chain depth; upstream mujoco#2957, jax#33761). Users who set the
-flag themselves keep their value. Set MJXV_KEEP_XLA_FLAGS=1 to leave XLA_FLAGS untouched.
+(compile and run time grow with kinematic-chain depth; upstream mujoco#2957, jax#33761).
+
+`--xla_cpu_experimental_ynn_fusion_type=-individual_convolution,-reduce` (jaxlib 0.10 only): leaves
+convolutions and reductions to XLA's own kernels instead of YNNPACK, jaxlib 0.10's default, whose backward
+convolutions are slow. Measured side by side in alternating processes (benchmarks/xla_flag_ab.py, 5 pairs; Intel
+Xeon, 2 cores): the `cpu` preset's training step 1.15-1.2x faster, an MJX env step 1.3x, the rollout's policy
+forward 1.1-1.2x; at the paper width train_throughput.py found the step 1.5-2x faster. XLA aborts the process on
+a flag it does not know, so it is set only for the jaxlib minor versions in `_YNN_JAXLIB`, where it was measured.
+
+Users who set a flag themselves keep their value. Set MJXV_KEEP_XLA_FLAGS=1 to leave XLA_FLAGS untouched.
 
 A persistent compilation cache (`JAX_COMPILATION_CACHE_DIR`, default `~/.cache/mjx_visuomotor/jax`) keeps MJX's
 20-30 s compiles from being paid again by the next process; set the variable to "" to disable it.
@@ -11,6 +19,23 @@ A persistent compilation cache (`JAX_COMPILATION_CACHE_DIR`, default `~/.cache/m
 import os
 
 _FLAGS = ("--xla_cpu_use_fusion_emitters=false",)
+_YNN_FLAG = "--xla_cpu_experimental_ynn_fusion_type=-individual_convolution,-reduce"
+_YNN_JAXLIB = ("0.10",)  # jaxlib major.minor versions the YNN flag exists in and was measured on
+
+
+def _jaxlib_minor() -> str | None:
+    """The installed jaxlib's "major.minor", read from its metadata (importing jaxlib is not needed)."""
+    from importlib import metadata
+
+    try:
+        return ".".join(metadata.version("jaxlib").split(".")[:2])
+    except metadata.PackageNotFoundError:
+        return None
+
+
+def package_flags() -> tuple[str, ...]:
+    """The flags `apply` adds (each unless XLA_FLAGS already names it)."""
+    return _FLAGS + ((_YNN_FLAG,) if _jaxlib_minor() in _YNN_JAXLIB else ())
 
 
 def _warn_if_backend_started(missing) -> None:
@@ -37,7 +62,7 @@ def apply() -> None:
     if os.environ.get("MJXV_KEEP_XLA_FLAGS"):
         return
     flags = os.environ.get("XLA_FLAGS", "")
-    missing = [flag for flag in _FLAGS if flag.split("=")[0] not in flags]
+    missing = [flag for flag in package_flags() if flag.split("=")[0] not in flags]
     if missing:
         _warn_if_backend_started(missing)
         os.environ["XLA_FLAGS"] = " ".join([flags, *missing]).strip()

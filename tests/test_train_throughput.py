@@ -106,7 +106,10 @@ def test_quick_mode_writes_both_flag_settings(tmp_path):
     data = json.loads(out.read_text())
     assert {r["impl"] for r in data["rows"]} == {f"jax {s}" for s in tt.FLAG_SETTINGS}
     assert tt.YNN_FLAG in data["xla_flag_settings"][tt.YNN_OFF]
-    assert tt.YNN_FLAG not in data["xla_flag_settings"][tt.PACKAGE]
+    assert tt.YNN_FLAG not in data["xla_flag_settings"][tt.YNN_ON]
+    from mjx_visuomotor import _xla  # the ynn_off setting is exactly what the package sets (on this jaxlib)
+
+    assert data["xla_flag_settings"][tt.YNN_OFF].split() == list(_xla.package_flags())
     assert all(r["pct_of_peak"] > 0 for r in data["rows"])
     assert data["summary"][0]["ynn_off_speedup"] > 0
     assert isinstance(data["quiet"], bool) and set(data["load_avg_end"]) == set(tt.FLAG_SETTINGS)

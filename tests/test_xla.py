@@ -20,3 +20,26 @@ def test_import_sets_the_cpu_flag_and_keeps_user_flags():
 def test_warns_when_the_backend_started_first():
     out = _run("import jax; jax.numpy.zeros(1); import mjx_visuomotor", XLA_FLAGS="")
     assert "cannot take effect" in out.stderr
+
+
+def test_the_ynn_flag_only_for_the_jaxlib_it_was_measured_on(monkeypatch):
+    from mjx_visuomotor import _xla
+
+    monkeypatch.setattr(_xla, "_jaxlib_minor", lambda: "0.10")
+    assert _xla._YNN_FLAG in _xla.package_flags() and _xla._FLAGS[0] in _xla.package_flags()
+    monkeypatch.setattr(_xla, "_jaxlib_minor", lambda: "0.11")  # XLA aborts on a flag it does not know
+    assert _xla.package_flags() == _xla._FLAGS
+    monkeypatch.setattr(_xla, "_jaxlib_minor", lambda: None)
+    assert _xla.package_flags() == _xla._FLAGS
+
+
+def test_import_sets_the_ynn_flag_here_and_keeps_a_users_choice():
+    import jaxlib.version
+
+    code = "import mjx_visuomotor, os; print(os.environ['XLA_FLAGS'])"
+    set_here = "--xla_cpu_experimental_ynn_fusion_type=-individual_convolution,-reduce" in _run(code, XLA_FLAGS="").stdout
+    assert set_here == jaxlib.version.__version__.startswith("0.10.")
+    mine = _run(code, XLA_FLAGS="--xla_cpu_experimental_ynn_fusion_type=-reduce").stdout
+    assert "-individual_convolution" not in mine and "ynn_fusion_type=-reduce" in mine
+    out = _run("import mjx_visuomotor, jax; print(jax.numpy.ones(3).sum())", XLA_FLAGS="")  # XLA accepts it
+    assert out.stdout.strip() == "3.0"
