@@ -608,6 +608,27 @@ def _checkpoint_path(path: pathlib.Path) -> pathlib.Path:
     return path
 
 
+# What the package set before it turned YNNPACK off (runs from then did not record their XLA_FLAGS).
+_XLA_FLAGS_BEFORE_RECORDING = "--xla_cpu_use_fusion_emitters=false"
+
+
+def _note_xla_flags(config_path: pathlib.Path) -> None:
+    """Say so when this process's XLA_FLAGS differ from those the run trained with: other kernels round floats
+    differently, and closed loop amplifies that (a few episodes in 100 can flip), so evaluate would not reproduce
+    the figures training measured."""
+    try:
+        machine = json.loads(config_path.read_text()).get("machine") or {}
+    except (OSError, ValueError):
+        return
+    then = machine.get("xla_flags", _XLA_FLAGS_BEFORE_RECORDING)
+    now = os.environ.get("XLA_FLAGS", "")
+    if then.split() != now.split():
+        print(f"note: this run trained with XLA_FLAGS={then!r}{'' if 'xla_flags' in machine else ' (the package default then)'}"
+              f", this process has {now!r}: floats round differently and a few closed-loop episodes may differ "
+              f"from the figures training measured. To reproduce them: MJXV_KEEP_XLA_FLAGS=1 XLA_FLAGS='{then}' "
+              f"mjxv evaluate ...", file=sys.stderr)
+
+
 def _cmd_evaluate(args) -> Work:
     _check_workers(args)
     _at_least(args, 0, "episodes")
@@ -643,6 +664,8 @@ def _cmd_evaluate(args) -> Work:
     run_root = ckpt.parent.parent if ckpt.parent.name == "checkpoints" else None
     heldout = args.heldout or (train.RunLayout(run_root).heldout if run_root is not None else None)
     seed = args.seed if args.seed is not None else (train.eval_seed(tcfg) if tcfg is not None else 0)
+    if run_root is not None:
+        _note_xla_flags(train.RunLayout(run_root).config)
 
     def work() -> int:
         import tempfile

@@ -29,7 +29,8 @@ def memory_gib() -> float | None:
 
 
 def machine_info(packages=("mujoco", "mujoco-mjx", "jax", "flax", "pybullet")) -> dict:
-    """CPU model, cores, memory, load average, Python and package versions (no JAX backend is started)."""
+    """CPU model, cores, memory, load average, Python and package versions, XLA_FLAGS (which kernels XLA picks,
+    so which float rounding a run saw; no JAX backend is started)."""
     versions = {}
     for dist in packages:
         try:
@@ -38,4 +39,5 @@ def machine_info(packages=("mujoco", "mujoco-mjx", "jax", "flax", "pybullet")) -
             versions[dist] = None
     return {"cpu": cpu_model(), "cores": os.cpu_count(), "memory_gib": memory_gib(),
             "load_avg": os.getloadavg() if hasattr(os, "getloadavg") else None,
-            "python": platform.python_version(), "platform": platform.platform(), "versions": versions}
+            "python": platform.python_version(), "platform": platform.platform(), "versions": versions,
+            "xla_flags": os.environ.get("XLA_FLAGS", "")}

@@ -143,3 +143,26 @@ def test_head_and_bc_flags_reach_the_saved_config(tmp_path):
     default = cli._run_dir_default(cli.build_parser().parse_args(["train-baseline", "--preset", "cpu", "--bc",
                                                                   "--seed", "2"]))
     assert str(default) == "runs/cpu-bc-seed2"
+
+
+def test_evaluate_says_when_the_xla_flags_differ_from_the_runs(tmp_path, capsys, monkeypatch):
+    config = tmp_path / "config.json"
+    monkeypatch.setenv("XLA_FLAGS", "--a=1 --b=2")
+    config.write_text(json.dumps({"train": {}, "machine": {"xla_flags": "--a=1 --b=2"}}))
+    cli._note_xla_flags(config)
+    assert capsys.readouterr().err == ""
+    config.write_text(json.dumps({"train": {}, "machine": {"xla_flags": "--a=1"}}))
+    cli._note_xla_flags(config)
+    err = capsys.readouterr().err
+    assert "trained with XLA_FLAGS='--a=1'" in err and "MJXV_KEEP_XLA_FLAGS=1 XLA_FLAGS='--a=1'" in err
+    config.write_text(json.dumps({"train": {}, "machine": {}}))  # a run from before the flags were recorded
+    cli._note_xla_flags(config)
+    assert "--xla_cpu_use_fusion_emitters=false' (the package default then)" in capsys.readouterr().err
+
+
+def test_a_run_records_the_xla_flags_it_trained_with(smoke_run):
+    import os
+
+    machine = json.loads((smoke_run / "config.json").read_text())["machine"]
+    assert machine["xla_flags"] == os.environ.get("XLA_FLAGS", "") and "--xla_cpu_use_fusion_emitters" in machine[
+        "xla_flags"]

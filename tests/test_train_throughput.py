@@ -10,7 +10,7 @@ import jax
 import numpy as np
 import pytest
 
-from mjx_visuomotor import presets
+from mjx_visuomotor import _xla, presets
 from mjx_visuomotor.learn import nets, policy as policym
 
 BENCH = pathlib.Path(__file__).resolve().parents[1] / "benchmarks"
@@ -107,8 +107,7 @@ def test_quick_mode_writes_both_flag_settings(tmp_path):
     assert {r["impl"] for r in data["rows"]} == {f"jax {s}" for s in tt.FLAG_SETTINGS}
     assert tt.YNN_FLAG in data["xla_flag_settings"][tt.YNN_OFF]
     assert tt.YNN_FLAG not in data["xla_flag_settings"][tt.YNN_ON]
-    from mjx_visuomotor import _xla  # the ynn_off setting is exactly what the package sets (on this jaxlib)
-
+    # the ynn_off setting is exactly what the package sets (on this jaxlib)
     assert data["xla_flag_settings"][tt.YNN_OFF].split() == list(_xla.package_flags())
     assert all(r["pct_of_peak"] > 0 for r in data["rows"])
     assert data["summary"][0]["ynn_off_speedup"] > 0
