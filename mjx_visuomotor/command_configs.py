@@ -405,7 +405,8 @@ class TrainBaselineConfig:
 
 @_config
 class EvaluateConfig:
-    """Both metrics of a checkpoint at a camera: action accuracy on held-out steps, closed-loop success."""
+    """Both metrics of a checkpoint at a camera: action accuracy on held-out steps, closed-loop success (and the
+    action accuracy on the states the policy visits in those episodes)."""
 
     checkpoint: Path | None = flag(None, "a round checkpoint folder, or a run folder (its newest round) (default: none; "
                                          "required unless --config gives it)")
