@@ -14,7 +14,8 @@ Two metrics, each count with a Wilson 95% interval:
   same rollouts give the *on-policy* action accuracy: the expert labels every state the learner itself visits
   (as in a DAgger round, but nothing is trained) and the learner's action is scored as above. It is the
   quantity DAgger minimises (Ross et al. 2011: the error under the learner's own state distribution), where the
-  paper's metric scores the expert's states, the distribution plain BC trains on.
+  paper's metric scores the expert's states, the distribution plain BC trains on. Its Wilson interval counts
+  steps as independent draws; steps of one episode are not, so the interval is narrower than the truth.
 
 Both return plain JSON values (ints, floats, lists), so a CLI can print them and a run folder can store them.
 """
@@ -300,7 +301,9 @@ def closed_loop_success(params: dict, cfg: policym.PolicyConfig, camera_config: 
             lifted.append(res.lifted.any(axis=1))
             learner, labels = res.learner_actions.reshape(-1, 4), res.actions.reshape(-1, 4)
             w, g, e = prediction_hits(learner[:, :3], learner[:, 3] - 0.5, labels, tolerance)  # act's 1/0 -> +-0.5
-            within.append(w), agree.append(g), err.append(e)
+            within.append(w)
+            agree.append(g)
+            err.append(e)
     finally:
         if bar is not None:
             bar.close()
