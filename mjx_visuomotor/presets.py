@@ -36,8 +36,11 @@ batch 64: 40 expert demos, then 4 DAgger rounds of 20 rollouts (beta 0.75, 0.5, 
 the growing aggregate (5,000 Adam steps in all, the rate following a cosine from 1e-3 to 1e-5 over them), closed
 loop on 100 held-out configurations after every round. Measured (Intel Xeon, 2 cores): seed 0 1,730 s = 29 min in
 all, final action accuracy 0.949, closed-loop success 0.89 [0.81, 0.94]; seed 1 1,585 s, 0.968 and 0.98
-[0.93, 0.99]; seed 2 1,663 s, 0.955 and 0.91 [0.84, 0.95] (mean 0.93); the two-encoder step 277-313 ms. With a constant rate (the preset before, which the cpu study keeps:
-`study.reproduce.CPU_STUDY_BASELINE`) the same seeds gave 0.886 / 0.80 and 0.899 / 0.63 (seed 2: 0.929 / 0.81)."""
+[0.93, 0.99]; seed 2 1,663 s, 0.955 and 0.91 [0.84, 0.95] (mean 0.93); the two-encoder step 277-313 ms (XLA flags of
+the time, YNNPACK on; the package's flags now make the step ~1.15x faster). Plain BC on as many expert episodes
+(`--bc`), seeds 0-2: closed loop 0.66 / 0.84 / 0.84, action accuracy 0.969 / 0.973 / 0.965. With a constant rate
+(the preset before, which the cpu study keeps: `study.reproduce.CPU_STUDY_BASELINE`) the same seeds gave 0.886 /
+0.80 and 0.899 / 0.63 (seed 2: 0.929 / 0.81)."""
 
 PAPER = TrainConfig(keep_checkpoints=2)
 """The paper's numbers: ResNet-18 (width 64, average pooling, GroupNorm), 84 px, 6 rounds x 15 epochs, batch 250,
