@@ -528,12 +528,13 @@ def torch_worker(spec: dict) -> dict:
 # ------------------------------------------------------------------------------------------ the parent
 
 
-def run_worker(kind: str, spec: dict, env: dict | None = None) -> dict:
-    """Run `kind`'s worker in a fresh process (its own XLA flags / threads); its JSON result."""
+def run_worker(kind: str, spec: dict, env: dict | None = None, script: str = __file__) -> dict:
+    """Run `kind`'s worker in a fresh process (its own XLA flags / threads): `script --worker KIND SPEC OUT`
+    (this file's, or another benchmark's with the same convention); its JSON result."""
     with tempfile.TemporaryDirectory() as tmp:
         spec_path, out_path = pathlib.Path(tmp, "spec.json"), pathlib.Path(tmp, "out.json")
         spec_path.write_text(json.dumps(spec))
-        cmd = [sys.executable, __file__, "--worker", kind, str(spec_path), str(out_path)]
+        cmd = [sys.executable, script, "--worker", kind, str(spec_path), str(out_path)]
         proc = subprocess.run(cmd, env={**os.environ, **(env or {})})
         if proc.returncode != 0 or not out_path.exists():
             raise RuntimeError(f"{kind} worker ({spec.get('label')}) failed with exit code {proc.returncode}")

@@ -31,15 +31,17 @@ PARTS = ("mjx_step_ms", "train_step_ms", "act_ms")
 
 
 def act_row(c: dict, min_time: float, batch: int = 32) -> dict:
-    """The jitted `policy.act` a rollout calls once per control step, at the rollout batch."""
+    """The jitted `policy.act` a rollout calls once per control step (`rollout.jitted_policy`), at the rollout
+    batch."""
     import jax
 
+    from mjx_visuomotor import rollout
     from mjx_visuomotor.learn import policy as policym
 
     cfg = tt.policy_config(c)
     params = policym.init(jax.random.PRNGKey(0), cfg, c["size"])
     obs = {k: v for k, v in jax.device_put(tt.make_batch({**c, "batch": batch})).items() if k != "actions"}
-    act = jax.jit(policym.make_act(cfg))
+    act = rollout.jitted_policy(policym.make_act(cfg))
     t = time.perf_counter()
     act(params, obs).block_until_ready()
     first = time.perf_counter() - t
@@ -58,17 +60,9 @@ def worker(spec: dict) -> dict:
 
 
 def run(setting: str, min_time: float) -> dict:
-    import subprocess
-    import tempfile
-
-    with tempfile.TemporaryDirectory() as tmp:
-        spec, out = pathlib.Path(tmp, "spec.json"), pathlib.Path(tmp, "out.json")
-        spec.write_text(json.dumps({"min_time": min_time}))
-        proc = subprocess.run([sys.executable, __file__, "--worker", str(spec), str(out)],
-                              env={**os.environ, **tt.jax_env(setting)})
-        if proc.returncode != 0 or not out.exists():
-            raise RuntimeError(f"worker for {setting!r} failed with exit code {proc.returncode}")
-        return {**json.loads(out.read_text()), "setting": setting, "load_avg_end": os.getloadavg()[0]}
+    """One worker process under `setting`'s exact XLA flags (train_throughput's worker mechanism)."""
+    out = tt.run_worker("ab", {"label": setting, "min_time": min_time}, env=tt.jax_env(setting), script=__file__)
+    return {**out, "setting": setting, "load_avg_end": out["load_avg_end"][0]}
 
 
 def main(argv=None) -> None:
@@ -76,11 +70,12 @@ def main(argv=None) -> None:
     p.add_argument("--rounds", type=int, default=2, help="A/B pairs (each setting runs this many processes)")
     p.add_argument("--min-time", type=float, default=3.0, help="seconds of timed calls per measurement")
     p.add_argument("--out", type=pathlib.Path, default=None, help="JSON path (default results/xla_flag_ab.json)")
-    p.add_argument("--worker", nargs=2, metavar=("SPEC", "OUT"), help=argparse.SUPPRESS)
+    p.add_argument("--worker", nargs=3, metavar=("KIND", "SPEC", "OUT"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.worker:
-        spec = json.loads(pathlib.Path(args.worker[0]).read_text())
-        pathlib.Path(args.worker[1]).write_text(json.dumps(worker(spec)))
+        _, spec_path, out_path = args.worker
+        spec = json.loads(pathlib.Path(spec_path).read_text())
+        pathlib.Path(out_path).write_text(json.dumps(worker(spec)))
         return
     if args.rounds < 1 or not args.min_time > 0:
         p.error(f"--rounds {args.rounds} must be >= 1 and --min-time {args.min_time} > 0")

@@ -623,8 +623,9 @@ def _note_xla_flags(config_path: pathlib.Path) -> None:
     then = machine.get("xla_flags", _XLA_FLAGS_BEFORE_RECORDING)
     now = os.environ.get("XLA_FLAGS", "")
     if then.split() != now.split():
-        print(f"note: this run trained with XLA_FLAGS={then!r}{'' if 'xla_flags' in machine else ' (the package default then)'}"
-              f", this process has {now!r}: floats round differently and a few closed-loop episodes may differ "
+        guessed = "" if "xla_flags" in machine else " (the package default then)"
+        print(f"note: this run trained with XLA_FLAGS={then!r}{guessed}, this process has {now!r}: floats round "
+              f"differently and a few closed-loop episodes may differ "
               f"from the figures training measured. To reproduce them: MJXV_KEEP_XLA_FLAGS=1 XLA_FLAGS='{then}' "
               f"mjxv evaluate ...", file=sys.stderr)
 
