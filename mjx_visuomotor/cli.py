@@ -581,6 +581,8 @@ def _cmd_train_baseline(args) -> Work:
         raise UsageError(msg) from None
     except OSError as e:
         raise CommandError(f"cannot create the run folder {out}: {e.strerror or e}") from None
+    if args.resume:
+        _note_xla_flags(layout.config, "train-baseline", resume=True)
     args.interrupt_hint = f"; finished rounds are kept in {out}: continue with the same command and --resume"
 
     def work() -> int:
@@ -612,10 +614,10 @@ def _checkpoint_path(path: pathlib.Path) -> pathlib.Path:
 _XLA_FLAGS_BEFORE_RECORDING = "--xla_cpu_use_fusion_emitters=false"
 
 
-def _note_xla_flags(config_path: pathlib.Path) -> None:
-    """Say so when this process's XLA_FLAGS differ from those the run trained with: other kernels round floats
-    differently, and closed loop amplifies that (a few episodes in 100 can flip), so evaluate would not reproduce
-    the figures training measured."""
+def _note_xla_flags(config_path: pathlib.Path, command: str = "evaluate", resume: bool = False) -> None:
+    """Say so when this process's XLA_FLAGS differ from those the run was made with: other kernels round floats
+    differently, and closed loop amplifies that (a few episodes in 100 can flip). evaluate would then not reproduce
+    the figures training measured; a resumed run would mix two roundings and not end as an uninterrupted one."""
     try:
         machine = json.loads(config_path.read_text()).get("machine") or {}
     except (OSError, ValueError):
@@ -624,10 +626,13 @@ def _note_xla_flags(config_path: pathlib.Path) -> None:
     now = os.environ.get("XLA_FLAGS", "")
     if then.split() != now.split():
         guessed = "" if "xla_flags" in machine else " (the package default then)"
-        print(f"note: this run trained with XLA_FLAGS={then!r}{guessed}, this process has {now!r}: floats round "
-              f"differently and a few closed-loop episodes may differ "
-              f"from the figures training measured. To reproduce them: MJXV_KEEP_XLA_FLAGS=1 XLA_FLAGS='{then}' "
-              f"mjxv evaluate ...", file=sys.stderr)
+        what = ("the work resumed now will round floats differently from the work already done, so the run will "
+                "not end as an uninterrupted one would" if resume else
+                "floats round differently and a few closed-loop episodes may differ from the figures training "
+                "measured")
+        print(f"note: {config_path.parent} was started with XLA_FLAGS={then!r}{guessed}, this process has {now!r}: "
+              f"{what}. To {'continue' if resume else 'reproduce'} it under the same flags: MJXV_KEEP_XLA_FLAGS=1 "
+              f"XLA_FLAGS='{then}' mjxv {command} ...{' --resume' if resume else ''}", file=sys.stderr)
 
 
 def _cmd_evaluate(args) -> Work:
@@ -791,6 +796,8 @@ def _cmd_meta_train(args) -> Work:
     if out.is_dir() and any(out.iterdir()) and not (args.resume or args.overwrite):
         raise UsageError(f"run folder {out} exists and is not empty: pass --resume to continue it or --overwrite to "
                          f"start again")
+    if args.resume and (out / "config.json").is_file():
+        _note_xla_flags(out / "config.json", "meta-train", resume=True)
     args.interrupt_hint = f"; checkpoints are kept in {out}: continue with the same command and --resume"
 
     def work() -> int:
@@ -857,6 +864,8 @@ def _cmd_reproduce(args) -> Work:
         if not args.baseline.is_dir():
             raise FileNotFoundError(f"--baseline {args.baseline}: no such train-baseline run folder")
         reproduce.check_baseline(cfg, args.baseline)  # ValueError (exit 1) before any work
+    if args.resume is not None and (out / "config.json").is_file():
+        _note_xla_flags(out / "config.json", "reproduce", resume=True)
     args.interrupt_hint = f"; finished cells are kept in {out}: continue with mjxv reproduce --resume {out}"
 
     def work() -> int:
@@ -956,6 +965,12 @@ def _cmd_adapt(args) -> Work:
                   if b.get("closed_loop_success") is not None else "")
             print(f"closed-loop       {r['closed_loop_success']:.3f} [{lo:.3f}, {hi:.3f}] "
                   f"({r['closed_loop_episodes']} episodes){bl}")
+        if r.get("on_policy_accuracy") is not None:
+            lo, hi = r["on_policy_ci95"]
+            bl = (f"   baseline camera {b['on_policy_accuracy']:.3f}"
+                  if b.get("on_policy_accuracy") is not None else "")
+            print(f"on-policy acc.    {r['on_policy_accuracy']:.3f} [{lo:.3f}, {hi:.3f}] (learner vs expert label at "
+                  f"the states it reached){bl}")
         print(f"adapted policy    {r['checkpoint']}")
         return 0
 

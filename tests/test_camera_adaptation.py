@@ -104,6 +104,8 @@ def test_adapt_arms_through_the_cli(meta_run, tmp_path, capsys):
         assert "closed-loop" in text and "action accuracy" in text and "baseline camera" in text
         outs[arm] = json.loads((out / "summary.json").read_text())
         assert outs[arm]["arm"] == arm
+        onp, (lo, hi) = outs[arm]["on_policy_accuracy"], outs[arm]["on_policy_ci95"]
+        assert 0 <= lo <= onp <= hi <= 1 and f"on-policy acc.    {onp:.3f}" in text
     assert outs["none"]["steps"] == 0 and outs["finetune"]["steps"] == 3
     # finetune starts from the baseline encoder, maml from the meta-learned one: their first losses differ
     assert outs["finetune"]["loss_first"] != outs["maml"]["loss_first"]

@@ -154,10 +154,33 @@ def test_evaluate_says_when_the_xla_flags_differ_from_the_runs(tmp_path, capsys,
     config.write_text(json.dumps({"train": {}, "machine": {"xla_flags": "--a=1"}}))
     cli._note_xla_flags(config)
     err = capsys.readouterr().err
-    assert "trained with XLA_FLAGS='--a=1'" in err and "MJXV_KEEP_XLA_FLAGS=1 XLA_FLAGS='--a=1'" in err
+    assert f"{tmp_path} was started with XLA_FLAGS='--a=1'" in err and "closed-loop episodes may differ" in err
+    assert "MJXV_KEEP_XLA_FLAGS=1 XLA_FLAGS='--a=1' mjxv evaluate ..." in err
     config.write_text(json.dumps({"train": {}, "machine": {}}))  # a run from before the flags were recorded
     cli._note_xla_flags(config)
     assert "--xla_cpu_use_fusion_emitters=false' (the package default then)" in capsys.readouterr().err
+
+
+def test_resume_under_other_xla_flags_says_the_run_will_mix_two_roundings(smoke_run, tmp_path, capsys, monkeypatch):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(smoke_run, run)
+    config = json.loads((run / "config.json").read_text())
+    config["machine"]["xla_flags"] = "--xla_cpu_use_fusion_emitters=false"  # as if started under other flags
+    (run / "config.json").write_text(json.dumps(config))
+    rc = cli.main(["train-baseline", "--preset", "smoke", "--out", str(run), "--resume", "--no-progress",
+                   "--eval-episodes", "2"])
+    err = capsys.readouterr().err
+    assert rc == 0 and "all 2 rounds are done already" in err
+    assert "will not end as an uninterrupted one would" in err
+    assert "MJXV_KEEP_XLA_FLAGS=1 XLA_FLAGS='--xla_cpu_use_fusion_emitters=false' mjxv train-baseline ... --resume" in err
+    # the same flags: nothing to say
+    config["machine"]["xla_flags"] = __import__("os").environ.get("XLA_FLAGS", "")
+    (run / "config.json").write_text(json.dumps(config))
+    assert cli.main(["train-baseline", "--preset", "smoke", "--out", str(run), "--resume", "--no-progress",
+                     "--eval-episodes", "2"]) == 0
+    assert "was started with XLA_FLAGS" not in capsys.readouterr().err
 
 
 def test_a_run_records_the_xla_flags_it_trained_with(smoke_run):

@@ -149,8 +149,12 @@ def test_study_outputs_are_read_from_its_cells(study_a):
     losses = [arms[a]["final_loss"] for a in ("scratch", "finetune", "maml")]
     assert all(math.isfinite(v) and v > 0 for v in losses) and len(set(losses)) == 3
     assert all(r["closed_loop_episodes"] == 2 for r in arms.values())
+    # every cell also scores the learner against the expert's label at the states its own rollouts reached
+    assert all(0 <= r["on_policy_accuracy"] <= 1 and r["on_policy_lo"] <= r["on_policy_accuracy"] <= r["on_policy_hi"]
+               for r in rows)
     csv = (study_a / "results.csv").read_text().splitlines()
     assert csv[0].startswith("camera,arm,episodes,seed,closed_loop_success") and len(csv) == 1 + 6 + 3
+    assert csv[0].endswith(",on_policy_accuracy,on_policy_lo,on_policy_hi")
     text = (study_a / "report.md").read_text()
     assert "Episodes needed to reach the baseline level" in text and "Cells finished: 3 of 3" in text
     assert (study_a / "figure2.png").stat().st_size > 10_000 and not (study_a / "work").exists()

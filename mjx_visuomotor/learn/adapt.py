@@ -149,7 +149,8 @@ def baseline_figures(base: dict) -> dict:
         return {}
     s = json.loads((run / "summary.json").read_text())
     return {"action_accuracy": s.get("action_accuracy"), "closed_loop_success": s.get("closed_loop_success"),
-            "closed_loop_ci95": s.get("closed_loop_ci95"), "closed_loop_episodes": s.get("closed_loop_episodes")}
+            "closed_loop_ci95": s.get("closed_loop_ci95"), "closed_loop_episodes": s.get("closed_loop_episodes"),
+            "on_policy_accuracy": s.get("on_policy_accuracy")}
 
 
 def heldout_at(base: dict, camera: cameras.CameraConfig, path: pathlib.Path, render_workers: int | str = "auto", *,
@@ -267,6 +268,8 @@ def adapt(base: dict, camera: cameras.CameraConfig, cfg: AdaptConfig, *, arm: st
               "closed_loop_success": None if cl is None else cl["success_rate"],
               "closed_loop_ci95": None if cl is None else list(cl["success_ci"]),
               "closed_loop_episodes": None if cl is None else cl["episodes"],
+              "on_policy_accuracy": None if cl is None else cl["on_policy"]["accuracy"],
+              "on_policy_ci95": None if cl is None else list(cl["on_policy"]["accuracy_ci"]),
               "baseline_camera": baseline_figures(base), "baseline": str(base["checkpoint"]),
               "loss_first": fit_info.get("losses", [None])[0], "loss_last": fit_info.get("losses", [None])[-1],
               "step_ms": fit_info.get("step_ms"), "compile_s": fit_info.get("compile_s"),

@@ -681,6 +681,7 @@ def _finish(cfg: TrainConfig, layout: RunLayout, history: list[dict], params, se
                "closed_loop_ci95": [final.get("closed_loop_lo"), final.get("closed_loop_hi")],
                "closed_loop_episodes": final.get("closed_loop_episodes"),
                "on_policy_accuracy": final.get("on_policy_accuracy"),
+               "on_policy_ci95": [final.get("on_policy_lo"), final.get("on_policy_hi")],
                "checkpoint": str(checkpoint.latest(layout.checkpoints)), "seconds_this_call": round(seconds, 1),
                "metrics_csv": str(layout.metrics_csv), "learning_curve": str(layout.curve), "history": history}
     atomic.write_text(layout.summary, json.dumps(summary, indent=2) + "\n")

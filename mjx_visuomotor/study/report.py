@@ -23,7 +23,8 @@ import numpy as np
 METRICS = (("closed_loop_success", "closed-loop task success"),
            ("action_accuracy", "action accuracy (the paper's success rate)"))
 RESULT_FIELDS = ["camera", "arm", "episodes", "seed", "closed_loop_success", "closed_loop_lo", "closed_loop_hi",
-                 "closed_loop_episodes", "action_accuracy", "action_accuracy_lo", "action_accuracy_hi", "final_loss"]
+                 "closed_loop_episodes", "action_accuracy", "action_accuracy_lo", "action_accuracy_hi", "final_loss",
+                 "on_policy_accuracy", "on_policy_lo", "on_policy_hi"]  # on-policy: learner vs expert label, closed loop
 SUMMARY_FIELDS = ["camera", "arm", "episodes", "seeds", *[f"{m}_{s}" for m, _ in METRICS
                                                          for s in ("mean", "std", "min", "max")]]
 WITHIN = 0.05  # "reaches the baseline level": within 5 points
@@ -177,15 +178,15 @@ def reach_table(cfg, summary, level) -> dict:
 
 
 def table_header() -> str:
-    return f"{'camera':>6} {'arm':>9} {'N':>4} {'seed':>4}  {'closed loop':>18}  {'action acc':>10}"
+    return f"{'camera':>6} {'arm':>9} {'N':>4} {'seed':>4}  {'closed loop':>18}  {'action acc':>10}  {'on-policy':>9}"
 
 
 def table_line(r: dict) -> str:
     cl = r.get("closed_loop_success")
-    acc = r.get("action_accuracy")
+    acc, onp = r.get("action_accuracy"), r.get("on_policy_accuracy")
     cls = "-" if cl is None else f"{cl:.2f} [{r['closed_loop_lo']:.2f}, {r['closed_loop_hi']:.2f}]"
     return (f"{r['camera']:>6} {r['arm']:>9} {r['episodes']:>4} {r['seed']:>4}  {cls:>18}  "
-            f"{'-' if acc is None else f'{acc:.3f}':>10}")
+            f"{'-' if acc is None else f'{acc:.3f}':>10}  {'-' if onp is None else f'{onp:.3f}':>9}")
 
 
 # --- Figure 2 -----------------------------------------------------------------------------------------------
@@ -283,15 +284,16 @@ def markdown(cfg, rows, summary, level, reach, history, base) -> str:
           f"Baseline level ({level.get('source')}): closed loop {_fmt(level.get('closed_loop_success'))}, action "
           f"accuracy {_fmt(level.get('action_accuracy'), 3)}. \"Reaches the baseline level\" = the seed-mean comes "
           f"within {round(WITHIN * 100)} points of it.", "",
-          "| camera | azimuth, elevation, distance, fovy | closed loop (zero shot) | action accuracy | held out |",
-          "|---|---|---|---|---|"]
+          ("| camera | azimuth, elevation, distance, fovy | closed loop (zero shot) | action accuracy | on-policy "
+           "accuracy | held out |"),
+          "|---|---|---|---|---|---|"]
     zs = zero_shot(rows)
     for c, cam in enumerate(cameras.CANONICAL):
         r = zs.get(c)
         pose = f"{cam.azimuth:g}, {cam.elevation:g}, {cam.distance:g}, {cam.fovy:g}"
         L.append(f"| {c}{' (baseline)' if c == 0 else ''} | {pose} | "
                  f"{_fmt(r and r['closed_loop_success'])} | {_fmt(r and r['action_accuracy'], 3)} | "
-                 f"{'yes' if c in cfg.heldout_cameras else ''} |")
+                 f"{_fmt(r and r.get('on_policy_accuracy'), 3)} | {'yes' if c in cfg.heldout_cameras else ''} |")
     L += ["", "The held-out cameras are fixed in the preset (`mjx_visuomotor/study/reproduce.py`, PRESETS): chosen "
               "where the zero-shot closed loop falls furthest below the baseline's, so that adaptation has something "
               "to recover.", ""]

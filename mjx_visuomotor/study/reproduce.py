@@ -433,7 +433,8 @@ def run_cell(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, say
         acfg = dataclasses.replace(acfg, eval_episodes=cfg.zero_shot_eval_episodes)
         res = adapt.adapt(base, camera, acfg, arm="none", heldout=_heldout(cfg, layout, state, cell.camera))
         row = _row(cell, res["action_accuracy"], res["action_accuracy_ci95"], res["closed_loop_success"],
-                   res["closed_loop_ci95"], res["closed_loop_episodes"])
+                   res["closed_loop_ci95"], res["closed_loop_episodes"], res["on_policy_accuracy"],
+                   res["on_policy_ci95"])
     elif cell.arm in ("finetune", "maml"):
         init = None
         if cell.arm == "maml":
@@ -447,7 +448,8 @@ def run_cell(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, say
         res = adapt.adapt(base, camera, acfg, arm=cell.arm, init=init,
                           heldout=_heldout(cfg, layout, state, cell.camera))
         row = _row(cell, res["action_accuracy"], res["action_accuracy_ci95"], res["closed_loop_success"],
-                   res["closed_loop_ci95"], res["closed_loop_episodes"])
+                   res["closed_loop_ci95"], res["closed_loop_episodes"], res["on_policy_accuracy"],
+                   res["on_policy_ci95"])
         row.update(final_loss=res["loss_last"], loss_first=res["loss_first"])
     else:
         row = _scratch(cfg, layout, state, cell, acfg, say)
@@ -487,17 +489,19 @@ def _scratch(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, acf
     acc, cl = metrics["action_accuracy"], metrics["closed_loop"]
     shutil.rmtree(run, ignore_errors=True)
     row = _row(cell, acc["accuracy"], list(acc["accuracy_ci"]), cl["success_rate"], list(cl["success_ci"]),
-               cl["episodes"])
+               cl["episodes"], cl["on_policy"]["accuracy"], list(cl["on_policy"]["accuracy_ci"]))
     row["final_loss"] = summary["history"][-1]["train_loss"]
     return row
 
 
-def _row(cell: Cell, acc, acc_ci, cl, cl_ci, cl_n) -> dict:
+def _row(cell: Cell, acc, acc_ci, cl, cl_ci, cl_n, on_policy=None, on_policy_ci=None) -> dict:
     return {"camera": cell.camera, "arm": cell.arm, "episodes": cell.episodes, "seed": cell.seed,
             "closed_loop_success": cl, "closed_loop_lo": cl_ci[0], "closed_loop_hi": cl_ci[1],
             "closed_loop_episodes": cl_n, "action_accuracy": acc,
             "action_accuracy_lo": None if acc_ci is None else acc_ci[0],
-            "action_accuracy_hi": None if acc_ci is None else acc_ci[1]}
+            "action_accuracy_hi": None if acc_ci is None else acc_ci[1], "on_policy_accuracy": on_policy,
+            "on_policy_lo": None if on_policy_ci is None else on_policy_ci[0],
+            "on_policy_hi": None if on_policy_ci is None else on_policy_ci[1]}
 
 
 def _write_cell(path: pathlib.Path, row: dict) -> None:
