@@ -40,7 +40,11 @@ all, final action accuracy 0.949, closed-loop success 0.89 [0.81, 0.94]; seed 1 
 the time, YNNPACK on; the package's flags now make the step ~1.15x faster). Plain BC on as many expert episodes
 (`--bc`), seeds 0-2: closed loop 0.66 / 0.84 / 0.84, action accuracy 0.969 / 0.973 / 0.965. With a constant rate
 (the preset before, which the cpu study keeps: `study.reproduce.CPU_STUDY_BASELINE`) the same seeds gave 0.886 /
-0.80 and 0.899 / 0.63 (seed 2: 0.929 / 0.81)."""
+0.80 and 0.899 / 0.63 (seed 2: 0.929 / 0.81). The paper's average-pooled head (`--head avgpool`) with this preset's
+cosine rate, seeds 0-2: closed loop 0.90 / 0.99 / 0.94, action accuracy 0.941 / 0.963 / 0.965, level with the
+spatial softmax (each seed inside the other's interval); with the constant rate it fell to 0.48 (seed 0, against
+0.80). The preset keeps the spatial softmax: as good here, less sensitive to the rate schedule, and the head every
+DAgger-vs-BC figure in README was measured with."""
 
 PAPER = TrainConfig(keep_checkpoints=2)
 """The paper's numbers: ResNet-18 (width 64, average pooling, GroupNorm), 84 px, 6 rounds x 15 epochs, batch 250,
