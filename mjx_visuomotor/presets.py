@@ -38,8 +38,8 @@ loop on 100 held-out configurations after every round. Measured (Intel Xeon, 2 c
 all, final action accuracy 0.949, closed-loop success 0.89 [0.81, 0.94]; seed 1 1,585 s, 0.968 and 0.98
 [0.93, 0.99]; seed 2 1,663 s, 0.955 and 0.91 [0.84, 0.95] (mean 0.93); the two-encoder step 277-313 ms (XLA flags of
 the time, YNNPACK on; under the package's flags now, seed 0: 1,361 s, step 233 ms, 0.945 and 0.90 [0.83, 0.94]).
-Plain BC on as many expert episodes (`--bc`), seeds 0-2: closed loop 0.66 / 0.84 / 0.84, action accuracy 0.969 / 0.973 / 0.965. With a constant rate
-(the preset before, which the cpu study keeps: `study.reproduce.CPU_STUDY_BASELINE`) the same seeds gave 0.886 /
+Plain BC on as many expert episodes (`--bc`), seeds 0-2: closed loop 0.66 / 0.84 / 0.84, action accuracy 0.969 /
+0.973 / 0.965. With a constant rate (the preset before, which the cpu study keeps: `study.reproduce.CPU_STUDY_BASELINE`) the same seeds gave 0.886 /
 0.80 and 0.899 / 0.63 (seed 2: 0.929 / 0.81). The paper's average-pooled head (`--head avgpool`) with this preset's
 cosine rate, seeds 0-2: closed loop 0.90 / 0.99 / 0.94, action accuracy 0.941 / 0.963 / 0.965, level with the
 spatial softmax (each seed inside the other's interval); with the constant rate it fell to 0.48 (seed 0, against
