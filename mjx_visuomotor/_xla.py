@@ -8,8 +8,8 @@ convolutions and reductions to XLA's own kernels instead of YNNPACK, jaxlib 0.10
 convolutions are slow. Measured side by side in alternating processes (benchmarks/xla_flag_ab.py, 8 pairs in 3
 runs; Intel Xeon, 2 cores; per-run medians): the `cpu` preset's training step 1.15-1.2x faster, an MJX env step
 1.22-1.33x, the rollout's policy forward 1.04-1.24x; at the paper width train_throughput.py found the step
-1.2-2.1x faster (4 runs on 2 days, batch 32 and 250). XLA aborts the process on a flag it does not know, so it is set only for the jaxlib minor
-versions in `_YNN_JAXLIB`, where it was measured.
+1.2-2.1x faster (4 runs on 2 days, batch 32 and 250). XLA aborts the process on a flag it does not know, so it
+is set only for the jaxlib minor versions in `_YNN_JAXLIB`, where it was measured.
 
 Users who set a flag themselves keep their value. Set MJXV_KEEP_XLA_FLAGS=1 to leave XLA_FLAGS untouched.
 

@@ -796,8 +796,8 @@ def _cmd_meta_train(args) -> Work:
     if out.is_dir() and any(out.iterdir()) and not (args.resume or args.overwrite):
         raise UsageError(f"run folder {out} exists and is not empty: pass --resume to continue it or --overwrite to "
                          f"start again")
-    if args.resume and (out / "config.json").is_file():
-        _note_xla_flags(out / "config.json", "meta-train", resume=True)
+    if args.resume:
+        _note_xla_flags(out / "config.json", "meta-train", resume=True)  # says nothing without a config.json
     args.interrupt_hint = f"; checkpoints are kept in {out}: continue with the same command and --resume"
 
     def work() -> int:
@@ -864,8 +864,8 @@ def _cmd_reproduce(args) -> Work:
         if not args.baseline.is_dir():
             raise FileNotFoundError(f"--baseline {args.baseline}: no such train-baseline run folder")
         reproduce.check_baseline(cfg, args.baseline)  # ValueError (exit 1) before any work
-    if args.resume is not None and (out / "config.json").is_file():
-        _note_xla_flags(out / "config.json", "reproduce", resume=True)
+    if args.resume is not None:
+        _note_xla_flags(out / "config.json", "reproduce", resume=True)  # says nothing without a config.json
     args.interrupt_hint = f"; finished cells are kept in {out}: continue with mjxv reproduce --resume {out}"
 
     def work() -> int:

@@ -432,9 +432,7 @@ def run_cell(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, say
     if cell.arm == ZERO_SHOT:
         acfg = dataclasses.replace(acfg, eval_episodes=cfg.zero_shot_eval_episodes)
         res = adapt.adapt(base, camera, acfg, arm="none", heldout=_heldout(cfg, layout, state, cell.camera))
-        row = _row(cell, res["action_accuracy"], res["action_accuracy_ci95"], res["closed_loop_success"],
-                   res["closed_loop_ci95"], res["closed_loop_episodes"], res["on_policy_accuracy"],
-                   res["on_policy_ci95"])
+        row = _adapt_row(cell, res)
     elif cell.arm in ("finetune", "maml"):
         init = None
         if cell.arm == "maml":
@@ -447,9 +445,7 @@ def run_cell(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, say
                                        action_weight=cfg.meta.meta.action_weight)
         res = adapt.adapt(base, camera, acfg, arm=cell.arm, init=init,
                           heldout=_heldout(cfg, layout, state, cell.camera))
-        row = _row(cell, res["action_accuracy"], res["action_accuracy_ci95"], res["closed_loop_success"],
-                   res["closed_loop_ci95"], res["closed_loop_episodes"], res["on_policy_accuracy"],
-                   res["on_policy_ci95"])
+        row = _adapt_row(cell, res)
         row.update(final_loss=res["loss_last"], loss_first=res["loss_first"])
     else:
         row = _scratch(cfg, layout, state, cell, acfg, say)
@@ -494,7 +490,13 @@ def _scratch(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, acf
     return row
 
 
-def _row(cell: Cell, acc, acc_ci, cl, cl_ci, cl_n, on_policy=None, on_policy_ci=None) -> dict:
+def _adapt_row(cell: Cell, res: dict) -> dict:
+    """The result row of an `adapt.adapt` result."""
+    return _row(cell, res["action_accuracy"], res["action_accuracy_ci95"], res["closed_loop_success"],
+                res["closed_loop_ci95"], res["closed_loop_episodes"], res["on_policy_accuracy"], res["on_policy_ci95"])
+
+
+def _row(cell: Cell, acc, acc_ci, cl, cl_ci, cl_n, on_policy, on_policy_ci) -> dict:
     return {"camera": cell.camera, "arm": cell.arm, "episodes": cell.episodes, "seed": cell.seed,
             "closed_loop_success": cl, "closed_loop_lo": cl_ci[0], "closed_loop_hi": cl_ci[1],
             "closed_loop_episodes": cl_n, "action_accuracy": acc,
