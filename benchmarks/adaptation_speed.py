@@ -4,7 +4,7 @@ baseline camera's closed-loop success (within 5 points).
     uv run python benchmarks/adaptation_speed.py --meta runs/meta-cpu [--camera 1] [--episodes 1 2 5 10 20 40]
         [--arms maml finetune] [--steps 200] [--eval-episodes 100] [--floors] [--loss-options 10] [--out PATH]
 
-For every arm and N: `adapt.adapt` end to end (N expert episodes rendered from the baseline and the held-out
+For every arm and N: `adaptation.adapt` end to end (N expert episodes rendered from the baseline and the held-out
 camera, baseline features, `--steps` Adam steps, then both metrics at the held-out camera on the baseline run's
 evaluation configurations), timed. `none` (the baseline encoder unchanged) is run once: the floor (with
 --floors, at every canonical camera: the zero-shot drop, which says whether a camera needs adapting at all). The
@@ -75,21 +75,22 @@ def main(argv=None) -> int:
     import mjx_visuomotor  # noqa: F401
 
     from mjx_visuomotor import cameras
-    from mjx_visuomotor.learn import adapt, meta_train
+    from mjx_visuomotor.app import adaptation, meta_train
+    from mjx_visuomotor.learn import adapt
 
-    m = meta_train.load_meta(args.meta)
-    cam_idx = args.camera if args.camera is not None else m["meta"]["test_cameras"][0]
-    camera = cameras.CameraConfig.from_dict(m["meta"]["cameras"][cam_idx])
-    if cam_idx in m["meta"]["train_cameras"]:
+    m = meta_train.load(args.meta)
+    cam_idx = args.camera if args.camera is not None else m.info["test_cameras"][0]
+    camera = cameras.CameraConfig.from_dict(m.info["cameras"][cam_idx])
+    if cam_idx in m.info["train_cameras"]:
         print(f"warning: camera {cam_idx} was a meta-training camera of {args.meta}", file=sys.stderr)
-    base, init = m["baseline"], m["meta_params"]["theta"]
-    loss = {"normalize": m["config"].meta.normalize, "action_weight": m["config"].meta.action_weight}
-    baseline = adapt.baseline_figures(base).get("closed_loop_success")
+    base, init = m.baseline, m.meta_params["theta"]
+    loss = {"normalize": m.config.meta.normalize, "action_weight": m.config.meta.action_weight}
+    baseline = base.own_figures().get("closed_loop_success")
 
     def one(arm: str, n: int, at=None, loss=loss) -> dict:
         cfg = adapt.AdaptConfig(episodes=n, steps=args.steps if arm != "none" else 0, lr=args.lr,
                                 eval_episodes=args.eval_episodes, **loss)
-        r = adapt.adapt(base, at or camera, cfg, arm=arm, init=init)
+        r = adaptation.adapt(base, at or camera, cfg, arm=arm, init=init)
         row = {k: r.get(k) for k in ("arm", "episodes", "steps", "closed_loop_success", "closed_loop_ci95",
                                      "action_accuracy", "adaptation_s", "data_s", "targets_s", "fit_s", "step_ms",
                                      "compile_s", "loss_first", "loss_last", "eval_s")}

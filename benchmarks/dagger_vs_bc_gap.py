@@ -50,9 +50,9 @@ def _labels(path: pathlib.Path) -> np.ndarray:
 
 def heldout_misses(params, cfg, path: pathlib.Path, tolerance: float) -> dict:
     """Per held-out episode, in step order: where the xyz misses are and how far the label was from the hand."""
-    from mjx_visuomotor.learn import evaluate
+    from mjx_visuomotor.learn import scoring
 
-    predict = evaluate.jitted_predict(cfg)
+    predict = scoring.jitted_predict(cfg)
     f, eps = _episodes(path)
     errs, dist = [], []
     try:
@@ -60,7 +60,7 @@ def heldout_misses(params, cfg, path: pathlib.Path, tolerance: float) -> dict:
             obs = {"images": {"hand": g["obs/hand_image"][:], "external_0": g["obs/external_0_image"][:]},
                    "ee_pos": g["obs/ee_pos"][:], "gripper": g["obs/gripper"][:]}
             xyz, logit = predict(params, obs)
-            _, _, err = evaluate.prediction_hits(np.asarray(xyz), np.asarray(logit), g["actions"][:], tolerance)
+            _, _, err = scoring.prediction_hits(np.asarray(xyz), np.asarray(logit), g["actions"][:], tolerance)
             errs.append(err)
             dist.append(np.linalg.norm(g["actions"][:, :3] - g["obs/ee_pos"][:], axis=-1))
     finally:
@@ -76,19 +76,20 @@ def heldout_misses(params, cfg, path: pathlib.Path, tolerance: float) -> dict:
 
 
 def score(run: pathlib.Path) -> dict:
-    from mjx_visuomotor.learn import checkpoint, evaluate, train
+    from mjx_visuomotor.app import baseline
+    from mjx_visuomotor.learn import checkpoint, dagger, scoring
 
-    layout = train.RunLayout(run)
+    layout = baseline.RunLayout(run)
     ckpt = checkpoint.latest(layout.checkpoints)
     if ckpt is None:
         raise SystemExit(f"{run}: no round checkpoint")
     params, cfg, meta = checkpoint.load_policy(ckpt)
-    tcfg = train.config_from_dict(meta["train"])
+    tcfg = dagger.config_from_dict(meta["train"])
     files = [layout.round_data(r) for r in range(meta["round"] + 1)]
     out = {"run": str(run), "round": meta["round"], "seed": tcfg.seed, "lr_schedule": tcfg.lr_schedule,
-           "arm": "BC" if tcfg.beta == train.ConstantBeta(1.0) else "DAgger"}
+           "arm": "BC" if tcfg.beta == dagger.ConstantBeta(1.0) else "DAgger"}
     for name, paths in (("round0", files[:1]), ("aggregate", files), ("heldout", [layout.heldout])):
-        a = evaluate.action_accuracy(params, cfg, [str(p) for p in paths], tolerance=tcfg.tolerance, batch_size=250)
+        a = scoring.action_accuracy(params, cfg, [str(p) for p in paths], tolerance=tcfg.tolerance, batch_size=250)
         out[f"{name}_accuracy"] = a["accuracy"]
         out[f"{name}_xyz_error_mm"] = a["xyz_error_mean_m"] * 1000
         out[f"{name}_n"] = a["n"]

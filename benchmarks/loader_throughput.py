@@ -10,12 +10,11 @@ in a temp dir, or at --data (reused when it already holds enough episodes).
 Every loader mode is opened at once and the modes run --epochs epochs in turn, epoch by epoch (so that load
 from other processes hits them alike), the consumer doing nothing but wait for each batch (JAX arrays,
 block_until_ready); samples/s = batch size / median time between batches (the first batch of each epoch,
-with thread start-up, is left out). The two cached modes hold a copy of the images each. Modes: the per-frame h5py path (cache off, no
-prefetch, fast decode off), fast decode without cache (1 thread, the default, and 2 threads), the
-RAM cache (its fill time apart), each with and without a prefetch thread. A consumer that does nothing
-cannot show what prefetch is for (overlap with a training step), only what it costs.
+with thread start-up, is left out). The two cached modes hold a copy of the images each. Modes: the h5py path
+(cache off) and the RAM cache (its fill time apart), each with and without a prefetch thread. A consumer that
+does nothing cannot show what prefetch is for (overlap with a training step), only what it costs.
 
-The default loader (auto cache + fast decode + prefetch) must deliver 5x what the `cpu` training preset
+The default loader (auto cache + prefetch) must deliver 5x what the `cpu` training preset
 consumes. That preset is not built yet, so its consumption is an explicit assumption
 (--consumer-samples-per-s, recorded in the JSON): ResNet-18 width 16 at 84 px trains in ~172-205 ms per step
 at batch 128 for ONE encoder (the team's measurements of 2026-12-13, 2 cores); two encoders at batch 250 ~0.7-0.8 s per
@@ -43,11 +42,8 @@ CONSUMER_ESTIMATE = 350.0  # samples/s; see the module docstring
 TARGET_FACTOR = 5.0
 CAMERAS = [collect.external_name(0), collect.HAND]
 MODES = [  # (name, DemoLoader keyword arguments)
-    ("per-frame h5py", dict(cache_bytes=0, fast_decode=False, prefetch=0)),
-    ("per-frame h5py + prefetch", dict(cache_bytes=0, fast_decode=False, prefetch=2)),
-    ("fast decode (1 thread, default)", dict(cache_bytes=0, fast_decode=True, prefetch=0)),
-    ("fast decode, 2 threads", dict(cache_bytes=0, fast_decode=True, prefetch=0, decode_threads=2)),
-    ("fast decode + prefetch", dict(cache_bytes=0, fast_decode=True, prefetch=2)),
+    ("per-frame h5py", dict(cache_bytes=0, prefetch=0)),
+    ("per-frame h5py + prefetch", dict(cache_bytes=0, prefetch=2)),
     ("RAM cache", dict(cache_bytes=None, prefetch=0)),
     ("RAM cache + prefetch (default)", dict(cache_bytes=None, prefetch=2)),
 ]
@@ -168,7 +164,7 @@ def main(argv=None):
     print_table(rows, ["mode", "cached", "fill_s", "batches", "median_batch_ms", "samples_per_s", "frames_per_s",
                        "x_consumer"])
     default = rows[-1]
-    uncached = next(r for r in rows if r["mode"] == "fast decode + prefetch")
+    uncached = next(r for r in rows if r["mode"] == "per-frame h5py + prefetch")
     ok = default["samples_per_s"] >= target
     print(f"{'PASS' if ok else 'FAIL'}: default loader {default['samples_per_s']:,.0f} samples/s vs target "
           f"{target:,.0f} ({default['x_consumer']:.1f}x the assumed consumer; without the RAM cache "

@@ -56,9 +56,9 @@ def preset_rows(name: str, args) -> list[dict]:
     import optax
 
     from mjx_visuomotor import presets
-    from mjx_visuomotor.learn import meta, meta_train, policy
+    from mjx_visuomotor.learn import meta, policy
 
-    tcfg, mcfg = presets.get(name), meta_train.preset(name).meta
+    tcfg, mcfg = presets.baseline(name), presets.meta_train(name).meta
     pcfg, size = tcfg.policy, tcfg.image_size
     ecfg = pcfg.encoder_config(meta.ADAPTED)
     params = policy.init(jax.random.PRNGKey(0), pcfg, size)

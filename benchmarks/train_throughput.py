@@ -46,9 +46,9 @@ import time
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from _common import machine, print_table, write_json  # noqa: E402
 
-# The configurations mirror mjx_visuomotor/presets.py (hard-coded so this script times the same work whatever the
-# presets become; tests/test_train_throughput.py says when they drift apart): encoder width / GroupNorm groups /
-# stage sizes / head / keypoints, MLP hidden sizes, image size (px) and batch size.
+# The configurations mirror the baseline presets, mjx_visuomotor/presets/ (hard-coded so this script times the same
+# work whatever the presets become; tests/test_train_throughput.py says when they drift apart): encoder width /
+# GroupNorm groups / stage sizes / head / keypoints, MLP hidden sizes, image size (px) and batch size.
 CONFIGS = {
     "smoke": {"width": 4, "groups": 4, "stage_sizes": (1, 1), "head": "spatial_softmax", "keypoints": 8,
               "hidden": (32,), "size": 48, "batch": 64},

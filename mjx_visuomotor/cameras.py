@@ -1,4 +1,4 @@
-"""External-camera parameterisation and pinhole camera math (JAX).
+"""External-camera parameterisation and pinhole camera math (JAX, imported only by the math functions).
 
 The external camera is described by look-at parameters (`CameraConfig`),
 which are what we vary between views and what we store with every dataset.
@@ -44,14 +44,16 @@ accept (..., 8), jit and vmap.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import jax
-import jax.numpy as jnp
 import numpy as np
+
+if TYPE_CHECKING:  # annotations only: the math functions import JAX when called
+    import jax
 
 from mjx_visuomotor.geometry import BASE_HEIGHT, BASE_RADIUS, FLOOR_Z, TABLE_EXTENT, TABLE_TOP_Z, WORKSPACE_CENTER
 
@@ -206,6 +208,8 @@ def camera_pose(config: CameraConfig | jax.Array) -> tuple[jax.Array, jax.Array]
     camera-to-world rotation for MJCF ``<camera pos=... quat=...>`` (w >= 0).
     Runs in JAX's default float32; `CameraConfig.pose()` gives float64 numpy.
     """
+    import jax.numpy as jnp  # JAX only for the math: importing cameras stays light
+
     if isinstance(config, CameraConfig):
         config = config.as_array()
     return _pose(jnp.asarray(config), jnp)
@@ -224,11 +228,15 @@ def config_array_from_pose(
     distance if the camera does not look downward). Azimuth and roll come out
     in (-180, 180]. The pose carries no fovy, so it is passed through.
     """
+    import jax.numpy as jnp  # JAX only for the math: importing cameras stays light
+
     return _config_from_pose(jnp.asarray(pos), jnp.asarray(quat), target_distance, fovy, jnp)
 
 
 def quat_to_mat(quat: jax.Array) -> jax.Array:
     """(..., 4) wxyz quaternion (normalised here) -> (..., 3, 3) rotation."""
+    import jax.numpy as jnp  # JAX only for the math: importing cameras stays light
+
     return _quat_to_mat(jnp.asarray(quat), jnp)
 
 
@@ -240,6 +248,8 @@ def intrinsics(fovy_deg: float | jax.Array, width: int, height: int) -> jax.Arra
     pixel centre at (0.5, 0.5)). K acts on OpenCV camera coordinates
     (x right, y down, z forward); `project` does the flip from MuJoCo's frame.
     """
+    import jax.numpy as jnp  # JAX only for the math: importing cameras stays light
+
     f = 0.5 * height / jnp.tan(0.5 * jnp.deg2rad(jnp.asarray(fovy_deg, dtype=float)))
     zero, one = jnp.zeros_like(f), jnp.ones_like(f)
     cx, cy = 0.5 * width * one, 0.5 * height * one
@@ -254,6 +264,8 @@ def extrinsics(pos: jax.Array, quat: jax.Array) -> jax.Array:
     Maps homogeneous world points into MuJoCo's camera frame (x right, y up,
     z back): [R^T, -R^T pos; 0 0 0 1] with R = quat_to_mat(quat).
     """
+    import jax.numpy as jnp  # JAX only for the math: importing cameras stays light
+
     pos = jnp.asarray(pos)
     rot_t = jnp.swapaxes(quat_to_mat(quat), -1, -2)
     trans = -jnp.einsum("...ij,...j->...i", rot_t, pos)
@@ -270,6 +282,8 @@ def project(
     Depth is the distance along the viewing axis (camera -z), positive in front
     of the camera. Pixels of points with depth <= 0 are meaningless: mask them.
     """
+    import jax.numpy as jnp  # JAX only for the math: importing cameras stays light
+
     pts = jnp.asarray(points_world)
     cam = pts @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
     cam_cv = cam * jnp.asarray(_MUJOCO_TO_OPENCV, dtype=cam.dtype)
@@ -547,6 +561,9 @@ def sample_camera_configs(
     function of the seed and prefix-stable (the first k of n equal a k-sample). Raises RuntimeError if fewer
     than n of the first max_rounds * max(n, 1) candidates are valid.
     """
+    import jax
+    import jax.numpy as jnp
+
     from mjx_visuomotor import seeding
 
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
@@ -565,7 +582,7 @@ def sample_camera_configs(
     for j0 in range(0, limit, block):
         if len(out) >= n:
             break
-        u = np.asarray(_candidate_draws(base, jnp.arange(j0, j0 + block, dtype=jnp.uint32)), np.float64)
+        u = np.asarray(_candidate_draws()(base, jnp.arange(j0, j0 + block, dtype=jnp.uint32)), np.float64)
         for row in (centre + half * u)[: limit - j0]:
             try:
                 out.append(CameraConfig.from_array(row))
@@ -578,8 +595,10 @@ def sample_camera_configs(
     return tuple(out)
 
 
-@jax.jit
-def _candidate_draws(base, js):
-    """(len(js), 8) uniform [-1, 1) draws, row j from fold_in(base, j)."""
-    return jax.vmap(lambda j: jax.random.uniform(jax.random.fold_in(base, j), (CONFIG_SIZE,), minval=-1.0,
-                                                 maxval=1.0))(js)
+@functools.cache
+def _candidate_draws():
+    """jit((base key, js) -> (len(js), 8) uniform [-1, 1) draws, row j from fold_in(base, j))."""
+    import jax
+
+    return jax.jit(lambda base, js: jax.vmap(lambda j: jax.random.uniform(jax.random.fold_in(base, j), (CONFIG_SIZE,),
+                                                                           minval=-1.0, maxval=1.0))(js))

@@ -90,12 +90,10 @@ def render_episode(renderer, states, external) -> dict[str, np.ndarray]:
 def _progress(total: int, desc: str, enabled: bool, steps_per_episode: int = 1):
     """A tqdm bar counting episodes; with steps_per_episode > 1 it advances by control steps (fractions of an
     episode), so a batch of episodes rolling out together shows progress before the first one is written."""
-    if not enabled:
-        return None
-    from tqdm.auto import tqdm
+    from mjx_visuomotor import progress
 
-    return tqdm(total=total * steps_per_episode, desc=desc, unit="ep", unit_scale=1 / steps_per_episode,
-                bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} episodes [{elapsed}<{remaining}, {rate_fmt}]")
+    return progress.bar(total * steps_per_episode, desc, enabled=enabled, unit="ep", unit_scale=1 / steps_per_episode,
+                        bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} episodes [{elapsed}<{remaining}, {rate_fmt}]")
 
 
 def collect(out_path, object_configs, camera_configs: Sequence[cameras.CameraConfig] = cameras.CANONICAL,
@@ -192,12 +190,18 @@ def collect(out_path, object_configs, camera_configs: Sequence[cameras.CameraCon
             "render_seconds": round(totals["render"], 2), "expert_fraction": totals["expert_steps"] / steps, "episodes_per_s": round(len(oc) / dt, 3), "frames_per_s": round(frames / dt, 1)}
 
 
+def append_camera_mismatch(have: dict, attr: dict) -> list[str]:
+    """The camera names whose configs differ between a file's `camera_configs` (`have`) and those of episodes to
+    append (`attr`, `camera_configs_attr`): [] when they may be appended."""
+    return sorted(k for k in set(have) | set(attr)
+                  if k not in have or k not in attr or data.camera_config_diff(have[k], attr[k], ignore=()))
+
+
 def _check_append_cameras(out_path, attr: dict) -> None:
     """Refuse, before any work, to append episodes from other cameras than the file's (`append_episodes`
     checks again under its lock)."""
     have = data.validate_dataset(out_path).camera_configs
-    bad = sorted(k for k in set(have) | set(attr)
-                 if k not in have or k not in attr or data.camera_config_diff(have[k], attr[k], ignore=()))
+    bad = append_camera_mismatch(have, attr)
     if bad:
         raise ValueError(f"{out_path}: its camera configs differ from the requested ones for {bad} (file: "
                          f"{[have.get(k) for k in bad]}, requested: {[attr.get(k) for k in bad]}); append "

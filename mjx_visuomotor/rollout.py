@@ -283,9 +283,7 @@ def _record(rec, t, obs, vectors, label, learner, executed, images: bool) -> Non
 
 
 def _progress(total: int, enabled: bool):
-    if not enabled:
-        return None
-    from tqdm.auto import tqdm
+    from mjx_visuomotor import progress
 
-    return tqdm(total=total, desc="rollout", unit="step")
+    return progress.bar(total, "rollout", enabled=enabled)
 

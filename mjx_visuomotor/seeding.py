@@ -9,12 +9,17 @@ batch, so an episode's randomness does not depend on the batch it runs in or its
 
 Streams (`Stream`): `RESET` initial joint noise (episode keys, passed to `env.reset`); `ACTION_NOISE` executed xyz
 noise and `GRIPPER_FLIP` executed gripper flips (step keys); `BETA` the DAgger coin choosing expert or learner
-(step keys); `RANDOM_ACTIONS` the random start of `rollout(random_steps=k)` (step keys); `CAMERAS` sampled external cameras (`cameras.sample_camera_configs`: candidate j gets
-fold_in(stream key, j), so the first k of n samples equal a k-sample). `OBJECT_CONFIGS` is reserved:
-object configurations come from `objects.sample_object_configs(seed, n)`, sequential draws of numpy's PCG64
-seeded by `seed` (prefix-stable too; kept so the canonical 20 never change) - a different generator from the
-JAX streams above. Episode ids are the object configuration ids of a collection; ids must be unique within
-one (seed, round), or the episodes share their noise. Imports only JAX and numpy (the bottom layer).
+(step keys); `RANDOM_ACTIONS` the random start of `rollout(random_steps=k)` (step keys); `CAMERAS` sampled external
+cameras (`cameras.sample_camera_configs`: candidate j gets fold_in(stream key, j), so the first k of n samples
+equal a k-sample). `OBJECT_CONFIGS` is reserved: object configurations come from `objects.sample_object_configs(
+seed, n)`, sequential draws of numpy's PCG64 seeded by `seed` (prefix-stable too; kept so the canonical 20 never
+change) - a different generator from the JAX streams above. Episode ids are the object configuration ids of a
+collection; ids must be unique within one (seed, round), or the episodes share their noise.
+
+The seed table: every stage of an experiment draws from its own seed, `stage_seed(run seed, Stage.X)` = run seed +
+a fixed offset (large primes apart, so stages of nearby run seeds never collide), and numpy-side streams
+(minibatch order of adaptation, fixed evaluation tasks) from `numpy_rng(seed, Salt.X)`. Every offset and salt of
+the project is named here, and nowhere else. Imports numpy; JAX only when a key is made (the bottom layer).
 """
 
 from __future__ import annotations
@@ -22,11 +27,10 @@ from __future__ import annotations
 import enum
 import functools
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 _U32 = 2**32
+SEED_MAX = _U32 - 1  # seeds are uint32 (jax.random.PRNGKey)
 
 
 class Stream(enum.IntEnum):
@@ -59,30 +63,43 @@ def check_episode_ids(episode_ids) -> np.ndarray:
     return ids.astype(np.uint32)
 
 
-def stream_key(seed: int, stream: Stream) -> jax.Array:
+def stream_key(seed: int, stream: Stream):
     """(2,) uint32 key of one stream of a run."""
+    import jax
+
     return jax.random.fold_in(jax.random.PRNGKey(_check_u32("seed", seed)), int(Stream(stream)))
 
 
-@jax.jit
-def _episode_keys(key, round_, ids):
-    return jax.vmap(lambda i: jax.random.fold_in(jax.random.fold_in(key, round_), i))(ids)
+@functools.cache
+def _episode_keys():
+    import jax
+
+    return jax.jit(lambda key, round_, ids: jax.vmap(lambda i: jax.random.fold_in(jax.random.fold_in(key, round_),
+                                                                                  i))(ids))
 
 
-def episode_keys(seed: int, stream: Stream, episode_ids, round: int = 0) -> jax.Array:
+def episode_keys(seed: int, stream: Stream, episode_ids, round: int = 0):
     """(B, 2) uint32 keys, one per episode id (e.g. `env.reset(episode_keys(seed, Stream.RESET, ids), oc)`)."""
+    import jax.numpy as jnp
+
     ids = check_episode_ids(episode_ids)
-    return _episode_keys(stream_key(seed, stream), jnp.uint32(_check_u32("round", round)), jnp.asarray(ids))
+    return _episode_keys()(stream_key(seed, stream), jnp.uint32(_check_u32("round", round)), jnp.asarray(ids))
 
 
-@functools.partial(jax.jit, static_argnames=("n_steps", "shape", "normal"))
-def _per_step(keys, n_steps: int, shape: tuple, normal: bool):
-    def one(key, t):
-        k = jax.random.fold_in(key, t)
-        return jax.random.normal(k, shape) if normal else jax.random.uniform(k, shape)
+@functools.cache
+def _per_step():
+    import jax
+    import jax.numpy as jnp
 
-    steps = jnp.arange(n_steps, dtype=jnp.uint32)
-    return jax.vmap(lambda k: jax.vmap(lambda t: one(k, t))(steps))(keys)
+    def draws(keys, n_steps: int, shape: tuple, normal: bool):
+        def one(key, t):
+            k = jax.random.fold_in(key, t)
+            return jax.random.normal(k, shape) if normal else jax.random.uniform(k, shape)
+
+        steps = jnp.arange(n_steps, dtype=jnp.uint32)
+        return jax.vmap(lambda k: jax.vmap(lambda t: one(k, t))(steps))(keys)
+
+    return jax.jit(draws, static_argnames=("n_steps", "shape", "normal"))
 
 
 def per_step(seed: int, stream: Stream, episode_ids, n_steps: int, *, round: int = 0, shape: tuple = (),
@@ -95,4 +112,35 @@ def per_step(seed: int, stream: Stream, episode_ids, n_steps: int, *, round: int
     if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 0:
         raise ValueError(f"n_steps={n_steps!r} must be an int >= 0")
     keys = episode_keys(seed, stream, episode_ids, round)
-    return np.asarray(_per_step(keys, int(n_steps), tuple(int(s) for s in shape), bool(normal)))
+    return np.asarray(_per_step()(keys, int(n_steps), tuple(int(s) for s in shape), bool(normal)))
+
+
+# --- the seed table: one seed per stage of an experiment --------------------------------------------------------
+class Stage(enum.IntEnum):
+    """Offsets added to a run's seed to give each stage its own object configurations and noise."""
+
+    HELDOUT = 1_000_003  # a baseline run's held-out expert episodes (action accuracy): configs and noise
+    EVAL = 2_000_003  # closed-loop evaluation: object configurations and reset noise, never trained on
+    META_TRAJECTORIES = 3_000_017  # reset noise of meta-training's baseline trajectories
+    ADAPT = 4_000_037  # object configurations and noise of the new episodes an adaptation trains on
+
+
+class Salt(enum.IntEnum):
+    """Second words of numpy `SeedSequence([seed, salt])` streams (minibatch orders, fixed task draws)."""
+
+    ADAPT_BATCHES = 5_555  # the minibatch order of an adaptation's steps
+    META_EVAL_TASKS = 7_777  # meta-training's fixed meta-test tasks (the same states at every evaluation)
+
+
+STAGE_SEED_MAX = SEED_MAX - max(Stage)  # the largest run seed every stage seed still fits uint32 for
+DEFAULT_EVAL_SEED = 1000  # closed-loop configurations of a policy with no run seed (a bare checkpoint)
+
+
+def stage_seed(seed: int, stage: Stage) -> int:
+    """The seed of one stage of a run with seed `seed` (see `Stage`)."""
+    return _check_u32("seed", seed) + int(Stage(stage))
+
+
+def numpy_rng(*words: int) -> np.random.Generator:
+    """A numpy generator keyed by several words, e.g. (seed, Salt.ADAPT_BATCHES) or (seed, meta-step)."""
+    return np.random.default_rng(np.random.SeedSequence([int(w) for w in words]))

@@ -33,17 +33,17 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from mjx_visuomotor import cameras, collect, data
+from mjx_visuomotor import cameras, collect, data, presets
+from mjx_visuomotor.app import adaptation, baseline, meta_train
+from mjx_visuomotor.app.study import reproduce
 from mjx_visuomotor.figures import render_grid
-from mjx_visuomotor.learn import adapt, meta_train, train
 from mjx_visuomotor.sim import env as envm
 from mjx_visuomotor.sim import objects
-from mjx_visuomotor.study import reproduce
 
 SCALE = os.environ.get("QUICKSTART_SCALE", "smoke")
-study = reproduce.preset(SCALE)
+study = presets.study(SCALE)
 if SCALE == "smoke":  # one cell per arm: N = 1, one seed, 2 closed-loop episodes
-    study = reproduce.preset("smoke", episodes=(1,), seeds=1)
+    study = presets.study("smoke", episodes=(1,), seeds=1)
     study = reproduce.dataclasses.replace(study, adapt=reproduce.dataclasses.replace(study.adapt, eval_episodes=2))
 work = pathlib.Path(tempfile.mkdtemp(prefix="quickstart-"))
 print("scale:", SCALE, "| outputs in", work)
@@ -85,7 +85,7 @@ for ax, f, t in zip(axes, frames, range(0, len(ep.actions), max(1, len(ep.action
 
 # %%
 baseline_dir = work / "baseline"
-summary = train.train(study.train, baseline_dir, progress=False, log=print)
+summary = baseline.train_baseline(study.train, baseline_dir, progress=False, log=print)
 print({k: summary[k] for k in ("action_accuracy", "closed_loop_success", "episodes")})
 plt.figure(figsize=(9, 3.5))
 plt.imshow(plt.imread(baseline_dir / "learning_curve.png"))
@@ -102,7 +102,7 @@ base = meta_train.load_baseline(baseline_dir)
 moved = cameras.CANONICAL[study.heldout_cameras[0]]
 acfg = reproduce.dataclasses.replace(study.adapt, episodes=2)
 for arm in ("none", "finetune"):
-    res = adapt.adapt(base, moved, acfg, arm=arm)
+    res = adaptation.adapt(base, moved, acfg, arm=arm)
     print(f"{arm:>8}: closed loop {res['closed_loop_success']:.2f}, action accuracy {res['action_accuracy']:.3f}"
           + (f", latent loss {res['loss_first']:.4f} -> {res['loss_last']:.4f}" if arm != "none" else ""))
 

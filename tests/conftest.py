@@ -1,13 +1,33 @@
-"""Shared fixtures: environments are built once per session (MJX compiles are the slow part)."""
+"""Shared fixtures. Trained artefacts are made once per session and shared by every module: the smoke baseline
+(through the command line, as README's example does), a smoke meta-training on it, and a slice of the smoke
+study on it. Environments are built once per session (MJX compiles are the slow part).
 
+The persistent XLA compile cache is a fresh folder per session, so a run here costs what it costs in CI, where
+no cache exists (`.ci/run`); subprocesses a test starts share it.
+"""
+
+import dataclasses
 import os
+import tempfile
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="mjxv-tests-jax-cache-")
 
-import jax
-import pytest
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
-from mjx_visuomotor.sim import env as envm
+from mjx_visuomotor import cli, presets  # noqa: E402
+from mjx_visuomotor.sim import env as envm  # noqa: E402
+
+# What `mjxv train-baseline --preset smoke --eval-episodes 2` trains: the session's baseline.
+SMOKE_RUN_FLAGS = ["--preset", "smoke", "--eval-episodes", "2", "--no-progress", "--workers", "1"]
+SMOKE = presets.baseline("smoke", eval_episodes=2, render_workers=1)
+
+
+def study_slice():
+    """A slice of the smoke study on the session's baseline: camera 1, N = 1, one seed, 2 closed-loop episodes."""
+    cfg = presets.study("smoke", train=SMOKE, episodes=(1,), seeds=1, zero_shot_episodes=2)
+    return dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, eval_episodes=2))
 
 
 @pytest.fixture(scope="session")
@@ -25,3 +45,47 @@ def mjx_env():
 @pytest.fixture
 def key():
     return jax.random.PRNGKey(0)
+
+
+@pytest.fixture(scope="session")
+def smoke_run(tmp_path_factory):
+    """The smoke baseline trained through the command line (2 rounds; < 1 min on 2 cores)."""
+    root = tmp_path_factory.mktemp("baseline") / "smoke"
+    assert cli.main(["train-baseline", *SMOKE_RUN_FLAGS, "--out", str(root)]) == 0
+    return root
+
+
+@pytest.fixture(scope="session")
+def meta_run(smoke_run):
+    """The smoke meta-training (leave one out, camera 1 held out) on the session's baseline."""
+    out = smoke_run.parent / "meta-smoke"
+    assert cli.main(["meta-train", "--baseline", str(smoke_run), "--preset", "smoke", "--out", str(out),
+                     "--no-progress", "--workers", "1"]) == 0
+    return out
+
+
+@pytest.fixture(scope="session")
+def study_run(smoke_run):
+    """`study_slice()` run to the end on the session's baseline."""
+    from mjx_visuomotor.app.study import reproduce
+
+    out = smoke_run.parent / "study"
+    reproduce.reproduce(study_slice(), out, baseline=smoke_run, progress=False, log=None)
+    return out
+
+
+def wilson_reference(k: int, n: int) -> tuple[float, float]:
+    """The 95% Wilson score interval computed independently of the package (scipy)."""
+    from scipy import stats
+
+    ci = stats.binomtest(int(k), int(n)).proportion_ci(confidence_level=0.95, method="wilson")
+    return float(ci.low), float(ci.high)
+
+
+def assert_wilson(rate: float, lo: float, hi: float, n: int) -> None:
+    """A stored rate over n trials and its interval are the Wilson interval of round(rate * n) successes."""
+    import numpy as np
+
+    k = round(rate * n)
+    assert abs(k - rate * n) < 1e-6, (rate, n)
+    np.testing.assert_allclose((lo, hi), wilson_reference(k, n), atol=1e-6)  # z = 1.959964 vs scipy's exact

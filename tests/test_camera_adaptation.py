@@ -1,5 +1,6 @@
-"""Camera adaptation end to end at smoke size: multi-view data, the real view loss, meta-training (resume
-exact), the three adaptation arms through the CLI, the frozen policy left bit-identical, and bad input."""
+"""Camera adaptation end to end at smoke size, on the session's smoke baseline and meta run (conftest): multi-view
+data, the real view loss, meta-training (resume exact), the three adaptation arms through the CLI, the frozen
+policy left bit-identical, and bad input."""
 
 from __future__ import annotations
 
@@ -8,25 +9,11 @@ import json
 import jax
 import numpy as np
 import pytest
+from conftest import assert_wilson
 
-from mjx_visuomotor import cameras, cli
-from mjx_visuomotor.learn import adapt, checkpoint, meta, meta_train, views
-
-
-@pytest.fixture(scope="module")
-def baseline_run(tmp_path_factory):
-    root = tmp_path_factory.mktemp("adapt") / "smoke"
-    assert cli.main(["train-baseline", "--preset", "smoke", "--out", str(root), "--no-progress",
-                     "--eval-episodes", "2"]) == 0
-    return root
-
-
-@pytest.fixture(scope="module")
-def meta_run(baseline_run):
-    out = baseline_run.parent / "meta-smoke"
-    assert cli.main(["meta-train", "--baseline", str(baseline_run), "--preset", "smoke", "--out", str(out),
-                     "--no-progress"]) == 0
-    return out
+from mjx_visuomotor import cameras, cli, presets
+from mjx_visuomotor.app import meta_train
+from mjx_visuomotor.learn import adapt, checkpoint, meta, views
 
 
 def _leaves_equal(a, b) -> bool:
@@ -53,40 +40,40 @@ def test_meta_run_folder_views_and_metrics(meta_run):
     assert checkpoint.latest(meta_run / "checkpoints", "step").name == "step_000004"
 
 
-def test_meta_training_leaves_the_policy_bit_identical_and_moves_only_the_external_encoder(baseline_run, meta_run):
-    m = meta_train.load_meta(meta_run)
-    base = m["baseline"]
-    theta0, frozen = meta.split_encoder(base["params"])
-    assert not _leaves_equal(m["meta_params"]["theta"], theta0)  # meta-training changed the initialisation
+def test_meta_training_leaves_the_policy_bit_identical_and_moves_only_the_external_encoder(smoke_run, meta_run):
+    m = meta_train.load(meta_run)
+    base = m.baseline
+    theta0, frozen = meta.split_encoder(base.params)
+    assert not _leaves_equal(m.meta_params["theta"], theta0)  # meta-training changed the initialisation
     # the frozen part is an argument of the loss, never differentiated: grads have theta's structure only
     v = views.ViewSet.load(meta_run / "data" / "views.hdf5")
-    tg = views.targets(base["params"], base["policy"], v)
-    theta, frozen = meta_train.frozen_pytree(base["params"], tg, False)
+    tg = views.targets(base.params, base.policy, v)
+    theta, frozen = meta_train.frozen_pytree(base.params, tg, False)
     frozen_copy = jax.tree.map(np.array, frozen)
-    loss_fn = meta.view_loss(base["policy"])
+    loss_fn = meta.view_loss(base.policy)
     tasks, _ = views.sample_tasks(np.random.default_rng(0), v, tg, [1, 2], 2, 4, 4)
     _, grads = meta.meta_gradient(meta.init_meta_params(theta, meta.MetaConfig()), frozen, tasks, loss_fn)
     assert jax.tree.structure(grads["theta"]) == jax.tree.structure(theta)
     assert _leaves_equal(frozen, frozen_copy)
     # after a fresh load the baseline checkpoint is exactly what it was
-    again = meta_train.load_baseline(baseline_run)
-    assert _leaves_equal(again["params"], base["params"])
+    again = meta_train.load_baseline(smoke_run)
+    assert _leaves_equal(again.params, base.params)
 
 
-def test_meta_train_resume_is_exact(baseline_run, meta_run, tmp_path):
-    cfg = meta_train.preset("smoke")
+def test_meta_train_resume_is_exact(smoke_run, meta_run, tmp_path):
+    cfg = presets.meta_train("smoke")
     full = tmp_path / "full"
     fractions = []
-    meta_train.meta_train(cfg, baseline_run, full, progress=False, log=None, on_progress=fractions.append)
+    meta_train.meta_train(cfg, smoke_run, full, progress=False, log=None, on_progress=fractions.append)
     assert fractions == [(s + 1) / cfg.meta.meta_steps for s in range(cfg.meta.meta_steps)]
     killed = tmp_path / "killed"
-    meta_train.meta_train(cfg, baseline_run, killed, progress=False, log=None)
+    meta_train.meta_train(cfg, smoke_run, killed, progress=False, log=None)
     import shutil
 
     shutil.rmtree(killed / "checkpoints" / "step_000004")  # as if killed between the two checkpoints
-    meta_train.meta_train(cfg, baseline_run, killed, resume=True, progress=False, log=None)
-    a = meta_train.load_meta(full)["meta_params"]
-    b = meta_train.load_meta(killed)["meta_params"]
+    meta_train.meta_train(cfg, smoke_run, killed, resume=True, progress=False, log=None)
+    a = meta_train.load(full).meta_params
+    b = meta_train.load(killed).meta_params
     assert _leaves_equal(a, b)
     assert (full / "metrics.csv").read_text().splitlines()[1].split(",")[:3] == \
         (killed / "metrics.csv").read_text().splitlines()[1].split(",")[:3]
@@ -105,20 +92,27 @@ def test_adapt_arms_through_the_cli(meta_run, tmp_path, capsys):
         outs[arm] = json.loads((out / "summary.json").read_text())
         assert outs[arm]["arm"] == arm
         onp, (lo, hi) = outs[arm]["on_policy_accuracy"], outs[arm]["on_policy_ci95"]
-        assert 0 <= lo <= onp <= hi <= 1 and f"on-policy acc.    {onp:.3f}" in text
+        assert_wilson(onp, lo, hi, n=2 * 40)  # 2 closed-loop episodes x 40 steps, scipy's interval
+        assert f"on-policy acc.    {onp:.3f}" in text
     assert outs["none"]["steps"] == 0 and outs["finetune"]["steps"] == 3
     # finetune starts from the baseline encoder, maml from the meta-learned one: their first losses differ
     assert outs["finetune"]["loss_first"] != outs["maml"]["loss_first"]
     # the adapted checkpoint is a policy checkpoint: mjxv evaluate reads it; its frozen parts are the baseline's
-    base = meta_train.load_meta(meta_run)["baseline"]
+    base = meta_train.load(meta_run).baseline
     params, _, m = checkpoint.load_policy(tmp_path / "maml" / "checkpoint")
     _, frozen_adapted = meta.split_encoder(params)
-    _, frozen_base = meta.split_encoder(base["params"])
+    _, frozen_base = meta.split_encoder(base.params)
     assert _leaves_equal(frozen_adapted, frozen_base)
     assert m["adapt"]["arm"] == "maml"
+    # ... and scores it at the adapted camera (canonical 1 = az 90) exactly as adapt did: one scoring path
+    capsys.readouterr()
     rc = cli.main(["evaluate", "--checkpoint", str(tmp_path / "maml" / "checkpoint"), "--camera", "90,30,0.9,50",
-                   "--episodes", "0", "--no-progress", "--workers", "1"])
-    assert rc == 0
+                   "--episodes", "2", "--json", "--no-progress", "--workers", "1"])
+    ev = json.loads(capsys.readouterr().out)
+    assert rc == 0 and ev["camera"] == cameras.CANONICAL[1].to_dict()
+    assert ev["action_accuracy"]["accuracy"] == outs["maml"]["action_accuracy"]
+    assert ev["closed_loop"]["success_rate"] == outs["maml"]["closed_loop_success"]
+    assert ev["closed_loop"]["on_policy"]["accuracy"] == outs["maml"]["on_policy_accuracy"]
     # the saved config re-runs the same adaptation: same data, same steps, same metrics
     saved = json.loads((tmp_path / "maml" / "config.json").read_text())["adapt"]
     assert saved["arm"] == "maml" and saved["camera"] == "1" and saved["steps"] == 3 and saved["baseline"] is None
@@ -132,7 +126,7 @@ def test_adapt_arms_through_the_cli(meta_run, tmp_path, capsys):
     rc = cli.main(["adapt", "--config", str(tmp_path / "maml"), "--arm", "none", "--episodes", "0",
                    "--eval-episodes", "1", "--out", str(tmp_path / "over"), "--json", "--no-progress"])
     assert rc == 0 and json.loads(capsys.readouterr().out)["arm"] == "none"
-    base_run = str(meta_train.load_meta(meta_run)["baseline"]["run"])
+    base_run = str(meta_train.load(meta_run).baseline.run)
     rc = cli.main(["adapt", "--config", str(tmp_path / "maml"), "--baseline", base_run, "--arm", "finetune",
                    "--eval-episodes", "0", "--out", str(tmp_path / "src"), "--no-progress"])
     assert rc == 0
@@ -159,28 +153,27 @@ def test_adapt_arms_through_the_cli(meta_run, tmp_path, capsys):
 
 
 def test_adapt_fit_lowers_the_loss_and_keeps_the_frozen_part(meta_run):
-    m = meta_train.load_meta(meta_run)
-    base = m["baseline"]
+    base = meta_train.load(meta_run).baseline
     v = views.ViewSet.load(meta_run / "data" / "views.hdf5")
-    tg = views.targets(base["params"], base["policy"], v)
-    theta, frozen = meta_train.frozen_pytree(base["params"], tg, False)
+    tg = views.targets(base.params, base.policy, v)
+    theta, frozen = meta_train.frozen_pytree(base.params, tg, False)
     frozen_copy = jax.tree.map(np.array, frozen)
     theta_copy = jax.tree.map(np.array, theta)
     cfg = adapt.AdaptConfig(steps=25, lr=3e-3, batch_size=32)
-    new, info = adapt.fit(theta, frozen, v, tg, meta.view_loss(base["policy"]), cfg, camera=1)
+    new, info = adapt.fit(theta, frozen, v, tg, meta.view_loss(base.policy), cfg, camera=1)
     assert np.mean(info["losses"][-5:]) < 0.8 * np.mean(info["losses"][:5])
     assert _leaves_equal(frozen, frozen_copy) and _leaves_equal(theta, theta_copy)  # inputs untouched
     assert not _leaves_equal(new, theta)
 
 
 def test_action_consistency_term(meta_run):
-    base = meta_train.load_meta(meta_run)["baseline"]
+    base = meta_train.load(meta_run).baseline
     v = views.ViewSet.load(meta_run / "data" / "views.hdf5")
-    tg = views.targets(base["params"], base["policy"], v)
-    theta, frozen = meta_train.frozen_pytree(base["params"], tg, True)
+    tg = views.targets(base.params, base.policy, v)
+    theta, frozen = meta_train.frozen_pytree(base.params, tg, True)
     idx = np.arange(16)
-    plain = meta.view_loss(base["policy"])
-    both = meta.view_loss(base["policy"], 0.5)
+    plain = meta.view_loss(base.policy)
+    both = meta.view_loss(base.policy, 0.5)
     b = views.batch(v, tg, 2, idx, action=True)
     lp, la = float(plain(theta, frozen, b)), float(both(theta, frozen, b))
     assert la > lp > 0
@@ -194,30 +187,35 @@ def test_action_consistency_term(meta_run):
     (["adapt", "--baseline", "X", "--camera", "9", "--arm", "none", "--episodes", "0"], "canonical camera index"),
     (["adapt", "--baseline", "X", "--camera", "1", "--arm", "finetune", "--episodes", "0"], "--episodes must be >= 1"),
     (["adapt", "--camera", "1"], "give exactly one of --meta"),
-    (["adapt", "--baseline", "X", "--camera", "90,30,0.0,50", "--arm", "none", "--episodes", "0"], "--camera"),
-    (["meta-train", "--baseline", "X", "--heldout-camera", "0"], "--heldout-camera 0"),
+    (["adapt", "--baseline", "X", "--camera", "90,30,0.0,50", "--arm", "none", "--episodes", "0"],
+     "CameraConfig.distance must be > 0"),
+    (["meta-train", "--baseline", "X", "--heldout-camera", "0"], "--heldout-camera must be >= 1 and <= 5, got 0"),
     (["meta-train", "--baseline", "X", "--protocol", "sampled", "--heldout-camera", "2"], "applies to --protocol"),
-    (["meta-train", "--baseline", "X", "--meta-batch", "0"], "--meta-batch"),
+    (["meta-train", "--baseline", "X", "--meta-batch", "0"], "--meta-batch must be >= 1"),
 ])
 def test_cli_refuses_bad_values_before_any_work(argv, message, capsys):
-    assert cli.main(argv) == 2
+    try:
+        rc = cli.main(argv)
+    except SystemExit as e:  # argparse refuses a value its type cannot parse
+        rc = e.code
+    assert rc == 2
     assert message in capsys.readouterr().err
 
 
 def test_cli_missing_baseline_is_a_runtime_error(tmp_path, capsys):
     assert cli.main(["meta-train", "--baseline", str(tmp_path / "nope"), "--preset", "smoke"]) == 1
-    assert "no such run folder" in capsys.readouterr().err
+    assert "no such checkpoint or run folder" in capsys.readouterr().err
     (tmp_path / "empty").mkdir()
     assert cli.main(["meta-train", "--baseline", str(tmp_path / "empty"), "--preset", "smoke",
                      "--out", str(tmp_path / "o")]) == 1
     assert "no complete round checkpoint" in capsys.readouterr().err
 
 
-def test_view_set_needs_an_external_camera(baseline_run, tmp_path):
+def test_view_set_needs_an_external_camera(smoke_run, tmp_path):
     from mjx_visuomotor import data
 
     with pytest.raises(ValueError, match="no external camera"):
-        views.ViewSet.load(baseline_run / "data" / "heldout.hdf5").camera_index(cameras.CANONICAL[2])
+        views.ViewSet.load(smoke_run / "data" / "heldout.hdf5").camera_index(cameras.CANONICAL[2])
     bad = tmp_path / "bad.hdf5"
     bad.write_bytes(b"not hdf5")
     with pytest.raises(data.DatasetError):
@@ -225,14 +223,14 @@ def test_view_set_needs_an_external_camera(baseline_run, tmp_path):
 
 
 def test_protocol_cameras():
-    cams, train_ids, test_ids = meta_train.protocol_cameras(meta_train.preset("cpu", heldout_camera=3),
+    cams, train_ids, test_ids = meta_train.protocol_cameras(presets.meta_train("cpu", heldout_camera=3),
                                                             cameras.BASELINE)
     assert len(cams) == 6 and test_ids == [3] and 3 not in train_ids and 0 in train_ids
     cams, train_ids, test_ids = meta_train.protocol_cameras(
-        meta_train.preset("cpu", protocol="sampled", train_cameras=3, test_cameras=2), cameras.BASELINE)
+        presets.meta_train("cpu", protocol="sampled", train_cameras=3, test_cameras=2), cameras.BASELINE)
     assert len(cams) == 6 and train_ids == [0, 1, 2, 3] and test_ids == [4, 5]
     moved = cameras.CANONICAL[1]
     with pytest.raises(ValueError, match="use protocol 'sampled'"):
-        meta_train.protocol_cameras(meta_train.preset("cpu"), moved)
+        meta_train.protocol_cameras(presets.meta_train("cpu"), moved)
     with pytest.raises(ValueError, match="heldout_camera"):
-        meta_train.preset("cpu", heldout_camera=6)
+        presets.meta_train("cpu", heldout_camera=6)

@@ -324,26 +324,61 @@ def test_invalid_configs_raise(change, message):
         assert "camera position" in text or "workspace centre" in text
 
 
-@HYP
+@settings(max_examples=300, deadline=None, derandomize=True)
 @given(
-    st.tuples(*[st.floats(-2.0, 2.0)] * 3),
-    st.floats(-1.0, 3.0),
+    # Ranges around the valid region (each crosses its limits), so that both verdicts come up often.
+    st.tuples(*[st.floats(c - 0.15, c + 0.15) for c in WORKSPACE_CENTER]),
+    st.floats(0.05, 2.5),
     st.floats(-400.0, 400.0),
-    st.floats(-100.0, 100.0),
+    st.floats(-20.0, 95.0),
     st.floats(-200.0, 200.0),
-    st.floats(0.0, 150.0),
+    st.floats(10.0, 110.0),
 )
 def test_random_configs_valid_or_value_error(target, distance, azimuth, elevation, roll, fovy):
+    """Construction accepts exactly the configs the validity rules describe: an accepted one meets every rule
+    (checked independently here), a refused one breaks at least one."""
+    args = (target, distance, azimuth, elevation, roll, fovy)
     try:
-        cfg = CameraConfig(target, distance, azimuth, elevation, roll, fovy)
-    except ValueError:
+        cfg = CameraConfig(*args)
+    except ValueError as e:
+        VERDICTS["refused"] += 1
+        assert _breaks_a_rule(*args), f"refused a config that meets every rule: {args} ({e})"
         return
+    VERDICTS["accepted"] += 1
     pos, rot = frame_of(cfg)
     assert pos[2] >= cams.TABLE_TOP_Z + cams.CLEARANCE
     assert math.hypot(pos[0], pos[1]) >= cams.BASE_RADIUS or pos[2] >= cams.BASE_HEIGHT
     px, depth = project_with(np.array([WORKSPACE_CENTER]), cfg.as_array(), 64, 64)
     assert float(depth[0]) > 0
     assert np.all((np.asarray(px) >= -1e-3) & (np.asarray(px) <= 64 + 1e-3))
+
+
+VERDICTS = {"accepted": 0, "refused": 0}
+
+
+def _breaks_a_rule(target, distance, azimuth, elevation, roll, fovy) -> bool:
+    """The validity rules of CameraConfig, written out independently: in range, above the table and floor, clear
+    of the robot base (and its line of sight), the workspace centre inside the view."""
+    lo, hi = cams.FOVY_RANGE
+    if not (distance > 0 and lo <= fovy <= hi and cams.ELEVATION_RANGE[0] <= elevation <= cams.ELEVATION_RANGE[1]):
+        return True
+    a = np.array([*target, distance, azimuth, elevation, roll, fovy])
+    el, az = np.radians(elevation), np.radians(azimuth)
+    p = np.asarray(target) + distance * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    if p[2] < cams.TABLE_TOP_Z + cams.CLEARANCE:
+        return True
+    if math.hypot(p[0], p[1]) < cams.BASE_RADIUS + cams.CLEARANCE and p[2] < cams.BASE_HEIGHT + cams.CLEARANCE:
+        return True
+    seg = p[None] + np.linspace(0, 1, 257)[:, None] * (np.asarray(WORKSPACE_CENTER) - p)[None]
+    if np.any((np.hypot(seg[:, 0], seg[:, 1]) < cams.BASE_RADIUS) & (seg[:, 2] >= 0) & (seg[:, 2] < cams.BASE_HEIGHT)):
+        return True
+    px, depth = project_with(np.array([WORKSPACE_CENTER]), a, 64, 64)
+    return not (float(depth[0]) > 0 and np.all((np.asarray(px) >= -1e-3) & (np.asarray(px) <= 64 + 1e-3)))
+
+
+def test_the_random_configs_exercised_both_verdicts():
+    """The property above saw accepted and refused configs alike (it runs first: pytest keeps file order)."""
+    assert VERDICTS["accepted"] >= 10 and VERDICTS["refused"] >= 10, VERDICTS
 
 
 def test_serialisation_round_trips():

@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from mjx_visuomotor import presets
 from mjx_visuomotor.learn import checkpoint, policy
 
-CFG = presets.SMOKE.policy
+CFG = presets.baseline("smoke").policy
 SIZE = 48
 
 

@@ -1,10 +1,13 @@
-"""`mjxv train-baseline` and `mjxv evaluate` through the command line: the smoke preset end to end, and refusals."""
+"""`mjxv train-baseline` and `mjxv evaluate` through the command line: the session's smoke run (trained through
+the command line, conftest.smoke_run), and refusals."""
 
 import json
 
-import pytest
+from conftest import SMOKE, SMOKE_RUN_FLAGS, assert_wilson
 
-from mjx_visuomotor import cli
+from mjx_visuomotor import cli, commands
+from mjx_visuomotor.app import runs
+from mjx_visuomotor.commands import flags
 
 
 def _run(capsys, *argv):
@@ -13,24 +16,15 @@ def _run(capsys, *argv):
     return rc, out, err
 
 
-@pytest.fixture(scope="module")
-def smoke_run(tmp_path_factory):
-    """The smoke preset through the CLI (the README's example): < 1 min on 2 cores."""
-    root = tmp_path_factory.mktemp("cli") / "smoke"
-    rc = cli.main(["train-baseline", "--preset", "smoke", "--out", str(root), "--no-progress",
-                   "--eval-episodes", "2"])
-    assert rc == 0
-    return root
-
-
 def test_train_baseline_smoke_writes_a_run_folder(smoke_run):
     for name in ("config.json", "metrics.csv", "metrics.json", "learning_curve.png", "summary.json"):
         assert (smoke_run / name).is_file(), name
     summary = json.loads((smoke_run / "summary.json").read_text())
     assert summary["rounds"] == 2 and summary["closed_loop_episodes"] == 2
-    assert 0 <= summary["action_accuracy"] <= 1
+    assert_wilson(summary["action_accuracy"], *summary["action_accuracy_ci95"], n=2 * 40)  # 2 held-out episodes
+    assert_wilson(summary["closed_loop_success"], *summary["closed_loop_ci95"], n=2)
     cfg = json.loads((smoke_run / "config.json").read_text())
-    assert cfg["train"]["eval_episodes"] == 2 and "machine" in cfg
+    assert cfg["train"] == json.loads(json.dumps(SMOKE.to_dict())) and "machine" in cfg
 
 
 def test_train_baseline_refusals(smoke_run, tmp_path, capsys):
@@ -39,7 +33,7 @@ def test_train_baseline_refusals(smoke_run, tmp_path, capsys):
     rc, _, err = _run(capsys, "train-baseline", "--preset", "smoke", "--out", str(smoke_run), "--resume",
                       "--overwrite")
     assert rc == 2 and "contradict" in err
-    rc, _, err = _run(capsys, "train-baseline", "--preset", "smoke", "--out", str(smoke_run), "--resume",
+    rc, _, err = _run(capsys, "train-baseline", *SMOKE_RUN_FLAGS, "--out", str(smoke_run), "--resume",
                       "--epochs", "5")
     assert rc == 2 and "epochs: 2 vs 5" in err
     rc, _, err = _run(capsys, "train-baseline", "--preset", "smoke", "--out", str(tmp_path / "x"), "--epochs", "0")
@@ -47,16 +41,13 @@ def test_train_baseline_refusals(smoke_run, tmp_path, capsys):
     rc, _, err = _run(capsys, "train-baseline", "--preset", "smoke", "--out", str(tmp_path / "y"), "--batch-size",
                       "100000")
     assert rc == 2 and "batch_size=100000" in err and not (tmp_path / "y").exists()
-    with pytest.raises(SystemExit) as e:
-        cli.main(["train-baseline", "--preset", "huge"])
-    assert e.value.code == 2
-    assert "invalid choice: 'huge'" in capsys.readouterr().err
+    rc, _, err = _run(capsys, "train-baseline", "--preset", "huge")
+    assert rc == 2 and "invalid choice: 'huge'" in err
 
 
 def test_resume_of_a_finished_run_does_nothing(smoke_run, capsys):
     before = (smoke_run / "metrics.json").read_text()
-    rc, out, err = _run(capsys, "train-baseline", "--preset", "smoke", "--out", str(smoke_run), "--resume",
-                        "--no-progress", "--eval-episodes", "2")
+    rc, out, err = _run(capsys, "train-baseline", *SMOKE_RUN_FLAGS, "--out", str(smoke_run), "--resume")
     assert rc == 0 and "all 2 rounds are done" in err
     assert (smoke_run / "metrics.json").read_text() == before
 
@@ -67,7 +58,7 @@ def test_evaluate_prints_both_metrics(smoke_run, capsys):
     assert "action accuracy" in out and "closed-loop" in out and "round 1" in out and "on-policy acc." in out
     rc, out, err = _run(capsys, "evaluate", "--checkpoint", str(smoke_run / "checkpoints" / "round_000"),
                         "--episodes", "1", "--camera", "90,30,0.9,50", "--json", "--no-progress")
-    assert rc == 0 and "re-rendering" in err
+    assert rc == 0 and "re-rendered" in err
     res = json.loads(out)
     assert res["round"] == 0 and res["camera"]["azimuth"] == 90
     assert res["action_accuracy"]["n"] > 0 and res["closed_loop"]["episodes"] == 1
@@ -126,39 +117,37 @@ def test_evaluate_refusals(smoke_run, tmp_path, capsys):
                       "--camera", "90,30,0.9,50")
     assert rc == 2 and "one external camera" in err
     rc, _, err = _run(capsys, "evaluate", "--checkpoint", str(smoke_run), "--camera", "50,95,0.9,50")
-    assert rc == 2 and "--camera 50,95,0.9,50" in err
+    assert rc == 2 and "--camera: 50,95,0.9,50: CameraConfig.elevation" in err  # argparse refuses the value itself
 
 
-def test_head_and_bc_flags_reach_the_saved_config(tmp_path):
-    out = tmp_path / "run"
-    args = cli.build_parser().parse_args(["train-baseline", "--preset", "cpu", "--head", "avgpool", "--bc",
-                                          "--seed", "7", "--epochs", "3", "--lr-schedule", "cosine", "--shift", "0",
-                                          "--out", str(out)])
-    work = args.func(args)  # validates and prepares the run folder; the work itself is not run here
-    assert callable(work)
-    cfg = json.loads((out / "config.json").read_text())["train"]
-    assert cfg["policy"]["encoder"]["head"] == "avgpool" and cfg["policy"]["encoder"]["width"] == 16
-    assert cfg["beta"] == {"schedule": "constant", "value": 1.0}
-    assert (cfg["seed"], cfg["epochs"], cfg["lr_schedule"], cfg["shift"]) == (7, 3, "cosine", 0)
-    default = cli._run_dir_default(cli.build_parser().parse_args(["train-baseline", "--preset", "cpu", "--bc",
-                                                                  "--seed", "2"]))
+def test_head_and_bc_flags_reach_the_train_config(tmp_path):
+    f = flags.TrainBaselineFlags(preset="cpu", head="avgpool", bc=True, seed=7, epochs=3, lr_schedule="cosine",
+                                 shift=0, out=tmp_path / "run")
+    cfg, out, source = commands.train_baseline_config(f)
+    assert out == tmp_path / "run" and source == "cpu"
+    assert cfg.policy.encoder.head == "avgpool" and cfg.policy.encoder.width == 16
+    assert cfg.beta.value == 1.0 and type(cfg.beta).__name__ == "ConstantBeta"
+    assert (cfg.seed, cfg.epochs, cfg.lr_schedule, cfg.shift) == (7, 3, "cosine", 0)
+    _, default, _ = commands.train_baseline_config(flags.TrainBaselineFlags(preset="cpu", bc=True, seed=2))
     assert str(default) == "runs/cpu-bc-seed2"
+    # the same flags through the parser reach the same flags object
+    parsed = cli.build_parser().parse_args(["train-baseline", "--preset", "cpu", "--head", "avgpool", "--bc",
+                                            "--seed", "7", "--epochs", "3", "--lr-schedule", "cosine", "--shift", "0",
+                                            "--out", str(tmp_path / "run")])
+    assert flags.from_namespace(flags.TrainBaselineFlags, parsed) == f
 
 
-def test_evaluate_says_when_the_xla_flags_differ_from_the_runs(tmp_path, capsys, monkeypatch):
+def test_evaluate_says_when_the_xla_flags_differ_from_the_runs(tmp_path, monkeypatch):
     config = tmp_path / "config.json"
     monkeypatch.setenv("XLA_FLAGS", "--a=1 --b=2")
     config.write_text(json.dumps({"train": {}, "machine": {"xla_flags": "--a=1 --b=2"}}))
-    cli._note_xla_flags(config)
-    assert capsys.readouterr().err == ""
+    assert runs.xla_flags_note(tmp_path, "evaluate") is None
     config.write_text(json.dumps({"train": {}, "machine": {"xla_flags": "--a=1"}}))
-    cli._note_xla_flags(config)
-    err = capsys.readouterr().err
-    assert f"{tmp_path} was started with XLA_FLAGS='--a=1'" in err and "closed-loop episodes may differ" in err
-    assert "MJXV_KEEP_XLA_FLAGS=1 XLA_FLAGS='--a=1' mjxv evaluate ..." in err
+    note = runs.xla_flags_note(tmp_path, "evaluate")
+    assert f"{tmp_path} was started with XLA_FLAGS='--a=1'" in note and "closed-loop episodes may differ" in note
+    assert "MJXV_KEEP_XLA_FLAGS=1 XLA_FLAGS='--a=1' mjxv evaluate ..." in note
     config.write_text(json.dumps({"train": {}, "machine": {}}))  # a run from before the flags were recorded
-    cli._note_xla_flags(config)
-    assert "--xla_cpu_use_fusion_emitters=false' (the package default then)" in capsys.readouterr().err
+    assert "--xla_cpu_use_fusion_emitters=false' (the package default then)" in runs.xla_flags_note(tmp_path, "x")
 
 
 def test_resume_under_other_xla_flags_says_the_run_will_mix_two_roundings(smoke_run, tmp_path, capsys, monkeypatch):
@@ -169,8 +158,7 @@ def test_resume_under_other_xla_flags_says_the_run_will_mix_two_roundings(smoke_
     config = json.loads((run / "config.json").read_text())
     config["machine"]["xla_flags"] = "--xla_cpu_use_fusion_emitters=false"  # as if started under other flags
     (run / "config.json").write_text(json.dumps(config))
-    rc = cli.main(["train-baseline", "--preset", "smoke", "--out", str(run), "--resume", "--no-progress",
-                   "--eval-episodes", "2"])
+    rc = cli.main(["train-baseline", *SMOKE_RUN_FLAGS, "--out", str(run), "--resume"])
     err = capsys.readouterr().err
     assert rc == 0 and "all 2 rounds are done already" in err
     assert "will not end as an uninterrupted one would" in err
@@ -178,8 +166,7 @@ def test_resume_under_other_xla_flags_says_the_run_will_mix_two_roundings(smoke_
     # the same flags: nothing to say
     config["machine"]["xla_flags"] = __import__("os").environ.get("XLA_FLAGS", "")
     (run / "config.json").write_text(json.dumps(config))
-    assert cli.main(["train-baseline", "--preset", "smoke", "--out", str(run), "--resume", "--no-progress",
-                     "--eval-episodes", "2"]) == 0
+    assert cli.main(["train-baseline", *SMOKE_RUN_FLAGS, "--out", str(run), "--resume"]) == 0
     assert "was started with XLA_FLAGS" not in capsys.readouterr().err
 
 

@@ -520,7 +520,51 @@ def test_a_damaged_file_reads_or_fails_with_a_dataset_error(valid_file, tmp_path
     path.write_bytes(bytes(raw))
     try:
         info = D.validate_dataset(path, deep=True)
-        for i in range(info.num_episodes):
-            D.read_episode(path, i)
+        episodes = [D.read_episode(path, i) for i in range(info.num_episodes)]
     except DatasetError as e:
         assert str(path) in str(e)
+        return
+    # it loaded: then the damage missed everything a reader sees (free space, padding); what loads is the original
+    original = [D.read_episode(valid_file, i) for i in range(D.validate_dataset(valid_file).num_episodes)]
+    assert len(episodes) == len(original)
+    for got, want in zip(episodes, original):
+        assert _episodes_equal(got, want), "a damaged file loaded with different contents"
+
+
+def _episodes_equal(a, b) -> bool:
+    import dataclasses as dc
+
+    return all(_same(getattr(a, f.name), getattr(b, f.name)) for f in dc.fields(a))
+
+
+def _same(x, y) -> bool:
+    """Equal values, arrays compared element-wise (NaNs equal), mappings key by key."""
+    from collections.abc import Mapping
+
+    if isinstance(x, Mapping) or isinstance(y, Mapping):
+        return isinstance(x, Mapping) and isinstance(y, Mapping) and x.keys() == y.keys() and all(
+            _same(x[k], y[k]) for k in x)
+    if isinstance(x, (np.ndarray, list, tuple)) or isinstance(y, (np.ndarray, list, tuple)):
+        x, y = np.asarray(x), np.asarray(y)
+        return x.shape == y.shape and np.array_equal(x, y, equal_nan=x.dtype.kind == "f")
+    return x == y
+
+
+def test_files_in_the_older_hdf5_format_still_validate_and_load(tmp_path, monkeypatch):
+    """New files use HDF5's 1.10 format (checksummed metadata); files written before, in the earliest format,
+    read back the same."""
+    from mjx_visuomotor.data import write as writem
+
+    episodes = [make_episode(T=3 + d, demo=d) for d in range(2)]
+    new, old = tmp_path / "new.hdf5", tmp_path / "old.hdf5"
+    write(new, episodes)
+    monkeypatch.setattr(writem, "LIBVER", "earliest")
+    write(old, episodes)
+    import h5py
+
+    with h5py.File(new, "r") as f, h5py.File(old, "r") as g:  # superblock version 3: the 1.10 format; 0: earliest
+        assert f.id.get_create_plist().get_version()[0] == 3 and g.id.get_create_plist().get_version()[0] == 0
+    for path in (new, old):
+        D.validate_dataset(path, deep=True)
+    for i in range(2):
+        assert _episodes_equal(D.read_episode(new, i), D.read_episode(old, i))

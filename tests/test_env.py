@@ -116,7 +116,6 @@ def test_state_vector_restores_the_simulator(c_env):
 # ---------------------------------------------------------------------------------------------- MJX
 
 
-@pytest.mark.slow
 def test_mjx_batch_equals_per_env_and_does_not_recompile(mjx_env):
     oc = _configs(3, seed=7)
     keys = jax.random.split(jax.random.PRNGKey(0), 3)
@@ -139,7 +138,6 @@ def test_mjx_batch_equals_per_env_and_does_not_recompile(mjx_env):
     np.testing.assert_allclose(d.mocap_pos[0], s2.target_pos[2], atol=1e-6)
 
 
-@pytest.mark.slow
 def test_mjx_batch_of_256_does_not_hang(mjx_env):
     oc = objects.sample_object_configs(1, 256)
     s = mjx_env.reset(jax.random.PRNGKey(0), oc)
@@ -147,7 +145,6 @@ def test_mjx_batch_of_256_does_not_hang(mjx_env):
     assert np.isfinite(np.asarray(s.qpos)).all() and s.qpos.shape == (256, 16)
 
 
-@pytest.mark.slow
 def test_mjx_expert_success_and_parity_with_c(c_env, mjx_env):
     """MJX: expert solves the canonical 20 and >= 95% of 200 random configs; on the canonical set both
     backends give the same closed-loop outcome (same success; final end-effector and cube positions close)."""

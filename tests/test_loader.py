@@ -11,7 +11,7 @@ import pytest
 
 from mjx_visuomotor import cameras, data as D
 from mjx_visuomotor.data import DatasetError, DemoLoader, Episode
-from mjx_visuomotor.data import decode, loader as loader_mod
+from mjx_visuomotor.data import loader as loader_mod
 from mjx_visuomotor.data.prefetch import Prefetcher
 
 HW = (6, 8)
@@ -66,7 +66,7 @@ def camera_of(batch, key):
 
 
 def loader_threads():
-    return [t for t in threading.enumerate() if t.name.startswith(("DemoLoader", "prefetch", "frame-decode"))]
+    return [t for t in threading.enumerate() if t.name.startswith(("DemoLoader", "prefetch"))]
 
 
 # --- Camera identity ----------------------------------------------------------------------
@@ -140,107 +140,24 @@ def test_resolution_required(tmp_path):
         DemoLoader(small, ["hand"], 4, 0, resolution=(8,))
 
 
-# --- Fast decoding ------------------------------------------------------------------------
+# --- Damaged data -----------------------------------------------------------------------
 
 
-def _dataset_low_level(f, name, data, filters):
-    """A one-frame-per-chunk dataset with filters added in the given order (h5py's keyword API fixes the order)."""
-    dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
-    dcpl.set_chunk((1, *data.shape[1:]))
-    for flt in filters:
-        {"deflate": lambda: dcpl.set_deflate(4), "fletcher32": dcpl.set_fletcher32, "shuffle": dcpl.set_shuffle}[flt]()
-    space = h5py.h5s.create_simple(data.shape)
-    dsid = h5py.h5d.create(f.id, name.encode(), h5py.h5t.NATIVE_UINT8, space, dcpl=dcpl)
-    ds = h5py.Dataset(dsid)
-    ds[...] = data
-    return ds
-
-
-def frames(T=9, hw=(5, 7), seed=0):
-    rng = np.random.default_rng(seed)
-    x = rng.integers(0, 8, (T, *hw, 3), dtype=np.uint8)  # compressible
-    x[0] = 0  # all-zero chunk: fletcher32 sums stay 0
-    x[1] = 255  # words 0xFFFF: sums are multiples of 65535, which HDF5 writes as 65535
-    return x
-
-
-@pytest.mark.parametrize("filters, fast", [
-    (["deflate", "fletcher32"], True),  # what write.py makes
-    (["fletcher32", "deflate"], True),
-    (["deflate"], True),
-    (["fletcher32"], True),
-    ([], True),
-    (["shuffle", "deflate"], False),
-])
-def test_fast_decode_equals_h5py(tmp_path, filters, fast):
-    x = frames()  # 5 * 7 * 3 = 105 bytes: odd length exercises fletcher32's last byte
-    with h5py.File(tmp_path / "f.hdf5", "w") as f:
-        _dataset_low_level(f, "x", x, filters)
-    with h5py.File(tmp_path / "f.hdf5", "r") as f:
-        ds = f["x"]
-        plan = decode.frame_plan(ds)
-        assert (plan is not None) == fast
-        ts = np.array([0, 1, 1, 2, 5, 6, 7, 8])
-        for threads in (1, 3):
-            reader = decode.FrameReader(threads)
-            out = np.zeros((len(ts), *x.shape[1:]), np.uint8)
-            reader.read([(ds, plan, ts, out, np.arange(len(ts))[::-1])])
-            reader.close()
-            np.testing.assert_array_equal(out[::-1], ds[()][ts])
-            np.testing.assert_array_equal(out[::-1], x[ts])
-
-
-def test_fletcher32_matches_hdf5(tmp_path):
-    with h5py.File(tmp_path / "f.hdf5", "w") as f:
-        for hw in [(5, 7), (4, 4)]:  # odd and even chunk lengths
-            f.create_dataset(f"x{hw[0]}", data=frames(hw=hw), chunks=(1, *hw, 3), fletcher32=True)
-    with h5py.File(tmp_path / "f.hdf5", "r") as f:
-        for name in ("x5", "x4"):
-            for t in range(9):
-                _, raw = f[name].id.read_direct_chunk((t, 0, 0, 0))
-                assert int.from_bytes(raw[-4:], "little") == decode.fletcher32(raw[:-4]), (name, t)
-    assert decode.fletcher32(b"") == 0 and decode.fletcher32(b"\xff\xff") == 0xFFFFFFFF
-
-
-def test_unwritten_chunk_reads_fill_value(tmp_path):
-    with h5py.File(tmp_path / "f.hdf5", "w") as f:
-        ds = f.create_dataset("x", (4, 3, 3, 3), np.uint8, chunks=(1, 3, 3, 3), compression="gzip", fletcher32=True,
-                              fillvalue=7)
-        ds[2] = 1
-    with h5py.File(tmp_path / "f.hdf5", "r") as f:
-        out = np.zeros((4, 3, 3, 3), np.uint8)
-        reader = decode.FrameReader(2)
-        reader.read([(f["x"], decode.frame_plan(f["x"]), np.arange(4), out, np.arange(4))])
-        reader.close()
-        np.testing.assert_array_equal(out[:, 0, 0, 0], [7, 7, 1, 7])
-
-
-def test_lzf_and_contiguous_fall_back(tmp_path):
-    with h5py.File(tmp_path / "f.hdf5", "w") as f:
-        f.create_dataset("lzf", data=frames(), chunks=(1, 5, 7, 3), compression="lzf")
-        f.create_dataset("contiguous", data=frames())
-        f.create_dataset("two_frames", data=frames(), chunks=(2, 5, 7, 3), compression="gzip")
-    with h5py.File(tmp_path / "f.hdf5", "r") as f:
-        assert all(decode.frame_plan(f[k]) is None for k in f)
-
-
-def test_corrupt_chunk_raises_in_fast_path(tmp_path):
+def test_a_corrupt_chunk_is_a_dataset_error_naming_the_frames(tmp_path):
     path = write(tmp_path / "a.hdf5", {"hand": HAND})
     with h5py.File(path, "r") as f:
         ds = f["data/demo_1/obs/hand_image"]
         chunk = ds.id.get_chunk_info(2)
-        assert decode.frame_plan(ds).filters == (decode.FILTER_DEFLATE, decode.FILTER_FLETCHER32)
     with open(path, "r+b") as fh:
         fh.seek(chunk.byte_offset + 3)
         b = fh.read(1)
         fh.seek(chunk.byte_offset + 3)
         fh.write(bytes([b[0] ^ 0x10]))
-    for fast in (True, False):
-        with DemoLoader(path, ["hand"], 15, 0, cache_bytes=0, fast_decode=fast, prefetch=2) as ld:
-            match = "fletcher32 checksum mismatch" if fast else "unreadable data"
-            with pytest.raises(DatasetError, match=match):  # raised in the prefetch thread, re-raised here
+    for cache_bytes in (0, None):  # read per batch (in the prefetch thread, re-raised here) or into the cache
+        with pytest.raises(DatasetError, match=r"demo_1/obs/hand_image frames .*unreadable data"):
+            with DemoLoader(path, ["hand"], 15, 0, cache_bytes=cache_bytes, prefetch=2) as ld:
                 list(ld.epoch(0))
-            assert not any(t.name.startswith("DemoLoader") for t in loader_threads())
+        assert not any(t.name.startswith("DemoLoader") for t in loader_threads())
 
 
 # --- Same batches whatever the settings; the cache ----------------------------------------
@@ -253,12 +170,11 @@ def two_files(tmp_path):
     return [a, b]
 
 
-SETTINGS = [dict(cache_bytes=0, prefetch=0, fast_decode=False),  # the per-frame h5py path: reference
-            dict(cache_bytes=0, prefetch=0, fast_decode=True, decode_threads=1),
-            dict(cache_bytes=0, prefetch=3, fast_decode=True, decode_threads=3),
+SETTINGS = [dict(cache_bytes=0, prefetch=0),  # h5py reads in the caller: the reference
+            dict(cache_bytes=0, prefetch=3),
             dict(cache_bytes=None, prefetch=0),
-            dict(cache_bytes=None, prefetch=1, fast_decode=False),
-            dict(cache_bytes=2**30, prefetch=2, decode_threads=2)]
+            dict(cache_bytes=None, prefetch=1),
+            dict(cache_bytes=2**30, prefetch=2)]
 
 
 def epoch_arrays(ld, k):
@@ -339,8 +255,13 @@ def test_prefetch_order_bound_and_error():
         Prefetcher(fn, [], depth=0)
 
 
-def test_prefetch_close_is_prompt():
+def test_prefetch_close_stops_an_endless_source():
+    """Closing does not drain the source (endless here; a hang would fail the test's timeout): the thread stops
+    having computed at most the queue's depth past what was consumed."""
+    calls = []
+
     def slow(i):
+        calls.append(i)
         time.sleep(0.02)
         return i
 
@@ -352,8 +273,7 @@ def test_prefetch_close_is_prompt():
 
     with Prefetcher(slow, forever(), depth=4) as p:
         assert [next(p) for _ in range(3)] == [0, 1, 2]
-        t = time.perf_counter()
-    assert time.perf_counter() - t < 1.0 and not p.alive
+    assert not p.alive and len(calls) <= 3 + 4 + 1
 
 
 def test_prefetch_dropped_unclosed_stops():
@@ -367,7 +287,7 @@ def test_prefetch_dropped_unclosed_stops():
 
 def test_loader_break_and_close_stop_threads(two_files):
     before = set(threading.enumerate())
-    ld = DemoLoader(two_files, ["external_0", "hand"], 4, 0, cache_bytes=0, prefetch=3, decode_threads=2)
+    ld = DemoLoader(two_files, ["external_0", "hand"], 4, 0, cache_bytes=0, prefetch=3)
     for i, _ in enumerate(ld.epoch(0)):  # break out: the epoch generator is dropped, its thread stopped
         if i == 1:
             break
@@ -376,10 +296,10 @@ def test_loader_break_and_close_stop_threads(two_files):
     next(it)
     assert any(t.name.startswith("DemoLoader") for t in loader_threads())  # a live, half-consumed epoch
     ld.close()
-    assert set(threading.enumerate()) - before == set()  # prefetch and decoder threads all gone
+    assert set(threading.enumerate()) - before == set()  # prefetch threads all gone
     with pytest.raises(StopIteration):
         next(it)
     ld.close()  # idempotent
-    with DemoLoader(two_files, ["hand"], 4, 0, cache_bytes=0, decode_threads=3) as ld:
+    with DemoLoader(two_files, ["hand"], 4, 0, cache_bytes=0) as ld:
         next(iter(ld))
     assert set(threading.enumerate()) - before == set()

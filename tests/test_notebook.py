@@ -21,7 +21,6 @@ def test_the_ipynb_matches_its_py_pair():
                                              "`uv run --extra test jupytext --sync notebooks/quickstart.py`")
 
 
-@pytest.mark.slow
 def test_quickstart_executes(tmp_path, monkeypatch):
     jupytext = pytest.importorskip("jupytext")
     nbclient = pytest.importorskip("nbclient")

@@ -1,3 +1,5 @@
+import hashlib
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -16,10 +18,23 @@ def test_sampler_is_reproducible_and_valid():
     assert np.all(np.linalg.norm(a[:, :2] - a[:, 3:], axis=1) >= objects.MIN_SEPARATION)
 
 
+# The first and last canonical object configurations, pinned (cube_x, cube_y, cube_yaw, target_x, target_y): the
+# paper's 20 canonical configurations never change, or meta-training's trajectories would.
+CANONICAL_FIRST = [0.613548541042259, -0.011037300578227105, -0.505016151538125, 0.4529643501771641,
+                   0.14735044644657175]
+CANONICAL_LAST = [0.6144398070943371, 0.19555746996929518, 0.07186440479737255, 0.4970687917084532,
+                  -0.1442099532147343]
+CANONICAL_SHA = "e6ef948c9876e722"  # of all 20 rows' float64 bytes
+
+
 def test_canonical_set_is_fixed():
     a = objects.canonical_object_configs()
-    assert a.shape == (20, 5)
-    np.testing.assert_array_equal(a, objects.canonical_object_configs())
+    assert a.shape == (20, 5) and a.dtype == np.float64
+    np.testing.assert_allclose(a[0], CANONICAL_FIRST, atol=1e-12)
+    np.testing.assert_allclose(a[-1], CANONICAL_LAST, atol=1e-12)
+    assert hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()[:16] == CANONICAL_SHA
+    objects.validate_object_configs(a)
+    np.testing.assert_array_equal(a, objects.sample_object_configs(objects.CANONICAL_SEED, 20))  # the seed's prefix
 
 
 @pytest.mark.parametrize("row, match", [

@@ -60,27 +60,34 @@ def test_bc_gradients_reach_every_parameter_and_never_the_statistics():
 
 
 def test_adaptation_changes_the_external_encoder_only():
-    """The frozen policy: a gradient + Adam step on the external encoder leaves the head and the hand encoder
-    bit-identical (and BatchNorm statistics frozen), while every external weight moves."""
+    """The frozen policy: a gradient + Adam step on the external encoder's parameters, with the rest of the policy
+    passed in as the frozen pytree (`meta.split_encoder`), leaves the head, the hand encoder and BatchNorm
+    statistics bit-identical, while every external weight moves."""
+    from mjx_visuomotor.learn import meta
+
     params = policy.init(KEY, MIXED)
     before = _leaves(params)
-    adapted, frozen = policy.split(params, "external")
-    assert set(frozen["encoders"]) == {"hand"} and "batch_stats" in adapted
+    theta, frozen = meta.split_encoder(params, "external")
+    assert set(frozen["policy"]["encoders"]) == {"hand"} and "batch_stats" in frozen["encoder_state"]
     tx = optax.adam(1e-2)
-    opt = tx.init(adapted)
+    opt = tx.init(theta)
+
+    def loss(theta, frozen, batch):
+        frozen = jax.lax.stop_gradient(frozen)
+        return policy.loss(meta.join_encoder(theta, frozen, "external"), batch, MIXED, train=False)[0]
 
     @jax.jit
-    def step(adapted, opt, frozen, batch):
-        (value, _), g = jax.value_and_grad(policy.adaptation_loss, has_aux=True)(adapted, frozen, batch, MIXED)
-        updates, opt = tx.update(g, opt, adapted)
-        return optax.apply_updates(adapted, updates), opt, value
+    def step(theta, opt, frozen, batch):
+        value, g = jax.value_and_grad(loss)(theta, frozen, batch)
+        updates, opt = tx.update(g, opt, theta)
+        return optax.apply_updates(theta, updates), opt, value
 
     batch = _batch(3, seed=1)
     values = []
     for _ in range(3):
-        adapted, opt, v = step(adapted, opt, frozen, batch)
+        theta, opt, v = step(theta, opt, frozen, batch)
         values.append(float(v))
-    after = _leaves(policy.merge(adapted, frozen, "external"))
+    after = _leaves(meta.join_encoder(theta, frozen, "external"))
     assert set(after) == set(before)
     for name, a in after.items():
         if "'external'" in name and "batch_stats" not in name:
@@ -89,9 +96,9 @@ def test_adaptation_changes_the_external_encoder_only():
             np.testing.assert_array_equal(a, before[name], err_msg=f"{name} changed during adaptation")
     assert values[-1] < values[0]
     with pytest.raises(ValueError, match="no encoder 'side'"):
-        policy.split(params, "side")
+        meta.split_encoder(params, "side")
     with pytest.raises(ValueError, match="already holds an encoder 'hand'"):
-        policy.merge(adapted, frozen, "hand")
+        meta.join_encoder(theta, frozen, "hand")
 
 
 def test_a_tiny_bc_fit_makes_the_loss_fall():
@@ -190,7 +197,7 @@ def test_config_mappings_become_hashable_pairs():
 
 def test_a_loaded_policy_refuses_frames_of_another_size_before_any_work():
     """The pooled heads run at any resolution, so without `image_size` a wrong size would give wrong actions."""
-    from mjx_visuomotor.learn import evaluate
+    from mjx_visuomotor.learn import scoring
 
     free = policy.PolicyConfig(encoder=GN, hidden=(8,))
     cfg = policy.PolicyConfig(encoder=GN, hidden=(8,), image_size=SIZE)
@@ -206,7 +213,7 @@ def test_a_loaded_policy_refuses_frames_of_another_size_before_any_work():
     with pytest.raises(ValueError, match="64x64"):
         policy.loss(params, _batch(2, size=64), cfg)
     with pytest.raises(ValueError, match=r"image_size=64 but this policy was trained on 84x84"):
-        evaluate.closed_loop_success(params, cfg, cameras.BASELINE, 2, image_size=64)
+        scoring.closed_loop_success(params, cfg, cameras.BASELINE, 2, image_size=64)
     with pytest.raises(ValueError, match=r"image_size=\(64, 64\) but PolicyConfig.image_size=84"):
         policy.init(KEY, cfg, (64, 64))
     for bad in (0, 8.5, True, "84"):

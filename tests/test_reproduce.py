@@ -1,9 +1,9 @@
-"""`mjxv reproduce`: the study's config and data budget, its report arithmetic, and a small slice of the smoke
-study end to end: same seed -> byte-identical results.csv, and a run SIGKILLed midway then resumed -> the same."""
+"""`mjxv reproduce`: the study's config and data budget, its report arithmetic, and a slice of the smoke study end
+to end on the session's baseline (conftest.study_run): the same saved config run again, SIGKILLed midway and
+resumed, gives a byte-identical results.csv."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import os
@@ -18,18 +18,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mjx_visuomotor import cli, presets
-from mjx_visuomotor.learn import adapt, train
+from conftest import assert_wilson, study_slice
+
+from mjx_visuomotor import cli, presets, seeding
+from mjx_visuomotor.app import baseline, runs
+from mjx_visuomotor.app.study import report, reproduce
+from mjx_visuomotor.learn import dagger
 from mjx_visuomotor.sim import objects
-from mjx_visuomotor.study import report, reproduce
-
-SLICE = {"episodes": (1,), "seeds": 1}
-SLICE_FLAGS = ["--episodes", "1", "--seeds", "1", "--eval-episodes", "2"]
-
-
-def _slice():
-    cfg = reproduce.preset("smoke", **SLICE)
-    return dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, eval_episodes=2))
 
 
 # --- config and data budget ---------------------------------------------------------------------------------
@@ -45,39 +40,40 @@ def _slice():
 ])
 def test_study_config_names_the_bad_value(field, value, words):
     with pytest.raises(ValueError, match="StudyConfig") as e:
-        reproduce.preset("smoke", **{field: value})
+        presets.study("smoke", **{field: value})
     assert words in str(e.value)
 
 
 def test_unknown_preset_and_field():
-    with pytest.raises(ValueError, match="unknown reproduce preset 'gpu'"):
-        reproduce.preset("gpu")
+    with pytest.raises(ValueError, match="unknown preset 'gpu'"):
+        presets.study("gpu")
     with pytest.raises(ValueError, match="unknown StudyConfig field"):
-        reproduce.preset("smoke", epochs=3)
+        presets.study("smoke", epochs=3)
 
 
 def test_config_round_trips_through_json():
-    for name in reproduce.PRESETS:
-        cfg = reproduce.preset(name)
+    for name in presets.names():
+        cfg = presets.study(name)
         assert reproduce.config_from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 5, 10, 40, 120])
 @pytest.mark.parametrize("rounds", [1, 2, 6])
 def test_scratch_trains_on_exactly_n_new_episodes_with_the_adaptation_arms_configs(n, rounds):
-    cfg = reproduce.preset("cpu", scratch_rounds=rounds)
+    cfg = presets.study("cpu", scratch_rounds=rounds)
     cell = reproduce.Cell(camera=2, arm="scratch", episodes=n, seed=1)
     t = reproduce.scratch_config(cfg, cell)
     assert t.total_episodes == n  # demos + DAgger rollouts: N in all
     assert t.rounds == min(rounds, n) and t.camera == reproduce.cameras.CANONICAL[2]
     assert t.eval_episodes == 0 and t.epochs == cfg.train.epochs
     # the same object configurations as the fine-tune / MAML arms' N episodes for this seed
-    seed = cfg.train.seed + 1 + adapt.ADAPT_SEED_OFFSET
-    np.testing.assert_array_equal(train.train_object_configs(t), objects.sample_object_configs(seed, n))
+    seed = cfg.train.seed + 1 + 4_000_037  # the adaptation stage's offset, pinned
+    assert seed == seeding.stage_seed(cfg.train.seed + 1, seeding.Stage.ADAPT)
+    np.testing.assert_array_equal(dagger.train_object_configs(t), objects.sample_object_configs(seed, n))
 
 
 def test_plan_runs_zero_shot_then_meta_then_whole_seeds():
-    cfg = reproduce.preset("cpu")
+    cfg = presets.study("cpu")
     tasks = reproduce.plan(cfg)
     kinds = [k for k, _ in tasks]
     assert kinds[0] == "baseline" and kinds[1:7] == ["zero_shot"] * 6 and kinds[7] == "meta"
@@ -106,7 +102,7 @@ def _rows():
 
 
 def test_aggregate_reach_and_verdict_from_known_numbers():
-    cfg = reproduce.preset("cpu")
+    cfg = presets.study("cpu")
     rows = _rows()
     summary = report.aggregate(rows, [1, 2])
     s = next(s for s in summary if s["camera"] == 1 and s["arm"] == "maml" and s["episodes"] == 10)
@@ -126,52 +122,44 @@ def test_aggregate_reach_and_verdict_from_known_numbers():
     assert report.verdict(None, 10, 40)[0] is False
 
 
-# --- end to end -------------------------------------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def smoke_baseline(tmp_path_factory):
-    run = tmp_path_factory.mktemp("study") / "baseline"
-    train.train(_slice().train, run, progress=False, log=None)
-    return run
-
-
-@pytest.fixture(scope="module")
-def study_a(smoke_baseline):
-    out = smoke_baseline.parent / "a"
-    reproduce.reproduce(_slice(), out, baseline=smoke_baseline, progress=False, log=None)
-    return out
-
-
-def test_study_outputs_are_read_from_its_cells(study_a):
-    rows = json.loads((study_a / "results.json").read_text())
+# --- end to end ---------------------------------------------------------------------------------------------
+def test_study_outputs_are_read_from_its_cells(study_run):
+    rows = json.loads((study_run / "results.json").read_text())
     assert sorted((r["camera"], r["arm"]) for r in rows if r["arm"] == "none") == [(c, "none") for c in range(6)]
     arms = {r["arm"]: r for r in rows if r["arm"] != "none"}
     assert set(arms) == {"scratch", "finetune", "maml"} and all(r["episodes"] == 1 for r in arms.values())
     losses = [arms[a]["final_loss"] for a in ("scratch", "finetune", "maml")]
     assert all(math.isfinite(v) and v > 0 for v in losses) and len(set(losses)) == 3
     assert all(r["closed_loop_episodes"] == 2 for r in arms.values())
-    # every cell also scores the learner against the expert's label at the states its own rollouts reached
-    assert all(0 <= r["on_policy_accuracy"] <= 1 and r["on_policy_lo"] <= r["on_policy_accuracy"] <= r["on_policy_hi"]
-               for r in rows)
-    csv = (study_a / "results.csv").read_text().splitlines()
-    assert csv[0].startswith("camera,arm,episodes,seed,closed_loop_success") and len(csv) == 1 + 6 + 3
-    assert csv[0].endswith(",on_policy_accuracy,on_policy_lo,on_policy_hi")
-    text = (study_a / "report.md").read_text()
+    # every cell also scores the learner against the expert's label at the states its own rollouts reached: the
+    # Wilson interval of 2 episodes x 40 steps (scipy's)
+    for r in rows:
+        assert_wilson(r["on_policy_accuracy"], r["on_policy_lo"], r["on_policy_hi"], n=2 * 40)
+        assert_wilson(r["closed_loop_success"], r["closed_loop_lo"], r["closed_loop_hi"], n=2)
+    csv = (study_run / "results.csv").read_text().splitlines()
+    assert csv[0] == ",".join(report.RESULT_FIELDS) and len(csv) == 1 + 6 + 3
+    text = (study_run / "report.md").read_text()
     assert "Episodes needed to reach the baseline level" in text and "Cells finished: 3 of 3" in text
-    assert (study_a / "figure2.png").stat().st_size > 10_000 and not (study_a / "work").exists()
+    assert (study_run / "figure2.png").stat().st_size > 10_000 and not (study_run / "work").exists()
 
 
-def test_same_seed_gives_a_byte_identical_csv(smoke_baseline, study_a):
-    out = smoke_baseline.parent / "b"
-    reproduce.reproduce(_slice(), out, baseline=smoke_baseline, progress=False, log=None)
-    assert (out / "results.csv").read_bytes() == (study_a / "results.csv").read_bytes()
-    assert (out / "summary.csv").read_bytes() == (study_a / "summary.csv").read_bytes()
+def test_the_zero_shot_row_at_the_baseline_camera_is_the_baseline_runs_own_score(study_run, smoke_run):
+    """One scoring path: the study's camera-0 zero-shot cell scores the baseline as training did (the same
+    configurations, seed and batch sizes), so its figures equal the run's final round."""
+    rows = json.loads((study_run / "results.json").read_text())
+    zs = next(r for r in rows if r["arm"] == "none" and r["camera"] == 0)
+    last = json.loads((smoke_run / "metrics.json").read_text())[-1]
+    for k in ("closed_loop_success", "on_policy_accuracy", "action_accuracy"):
+        assert zs[k] == last[k], k
 
 
-@pytest.mark.slow
-def test_sigkill_midway_then_resume_gives_the_same_csv(smoke_baseline, study_a):
-    out = smoke_baseline.parent / "killed"
-    cmd = [sys.executable, "-m", "mjx_visuomotor.cli", "reproduce", "--preset", "smoke", "--baseline",
-           str(smoke_baseline), *SLICE_FLAGS, "--out", str(out), "--no-progress"]
+def test_a_saved_config_killed_midway_then_resumed_gives_the_same_csv(smoke_run, study_run):
+    """The study's saved config run again from the command line, SIGKILLed after the zero-shot stage and one
+    cell, then `--resume RUN` alone: byte-identical results.csv and summary.csv (so the same seed gives the same
+    file, a saved config reruns to it, and a kill loses nothing)."""
+    out = smoke_run.parent / "killed"
+    cmd = [sys.executable, "-m", "mjx_visuomotor.cli", "reproduce", "--config", str(study_run / "config.json"),
+           "--baseline", str(smoke_run), "--out", str(out), "--no-progress"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     deadline = time.time() + 300
     while time.time() < deadline and proc.poll() is None:
@@ -184,17 +172,20 @@ def test_sigkill_midway_then_resume_gives_the_same_csv(smoke_baseline, study_a):
     done = len(list((out / "cells").glob("*.json")))
     assert 7 <= done < 9
     assert cli.main(["reproduce", "--resume", str(out), "--no-progress"]) == 0  # its own config and baseline
-    assert (out / "results.csv").read_bytes() == (study_a / "results.csv").read_bytes()
+    assert (out / "results.csv").read_bytes() == (study_run / "results.csv").read_bytes()
+    assert (out / "summary.csv").read_bytes() == (study_run / "summary.csv").read_bytes()
+    saved = json.loads((out / "config.json").read_text())["reproduce"]
+    assert saved == json.loads((study_run / "config.json").read_text())["reproduce"]
 
 
 # --- the command line refuses bad values before any work ----------------------------------------------------
 @pytest.mark.parametrize("argv, words", [
-    (["--heldout-cameras", "0"], "heldout_cameras=(0,)"),
+    (["--heldout-cameras", "0"], "--heldout-cameras 0: must be distinct canonical camera indices 1 to 5"),
     (["--heldout-cameras", "1,x"], "comma-separated integers"),
     (["--episodes", "10,5"], "increasing"),
     (["--arms", "maml,nope"], "nope"),
-    (["--seeds", "0"], "seeds=0"),
-    (["--eval-episodes", "0"], "eval_episodes"),
+    (["--seeds", "0"], "--seeds must be >= 1 and <= 100, got 0"),
+    (["--eval-episodes", "0"], "--eval-episodes must be >= 1"),
     (["--resume", "--overwrite"], "contradict"),
 ])
 def test_cli_refuses_bad_values(argv, words, tmp_path, capsys):
@@ -207,30 +198,20 @@ def test_cli_refuses_bad_values(argv, words, tmp_path, capsys):
     assert not (tmp_path / "r").exists()
 
 
-def test_cli_baseline_problems_are_named(smoke_baseline, tmp_path, capsys):
+def test_cli_baseline_problems_are_named(smoke_run, tmp_path, capsys):
     assert cli.main(["reproduce", "--baseline", str(tmp_path / "nope"), "--out", str(tmp_path / "r")]) == 1
     assert "no such train-baseline run folder" in capsys.readouterr().err
     # a baseline trained with another TrainConfig than the preset's
-    assert cli.main(["reproduce", "--preset", "cpu", "--baseline", str(smoke_baseline), "--out",
+    assert cli.main(["reproduce", "--preset", "cpu", "--baseline", str(smoke_run), "--out",
                      str(tmp_path / "r")]) == 1
     err = capsys.readouterr().err
-    assert "TrainConfig differs from the study's" in err and "demos: 8 vs 40" in err
+    assert "TrainConfig differs from the study's" in err and "demos: 4 vs 40" in err
     assert not (tmp_path / "r").exists()
     # a non-empty run folder needs --resume or --overwrite
     (tmp_path / "r").mkdir()
     (tmp_path / "r" / "x").write_text("x")
     assert cli.main(["reproduce", "--out", str(tmp_path / "r")]) == 2
     assert "pass --resume" in capsys.readouterr().err
-
-
-@pytest.mark.slow
-def test_a_saved_config_reruns_to_the_same_csv(smoke_baseline, study_a):
-    out = smoke_baseline.parent / "rerun"
-    assert cli.main(["reproduce", "--config", str(study_a / "config.json"), "--baseline", str(smoke_baseline),
-                     "--out", str(out), "--no-progress"]) == 0
-    assert (out / "results.csv").read_bytes() == (study_a / "results.csv").read_bytes()
-    saved = json.loads((out / "config.json").read_text())["reproduce"]
-    assert saved == json.loads((study_a / "config.json").read_text())["reproduce"]
 
 
 @pytest.mark.parametrize("argv, words", [
@@ -255,7 +236,7 @@ def test_study_config_accepts_exactly_valid_values(cams, eps, seeds):
     valid = (bool(cams) and all(1 <= c <= 5 for c in cams) and len(set(cams)) == len(cams)
              and bool(eps) and all(e >= 1 for e in eps) and eps == sorted(set(eps)) and 1 <= seeds <= 100)
     try:
-        cfg = reproduce.preset("smoke", heldout_cameras=tuple(cams), episodes=tuple(eps), seeds=seeds)
+        cfg = presets.study("smoke", heldout_cameras=tuple(cams), episodes=tuple(eps), seeds=seeds)
     except ValueError as e:
         assert not valid, e
         assert "StudyConfig." in str(e)
@@ -264,37 +245,36 @@ def test_study_config_accepts_exactly_valid_values(cams, eps, seeds):
         assert reproduce.config_from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
 
 
-def test_a_finished_meta_run_of_another_config_is_refused(study_a, tmp_path):
+def test_a_finished_meta_run_of_another_config_is_refused(study_run, tmp_path):
     import shutil
 
     copy = tmp_path / "copy"
-    shutil.copytree(study_a, copy)
+    shutil.copytree(study_run, copy)
     cfg_path = copy / "meta-cam1" / "config.json"
     saved = json.loads(cfg_path.read_text())
     saved["meta_train"]["seed"] = 5
     cfg_path.write_text(json.dumps(saved))
     with pytest.raises(ValueError, match=r"finished meta-train run of another config: seed: 5 vs 0"):
-        reproduce.reproduce(_slice(), copy, resume=True, progress=False, log=None)
+        reproduce.reproduce(study_slice(), copy, resume=True, progress=False, log=None)
 
 
-def test_cells_at_one_camera_share_one_rendering_of_the_heldout_episodes(smoke_baseline, tmp_path):
-    """`adapt.heldout_at` renders the baseline's held-out episodes once; scoring on it equals the per-call path."""
+def test_cells_at_one_camera_share_one_rendering_of_the_heldout_episodes(smoke_run, tmp_path):
+    """`BaselineRun.heldout_at` renders the baseline's held-out episodes once per camera; scoring on that file is
+    what every cell at the camera does."""
     from mjx_visuomotor import cameras, data
-    from mjx_visuomotor.learn import meta_train
 
-    base = meta_train.load_baseline(smoke_baseline)
-    cfg = dataclasses.replace(_slice().adapt, eval_episodes=0, render_workers=1)
-    own = train.RunLayout(smoke_baseline).heldout
-    assert adapt.heldout_at(base, cameras.CANONICAL[0], tmp_path / "h0.hdf5") == own  # has that view already
+    base = baseline.load(smoke_run)
+    own = baseline.RunLayout(smoke_run).heldout
+    assert base.heldout_at(cameras.CANONICAL[0], tmp_path / "h0.hdf5") == own  # has that view already
     assert not (tmp_path / "h0.hdf5").exists()
-    shared = adapt.heldout_at(base, cameras.CANONICAL[1], tmp_path / "h1.hdf5", 1)
+    shared = base.heldout_at(cameras.CANONICAL[1], tmp_path / "h1.hdf5", 1)
     assert shared == tmp_path / "h1.hdf5" and data.find_cameras(shared, cameras.CANONICAL[1])
-    a = adapt.evaluate_at(base["params"], base, cameras.CANONICAL[1], cfg, tmp_path)
-    b = adapt.evaluate_at(base["params"], base, cameras.CANONICAL[1], cfg, tmp_path, heldout=shared)
-    assert a["action_accuracy"]["correct"] == b["action_accuracy"]["correct"]
-    assert a["action_accuracy"]["n"] == b["action_accuracy"]["n"] > 0
-    with pytest.raises(ValueError, match="has no external view at"):
-        adapt.evaluate_at(base["params"], base, cameras.CANONICAL[2], cfg, tmp_path, heldout=shared)
+    again = base.heldout_at(cameras.CANONICAL[1], tmp_path / "h1-again.hdf5", 1)
+    a = base.score(base.params, cameras.CANONICAL[1], heldout=shared).action_accuracy
+    b = base.score(base.params, cameras.CANONICAL[1], heldout=again).action_accuracy
+    assert a["correct"] == b["correct"] and a["n"] == b["n"] == 2 * 40
+    with pytest.raises(ValueError, match="no image camera has the configuration"):
+        base.score(base.params, cameras.CANONICAL[2], heldout=shared)
 
 
 def test_the_study_bar_moves_inside_a_long_task():
@@ -322,6 +302,6 @@ def test_the_cpu_study_preset_is_the_config_its_committed_results_were_measured_
     saved = json.loads((pathlib.Path(__file__).resolve().parents[1] / "benchmarks/results/reproduce_cpu/config.json")
                        .read_text())["reproduce"]
     saved = {k: v for k, v in saved.items() if k != "baseline"}
-    cfg = reproduce.preset("cpu")
-    assert train.config_diff(saved, json.loads(json.dumps(cfg.to_dict()))) == []
-    assert cfg.train.lr_schedule == "constant" and presets.CPU.lr_schedule == "cosine"
+    cfg = presets.study("cpu")
+    assert runs.config_diff(saved, json.loads(json.dumps(cfg.to_dict()))) == []
+    assert cfg.train.lr_schedule == "constant" and presets.baseline("cpu").lr_schedule == "cosine"

@@ -180,7 +180,6 @@ def test_rollout_validates_before_work(c_env, renderer):
         next(run(record_images=False).episodes())
 
 
-@pytest.mark.slow
 def test_rollout_runs_on_the_mjx_backend(mjx_env):
     """The same host loop drives MJX's batched step (about a minute of compiling on CPU)."""
     with Renderer(mjx_env.model, SIZE, SIZE, max_batch=2, max_cameras=1) as r:

@@ -10,13 +10,16 @@ import sys
 
 import pytest
 
+from conftest import SMOKE, SMOKE_RUN_FLAGS
+
 from mjx_visuomotor import cli, presets
-from mjx_visuomotor.learn import checkpoint, train
+from mjx_visuomotor.app import baseline, runs
+from mjx_visuomotor.learn import checkpoint
 
 HOLDER = """
 import pathlib, sys, time
-from mjx_visuomotor.learn import train
-train.prepare_folder(pathlib.Path(sys.argv[1]), "test", {"a": 1}, resume=False, overwrite=False)
+from mjx_visuomotor.app import runs
+runs.prepare_folder(pathlib.Path(sys.argv[1]), "test", {"a": 1}, resume=False, overwrite=False)
 print("ready", flush=True)
 time.sleep(60)
 """
@@ -28,26 +31,27 @@ def test_a_folder_in_use_by_another_process_is_refused_then_free_after_it_dies(t
     try:
         assert child.stdout.readline().strip() == "ready"
         for resume, overwrite in ((True, False), (False, True)):
-            with pytest.raises(train.RunFolderError, match=rf"in use by another process \(pid {child.pid}\)"):
-                train.prepare_folder(root, "test", {"a": 1}, resume=resume, overwrite=overwrite)
+            with pytest.raises(runs.RunFolderError, match=rf"in use by another process \(pid {child.pid}\)"):
+                runs.prepare_folder(root, "test", {"a": 1}, resume=resume, overwrite=overwrite)
         assert (root / "config.json").is_file()  # --overwrite was refused before deleting anything
     finally:
         child.kill()
         child.wait()
-    train.prepare_folder(root, "test", {"a": 1}, resume=True, overwrite=False)  # the lock died with its holder
-    train.prepare_folder(root, "test", {"a": 1}, resume=True, overwrite=False)  # and this process may re-enter
+    runs.prepare_folder(root, "test", {"a": 1}, resume=True, overwrite=False)  # the lock died with its holder
+    runs.prepare_folder(root, "test", {"a": 1}, resume=True, overwrite=False)  # and this process may re-enter
 
 
 def test_an_overflowing_loss_stops_training_naming_round_epoch_and_step(tmp_path):
-    cfg = dataclasses.replace(presets.SMOKE, learning_rate=1e30, rounds=1, eval_episodes=0)
+    cfg = dataclasses.replace(SMOKE, learning_rate=1e30, rounds=1, eval_episodes=0)
     with pytest.raises(FloatingPointError, match=r"training round 0, epoch 0, step \d+: the loss is nan"):
-        train.train(cfg, tmp_path / "run", progress=False, log=None)
+        baseline.train_baseline(cfg, tmp_path / "run", progress=False, log=None)
     assert checkpoint.latest(tmp_path / "run" / "checkpoints") is None
 
 
 def test_the_cli_reports_a_numerical_fault_as_a_runtime_error(tmp_path, capsys, monkeypatch):
-    real = presets.get
-    monkeypatch.setattr(presets, "get", lambda name, **kw: dataclasses.replace(real(name, **kw), learning_rate=1e30))
+    real = presets.baseline
+    monkeypatch.setattr(presets, "baseline", lambda name, **kw: dataclasses.replace(real(name, **kw),
+                                                                                   learning_rate=1e30))
     rc = cli.main(["train-baseline", "--preset", "smoke", "--rounds", "1", "--eval-episodes", "0", "--out",
                    str(tmp_path / "run"), "--no-progress"])
     assert rc == 1
@@ -81,39 +85,34 @@ def _same_leaves(a, b) -> bool:
 METRIC_COLUMNS = ("round", "episodes", "samples", "train_loss", "action_accuracy", "closed_loop_success")
 
 
-@pytest.mark.slow
-def test_train_baseline_sigkilled_after_a_round_resumes_to_the_same_parameters(tmp_path):
+def test_train_baseline_sigkilled_after_a_round_resumes_to_the_same_parameters(smoke_run, tmp_path):
+    """The session's smoke run is the reference: the same command SIGKILLed after round 0, then --resume."""
     import csv
 
-    flags = ["train-baseline", "--preset", "smoke", "--eval-episodes", "2", "--no-progress"]
-    assert cli.main([*flags, "--out", str(tmp_path / "ref")]) == 0
+    flags = ["train-baseline", *SMOKE_RUN_FLAGS]
     killed = tmp_path / "killed"
     _kill_when([sys.executable, "-m", "mjx_visuomotor.cli", *flags, "--out", str(killed)],
                lambda: checkpoint.latest(killed / "checkpoints") is not None)
     assert checkpoint.rounds(killed / "checkpoints") == [0]
     assert cli.main([*flags, "--out", str(killed), "--resume"]) == 0
-    ref, res = (checkpoint.load_policy(checkpoint.latest(d / "checkpoints"))[0] for d in (tmp_path / "ref", killed))
+    ref, res = (checkpoint.load_policy(checkpoint.latest(d / "checkpoints"))[0] for d in (smoke_run, killed))
     assert _same_leaves(ref, res)
     rows = [[{k: r[k] for k in METRIC_COLUMNS} for r in csv.DictReader(open(d / "metrics.csv"))]
-            for d in (tmp_path / "ref", killed)]
+            for d in (smoke_run, killed)]
     assert rows[0] == rows[1] and len(rows[0]) == 2
 
 
-@pytest.mark.slow
-def test_meta_train_sigkilled_midway_resumes_to_the_same_meta_parameters(tmp_path):
-    from mjx_visuomotor.learn import meta_train
+def test_meta_train_sigkilled_midway_resumes_to_the_same_meta_parameters(smoke_run, tmp_path):
+    from mjx_visuomotor.app import meta_train
 
-    base = tmp_path / "base"
-    assert cli.main(["train-baseline", "--preset", "smoke", "--eval-episodes", "0", "--out", str(base),
-                     "--no-progress"]) == 0
-    flags = ["meta-train", "--baseline", str(base), "--preset", "smoke", "--meta-steps", "12", "--eval-every", "2",
-             "--no-progress"]
+    flags = ["meta-train", "--baseline", str(smoke_run), "--preset", "smoke", "--meta-steps", "12", "--eval-every",
+             "2", "--no-progress", "--workers", "1"]
     assert cli.main([*flags, "--out", str(tmp_path / "ref")]) == 0
     killed = tmp_path / "killed"
     _kill_when([sys.executable, "-m", "mjx_visuomotor.cli", *flags, "--out", str(killed)],
                lambda: checkpoint.latest(killed / "checkpoints", "step") is not None)
     assert 2 in checkpoint.rounds(killed / "checkpoints", "step") and not (killed / "summary.json").exists()
     assert cli.main([*flags, "--out", str(killed), "--resume"]) == 0
-    a, b = (meta_train.load_meta(d)["meta_params"] for d in (tmp_path / "ref", killed))
+    a, b = (meta_train.load(d).meta_params for d in (tmp_path / "ref", killed))
     assert _same_leaves(a, b)
     assert (tmp_path / "ref" / "metrics.csv").read_text().count("\n") == (killed / "metrics.csv").read_text().count("\n")

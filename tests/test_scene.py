@@ -35,13 +35,35 @@ def test_meshes_come_from_the_installed_wheel():
     assert (root / "meshes" / "collision" / "link0.stl").is_file()
 
 
-def test_build_is_deterministic_and_mjcf_roundtrips(tmp_path):
+# The compiled scene's content hash (every physics and pixel field, `scene.model_hash`), pinned: datasets store it
+# to detect a scene that changed under them. If a change to the scene is intended, this value changes with it.
+SCENE_HASH = "9d197b6db67b7b88"
+
+
+def test_build_is_deterministic_and_pinned():
     a = scene.build_spec().compile()
     b = scene.build_spec().compile()
-    assert scene.model_hash(a) == scene.model_hash(b)
-    path = scene.write_mjcf(tmp_path / "scene.xml")
-    m = mujoco.MjModel.from_xml_path(str(path))
-    assert (m.nq, m.nu, m.ngeom, m.npair) == (a.nq, a.nu, a.ngeom, a.npair)
+    assert scene.model_hash(a) == scene.model_hash(b) == SCENE_HASH
+
+
+def test_the_written_mjcf_is_the_same_physics(tmp_path):
+    """The MJCF `mjxv scene` writes compiles to the same model (every field the physics uses, to the precision
+    the XML carries) and steps the same way."""
+    a = scene.build_spec().compile()
+    m = mujoco.MjModel.from_xml_path(str(scene.write_mjcf(tmp_path / "scene.xml")))
+    assert (m.nq, m.nv, m.nu, m.nbody, m.ngeom, m.npair, m.ncam, m.nmesh) == (
+        a.nq, a.nv, a.nu, a.nbody, a.ngeom, a.npair, a.ncam, a.nmesh)
+    for field in ("body_mass", "body_inertia", "body_pos", "geom_size", "geom_friction", "geom_pos", "jnt_range",
+                  "dof_damping", "actuator_gainprm", "actuator_biasprm", "actuator_ctrlrange", "cam_fovy",
+                  "pair_friction", "key_qpos"):
+        np.testing.assert_allclose(getattr(m, field), getattr(a, field), rtol=1e-5, atol=1e-7, err_msg=field)
+    assert (m.opt.timestep, m.opt.solver, m.opt.integrator) == (a.opt.timestep, a.opt.solver, a.opt.integrator)
+    da, dm = mujoco.MjData(a), mujoco.MjData(m)
+    for model, d in ((a, da), (m, dm)):
+        mujoco.mj_resetDataKeyframe(model, d, 0)
+        d.ctrl[:] = model.key_ctrl[0] + 0.05  # move every joint a little from the home pose
+        mujoco.mj_step(model, d, 200)
+    np.testing.assert_allclose(dm.qpos, da.qpos, atol=1e-5)
 
 
 def test_home_pose_points_the_fingers_down():

@@ -1,4 +1,5 @@
-"""BC + DAgger (`learn.train`), the presets and the training step: real runs at toy size."""
+"""BC + DAgger (`learn.dagger`, run in a folder by `app.baseline`), the presets and the training step: real runs at
+toy size, on the session's smoke baseline (conftest.smoke_run)."""
 
 import dataclasses
 import json
@@ -9,15 +10,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import SMOKE, assert_wilson
 
 import mjx_visuomotor  # noqa: F401 - XLA flags first
 from mjx_visuomotor import presets
-from mjx_visuomotor.learn import checkpoint, nets, policy, step, train
+from mjx_visuomotor.app import baseline, runs
+from mjx_visuomotor.learn import checkpoint, dagger, nets, policy, step
 from mjx_visuomotor.sim import env as envm
 from mjx_visuomotor.sim import expert
 from mjx_visuomotor.sim import state as statem
-
-TINY = dataclasses.replace(presets.SMOKE, eval_episodes=2, heldout_episodes=1)
 
 
 def _leaves_equal(a, b) -> bool:
@@ -25,29 +26,15 @@ def _leaves_equal(a, b) -> bool:
     return len(la) == len(lb) and all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb))
 
 
-PROGRESS: list[float] = []  # what full_run's on_progress received
-
-
-@pytest.fixture(scope="module")
-def full_run(tmp_path_factory):
-    root = tmp_path_factory.mktemp("run") / "full"
-    summary = train.train(TINY, root, progress=False, log=None, on_progress=PROGRESS.append)
-    return root, summary
-
-
-def test_progress_is_reported_after_every_round(full_run):
-    assert PROGRESS == train.round_progress(TINY) and len(PROGRESS) == TINY.rounds
-    assert all(a < b for a, b in zip(PROGRESS, PROGRESS[1:])) and PROGRESS[-1] == 1.0
-
-
-def test_total_steps_is_what_a_run_takes(full_run):
-    _, summary = full_run
-    assert sum(h["steps"] for h in summary["history"]) == TINY.total_steps
-    assert presets.CPU.total_steps == 5000  # 10 epochs x (3200 + 4800 + 6400 + 8000 + 9600) / 64
-    constant = dataclasses.replace(presets.CPU, lr_schedule="constant")
+def test_total_steps_is_what_a_run_takes(smoke_run):
+    history = json.loads((smoke_run / "metrics.json").read_text())
+    assert sum(h["steps"] for h in history) == SMOKE.total_steps == 2 * (160 // 64) + 2 * (240 // 64)
+    cpu = presets.baseline("cpu")
+    assert cpu.total_steps == 5000  # 10 epochs x (3200 + 4800 + 6400 + 8000 + 9600) / 64
+    constant = dataclasses.replace(cpu, lr_schedule="constant")
     assert "lr_schedule" not in constant.to_dict()  # run folders saved before the field compare equal
-    assert presets.CPU.lr_schedule == "cosine"
-    assert train.config_from_dict(json.loads(json.dumps(presets.CPU.to_dict()))) == presets.CPU
+    assert cpu.lr_schedule == "cosine"
+    assert dagger.config_from_dict(json.loads(json.dumps(cpu.to_dict()))) == cpu
 
 
 def test_cosine_schedule_decays_adams_step_to_one_percent():
@@ -69,14 +56,14 @@ def test_cosine_schedule_decays_adams_step_to_one_percent():
 
 
 def test_beta_schedules():
-    lin = train.LinearBeta(4)
+    lin = dagger.LinearBeta(4)
     assert [lin(r) for r in range(6)] == [1.0, 0.75, 0.5, 0.25, 0.0, 0.0]
-    assert [train.ConstantBeta(1.0)(r) for r in range(3)] == [1.0, 1.0, 1.0]
-    assert [train.ConstantBeta(0.3)(r) for r in range(3)] == [1.0, 0.3, 0.3]
+    assert [dagger.ConstantBeta(1.0)(r) for r in range(3)] == [1.0, 1.0, 1.0]
+    assert [dagger.ConstantBeta(0.3)(r) for r in range(3)] == [1.0, 0.3, 0.3]
     with pytest.raises(ValueError, match="rampdown_rounds=0"):
-        train.LinearBeta(0)
+        dagger.LinearBeta(0)
     with pytest.raises(ValueError, match="value=1.5"):
-        train.ConstantBeta(1.5)
+        dagger.ConstantBeta(1.5)
 
 
 @pytest.mark.parametrize("field, value, match", [
@@ -88,22 +75,26 @@ def test_beta_schedules():
 ])
 def test_config_refuses_bad_values(field, value, match):
     with pytest.raises(ValueError, match=match):
-        dataclasses.replace(presets.SMOKE, **{field: value})
+        dataclasses.replace(presets.baseline("smoke"), **{field: value})
 
 
 def test_configs_round_trip_through_json():
-    for cfg in presets.PRESETS.values():
-        back = train.config_from_dict(json.loads(json.dumps(cfg.to_dict())))
+    assert presets.names() == ("cpu", "paper", "smoke")
+    for name in presets.names():
+        cfg = presets.baseline(name)
+        back = dagger.config_from_dict(json.loads(json.dumps(cfg.to_dict())))
         assert back == cfg
     with pytest.raises(ValueError, match="unknown field"):
-        train.config_from_dict({**presets.SMOKE.to_dict(), "epoch": 3})
+        dagger.config_from_dict({**SMOKE.to_dict(), "epoch": 3})
     with pytest.raises(ValueError, match="unknown preset 'fast'"):
-        presets.get("fast")
-    assert presets.get("cpu", seed=3).seed == 3
+        presets.baseline("fast")
+    with pytest.raises(ValueError, match=r"unknown TrainConfig field\(s\) \['epoch'\]"):
+        presets.baseline("cpu", epoch=3)
+    assert presets.baseline("cpu", seed=3).seed == 3
 
 
 def test_paper_preset_is_the_papers_numbers():
-    p = presets.PAPER
+    p = presets.baseline("paper")
     assert (p.rounds, p.epochs, p.batch_size, p.image_size) == (6, 15, 250, 84)
     assert p.policy.encoder.width == 64 and p.policy.encoder.head == "avgpool"
     shapes = jax.eval_shape(lambda: nets.init(jax.random.PRNGKey(0), p.policy.encoder, 84))
@@ -153,34 +144,37 @@ def test_bc_gradients_reach_every_parameter_and_a_tiny_run_learns():
     assert float(m["gripper_accuracy"]) > 0.8  # chance is ~0.5
 
 
-def test_run_folder_has_every_output(full_run):
-    root, summary = full_run
-    layout = train.RunLayout(root)
+def test_run_folder_has_every_output(smoke_run):
+    layout = baseline.RunLayout(smoke_run)
+    summary = json.loads(layout.summary.read_text())
     for p in (layout.config, layout.metrics_csv, layout.metrics_json, layout.curve, layout.summary,
               layout.heldout, layout.round_data(0), layout.round_data(1)):
         assert p.is_file(), p
     assert checkpoint.rounds(layout.checkpoints) == [0, 1]
     history = json.loads(layout.metrics_json.read_text())
     assert [h["round"] for h in history] == [0, 1]
-    assert [h["episodes"] for h in history] == [TINY.demos, TINY.demos + TINY.episodes_per_round]
-    for h in history:
-        assert 0 <= h["action_accuracy_lo"] <= h["action_accuracy"] <= h["action_accuracy_hi"] <= 1
-        assert h["closed_loop_episodes"] == TINY.eval_episodes and h["samples"] > 0
-        assert 0 <= h["on_policy_lo"] <= h["on_policy_accuracy"] <= h["on_policy_hi"] <= 1
-    assert layout.metrics_csv.read_text().splitlines()[0].startswith("round,beta,episodes")
+    assert [h["episodes"] for h in history] == [SMOKE.demos, SMOKE.demos + SMOKE.episodes_per_round]
+    steps = SMOKE.heldout_episodes * SMOKE.env.episode_length
+    for h in history:  # every interval is the Wilson interval of its count (scipy's, not the package's)
+        assert_wilson(h["action_accuracy"], h["action_accuracy_lo"], h["action_accuracy_hi"], steps)
+        assert_wilson(h["closed_loop_success"], h["closed_loop_lo"], h["closed_loop_hi"], SMOKE.eval_episodes)
+        assert_wilson(h["on_policy_accuracy"], h["on_policy_lo"], h["on_policy_hi"],
+                      SMOKE.eval_episodes * SMOKE.env.episode_length)
+        assert h["closed_loop_episodes"] == SMOKE.eval_episodes and h["samples"] == 40 * h["episodes"]
+    assert layout.metrics_csv.read_text().splitlines()[0] == ",".join(dagger.METRIC_FIELDS)
     assert layout.curve.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert summary["rounds"] == 2 and summary["checkpoint"].endswith("round_001")
-    assert json.loads(layout.config.read_text())["train"] == json.loads(json.dumps(TINY.to_dict()))
+    assert summary["closed_loop_success"] == history[-1]["closed_loop_success"]
+    assert json.loads(layout.config.read_text())["train"] == json.loads(json.dumps(SMOKE.to_dict()))
 
 
-def test_dagger_stores_the_experts_label_not_the_executed_action(full_run):
-    root, _ = full_run
-    path = train.RunLayout(root).round_data(1)  # beta = 0: the learner executed every action
-    model = envm.make_env(TINY.env).model
+def test_dagger_stores_the_experts_label_not_the_executed_action(smoke_run):
+    path = baseline.RunLayout(smoke_run).round_data(1)  # beta = 0: the learner executed every action
+    model = envm.make_env(SMOKE.env).model
     lay = statem.state_layout(model, statem.STATE_SPEC)
     with h5py.File(path, "r") as f:
         demos = [f["data"][k] for k in f["data"]]
-        assert len(demos) == TINY.episodes_per_round
+        assert len(demos) == SMOKE.episodes_per_round
         for g in demos:
             labels, executed = g["actions"][()], g["executed_actions"][()]
             states, ee, grip = g["states"][()], g["obs"]["ee_pos"][()], g["obs"]["gripper"][()]
@@ -190,47 +184,54 @@ def test_dagger_stores_the_experts_label_not_the_executed_action(full_run):
             # ... and the label is the expert's action at the state the learner reached.
             kin = types.SimpleNamespace(ee_pos=ee, gripper=grip[..., 0], cube_pos=states[:, lay["QPOS"]][:, 9:12],
                                         target_pos=states[:, lay["MOCAP_POS"]])
-            want = expert.expert_action(kin, expert.ExpertConfig(cube_half_size=TINY.env.scene.cube_half_size))
+            want = expert.expert_action(kin, expert.ExpertConfig(cube_half_size=SMOKE.env.scene.cube_half_size))
             np.testing.assert_allclose(labels, np.asarray(want), atol=1e-5)
 
 
-def test_checkpoints_load_as_a_policy(full_run):
-    root, _ = full_run
-    params, cfg, meta = checkpoint.load_policy(checkpoint.latest(train.RunLayout(root).checkpoints))
-    assert cfg == dataclasses.replace(TINY.policy, image_size=TINY.image_size) and meta["round"] == 1 and meta["image_size"] == TINY.image_size
-    like = policy.init(jax.random.PRNGKey(0), TINY.policy, TINY.image_size)
+def test_checkpoints_load_as_a_policy(smoke_run):
+    params, cfg, meta = checkpoint.load_policy(checkpoint.latest(baseline.RunLayout(smoke_run).checkpoints))
+    assert cfg == dataclasses.replace(SMOKE.policy, image_size=SMOKE.image_size)
+    assert meta["round"] == 1 and meta["image_size"] == SMOKE.image_size
+    like = policy.init(jax.random.PRNGKey(0), SMOKE.policy, SMOKE.image_size)
     assert jax.tree.structure(params) == jax.tree.structure(like)
+    run = baseline.load(smoke_run)  # the typed run every later stage uses
+    assert _leaves_equal(run.params, params) and run.train == SMOKE and run.run == smoke_run.absolute()
+    assert (run.camera, run.eval_seed, run.rollout_batch, run.accuracy_batch) == (
+        SMOKE.camera, dagger.eval_seed(SMOKE), SMOKE.rollout_batch, SMOKE.batch_size)
     with pytest.raises(checkpoint.CheckpointError, match="not a checkpoint folder"):
-        checkpoint.load_policy(root)
+        checkpoint.load_policy(smoke_run)
     with pytest.raises(checkpoint.CheckpointError, match="no such folder"):
-        checkpoint.load_policy(root / "nope")
+        checkpoint.load_policy(smoke_run / "nope")
 
 
-def test_interrupted_and_resumed_run_ends_with_the_same_parameters(full_run, tmp_path, monkeypatch):
-    full_root, _ = full_run
+def test_interrupted_and_resumed_run_ends_with_the_same_parameters(smoke_run, tmp_path, monkeypatch):
+    """Ctrl-C during round 1's training, then --resume: the parameters and losses of the uninterrupted run."""
     root = tmp_path / "resumed"
-    real_fit = train._fit
+    real_fit = dagger.fit_round
+    progress: list[float] = []
 
     def fit_then_ctrl_c(cfg, train_step, params, opt_state, files, r, *a, **k):
         if r == 1:  # after round 1's rollouts are stored, during its training: as a Ctrl-C would
             raise KeyboardInterrupt
         return real_fit(cfg, train_step, params, opt_state, files, r, *a, **k)
 
-    monkeypatch.setattr(train, "_fit", fit_then_ctrl_c)
+    monkeypatch.setattr(dagger, "fit_round", fit_then_ctrl_c)
     with pytest.raises(KeyboardInterrupt):
-        train.train(TINY, root, progress=False, log=None)
-    assert checkpoint.rounds(train.RunLayout(root).checkpoints) == [0]
-    monkeypatch.setattr(train, "_fit", real_fit)
-    with pytest.raises(train.RunFolderError, match="not empty"):
-        train.train(TINY, root, progress=False, log=None)
-    with pytest.raises(train.RunFolderError, match="epochs: 2 vs 3"):
-        train.train(dataclasses.replace(TINY, epochs=3), root, resume=True, progress=False, log=None)
+        baseline.train_baseline(SMOKE, root, progress=False, log=None, on_progress=progress.append)
+    assert checkpoint.rounds(baseline.RunLayout(root).checkpoints) == [0]
+    monkeypatch.setattr(dagger, "fit_round", real_fit)
+    with pytest.raises(runs.RunFolderError, match="not empty"):
+        baseline.train_baseline(SMOKE, root, progress=False, log=None)
+    with pytest.raises(runs.RunFolderError, match="epochs: 2 vs 3"):
+        baseline.train_baseline(dataclasses.replace(SMOKE, epochs=3), root, resume=True, progress=False, log=None)
     lines = []
-    train.train(TINY, root, resume=True, progress=False, log=lines.append)
+    baseline.train_baseline(SMOKE, root, resume=True, progress=False, log=lines.append, on_progress=progress.append)
     assert any("resuming" in m for m in lines) and any("reusing" in m for m in lines)
-    a, _, _ = checkpoint.load_policy(checkpoint.latest(full_root / "checkpoints"))
+    assert progress == dagger.round_progress(SMOKE) == [160 / 400, 1.0]  # after every round, across the restart
+    a, _, _ = checkpoint.load_policy(checkpoint.latest(smoke_run / "checkpoints"))
     b, _, _ = checkpoint.load_policy(checkpoint.latest(root / "checkpoints"))
     assert _leaves_equal(a, b), "the resumed run's parameters differ from the uninterrupted run's"
-    ha = json.loads((full_root / "metrics.json").read_text())
+    ha = json.loads((smoke_run / "metrics.json").read_text())
     hb = json.loads((root / "metrics.json").read_text())
     assert [h["train_loss"] for h in ha] == [h["train_loss"] for h in hb]
+    assert [h["closed_loop_success"] for h in ha] == [h["closed_loop_success"] for h in hb]

@@ -29,7 +29,7 @@ def _param_shapes(c):
 
 @pytest.mark.parametrize("name", list(tt.CONFIGS))
 def test_configs_mirror_the_presets(name):
-    preset = presets.get(name)
+    preset = presets.baseline(name)
     c = _config(name)
     assert tt.policy_config(c) == preset.policy
     assert (c["size"], c["batch"]) == (preset.image_size, preset.batch_size)
@@ -97,7 +97,6 @@ def test_torch_row_trains():
     assert row["step_ms"] > 0 and math.isfinite(row["loss"]) and row["samples_per_s"] > 0
 
 
-@pytest.mark.slow
 def test_quick_mode_writes_both_flag_settings(tmp_path):
     out = tmp_path / "t.json"
     proc = subprocess.run([sys.executable, str(BENCH / "train_throughput.py"), "--quick", "--no-torch", "--out",

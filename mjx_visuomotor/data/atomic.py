@@ -115,3 +115,22 @@ def write_with(path: str | os.PathLike, write: Callable[[str], None]) -> pathlib
     with atomic_replace(path) as tmp:
         write(tmp)
     return path
+
+
+_RENAME_EXCHANGE = 2  # linux/fs.h: swap two paths in one atomic step
+
+
+def exchange(a: str | os.PathLike, b: str | os.PathLike) -> bool:
+    """Swap two existing paths (files or folders) in one atomic step (Linux renameat2 RENAME_EXCHANGE): at no
+    instant is either name missing. False (nothing done) where the OS or file system cannot."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd = -100
+    renameat2.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    return renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), _RENAME_EXCHANGE) == 0

@@ -1,9 +1,10 @@
 """`DemoLoader`: seeded, shuffled minibatches over every step of one or more dataset files.
 
-Throughput comes from three independent pieces, none of which changes what a batch holds: a RAM cache of
-the chosen cameras' images (filled once, with the fast decoder), the fast decoder itself for uncached reads
-(`decode.FrameReader`: raw chunks inflated in threads), and a background thread that prepares the next
-`prefetch` batches while the consumer trains on the current one (`prefetch.Prefetcher`).
+Throughput comes from two independent pieces, neither of which changes what a batch holds: a RAM cache of
+the chosen cameras' images (filled once, whole demos at a time), and a background thread that prepares the next
+`prefetch` batches while the consumer trains on the current one (`prefetch.Prefetcher`). Uncached reads are
+h5py slices, one per run of consecutive frames (benchmarks/loader_throughput.py: 12x what the cpu preset's
+training consumes uncached, 244x cached).
 """
 
 from __future__ import annotations
@@ -17,13 +18,10 @@ from typing import Any
 import h5py
 import numpy as np
 
-from mjx_visuomotor.data.decode import FramePlan, FrameReader, frame_plan
 from mjx_visuomotor.data.prefetch import Prefetcher
 from mjx_visuomotor.data.read import DatasetInfo, _inspect, _open_h5, find_cameras
 from mjx_visuomotor.data.schema import *  # noqa: F403 - the layout names
 from mjx_visuomotor.data.schema import _is_int
-
-_FILL_FRAMES = 4096  # frames per decoder call while filling the cache (bounds the job list)
 
 
 def mem_available() -> int | None:
@@ -113,14 +111,12 @@ class DemoLoader:
 
     Images: if those of the chosen cameras total at most `cache_bytes` (default: half of MemAvailable;
     0 = never) they are decoded into RAM once (`cache_fill_s`) and batches are fancy-indexed copies;
-    otherwise each batch is read from the files (`fast_decode`: raw chunks inflated in `decode_threads`
-    threads, default 1; else h5py's per-frame reads, 1.7x slower in benchmarks/loader_throughput.py on 2 cores,
-    where a second decode thread was slower still). HDF5's own chunk cache is off, so memory stays what `cache_bytes`
-    says. Epochs run with a background thread `prefetch` batches ahead (0 = in the caller); breaking out of
+    otherwise each batch is read from the files with h5py. HDF5's own chunk cache is off, so memory stays what
+    `cache_bytes` says. Epochs run with a background thread `prefetch` batches ahead (0 = in the caller); breaking out of
     an epoch or `close()` stops it.
 
     Epoch k's order is a permutation seeded by (seed, k): the same seed gives the same batches whatever
-    the cache, decode and prefetch settings. `epoch(k)` iterates epoch k; iterating the loader itself
+    the cache and prefetch settings. `epoch(k)` iterates epoch k; iterating the loader itself
     runs epochs 0, 1, 2, ... in turn. With `drop_last` the last partial batch is dropped (constant
     shapes for jit); otherwise it is yielded smaller. `rounds` keeps only demos of those DAgger rounds.
     Files stay open read-only until `close()`; a file replaced by an append meanwhile is not seen.
@@ -129,8 +125,7 @@ class DemoLoader:
     def __init__(self, paths: str | os.PathLike | Sequence[str | os.PathLike], cameras: CameraSelection,
                  batch_size: int, seed: int, *, drop_last: bool = False, cache_bytes: int | None = None,
                  rounds: Iterable[int] | None = None, resolution: int | tuple[int, int] | None = None,
-                 prefetch: int = 2, decode_threads: int | None = None, fast_decode: bool = True,
-                 as_numpy: bool = False):
+                 prefetch: int = 2, as_numpy: bool = False):
         if isinstance(paths, (str, os.PathLike)):
             paths = [paths]
         self.paths = [os.fspath(p) for p in paths]
@@ -148,11 +143,10 @@ class DemoLoader:
             raise ValueError(f"prefetch must be an int >= 0 (batches ahead; 0 = no thread), got {prefetch!r}")
         self.resolution = _resolution(resolution)
         self.batch_size, self.seed, self.drop_last = int(batch_size), int(seed), bool(drop_last)
-        self.prefetch, self.fast_decode, self.as_numpy = int(prefetch), bool(fast_decode), bool(as_numpy)
+        self.prefetch, self.as_numpy = int(prefetch), bool(as_numpy)
         wanted_rounds = None if rounds is None else set(rounds)
         self._files: list[h5py.File] = []
         self._prefetchers: set[Prefetcher] = set()
-        self._reader = FrameReader(decode_threads)
         try:
             self._build_index(wanted_rounds)
             self.image_bytes = self.num_samples * sum(int(np.prod(s)) for s in self.image_shapes.values())
@@ -228,16 +222,16 @@ class DemoLoader:
         self._file_idx, self._demo_idx, self._t_idx = (np.concatenate(a) for a in (file_idx, demo_idx, t_idx))
         self._low_dim = {k: np.concatenate(v) for k, v in low_dim.items()}
         self.num_samples = int(self._t_idx.shape[0])  # global sample g is ordered by (file, demo, t)
-        self._datasets: dict[tuple, tuple[h5py.Dataset, FramePlan | None]] = {}
+        self._datasets: dict[tuple, h5py.Dataset] = {}
 
     # --- image reads ----------------------------------------------------------------------
 
-    def _image_dataset(self, fi: int, d: int, key: str) -> tuple[h5py.Dataset, FramePlan | None]:
-        """The dataset of batch key `key` in demo d of file fi, and its fast-decode plan (None: h5py)."""
+    def _image_dataset(self, fi: int, d: int, key: str) -> h5py.Dataset:
+        """The image dataset of batch key `key` in demo d of file fi."""
         k = (fi, d, key)
         if k not in self._datasets:
-            ds = self._files[fi][DATA_GROUP][demo_name(d)][OBS_GROUP][image_key(self.camera_names[fi][key])]
-            self._datasets[k] = (ds, frame_plan(ds) if self.fast_decode else None)
+            self._datasets[k] = self._files[fi][DATA_GROUP][demo_name(d)][OBS_GROUP][image_key(
+                self.camera_names[fi][key])]
         return self._datasets[k]
 
     def _groups(self, sorted_idx: np.ndarray) -> Iterator[tuple[int, int, slice]]:
@@ -251,17 +245,10 @@ class DemoLoader:
     def _load_image_cache(self) -> dict[str, np.ndarray]:
         t0 = time.perf_counter()
         cache = {k: np.empty((self.num_samples, *self.image_shapes[k]), np.uint8) for k in self.cameras}
-        jobs, frames = [], 0
         for fi, d, sl in self._groups(np.arange(self.num_samples)):  # whole demos, in order
             rows = np.arange(sl.start, sl.stop)
             for k in self.cameras:
-                ds, plan = self._image_dataset(fi, d, k)
-                jobs.append((ds, plan, self._t_idx[rows], cache[k], rows))
-                frames += len(rows)
-            if frames >= _FILL_FRAMES:
-                self._reader.read(jobs)
-                jobs, frames = [], 0
-        self._reader.read(jobs)
+                _read_frames(self._image_dataset(fi, d, k), self._t_idx[rows], cache[k], rows)
         self._datasets = {}  # never read again
         self.cache_fill_s = time.perf_counter() - t0
         return cache
@@ -272,13 +259,10 @@ class DemoLoader:
         order = np.argsort(idx, kind="stable")
         sorted_idx = idx[order]
         out = {k: np.empty((len(idx), *self.image_shapes[k]), np.uint8) for k in self.cameras}
-        jobs = []
         for fi, d, sl in self._groups(sorted_idx):
             t, dest = self._t_idx[sorted_idx[sl]], order[sl]  # t non-decreasing
             for k in self.cameras:
-                ds, plan = self._image_dataset(fi, d, k)
-                jobs.append((ds, plan, t, out[k], dest))
-        self._reader.read(jobs)
+                _read_frames(self._image_dataset(fi, d, k), t, out[k], dest)
         return out
 
     # --- batches and epochs ---------------------------------------------------------------
@@ -338,11 +322,10 @@ class DemoLoader:
         return self.epoch(k)
 
     def close(self) -> None:
-        """Stop prefetch threads, the decoder pool, and close the files (idempotent)."""
+        """Stop prefetch threads and close the files (idempotent)."""
         for p in list(self._prefetchers):
             p.close()
         self._prefetchers.clear()
-        self._reader.close()
         self._datasets = {}
         for f in self._files:
             f.close()
@@ -353,3 +336,21 @@ class DemoLoader:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _read_frames(ds: h5py.Dataset, ts: np.ndarray, out: np.ndarray, rows: np.ndarray) -> None:
+    """out[rows] = ds[ts] for non-decreasing frames `ts`: one h5py slice per run of consecutive frames (list
+    indexing is ~30x slower), read straight into `out` when the rows are consecutive too (a whole demo into the
+    cache). A checksum or decompression failure is a DatasetError naming the file and frames."""
+    ts = np.asarray(ts)
+    cuts = np.concatenate([[0], np.flatnonzero(np.diff(ts) != 1) + 1, [len(ts)]])
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        src = np.s_[int(ts[a]):int(ts[b - 1]) + 1]
+        try:
+            if (np.diff(rows[a:b]) == 1).all():
+                ds.read_direct(out, src, np.s_[int(rows[a]):int(rows[b - 1]) + 1])
+            else:
+                out[rows[a:b]] = ds[src]
+        except OSError as e:
+            raise DatasetError(f"{ds.file.filename}: {ds.name} frames {ts[a]}..{ts[b - 1]}: unreadable data "
+                               f"(checksum or decompression failure): {e}") from e

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import pathlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -339,3 +340,15 @@ def read_commands(path: str | os.PathLike) -> list[dict]:
                                                  for c in commands):
         raise DatasetError(f"{path}: attribute {ATTR_COMMANDS!r} must be a list of {{'command', 'args'}} objects")
     return commands
+
+
+def is_complete(path, n: int) -> bool:
+    """True if `path` is a valid dataset of exactly `n` episodes: a stage's file finished before an interruption,
+    which a resumed run keeps instead of writing it again."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        return False
+    try:
+        return validate_dataset(path).num_episodes == n
+    except (OSError, ValueError):
+        return False

@@ -50,10 +50,12 @@ may be another camera than ``external_0`` of the next, so `DemoLoader` refuses t
 cameras whose configs differ and can select cameras by config instead; `append_episodes` checks a
 writer's configs against the file's before storing its episodes under them.
 
-Every dataset carries the fletcher32 checksum filter, so ``validate_dataset(path, deep=True)``
-detects flipped bits. The set of image cameras may differ between files but is the same in
+Every dataset carries the fletcher32 checksum filter on its data, so ``validate_dataset(path, deep=True)``
+detects flipped bits, and new files are written in HDF5's 1.10 format (`write.LIBVER`), whose metadata (object
+headers, chunk indexes) is checksummed too: a damaged byte anywhere a reader looks is an error, never frames
+silently read from the wrong place. Files in the older format still validate and load. The set of image cameras may differ between files but is the same in
 every demo of a file, with the same (H, W) per camera. Image chunks are one frame each, filtered
-deflate then fletcher32 (gzip) or lzf; `decode` reads gzip chunks raw and inflates them in threads.
+deflate then fletcher32 (gzip) or lzf.
 
 Writers (`write_dataset`, `append_episodes`) never modify a file in place. They write a
 temporary ``.<name>.tmp-<hex>`` in the same directory, fsync it, `os.replace` it onto the

@@ -15,6 +15,12 @@ import numpy as np
 from mjx_visuomotor.data import atomic
 from mjx_visuomotor.data.read import read_commands, validate_dataset
 from mjx_visuomotor.data.schema import *  # noqa: F403 - the layout names
+
+# HDF5 file format of new files: 1.10's, whose object headers and chunk indexes carry checksums of their own, so a
+# damaged byte in the metadata (a chunk's address or coordinates, an attribute) is an error on read rather than
+# frames silently read from the wrong place (found by tests/test_data.py's damaged-file property). Readable by
+# HDF5 >= 1.10 (h5py >= 2.10).
+LIBVER = ("v110", "latest")
 from mjx_visuomotor.data.schema import _check_camera_config, _check_camera_configs, _json_dumps, _is_int
 
 
@@ -111,7 +117,7 @@ def write_dataset(path: str | os.PathLike, episodes: Iterable[Episode], env_args
             raise FileExistsError(f"{path} exists (pass overwrite=True to replace it)")
         mode = os.stat(path).st_mode & 0o7777 if exists else atomic.default_mode()
         with atomic.atomic_replace(path, mode) as tmp:
-            with h5py.File(tmp, "w") as f:
+            with h5py.File(tmp, "w", libver=LIBVER) as f:
                 data = f.create_group(DATA_GROUP)
                 data.attrs[ATTR_SCHEMA_VERSION] = SCHEMA_VERSION
                 data.attrs[ATTR_ENV_ARGS] = env_json

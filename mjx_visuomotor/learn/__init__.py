@@ -1,8 +1,9 @@
-"""Learning: `nets` (a ResNet-18 encoder per camera, Flax linen, functional) and `policy` (the MLP on
-per-camera features + end effector + gripper -> action, its BC loss, the split used by camera adaptation).
+"""Learning, algorithms only (nothing here writes a run folder): `nets` (a ResNet-18 encoder per camera, Flax
+linen), `policy` (the MLP on per-camera features + end effector + gripper -> action, its BC loss), `step` (the
+training step), `dagger` (BC + DAgger rounds), `meta` (perception-only MAML), `views` (one state set seen from
+several cameras), `adapt` (adaptation steps), `scoring` (the one path that scores a policy), `checkpoint`, `curve`.
 
-Above `rollout`/`collect` in the layering: imports `observation`, `geometry` and `sim.scene` (constants only);
-nothing below imports it.
+Above `rollout`/`collect` in the layering; below `app` (the run-folder drivers), which alone imports it from above.
 """
 
 from mjx_visuomotor.learn import nets, policy

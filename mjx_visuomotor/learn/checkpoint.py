@@ -5,7 +5,8 @@
     state, meta = checkpoint.restore(path, like={"params": ..., "opt_state": ...})   # to resume training
 
 Orbax writes into a temporary folder and renames it when complete (its `commit_success` marker), so a crash
-mid-save leaves no half checkpoint under `path`; `latest(folder)` only ever sees complete ones. `meta["policy"]`
+mid-save leaves no half checkpoint under `path`; `latest(folder)` only ever sees complete ones. Overwriting
+writes the new checkpoint beside the old one and swaps the two in one atomic rename (`_replace`). `meta["policy"]`
 (the PolicyConfig as JSON) is what lets `load_policy` rebuild the parameter tree without any other file.
 """
 
@@ -64,17 +65,37 @@ def save(path: str | os.PathLike, state: Mapping[str, Any], meta: Mapping[str, A
                                               meta=ocp.args.JsonSave(dict(meta))))
     ckpt.close()
     if target != path:
-        old = path.with_name(path.name + ".old")
-        if old.exists():
-            shutil.rmtree(old)
-        path.rename(old)
-        target.rename(path)
-        shutil.rmtree(old)
+        _replace(target, path)
     return path
+
+
+def _replace(new: pathlib.Path, path: pathlib.Path) -> None:
+    """Put the complete checkpoint `new` at `path`, which holds the old one: one atomic swap where the OS has
+    it (Linux), so `path` always holds a complete checkpoint; elsewhere two renames, and a crash between them
+    leaves the new one complete at `path.new` for `_recover` to move into place."""
+    from mjx_visuomotor.data import atomic
+
+    if atomic.exchange(new, path):
+        shutil.rmtree(new)  # now the old checkpoint
+        return
+    old = path.with_name(path.name + ".old")
+    if old.exists():
+        shutil.rmtree(old)
+    path.rename(old)
+    new.rename(path)
+    shutil.rmtree(old)
+
+
+def _recover(path: pathlib.Path) -> None:
+    """After a crash between the two renames of `_replace`'s fallback: move the complete `path.new` into place."""
+    new = path.with_name(path.name + ".new")
+    if not path.exists() and (new / "meta").is_dir() and (new / "state").is_dir():
+        new.rename(path)
 
 
 def _check_path(path: str | os.PathLike) -> pathlib.Path:
     path = pathlib.Path(path).absolute()
+    _recover(path)
     if not path.exists():
         raise CheckpointError(f"checkpoint {path}: no such folder")
     if not path.is_dir() or not (path / "meta").is_dir() or not (path / "state").is_dir():
@@ -182,6 +203,8 @@ def latest(folder: str | os.PathLike, prefix: str = "round") -> pathlib.Path | N
     folder = pathlib.Path(folder)
     if not folder.is_dir():
         return None
+    for p in folder.glob(f"{prefix}_*.new"):
+        _recover(p.with_name(p.name.removesuffix(".new")))
     done = [(int(m.group(1)), p) for p in folder.iterdir()
             if (m := pattern.match(p.name)) and p.is_dir() and (p / "meta").is_dir() and (p / "state").is_dir()]
     return max(done)[1] if done else None

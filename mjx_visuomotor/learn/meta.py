@@ -111,15 +111,20 @@ def split_encoder(params: dict, encoder: str = ADAPTED) -> tuple[dict, dict]:
     """(theta, frozen) of a policy: theta = the encoder's trainable "params"; frozen = {"encoder_state": its
     other collections (BatchNorm statistics), "policy": the rest of the policy (head, other encoders)}.
     `join_encoder` inverts it."""
-    variables, rest = policym.split(params, encoder)
-    theta = variables["params"]
+    if encoder not in params["encoders"]:
+        raise ValueError(f"no encoder {encoder!r} to adapt; the policy has {list(params['encoders'])}")
+    variables = params["encoders"][encoder]
+    rest = {**params, "encoders": {n: v for n, v in params["encoders"].items() if n != encoder}}
     state = {k: v for k, v in variables.items() if k != "params"}
-    return theta, {"encoder_state": state, "policy": rest}
+    return variables["params"], {"encoder_state": state, "policy": rest}
 
 
-def join_encoder(theta: dict, frozen: Mapping) -> dict:
+def join_encoder(theta: dict, frozen: Mapping, encoder: str = ADAPTED) -> dict:
     """Full policy params with `theta` as the adapted encoder's trainable parameters."""
-    return policym.merge({"params": theta, **frozen["encoder_state"]}, frozen["policy"], ADAPTED)
+    policy = frozen["policy"]
+    if encoder in policy["encoders"]:
+        raise ValueError(f"frozen already holds an encoder {encoder!r}: pass the frozen part of `split_encoder`")
+    return {**policy, "encoders": {**policy["encoders"], encoder: {"params": theta, **frozen["encoder_state"]}}}
 
 
 @functools.lru_cache(maxsize=32)

@@ -16,9 +16,8 @@ The MLP works in O(1) units: positions are taken relative to the workspace centr
 gripper_weight * BCE(logit, label), the label's gripper being 0 (open) / 1 (close). With both weights 1 a 10 cm
 error costs as much as a gripper logit at chance (BCE 0.69).
 
-Adaptation to a moved external camera trains the external encoder only: `split` gives (adapted, frozen),
-`adaptation_loss(adapted, frozen, ...)` takes the frozen head and hand encoder as constants and always runs
-with train=False, so BatchNorm statistics stay frozen too.
+Adaptation to a moved external camera trains the external encoder only (`meta.split_encoder`): the head and
+the hand encoder are a frozen pytree passed to the loss, and BatchNorm statistics stay frozen too.
 """
 
 from __future__ import annotations
@@ -312,29 +311,6 @@ def trainable_mask(params: dict) -> dict:
             "encoders": {name: {coll: jax.tree.map(lambda _, c=coll: c != "batch_stats", tree)
                                 for coll, tree in variables.items()}
                          for name, variables in params["encoders"].items()}}
-
-
-def split(params: dict, encoder: str = "external") -> tuple[dict, dict]:
-    """(adapted, frozen): the named encoder's variables, and everything else (the head and the other encoders)."""
-    if encoder not in params["encoders"]:
-        raise ValueError(f"no encoder {encoder!r} to adapt; the policy has {list(params['encoders'])}")
-    others = {n: v for n, v in params["encoders"].items() if n != encoder}
-    return params["encoders"][encoder], {**params, "encoders": others}
-
-
-def merge(adapted: dict, frozen: dict, encoder: str = "external") -> dict:
-    """The inverse of `split`: full policy params with `adapted` as the named encoder."""
-    if encoder in frozen["encoders"]:
-        raise ValueError(f"frozen already holds an encoder {encoder!r}: pass the frozen part of `split`")
-    return {**frozen, "encoders": {**frozen["encoders"], encoder: adapted}}
-
-
-def adaptation_loss(adapted: dict, frozen: dict, batch: dict, cfg: PolicyConfig,
-                    encoder: str = "external") -> tuple[jax.Array, dict]:
-    """`loss` as a function of one encoder's variables only (differentiate w.r.t. `adapted`): the head and the
-    other encoders come in as constants (the frozen policy), BatchNorm statistics frozen (train=False)."""
-    frozen = jax.lax.stop_gradient(frozen)
-    return loss(merge(adapted, frozen, encoder), batch, cfg, train=False)
 
 
 def config_to_dict(cfg: PolicyConfig) -> dict:

@@ -1,20 +1,21 @@
 """The paper's study end to end (Figure 2): how many new episodes each arm needs at a moved camera.
 
-    result = reproduce.reproduce(reproduce.preset("smoke"), "runs/reproduce-smoke")   # or: mjxv reproduce
+    result = reproduce.reproduce(presets.study("smoke"), "runs/reproduce-smoke")   # or: mjxv reproduce
 
 Read top to bottom; every stage is resumable, and one finished cell is never run again:
-  1. baseline: BC + DAgger at the baseline camera (`train.train`, the study's TrainConfig), or an existing
+  1. baseline: BC + DAgger at the baseline camera (`baseline.train_baseline`, the study's TrainConfig), or an existing
      train-baseline run with the same config (`baseline=`).
   2. zero shot: the baseline system unchanged at every canonical camera (arm `none`, N = 0): the floor, and the
      drop that shows whether a held-out camera is far enough from the baseline to say anything.
   3. per held-out camera: meta-training with that camera left out (`meta_train`, leave_one_out protocol), then
      every cell (arm, N, seed) of the grid through one adaptation + evaluation path:
-       scratch   perception + policy retrained from nothing at the new camera: BC + DAgger (`train.train`) on
+       scratch   perception + policy retrained from nothing at the new camera: BC + DAgger (`dagger.train`) on
                  N episodes in all (the paper's "without meta-learning");
-       finetune  the baseline external encoder adapted by latent matching on N episodes (`adapt.adapt`);
+       finetune  the baseline external encoder adapted by latent matching on N episodes (`adaptation.adapt`);
        maml      the same adaptation from the meta-learned initialisation.
-     Every arm is scored by `adapt.evaluate_at`: closed loop on the baseline run's held-out object
-     configurations at the new camera, action accuracy on its held-out episodes re-rendered there.
+     Every arm is scored by `BaselineRun.score`: closed loop on the baseline run's held-out object
+     configurations at the new camera, action accuracy on its held-out episodes re-rendered there (once per
+     camera, `BaselineRun.heldout_at`).
   4. outputs, rewritten after every cell: results.csv / results.json (one row per camera, arm, N, seed),
      summary.csv (mean, std, min, max over seeds), figure2.png and report.md (`study.report`).
 
@@ -40,8 +41,9 @@ from typing import Any
 
 import numpy as np
 
-from mjx_visuomotor import cameras, configs, interrupt, presets
-from mjx_visuomotor.learn import adapt, meta_train, train
+from mjx_visuomotor import cameras, configs, interrupt, progress as progressm, seeding
+from mjx_visuomotor.app import adaptation, baseline as baselinem, meta_train, runs
+from mjx_visuomotor.learn import adapt, dagger
 
 ARMS = ("scratch", "finetune", "maml")
 ZERO_SHOT = "none"
@@ -56,8 +58,8 @@ class StudyConfig:
     baseline's); scratch_rounds: BC + DAgger rounds of a scratch run (fewer when N is smaller);
     zero_shot_episodes: closed-loop episodes per canonical camera in the zero-shot stage (None: adapt's)."""
 
-    train: train.TrainConfig = presets.SMOKE  # noqa: RUF009 - frozen
-    meta: meta_train.MetaTrainConfig = meta_train.PRESETS["smoke"]  # noqa: RUF009 - frozen
+    train: dagger.TrainConfig = dagger.TrainConfig()  # noqa: RUF009 - frozen
+    meta: meta_train.MetaTrainConfig = meta_train.MetaTrainConfig()  # noqa: RUF009 - frozen
     heldout_cameras: tuple[int, ...] = (1,)
     episodes: tuple[int, ...] = (1, 2)
     seeds: int = 2
@@ -68,8 +70,8 @@ class StudyConfig:
     zero_shot_episodes: int | None = None
 
     def __post_init__(self):
-        if not isinstance(self.train, train.TrainConfig):
-            raise ValueError(f"StudyConfig.train must be a train.TrainConfig, got {type(self.train).__name__}")
+        if not isinstance(self.train, dagger.TrainConfig):
+            raise ValueError(f"StudyConfig.train must be a dagger.TrainConfig, got {type(self.train).__name__}")
         if not isinstance(self.meta, meta_train.MetaTrainConfig):
             raise ValueError(f"StudyConfig.meta must be a meta_train.MetaTrainConfig, got {type(self.meta).__name__}")
         if not isinstance(self.adapt, adapt.AdaptConfig):
@@ -126,7 +128,7 @@ def config_from_dict(d: Mapping) -> StudyConfig:
     """A StudyConfig from `StudyConfig.to_dict()` output (e.g. a run folder's config.json)."""
     kw = configs.json_fields(d, StudyConfig, "a reproduce config")
     if "train" in kw:
-        kw["train"] = train.config_from_dict(kw["train"])
+        kw["train"] = dagger.config_from_dict(kw["train"])
     if "meta" in kw:
         kw["meta"] = meta_train.config_from_dict(kw["meta"])
     if "adapt" in kw:
@@ -135,48 +137,6 @@ def config_from_dict(d: Mapping) -> StudyConfig:
         if k in kw:
             kw[k] = tuple(kw[k])
     return StudyConfig(**kw)
-
-
-# The cpu study was measured (README, benchmarks/results/reproduce_cpu) on the `cpu` training preset as it was then,
-# with a constant learning rate. The preset has since moved to a cosine schedule (0.80 -> 0.89 closed loop at seed
-# 0); the study keeps the constant-rate baseline so that `mjxv reproduce --preset cpu` still gives its published
-# numbers. Re-measuring the study on the cosine baseline (about 2 h here) is open work.
-CPU_STUDY_BASELINE = dataclasses.replace(presets.CPU, lr_schedule="constant")
-
-PRESETS: dict[str, StudyConfig] = {
-    "smoke": StudyConfig(
-        train=dataclasses.replace(presets.SMOKE, demos=8, epochs=40), meta=meta_train.PRESETS["smoke"],
-        heldout_cameras=(1,), episodes=(1, 2), seeds=2,
-        adapt=adapt.AdaptConfig(steps=10, batch_size=32, eval_episodes=4, render_workers=1), zero_shot_episodes=4),
-    "cpu": StudyConfig(
-        train=CPU_STUDY_BASELINE, meta=meta_train.PRESETS["cpu"], heldout_cameras=(1, 2), episodes=(10, 20, 40),
-        seeds=3, adapt=adapt.AdaptConfig(steps=200, eval_episodes=50)),
-    "paper": StudyConfig(
-        train=presets.PAPER, meta=meta_train.PRESETS["paper"], heldout_cameras=(1, 2, 3, 4, 5),
-        episodes=(1, 2, 5, 10, 20, 40, 80, 120), seeds=5, scratch_rounds=6,
-        adapt=adapt.AdaptConfig(steps=500, eval_episodes=100)),
-}
-"""smoke: the whole path at toy size (README's main job, about 2 min on 2 cores): the `smoke` baseline on 8 demos x
-40 epochs (so its action accuracy leaves 0), 1 held-out camera, N in 1, 2, 2 seeds. It proves the plumbing; its
-numbers mean nothing (a width-4 network, 4 closed-loop episodes per cell).
-cpu: the `cpu` baseline (ResNet-18 topology at width 16; with the constant learning rate it was measured with,
-`CPU_STUDY_BASELINE`) and meta-training, held-out cameras 1 and 2 (the azimuth
-extremes, 90 and 10 degrees against the baseline's 50; zero-shot closed loop 0.10 and 0.08 against 0.80 at the
-baseline camera on the measured cpu baseline; camera 4, elevation 15, fell as far, 0.04), N in 10, 20, 40, 3 seeds,
-50 closed-loop episodes per cell. Measured from nothing (Intel Xeon, 2 cores): 2 h 02 min, with a 28-min baseline,
-8-9 min per meta-training, and 12-13.5 min per (camera, seed) of cells. N = 5 was dropped to make the 2 h; it added
-13 min. README has the results.
-paper: the paper's settings and grid (meant for a GPU)."""
-
-
-def preset(name: str, **overrides) -> StudyConfig:
-    """The named study preset with any StudyConfig fields replaced (ValueError naming an unknown one)."""
-    if name not in PRESETS:
-        raise ValueError(f"unknown reproduce preset {name!r}; choose one of {sorted(PRESETS)}")
-    bad = sorted(set(overrides) - {f.name for f in dataclasses.fields(StudyConfig)})
-    if bad:
-        raise ValueError(f"unknown StudyConfig field(s) {bad}")
-    return dataclasses.replace(PRESETS[name], **overrides) if overrides else PRESETS[name]
 
 
 # --- the run folder -------------------------------------------------------------------------------------------
@@ -242,15 +202,15 @@ def task_cost(cfg: StudyConfig, kind: str, what: Any) -> float:
     return 0.5 * cfg.adapt.steps * cfg.adapt.batch_size / 64 + what.episodes * steps_per_ep / 64 + eval_cost
 
 
-def _train_cost(t: train.TrainConfig, epochs: int) -> float:
+def _train_cost(t: dagger.TrainConfig, epochs: int) -> float:
     total = 0.0
     for r in range(t.rounds):
-        sl = train.round_slice(t, r)
+        sl = dagger.round_slice(t, r)
         total += epochs * math.ceil(sl.stop * t.env.episode_length / t.batch_size)
     return total + t.total_episodes * t.env.episode_length / 32
 
 
-def scratch_config(cfg: StudyConfig, cell: Cell) -> train.TrainConfig:
+def scratch_config(cfg: StudyConfig, cell: Cell) -> dagger.TrainConfig:
     """The scratch arm's TrainConfig: the baseline's, at the new camera, on N episodes in all (BC on the first
     ceil(N / R) expert demos, then R - 1 DAgger rounds sharing the rest), with the adaptation arms' object
     configurations for this seed; no closed-loop evaluation inside (the study scores every arm alike)."""
@@ -261,13 +221,13 @@ def scratch_config(cfg: StudyConfig, cell: Cell) -> train.TrainConfig:
     batch = min(t.batch_size, demos * t.env.episode_length)
     return dataclasses.replace(
         t, camera=cameras.CANONICAL[cell.camera], demos=demos, rounds=rounds, episodes_per_round=per,
-        epochs=cfg.scratch_epochs or t.epochs, batch_size=batch, beta=train.LinearBeta(max(1, rounds - 1)),
+        epochs=cfg.scratch_epochs or t.epochs, batch_size=batch, beta=dagger.LinearBeta(max(1, rounds - 1)),
         seed=adapt_seed(cfg, cell.seed), heldout_episodes=1, eval_episodes=0, keep_checkpoints=1)
 
 
 def adapt_seed(cfg: StudyConfig, seed: int) -> int:
-    """The object-configuration seed of a cell's new episodes (what `adapt.adaptation_data` uses)."""
-    return cfg.train.seed + seed + adapt.ADAPT_SEED_OFFSET
+    """The object-configuration seed of a cell's new episodes (what `adaptation.adaptation_data` uses)."""
+    return seeding.stage_seed(cfg.train.seed + seed, seeding.Stage.ADAPT)
 
 
 # --- the study ------------------------------------------------------------------------------------------------
@@ -277,7 +237,7 @@ def reproduce(cfg: StudyConfig, run_dir, *, baseline=None, resume: bool = False,
 
     baseline: an existing train-baseline run folder to use instead of training one (its config must equal
     cfg.train); otherwise run_dir/baseline is trained (resumed when it exists)."""
-    from mjx_visuomotor.study import report
+    from mjx_visuomotor.app.study import report
 
     say = log or (lambda _: None)
     layout = StudyLayout(pathlib.Path(run_dir))
@@ -286,14 +246,14 @@ def reproduce(cfg: StudyConfig, run_dir, *, baseline=None, resume: bool = False,
     base_dir = pathlib.Path(baseline).absolute() if baseline is not None else layout.baseline.absolute()
     if baseline is not None:
         check_baseline(cfg, base_dir)
-    train.prepare_folder(layout.root, "reproduce", {**cfg.to_dict(), "baseline": str(base_dir)}, resume=resume,
-                         overwrite=overwrite, subfolders=(layout.cells,))
+    runs.prepare_folder(layout.root, "reproduce", {**cfg.to_dict(), "baseline": str(base_dir)}, resume=resume,
+                        overwrite=overwrite, subfolders=(layout.cells,))
     t_run = time.perf_counter()
     tasks = plan(cfg)
     costs = [task_cost(cfg, k, w) for k, w in tasks]
-    bar = _bar(sum(costs), progress)
-    if bar is not None:  # log lines above the bar, not through it
-        say = _above(bar, say)
+    bar = progressm.bar(round(sum(costs)), "reproduce", enabled=progress, unit="work",
+                        bar_format="{l_bar}{bar}| {percentage:3.0f}% [{elapsed}<{remaining}]")
+    say = progressm.above(bar, say)  # log lines above the bar, not through it
     state: dict[str, Any] = {"base": None, "meta": {}, "heldout": {}}
     rows = _done_rows(layout)
     say(f"reproduce: {len(tasks)} tasks ({sum(k == 'cell' for k, _ in tasks)} cells) -> {layout.root}"
@@ -303,23 +263,8 @@ def reproduce(cfg: StudyConfig, run_dir, *, baseline=None, resume: bool = False,
         say(report.table_line(row))
     try:
         for (kind, what), cost in zip(tasks, costs):
-            ran = True
             advance = _advancer(bar, cost)
-            if kind == "baseline":
-                ran = _run_baseline(cfg, base_dir, baseline is None, say, advance)
-                state["base"] = meta_train.load_baseline(base_dir)
-            elif kind == "meta":
-                ran, state["meta"][what] = _run_meta(cfg, layout, base_dir, what, say, advance)
-            else:
-                path = layout.cell(what.camera, what.arm, what.episodes, what.seed)
-                ran = not path.is_file()
-                if ran:
-                    row = run_cell(cfg, layout, state, what, say)
-                    _write_cell(path, row)
-                    rows = _done_rows(layout)
-                    report.write_all(cfg, layout, rows, state["base"])
-                    say(report.table_line(row))
-                    interrupt.check()
+            ran = _run_task(cfg, layout, state, kind, what, base_dir, baseline is None, say, advance)
             if bar is not None:
                 if ran:
                     advance(1.0)
@@ -338,6 +283,29 @@ def reproduce(cfg: StudyConfig, run_dir, *, baseline=None, resume: bool = False,
             "seconds_this_call": round(time.perf_counter() - t_run, 1)}
 
 
+def _run_task(cfg: StudyConfig, layout: StudyLayout, state: dict, kind: str, what, base_dir: pathlib.Path,
+              own_baseline: bool, say, advance) -> bool:
+    """Run one task of the plan unless it is done already; True if it ran now."""
+    from mjx_visuomotor.app.study import report
+
+    if kind == "baseline":
+        ran = _run_baseline(cfg, base_dir, own_baseline, say, advance)
+        state["base"] = meta_train.load_baseline(base_dir)
+        return ran
+    if kind == "meta":
+        ran, state["meta"][what] = _run_meta(cfg, layout, base_dir, what, say, advance)
+        return ran
+    path = layout.cell(what.camera, what.arm, what.episodes, what.seed)
+    if path.is_file():
+        return False
+    row = run_cell(cfg, layout, state, what, say)
+    _write_cell(path, row)
+    report.write_all(cfg, layout, _done_rows(layout), state["base"])
+    say(report.table_line(row))
+    interrupt.check()
+    return True
+
+
 def _saved_baseline(layout: StudyLayout) -> str | None:
     """On resume: the external baseline run the study was started with (None: its own RUN/baseline)."""
     try:
@@ -350,22 +318,15 @@ def _saved_baseline(layout: StudyLayout) -> str | None:
 
 def check_baseline(cfg: StudyConfig, run: pathlib.Path) -> None:
     """An existing baseline must be a finished train-baseline run with exactly the study's TrainConfig."""
-    if not (run / "config.json").is_file():
-        raise ValueError(f"--baseline {run}: not a train-baseline run folder (no config.json)")
     try:
-        saved = json.loads((run / "config.json").read_text())
-    except (OSError, ValueError) as e:
-        raise ValueError(f"--baseline {run}: unreadable config.json ({e})") from None
-    if not isinstance(saved, dict) or "train" not in saved:
-        sections = sorted(k for k in saved if k != "machine") if isinstance(saved, dict) else []
-        raise ValueError(f"--baseline {run}: not a train-baseline run folder (its config.json holds {sections}, "
-                         f"not 'train')")
-    have = saved["train"]
-    diff = train.config_diff(have, json.loads(json.dumps(cfg.train.to_dict())))
+        have = runs.saved_config(run, "train")
+    except ValueError as e:
+        raise ValueError(f"--baseline {run}: not a train-baseline run folder: {e}") from None
+    diff = runs.config_diff(have, json.loads(json.dumps(cfg.train.to_dict())))
     if diff:
         raise ValueError(f"--baseline {run}: its TrainConfig differs from the study's: {'; '.join(diff[:6])}"
                          + (f" (+{len(diff) - 6} more)" if len(diff) > 6 else ""))
-    meta_train.baseline_checkpoint(run)  # a complete checkpoint
+    baselinem.checkpoint_path(run)  # a complete checkpoint
 
 
 def _advancer(bar, cost: float) -> Callable[[float], None]:
@@ -389,14 +350,14 @@ def _run_baseline(cfg: StudyConfig, run: pathlib.Path, own: bool, say, advance=N
         raise ValueError(f"baseline {run} is not finished ({len(done)} of {cfg.train.rounds} rounds): finish it "
                          f"with mjxv train-baseline --resume first")
     say(f"baseline: BC + DAgger at the baseline camera ({cfg.train.total_episodes} expert-labelled episodes) -> {run}")
-    train.train(cfg.train, run, resume=run.is_dir() and (run / "config.json").is_file(), progress=False,
-                log=lambda m: say(f"  baseline {m}"), on_progress=advance)
+    baselinem.train_baseline(cfg.train, run, resume=run.is_dir() and (run / "config.json").is_file(), progress=False,
+                             log=lambda m: say(f"  baseline {m}"), on_progress=advance)
     return True
 
 
 def _run_meta(cfg: StudyConfig, layout: StudyLayout, base_dir: pathlib.Path, camera: int, say,
-              advance=None) -> tuple[bool, dict]:
-    """(whether it ran now, `meta_train.load_meta` of the finished meta run with `camera` held out)."""
+              advance=None) -> tuple[bool, meta_train.MetaRun]:
+    """(whether it ran now, the finished meta run with `camera` held out)."""
     mcfg = dataclasses.replace(cfg.meta, heldout_camera=camera)
     run = layout.meta(camera)
     summary = run / "summary.json"
@@ -407,12 +368,12 @@ def _run_meta(cfg: StudyConfig, layout: StudyLayout, base_dir: pathlib.Path, cam
         except ValueError:
             finished = False
     if finished:  # a finished run is used as is only if it is this study's (same config, same baseline)
-        want = json.loads(json.dumps({**mcfg.to_dict(), "baseline": str(meta_train.baseline_checkpoint(base_dir))}))
+        want = json.loads(json.dumps({**mcfg.to_dict(), "baseline": str(baselinem.checkpoint_path(base_dir))}))
         try:
-            have = json.loads((run / "config.json").read_text())["meta_train"]
-        except (OSError, ValueError, KeyError, TypeError) as e:
+            have = runs.saved_config(run, "meta_train")
+        except ValueError as e:
             raise ValueError(f"{run}: a finished meta-train run without a readable config.json ({e})") from None
-        diff = train.config_diff(have, want)
+        diff = runs.config_diff(have, want)
         if diff:
             raise ValueError(f"{run} is a finished meta-train run of another config: {'; '.join(diff[:6])}; delete it "
                              f"to meta-train again")
@@ -420,7 +381,7 @@ def _run_meta(cfg: StudyConfig, layout: StudyLayout, base_dir: pathlib.Path, cam
         say(f"meta-training with camera {camera} held out ({mcfg.meta.meta_steps} meta-steps) -> {run}")
         meta_train.meta_train(mcfg, base_dir, run, resume=(run / "config.json").is_file(), progress=False,
                               log=lambda m: say(f"  meta {m}"), on_progress=advance)
-    return not finished, meta_train.load_meta(run)
+    return not finished, meta_train.load(run)
 
 
 def run_cell(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, say) -> dict:
@@ -429,26 +390,21 @@ def run_cell(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, say
     camera = cameras.CANONICAL[cell.camera]
     t0 = time.perf_counter()
     acfg = dataclasses.replace(cfg.adapt, episodes=cell.episodes, seed=cell.seed)
+    heldout = _heldout(cfg, layout, state, cell.camera)
     if cell.arm == ZERO_SHOT:
         acfg = dataclasses.replace(acfg, eval_episodes=cfg.zero_shot_eval_episodes)
-        res = adapt.adapt(base, camera, acfg, arm="none", heldout=_heldout(cfg, layout, state, cell.camera))
-        row = _adapt_row(cell, res)
+        row = _adapt_row(cell, adaptation.adapt(base, camera, acfg, arm="none", heldout=heldout))
     elif cell.arm in ("finetune", "maml"):
-        init = None
+        init, loss = None, cfg.meta.meta
         if cell.arm == "maml":
             m = state["meta"][cell.camera]
-            init = m["meta_params"]["theta"]
-            acfg = dataclasses.replace(acfg, normalize=m["config"].meta.normalize,
-                                       action_weight=m["config"].meta.action_weight)
-        else:
-            acfg = dataclasses.replace(acfg, normalize=cfg.meta.meta.normalize,
-                                       action_weight=cfg.meta.meta.action_weight)
-        res = adapt.adapt(base, camera, acfg, arm=cell.arm, init=init,
-                          heldout=_heldout(cfg, layout, state, cell.camera))
+            init, loss = m.meta_params["theta"], m.config.meta
+        acfg = dataclasses.replace(acfg, normalize=loss.normalize, action_weight=loss.action_weight)
+        res = adaptation.adapt(base, camera, acfg, arm=cell.arm, init=init, heldout=heldout)
         row = _adapt_row(cell, res)
         row.update(final_loss=res["loss_last"], loss_first=res["loss_first"])
     else:
-        row = _scratch(cfg, layout, state, cell, acfg, say)
+        row = _scratch(cfg, layout, state, cell, acfg, heldout)
     row["seconds"] = round(time.perf_counter() - t0, 2)
     return row
 
@@ -458,52 +414,53 @@ def _heldout(cfg: StudyConfig, layout: StudyLayout, state: dict, camera: int) ->
     cell at that camera scores on the same file, so it is the same pixels whichever cell renders it)."""
     if camera not in state["heldout"]:
         layout.work.mkdir(parents=True, exist_ok=True)
-        state["heldout"][camera] = adapt.heldout_at(state["base"], cameras.CANONICAL[camera],
-                                                    layout.work / f"heldout-cam{camera}.hdf5",
-                                                    cfg.adapt.render_workers)
+        state["heldout"][camera] = state["base"].heldout_at(cameras.CANONICAL[camera],
+                                                            layout.work / f"heldout-cam{camera}.hdf5",
+                                                            cfg.adapt.render_workers)
     return state["heldout"][camera]
 
 
-def _scratch(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, acfg, say) -> dict:
+def _scratch(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, acfg, heldout) -> dict:
     """BC + DAgger from scratch at the new camera in work/ (resumed after an interruption), scored like the rest."""
-    import tempfile
-
-    from mjx_visuomotor.learn import checkpoint
-
     base = state["base"]
     tcfg = scratch_config(cfg, cell)
     run = layout.work / f"scratch-cam{cell.camera}-n{cell.episodes}-s{cell.seed}"
     resume = (run / "config.json").is_file()
     if not resume and run.exists():
         shutil.rmtree(run)
-    summary = train.train(tcfg, run, resume=resume, progress=False, log=None)
-    params, pcfg, _ = checkpoint.load_policy(checkpoint.latest(run / "checkpoints"))
-    scored = {**base, "policy": pcfg}
-    with tempfile.TemporaryDirectory(prefix="mjxv-study-") as tmp:
-        metrics = adapt.evaluate_at(params, scored, cameras.CANONICAL[cell.camera], acfg, pathlib.Path(tmp),
-                                    heldout=_heldout(cfg, layout, state, cell.camera))
-    acc, cl = metrics["action_accuracy"], metrics["closed_loop"]
+    summary = baselinem.train_baseline(tcfg, run, resume=resume, progress=False, log=None)
+    scratch = baselinem.load(run)
+    score = base.score(scratch.params, cameras.CANONICAL[cell.camera], heldout=heldout, episodes=acfg.eval_episodes,
+                       policy=scratch.policy, render_workers=acfg.render_workers)
     shutil.rmtree(run, ignore_errors=True)
-    row = _row(cell, acc["accuracy"], list(acc["accuracy_ci"]), cl["success_rate"], list(cl["success_ci"]),
-               cl["episodes"], cl["on_policy"]["accuracy"], list(cl["on_policy"]["accuracy_ci"]))
+    row = _row(cell, score.to_row())
     row["final_loss"] = summary["history"][-1]["train_loss"]
     return row
 
 
 def _adapt_row(cell: Cell, res: dict) -> dict:
-    """The result row of an `adapt.adapt` result."""
-    return _row(cell, res["action_accuracy"], res["action_accuracy_ci95"], res["closed_loop_success"],
-                res["closed_loop_ci95"], res["closed_loop_episodes"], res["on_policy_accuracy"], res["on_policy_ci95"])
+    """The result row of an `adaptation.adapt` result."""
+    return _row(cell, {"closed_loop_success": res["closed_loop_success"],
+                       "closed_loop_lo": res["closed_loop_ci95"][0], "closed_loop_hi": res["closed_loop_ci95"][1],
+                       "closed_loop_episodes": res["closed_loop_episodes"], "action_accuracy": res["action_accuracy"],
+                       "action_accuracy_lo": _at(res["action_accuracy_ci95"], 0),
+                       "action_accuracy_hi": _at(res["action_accuracy_ci95"], 1),
+                       "on_policy_accuracy": res["on_policy_accuracy"],
+                       "on_policy_lo": _at(res["on_policy_ci95"], 0), "on_policy_hi": _at(res["on_policy_ci95"], 1)})
 
 
-def _row(cell: Cell, acc, acc_ci, cl, cl_ci, cl_n, on_policy, on_policy_ci) -> dict:
+def _at(pair, i):
+    return None if pair is None else pair[i]
+
+
+ROW_METRICS = ("closed_loop_success", "closed_loop_lo", "closed_loop_hi", "closed_loop_episodes", "action_accuracy",
+               "action_accuracy_lo", "action_accuracy_hi", "on_policy_accuracy", "on_policy_lo", "on_policy_hi")
+
+
+def _row(cell: Cell, metrics: dict) -> dict:
+    """A result row: the cell, then its metrics in the results table's order."""
     return {"camera": cell.camera, "arm": cell.arm, "episodes": cell.episodes, "seed": cell.seed,
-            "closed_loop_success": cl, "closed_loop_lo": cl_ci[0], "closed_loop_hi": cl_ci[1],
-            "closed_loop_episodes": cl_n, "action_accuracy": acc,
-            "action_accuracy_lo": None if acc_ci is None else acc_ci[0],
-            "action_accuracy_hi": None if acc_ci is None else acc_ci[1], "on_policy_accuracy": on_policy,
-            "on_policy_lo": None if on_policy_ci is None else on_policy_ci[0],
-            "on_policy_hi": None if on_policy_ci is None else on_policy_ci[1]}
+            **{k: metrics.get(k) for k in ROW_METRICS}}
 
 
 def _write_cell(path: pathlib.Path, row: dict) -> None:
@@ -524,22 +481,3 @@ def _done_rows(layout: StudyLayout) -> list[dict]:
                 raise ValueError(f"{p}: unreadable cell result ({e}); delete it to run the cell again") from None
     order = {a: i for i, a in enumerate((ZERO_SHOT, *ARMS))}
     return sorted(rows, key=lambda r: (r["camera"], order.get(r["arm"], 99), r["episodes"], r["seed"]))
-
-
-def _bar(total: float, enabled: bool):
-    if not enabled or total <= 0:
-        return None
-    from tqdm.auto import tqdm
-
-    return tqdm(total=round(total), desc="reproduce", unit="work",
-                bar_format="{l_bar}{bar}| {percentage:3.0f}% [{elapsed}<{remaining}]")
-
-
-def _above(bar, log: Callable[[str], None]) -> Callable[[str], None]:
-    """`log`, with the progress bar cleared while it writes and redrawn after."""
-
-    def write(message: str) -> None:
-        with bar.external_write_mode(file=bar.fp):
-            log(message)
-
-    return write

@@ -36,14 +36,14 @@ LABELS = {"scratch": "scratch (perception + policy, BC + DAgger)", "finetune": "
 
 
 # --- numbers ------------------------------------------------------------------------------------------------
-def baseline_level(rows: Sequence[dict], base: dict | None = None) -> dict:
+def baseline_level(rows: Sequence[dict], base=None) -> dict:
     """The baseline system at the baseline camera: the zero-shot row of camera 0 (the same evaluation
     configurations as every cell), else the baseline run's own summary."""
     for r in rows:
         if r["arm"] == "none" and r["camera"] == 0:
             return {m: r[m] for m, _ in METRICS} | {"source": "zero-shot stage, camera 0"}
-    if base is not None and base.get("run") is not None and (base["run"] / "summary.json").is_file():
-        s = json.loads((base["run"] / "summary.json").read_text())
+    if base is not None and base.run is not None and (base.run / "summary.json").is_file():
+        s = json.loads((base.run / "summary.json").read_text())
         return {m: s.get(m) for m, _ in METRICS} | {"source": "baseline run summary"}
     return {m: None for m, _ in METRICS} | {"source": None}
 
@@ -130,14 +130,14 @@ def verdict(maml_n: int | None, scratch_n: int | None, max_n: int, complete: boo
 
 
 # --- files --------------------------------------------------------------------------------------------------
-def write_all(cfg, layout, rows: list[dict], base: dict | None) -> dict:
+def write_all(cfg, layout, rows: list[dict], base) -> dict:
     """results.csv/json, summary.csv, figure2.png, report.md (each written atomically); returns their paths and
     the episodes-to-level table."""
-    from mjx_visuomotor.learn import train
+    from mjx_visuomotor.app import runs
 
-    train.write_rows(layout.results_json, layout.results_csv, rows, RESULT_FIELDS)
+    runs.write_rows(layout.results_json, layout.results_csv, rows, RESULT_FIELDS)
     summary = aggregate(rows, list(cfg.heldout_cameras))
-    train.write_csv(layout.summary_csv, summary, SUMMARY_FIELDS)
+    runs.write_csv(layout.summary_csv, summary, SUMMARY_FIELDS)
     level = baseline_level(rows, base)
     history = _baseline_history(base)
     plot(cfg, rows, summary, level, history, layout.figure)
@@ -150,12 +150,12 @@ def write_all(cfg, layout, rows: list[dict], base: dict | None) -> dict:
             "figure": str(layout.figure), "report": str(layout.report), "reach": reach, "level": level}
 
 
-def _baseline_history(base: dict | None) -> list[dict]:
+def _baseline_history(base) -> list[dict]:
     """The baseline run's rounds (expert-labelled episodes -> both metrics): training from scratch at the
-    baseline camera, a reference for the scratch arm at N beyond the grid."""
-    if base is None or base.get("run") is None or not (base["run"] / "metrics.json").is_file():
+    baseline camera, a reference for the scratch arm at N beyond the grid. base: a `BaselineRun` or None."""
+    if base is None or base.run is None or not (base.run / "metrics.json").is_file():
         return []
-    return json.loads((base["run"] / "metrics.json").read_text())
+    return json.loads((base.run / "metrics.json").read_text())
 
 
 def reach_table(cfg, summary, level) -> dict:
@@ -263,6 +263,7 @@ def _fmt(v, digits=2) -> str:
 
 
 def markdown(cfg, rows, summary, level, reach, history, base) -> str:
+    """report.md. Long: its sections one after another, in the order a reader meets them."""
     from mjx_visuomotor import cameras
 
     n_cells = len([r for r in rows if r["arm"] != "none"])
@@ -294,7 +295,7 @@ def markdown(cfg, rows, summary, level, reach, history, base) -> str:
         L.append(f"| {c}{' (baseline)' if c == 0 else ''} | {pose} | "
                  f"{_fmt(r and r['closed_loop_success'])} | {_fmt(r and r['action_accuracy'], 3)} | "
                  f"{_fmt(r and r.get('on_policy_accuracy'), 3)} | {'yes' if c in cfg.heldout_cameras else ''} |")
-    L += ["", "The held-out cameras are fixed in the preset (`mjx_visuomotor/study/reproduce.py`, PRESETS): chosen "
+    L += ["", "The held-out cameras are fixed in the preset (`mjx_visuomotor/presets/`, its `study()`): chosen "
               "where the zero-shot closed loop falls furthest below the baseline's, so that adaptation has something "
               "to recover.", ""]
     # episodes needed
@@ -344,7 +345,9 @@ def _needed(n: int | None, upto: int | None, max_n: int) -> str:
 
 
 def _comparison(cfg, rows, summary, reach, history) -> list[str]:
-    """The paper's numbers beside ours, and the reasons they can differ, stated from the measured table."""
+    """The paper's numbers beside ours, and the reasons they can differ, stated from the measured table. Long: one
+    case after another, each a sentence built from the numbers."""
+
     def has_data(k):
         return any(v is not None for v in reach[k]["closed_loop_success"]["measured_up_to"].values())
 

@@ -1,4 +1,5 @@
-"""Evaluation (`learn.evaluate`): Wilson intervals, action-prediction accuracy on held-out data, closed-loop success."""
+"""Scoring (`learn.scoring`): Wilson intervals, action-prediction accuracy on held-out data, closed-loop success,
+and `score`, the one path that returns both."""
 
 import json
 
@@ -6,10 +7,11 @@ import h5py
 import jax
 import numpy as np
 import pytest
+from conftest import wilson_reference
 
 from mjx_visuomotor import cameras, collect, render, rollout
 from mjx_visuomotor.data import schema
-from mjx_visuomotor.learn import evaluate, nets, policy
+from mjx_visuomotor.learn import nets, policy, scoring
 from mjx_visuomotor.sim import objects
 
 SIZE = 48
@@ -53,40 +55,42 @@ def _drop_seconds(d):
 # --- Wilson interval ---------------------------------------------------------------------------------------------
 
 def test_wilson_interval_known_values():
-    np.testing.assert_allclose(evaluate.wilson_interval(8, 10), (0.4901624, 0.9433178), atol=1e-6)
-    np.testing.assert_allclose(evaluate.wilson_interval(5, 10), (0.2365931, 0.7634069), atol=1e-6)
-    lo, hi = evaluate.wilson_interval(0, 10)
+    for k, n in ((8, 10), (5, 10), (1, 3), (37, 80), (99, 100), (1, 1000)):  # scipy's, computed independently
+        np.testing.assert_allclose(scoring.wilson_interval(k, n), wilson_reference(k, n), atol=1e-6)
+    np.testing.assert_allclose(scoring.wilson_interval(8, 10), (0.4901624, 0.9433178), atol=1e-6)
+    np.testing.assert_allclose(scoring.wilson_interval(5, 10), (0.2365931, 0.7634069), atol=1e-6)
+    lo, hi = scoring.wilson_interval(0, 10)
     assert lo == 0.0 and hi == pytest.approx(0.2775328, abs=1e-6)
-    lo, hi = evaluate.wilson_interval(10, 10)
+    lo, hi = scoring.wilson_interval(10, 10)
     assert hi == 1.0 and lo == pytest.approx(1 - 0.2775328, abs=1e-6)
-    assert evaluate.wilson_interval(0, 0) == (0.0, 1.0)
-    assert evaluate.wilson_interval(np.int64(3), np.int64(4)) == evaluate.wilson_interval(3, 4)
-    lo99, hi99 = evaluate.wilson_interval(8, 10, z=2.575829)  # 99%: wider
+    assert scoring.wilson_interval(0, 0) == (0.0, 1.0)
+    assert scoring.wilson_interval(np.int64(3), np.int64(4)) == scoring.wilson_interval(3, 4)
+    lo99, hi99 = scoring.wilson_interval(8, 10, z=2.575829)  # 99%: wider
     assert lo99 < 0.4901624 and hi99 > 0.9433178
 
 
-@pytest.mark.parametrize("k, n, z", [(11, 10, evaluate.Z95), (-1, 10, evaluate.Z95), (1, -1, evaluate.Z95),
-                                     (0.5, 10, evaluate.Z95), (1, 10.0, evaluate.Z95), (True, 10, evaluate.Z95),
+@pytest.mark.parametrize("k, n, z", [(11, 10, scoring.Z95), (-1, 10, scoring.Z95), (1, -1, scoring.Z95),
+                                     (0.5, 10, scoring.Z95), (1, 10.0, scoring.Z95), (True, 10, scoring.Z95),
                                      (1, 10, 0.0), (1, 10, float("nan"))])
 def test_wilson_interval_refuses_bad_input(k, n, z):
     with pytest.raises(ValueError, match=r"successes|z="):
-        evaluate.wilson_interval(k, n, z)
+        scoring.wilson_interval(k, n, z)
 
 
 # --- action accuracy ---------------------------------------------------------------------------------------------
 
 def test_predictions_equal_to_the_labels_are_all_correct(labels):
     logit = np.where(labels[:, 3] > policy.GRIPPER_CLOSE_THRESHOLD, 1.0, -1.0)
-    within, agree, err = evaluate.prediction_hits(labels[:, :3], logit, labels)
+    within, agree, err = scoring.prediction_hits(labels[:, :3], logit, labels)
     assert within.all() and agree.all() and np.all(err == 0)
-    within, agree, _ = evaluate.prediction_hits(labels[:, :3] + [0.0, 0.0, 0.021], -logit, labels)
+    within, agree, _ = scoring.prediction_hits(labels[:, :3] + [0.0, 0.0, 0.021], -logit, labels)
     assert not within.any() and not agree.any()
 
 
 def test_accuracy_of_a_constant_prediction_matches_numpy(heldout, labels, params):
     c = labels[40, :3]  # one label: a fraction of the others lie within 2 cm of it
     p = forced(params, c, 3.0)  # always "close"
-    res = evaluate.action_accuracy(p, CFG, heldout, image_size=SIZE, batch_size=64)
+    res = scoring.action_accuracy(p, CFG, heldout, image_size=SIZE, batch_size=64)
     pred = (CENTER + policy.XYZ_SCALE * ((c - CENTER) / policy.XYZ_SCALE).astype(np.float32)).astype(np.float32)
     dist = np.linalg.norm(pred.astype(np.float64) - labels[:, :3], axis=1)
     assert np.abs(dist - 0.02).min() > 1e-5  # no label on the boundary: float rounding cannot flip a count
@@ -96,22 +100,22 @@ def test_accuracy_of_a_constant_prediction_matches_numpy(heldout, labels, params
     assert res["xyz_within"] == within.sum() and res["gripper_agree"] == close.sum()
     assert res["correct"] == (within & close).sum()
     assert res["accuracy"] == pytest.approx((within & close).mean())
-    assert res["accuracy_ci"] == list(evaluate.wilson_interval(res["correct"], 160))
+    np.testing.assert_allclose(res["accuracy_ci"], wilson_reference((within & close).sum(), 160), atol=1e-6)
     assert res["gripper_agreement"] == pytest.approx(close.mean())
     assert res["xyz_error_mean_m"] == pytest.approx(dist.mean(), rel=1e-6)
     assert res["cameras"] == [{"hand": "hand", "external_0": "external_0"}]
     json.dumps(res)
     # A tolerance wider than the workspace: every xyz is within; with "open" everywhere accuracy = open labels.
-    res = evaluate.action_accuracy(forced(params, c, -3.0), CFG, heldout, image_size=SIZE, batch_size=64,
+    res = scoring.action_accuracy(forced(params, c, -3.0), CFG, heldout, image_size=SIZE, batch_size=64,
                                    tolerance=10.0)
     assert res["xyz_within_rate"] == 1.0 and res["correct"] == res["gripper_agree"] == (~close).sum()
 
 
 def test_padding_the_last_batch_changes_no_count(heldout, labels, params):
-    evaluate.jitted_predict.cache_clear()
-    small = evaluate.action_accuracy(params, CFG, heldout, image_size=SIZE, batch_size=7)  # 22 x 7 + 6
-    assert evaluate.jitted_predict(CFG)._cache_size() == 1  # the padded last batch compiled nothing new
-    big = evaluate.action_accuracy(params, CFG, heldout, batch_size=64, prefetch=0)  # 64 + 64 + 32, no resolution
+    scoring.jitted_predict.cache_clear()
+    small = scoring.action_accuracy(params, CFG, heldout, image_size=SIZE, batch_size=7)  # 22 x 7 + 6
+    assert scoring.jitted_predict(CFG)._cache_size() == 1  # the padded last batch compiled nothing new
+    big = scoring.action_accuracy(params, CFG, heldout, batch_size=64, prefetch=0)  # 64 + 64 + 32, no resolution
     assert small["n"] == big["n"] == 160
     for k in ("correct", "xyz_within", "gripper_agree"):
         assert small[k] == big[k], k
@@ -123,42 +127,42 @@ def test_padding_the_last_batch_changes_no_count(heldout, labels, params):
         batch = loader.get_batch(np.arange(loader.num_samples))
     np.testing.assert_array_equal(batch["actions"], labels.astype(np.float32))
     xyz, logit, _ = policy.predict(params, batch, CFG)
-    within, agree, err = evaluate.prediction_hits(xyz, logit, batch["actions"])
+    within, agree, err = scoring.prediction_hits(xyz, logit, batch["actions"])
     assert (small["xyz_within"], small["gripper_agree"]) == (within.sum(), agree.sum())
     assert 0 < agree.sum() < 160  # an untrained policy: a count that padding rows could change
     assert small["xyz_error_mean_m"] == pytest.approx(err.mean(), rel=1e-5)
 
 
 def test_the_external_camera_is_chosen_by_configuration(heldout, params):
-    res = evaluate.action_accuracy(params, CFG, heldout, camera_config=cameras.BASELINE, image_size=SIZE)
+    res = scoring.action_accuracy(params, CFG, heldout, camera_config=cameras.BASELINE, image_size=SIZE)
     assert res["cameras"] == [{"hand": "hand", "external_0": "external_0"}]
     with pytest.raises(ValueError, match=r"h\.hdf5.*no image camera has the configuration"):
-        evaluate.action_accuracy(params, CFG, heldout, camera_config=cameras.CANONICAL[1])
+        scoring.action_accuracy(params, CFG, heldout, camera_config=cameras.CANONICAL[1])
     with pytest.raises(ValueError, match=r"h\.hdf5.*no images for camera 'external_3'"):
-        evaluate.action_accuracy(params, CFG, heldout, camera_config="external_3")
+        scoring.action_accuracy(params, CFG, heldout, camera_config="external_3")
     with pytest.raises(ValueError, match=r"h\.hdf5.*48x48.*requires 84x84"):
-        evaluate.action_accuracy(params, CFG, heldout, image_size=84)
+        scoring.action_accuracy(params, CFG, heldout, image_size=84)
 
 
 def test_action_accuracy_refuses_bad_input(heldout, params, tmp_path):
     with pytest.raises(ValueError, match="tolerance=0"):
-        evaluate.action_accuracy(params, CFG, heldout, tolerance=0)
+        scoring.action_accuracy(params, CFG, heldout, tolerance=0)
     with pytest.raises(ValueError, match="tolerance=nan"):
-        evaluate.action_accuracy(params, CFG, heldout, tolerance=float("nan"))
+        scoring.action_accuracy(params, CFG, heldout, tolerance=float("nan"))
     with pytest.raises(ValueError, match="missing.hdf5.*does not exist"):
-        evaluate.action_accuracy(params, CFG, tmp_path / "missing.hdf5")
+        scoring.action_accuracy(params, CFG, tmp_path / "missing.hdf5")
     with pytest.raises(ValueError, match="heldout is empty"):
-        evaluate.action_accuracy(params, CFG, [])
+        scoring.action_accuracy(params, CFG, [])
     with pytest.raises(ValueError, match="batch_size=0"):
-        evaluate.action_accuracy(params, CFG, heldout, batch_size=0)
+        scoring.action_accuracy(params, CFG, heldout, batch_size=0)
     with pytest.raises(ValueError, match="camera_config must be"):
-        evaluate.action_accuracy(params, CFG, heldout, camera_config=3)
+        scoring.action_accuracy(params, CFG, heldout, camera_config=3)
     with pytest.raises(ValueError, match="params must be"):
-        evaluate.action_accuracy({"head": {}}, CFG, heldout)
+        scoring.action_accuracy({"head": {}}, CFG, heldout)
     hand_only = policy.PolicyConfig(encoder=CFG.encoder, hidden=(16,), cameras={"hand": "hand"})
     with pytest.raises(ValueError, match="does not read"):
-        evaluate.camera_selection(hand_only, cameras.BASELINE)
-    assert evaluate.camera_selection(hand_only) == {"hand": "hand"}
+        scoring.camera_selection(hand_only, cameras.BASELINE)
+    assert scoring.camera_selection(hand_only) == {"hand": "hand"}
 
 
 # --- closed loop -------------------------------------------------------------------------------------------------
@@ -182,16 +186,25 @@ def renderers(monkeypatch):
     return made
 
 
-def test_closed_loop_of_an_untrained_policy(c_env, params, renderers):
-    res = evaluate.closed_loop_success(params, CFG, cameras.BASELINE, 3, seed=4, batch_size=2, image_size=SIZE,
-                                       n_steps=3, env=c_env, render_workers=1)
-    assert res["episodes"] == 3 and res["successes"] == 0 and res["success_rate"] == 0.0
-    assert res["episode_success"] == [False, False, False] and res["lifted"] == 0
-    assert res["success_ci"] == res["lifted_ci"] == list(evaluate.wilson_interval(0, 3))
-    assert res["n_steps"] == 3 and res["seed"] == 4 and res["image_size"] == SIZE
+def test_closed_loop_counts_what_an_independent_rollout_of_the_policy_does(c_env, params, renderers):
+    """Whole episodes of a policy: the success and lifted counts and their intervals are those of the same policy
+    rolled out independently (`rollout.rollout`, scipy's Wilson interval)."""
+    oc = objects.sample_object_configs(4, 3)
+    res = scoring.closed_loop_success(params, CFG, cameras.BASELINE, oc, seed=4, batch_size=2, image_size=SIZE,
+                                      env=c_env, render_workers=1)
+    with render.Renderer(c_env.model, SIZE, SIZE, workers=1) as r:
+        ref = rollout.rollout(c_env, r, [cameras.BASELINE], oc, policy=policy.make_act(CFG), params=params, beta=0.0,
+                              seed=4, record_images=False)
+    success, lifted = ref.success[:, -1], ref.lifted.any(axis=1)
+    assert res["episodes"] == 3 and res["n_steps"] == c_env.cfg.episode_length == 80
+    assert res["episode_success"] == [bool(v) for v in success] and res["successes"] == int(success.sum())
+    assert res["lifted"] == int(lifted.sum()) and res["success_rate"] == pytest.approx(success.mean())
+    np.testing.assert_allclose(res["success_ci"], wilson_reference(int(success.sum()), 3), atol=1e-6)
+    np.testing.assert_allclose(res["lifted_ci"], wilson_reference(int(lifted.sum()), 3), atol=1e-6)
+    assert res["on_policy"]["n"] == 3 * 80 and res["seed"] == 4 and res["image_size"] == SIZE
     assert res["camera_config"] == cameras.BASELINE.to_dict()
     json.dumps(res)
-    assert len(renderers) == 1 and renderers[0].closed and renderers[0].max_batch == 2  # made here, closed here
+    assert len(renderers) == 2 and renderers[0].closed and renderers[0].max_batch == 2  # made here, closed here
     c_env.reset(jax.random.PRNGKey(0), objects.sample_object_configs(4, 1))  # the caller's env is still open
 
 
@@ -199,12 +212,12 @@ def test_on_policy_accuracy_scores_the_states_the_policy_visited(c_env, params):
     """The learner's actions in its own closed-loop episodes, scored against the expert's labels at those states:
     recomputed here with numpy from an independent rollout of the same (constant) policy."""
     const = forced(params, CENTER + [0.0, 0.0, 0.1], -3.0)  # hovers 10 cm above the workspace centre, gripper open
-    oc = objects.sample_object_configs(evaluate.EVAL_SEED, 3)
-    res = evaluate.closed_loop_success(const, CFG, cameras.BASELINE, oc, batch_size=2, image_size=SIZE, n_steps=6,
+    oc = objects.sample_object_configs(scoring.EVAL_SEED, 3)
+    res = scoring.closed_loop_success(const, CFG, cameras.BASELINE, oc, batch_size=2, image_size=SIZE, n_steps=6,
                                        env=c_env, render_workers=1, tolerance=0.08)
     with render.Renderer(c_env.model, SIZE, SIZE, workers=1) as r:
         ref = rollout.rollout(c_env, r, [cameras.BASELINE], oc, policy=policy.make_act(CFG), params=const, beta=0.0,
-                              seed=evaluate.EVAL_SEED, n_steps=6, record_images=False)
+                              seed=scoring.EVAL_SEED, n_steps=6, record_images=False)
     labels, learner = ref.actions.reshape(-1, 4).astype(np.float64), ref.learner_actions.reshape(-1, 4)
     np.testing.assert_allclose(learner[:, :3], np.broadcast_to(CENTER + [0.0, 0.0, 0.1], (18, 3)), atol=1e-5)
     assert not learner[:, 3].any()  # open, every step
@@ -216,9 +229,9 @@ def test_on_policy_accuracy_scores_the_states_the_policy_visited(c_env, params):
     assert op["xyz_within_rate"] == pytest.approx(within.mean()) and op["gripper_agreement"] == pytest.approx(
         agree.mean())
     assert 0 < op["correct"] < 18  # the tolerance separates: some labels are near the hover point, some are not
-    assert op["accuracy_ci"] == list(evaluate.wilson_interval(op["correct"], 18))
+    np.testing.assert_allclose(op["accuracy_ci"], wilson_reference(int((within & agree).sum()), 18), atol=1e-6)
     closing = forced(params, CENTER + [0.0, 0.0, 0.1], 3.0)  # the same hover, gripper closed: never the label
-    shut = evaluate.closed_loop_success(closing, CFG, cameras.BASELINE, oc, batch_size=2, image_size=SIZE,
+    shut = scoring.closed_loop_success(closing, CFG, cameras.BASELINE, oc, batch_size=2, image_size=SIZE,
                                         n_steps=6, env=c_env, render_workers=1, tolerance=0.08)["on_policy"]
     assert shut["correct"] == 0 and shut["gripper_agreement"] == 0.0 and shut["xyz_within_rate"] == op[
         "xyz_within_rate"]
@@ -227,7 +240,7 @@ def test_on_policy_accuracy_scores_the_states_the_policy_visited(c_env, params):
 def test_closed_loop_closes_what_it_made_when_the_policy_fails(c_env, params, renderers):
     wrong = policy.init(jax.random.PRNGKey(1), policy.PolicyConfig(encoder=CFG.encoder, hidden=(8,)), SIZE)
     with pytest.raises(Exception):  # noqa: B017 - flax's shape error; what matters is the cleanup
-        evaluate.closed_loop_success(wrong, CFG, cameras.BASELINE, 2, image_size=SIZE, n_steps=2, env=c_env,
+        scoring.closed_loop_success(wrong, CFG, cameras.BASELINE, 2, image_size=SIZE, n_steps=2, env=c_env,
                                      render_workers=1)
     assert len(renderers) == 1 and renderers[0].closed
 
@@ -246,41 +259,51 @@ def test_closed_loop_closes_what_it_made_when_the_policy_fails(c_env, params, re
 def test_closed_loop_refuses_bad_input(params, kwargs, match):
     args = {"camera_config": cameras.BASELINE, "object_configs": 2, **kwargs}
     with pytest.raises(ValueError, match=match):
-        evaluate.closed_loop_success(params, CFG, args.pop("camera_config"), args.pop("object_configs"), **args)
+        scoring.closed_loop_success(params, CFG, args.pop("camera_config"), args.pop("object_configs"), **args)
 
 
 def test_closed_loop_needs_cameras_a_rollout_renders(params):
     two = policy.PolicyConfig(encoder=CFG.encoder, cameras={"hand": "hand", "external_1": "external"})
     with pytest.raises(ValueError, match="external_1"):
-        evaluate.closed_loop_success(params, two, cameras.BASELINE, 2)
+        scoring.closed_loop_success(params, two, cameras.BASELINE, 2)
 
 
-# --- both -------------------------------------------------------------------------------------------------------
+# --- both: the one scoring path ----------------------------------------------------------------------------------
 
-def test_evaluate_returns_both_parts_as_json(c_env, heldout, params):
-    res = evaluate.evaluate(params, CFG, heldout=heldout, camera_config=cameras.BASELINE, object_configs=2,
-                            image_size=SIZE, n_steps=2, env=c_env, render_workers=1)
-    assert set(res) == {"action_accuracy", "closed_loop"}
-    assert res["action_accuracy"]["n"] == 160 and res["closed_loop"]["episodes"] == 2
-    assert _drop_seconds(res["action_accuracy"]) == _drop_seconds(
-        evaluate.action_accuracy(params, CFG, heldout, camera_config=cameras.BASELINE, image_size=SIZE))
-    json.loads(json.dumps(res))
-    assert evaluate.evaluate(params, CFG) == {"action_accuracy": None, "closed_loop": None}
-    only = evaluate.evaluate(params, CFG, heldout=str(heldout), image_size=SIZE)
-    assert only["closed_loop"] is None and only["action_accuracy"]["n"] == 160
+def test_score_returns_both_parts_and_their_row(c_env, heldout, params):
+    res = scoring.score(params, CFG, cameras.BASELINE, heldout=heldout, object_configs=2, image_size=SIZE,
+                        env=c_env, render_workers=1, accuracy_batch=64, rollout_batch=2)
+    acc, cl = res.action_accuracy, res.closed_loop
+    assert acc["n"] == 160 and cl["episodes"] == 2
+    assert _drop_seconds(acc) == _drop_seconds(
+        scoring.action_accuracy(params, CFG, heldout, camera_config=cameras.BASELINE, image_size=SIZE, batch_size=64))
+    json.loads(json.dumps(res.to_dict()))
+    row = res.to_row()
+    assert list(row) == list(scoring.ROW_FIELDS)
+    assert (row["action_accuracy"], row["action_accuracy_lo"], row["action_accuracy_hi"]) == (
+        acc["accuracy"], *acc["accuracy_ci"])
+    assert (row["closed_loop_success"], row["closed_loop_episodes"], row["on_policy_accuracy"]) == (
+        cl["success_rate"], 2, cl["on_policy"]["accuracy"])
+    nothing = scoring.score(params, CFG, cameras.BASELINE)
+    assert nothing.to_dict() == {"action_accuracy": None, "closed_loop": None}
+    assert set(nothing.to_row().values()) == {None}
+    only = scoring.score(params, CFG, cameras.BASELINE, heldout=str(heldout), image_size=SIZE)
+    assert only.closed_loop is None and only.action_accuracy["n"] == 160
+    assert only.to_row()["closed_loop_success"] is None and only.to_row()["action_accuracy"] == acc["accuracy"]
 
 
-def test_evaluate_checks_every_argument_before_any_work(heldout, params, monkeypatch):
+def test_score_checks_every_argument_before_any_work(heldout, params, monkeypatch):
     def boom(*a, **k):
         raise AssertionError("work started before the arguments were checked")
 
-    monkeypatch.setattr(evaluate, "action_accuracy", boom)
+    monkeypatch.setattr(scoring, "action_accuracy", boom)
     with pytest.raises(ValueError, match="must be a cameras.CameraConfig"):
-        evaluate.evaluate(params, CFG, heldout=heldout, object_configs=2)  # no camera to render
-    with pytest.raises(ValueError, match="n_steps=0"):
-        evaluate.evaluate(params, CFG, heldout=heldout, camera_config=cameras.BASELINE, object_configs=2,
-                          n_steps=0)
+        scoring.score(params, CFG, "external_0", heldout=heldout, object_configs=2)  # no camera to render
+    with pytest.raises(ValueError, match="rollout_batch|batch_size=0"):
+        scoring.score(params, CFG, cameras.BASELINE, heldout=heldout, object_configs=2, rollout_batch=0)
     with pytest.raises(ValueError, match="tolerance=-1"):
-        evaluate.evaluate(params, CFG, heldout=heldout, tolerance=-1)
+        scoring.score(params, CFG, cameras.BASELINE, heldout=heldout, tolerance=-1)
     with pytest.raises(ValueError, match="nope.hdf5"):
-        evaluate.evaluate(params, CFG, heldout=heldout.parent / "nope.hdf5")
+        scoring.score(params, CFG, cameras.BASELINE, heldout=heldout.parent / "nope.hdf5")
+    with pytest.raises(ValueError, match="accuracy_batch=0"):
+        scoring.score(params, CFG, cameras.BASELINE, heldout=heldout, accuracy_batch=0)

@@ -1,6 +1,7 @@
 """Meta-training the external encoder's initialisation across camera configurations (MAML, `meta`).
 
-    result = meta_train.meta_train(meta_train.preset("cpu"), "runs/cpu", "runs/meta-cpu")   # or: mjxv meta-train
+    result = meta_train.meta_train(presets.meta_train("cpu"), "runs/cpu", "runs/meta-cpu")   # or: mjxv meta-train
+    run = meta_train.load("runs/meta-cpu")            # a MetaRun: the meta-learned parameters and its baseline
 
 Read top to bottom:
   1. the frozen baseline: the newest checkpoint of a `train-baseline` run (policy + image size + env).
@@ -26,7 +27,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import pathlib
 import time
 from collections.abc import Callable, Mapping
@@ -34,11 +34,11 @@ from typing import Any
 
 import numpy as np
 
-from mjx_visuomotor import cameras, configs, interrupt
+from mjx_visuomotor import cameras, configs, interrupt, progress as progressm, seeding
+from mjx_visuomotor.app import baseline as baselinem, runs
 from mjx_visuomotor.learn import meta
 
 PROTOCOLS = ("leave_one_out", "sampled")
-TRAJECTORY_SEED_OFFSET = 3_000_017  # reset noise of the meta-training trajectories (not the baseline's seeds)
 CHECKPOINT_PREFIX = "step"
 
 
@@ -86,24 +86,6 @@ def config_from_dict(d: Mapping) -> MetaTrainConfig:
     return MetaTrainConfig(**kw)
 
 
-PRESETS: dict[str, MetaTrainConfig] = {
-    "smoke": MetaTrainConfig(meta=meta.MetaConfig(inner_steps=1, meta_batch=2, support=8, query=8, meta_steps=4,
-                                                  eval_every=2), episodes=4, render_workers=1),
-    "cpu": MetaTrainConfig(meta=meta.MetaConfig(inner_steps=1, meta_batch=4, support=32, query=32,
-                                                meta_steps=300, eval_every=50)),
-    "paper": MetaTrainConfig(meta=meta.MetaConfig(inner_steps=5, meta_batch=5, support=64, query=64,
-                                                  meta_steps=2000, eval_every=100)),
-}
-"""smoke: the whole path at toy size (CI). cpu: sized for 2 cores at the `cpu` baseline preset (see the README's
-camera-adaptation section for what it costs). paper: K = 5 inner steps, larger sets (meant for a GPU)."""
-
-
-def preset(name: str, **overrides) -> MetaTrainConfig:
-    if name not in PRESETS:
-        raise ValueError(f"unknown meta-train preset {name!r}; choose one of {sorted(PRESETS)}")
-    return dataclasses.replace(PRESETS[name], **overrides) if overrides else PRESETS[name]
-
-
 @dataclasses.dataclass(frozen=True)
 class MetaLayout:
     root: pathlib.Path
@@ -134,54 +116,22 @@ def protocol_cameras(cfg: MetaTrainConfig, baseline: cameras.CameraConfig) -> tu
     return cams, [0, *range(1, n + 1)], list(range(n + 1, n + 1 + cfg.test_cameras))
 
 
-def baseline_checkpoint(path: str | os.PathLike) -> pathlib.Path:
-    """A train-baseline run folder -> its newest round checkpoint (or a checkpoint folder as is)."""
-    from mjx_visuomotor.learn import checkpoint
-
-    path = pathlib.Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"baseline {path}: no such run folder or checkpoint")
-    if (path / "state").is_dir() and (path / "meta").is_dir():
-        return path.absolute()
-    last = checkpoint.latest(path / "checkpoints")
-    if last is None:
-        raise checkpoint.CheckpointError(f"baseline {path}: no complete round checkpoint in {path / 'checkpoints'} "
-                                         f"(a train-baseline run folder, or one of its round checkpoints)")
-    return last.absolute()  # stored in the meta run: it must not depend on the working directory
-
-
-def load_baseline(path) -> dict:
-    """{"checkpoint", "params", "policy" (PolicyConfig), "image_size", "train" (TrainConfig or None), "run"
-    (the run folder or None)}."""
-    from mjx_visuomotor.learn import checkpoint, train
-
-    ckpt = baseline_checkpoint(path)
-    params, pcfg, m = checkpoint.load_policy(ckpt)
-    meta.external_key(pcfg)
-    tcfg = train.config_from_dict(m["train"]) if "train" in m else None
-    run = ckpt.parent.parent if ckpt.parent.name == "checkpoints" else None
-    return {"checkpoint": ckpt, "params": params, "policy": pcfg, "image_size": int(m.get("image_size", 84)),
-            "train": tcfg, "run": run}
-
-
-def build_views(cfg: MetaTrainConfig, base: dict, cams: list, layout: MetaLayout, *, progress: bool, say) -> None:
+def build_views(cfg: MetaTrainConfig, base: baselinem.BaselineRun, cams: list, layout: MetaLayout, *,
+                progress: bool, say) -> None:
     """data/trajectories.hdf5 (expert, baseline camera) and data/views.hdf5 (re-rendered from every camera),
     each kept when complete from an earlier call."""
-    from mjx_visuomotor import collect
-    from mjx_visuomotor.learn import train
-    from mjx_visuomotor.sim import env as envm
+    from mjx_visuomotor import collect, data
     from mjx_visuomotor.sim import objects
 
-    size = base["image_size"]
-    env_cfg = base["train"].env if base["train"] is not None else envm.EnvConfig()
-    if not train._complete_dataset(layout.trajectories, cfg.episodes):
+    size = base.image_size
+    if not data.is_complete(layout.trajectories, cfg.episodes):
         say(f"baseline trajectories: {cfg.episodes} expert episodes at the baseline camera")
-        seed = cfg.seed + TRAJECTORY_SEED_OFFSET
+        seed = seeding.stage_seed(cfg.seed, seeding.Stage.META_TRAJECTORIES)
         collect.collect(layout.trajectories, objects.sample_object_configs(objects.CANONICAL_SEED, cfg.episodes),
-                        [cams[0]], env_cfg, collect.CollectConfig(image_size=size, seed=seed,
-                                                                  render_workers=cfg.render_workers),
+                        [cams[0]], base.env_config, collect.CollectConfig(image_size=size, seed=seed,
+                                                                          render_workers=cfg.render_workers),
                         overwrite=True, progress=progress)
-    if not train._complete_dataset(layout.views, cfg.episodes):
+    if not data.is_complete(layout.views, cfg.episodes):
         say(f"re-rendering the trajectories from {len(cams)} cameras")
         collect.rerender(layout.trajectories, layout.views, cams, image_size=size, render_workers=cfg.render_workers,
                          overwrite=True, progress=progress)
@@ -198,7 +148,7 @@ def eval_tasks(views_, tg: dict, test: list[int], cfg: meta.MetaConfig, seed: in
     """Fixed meta-test tasks (one per test camera; same states every evaluation)."""
     from mjx_visuomotor.learn import views as viewsm
 
-    rng = np.random.default_rng(np.random.SeedSequence([seed, 7_777]))
+    rng = seeding.numpy_rng(seed, seeding.Salt.META_EVAL_TASKS)
     tasks, _ = viewsm.sample_tasks(rng, views_, tg, test, len(test), cfg.support, cfg.query, action=action)
     return tasks
 
@@ -206,104 +156,164 @@ def eval_tasks(views_, tg: dict, test: list[int], cfg: meta.MetaConfig, seed: in
 def meta_train(cfg: MetaTrainConfig, baseline, run_dir, *, resume: bool = False, overwrite: bool = False,
                progress: bool = True, log: Callable[[str], None] | None = print,
                on_progress: Callable[[float], None] | None = None) -> dict:
-    """Run meta-training into run_dir (see the module docstring); return the summary. on_progress(fraction of
-    the meta-steps done) is called after every meta-step."""
-    import jax
-
-    from mjx_visuomotor.learn import checkpoint, train
-    from mjx_visuomotor.learn import views as viewsm
-
+    """Run meta-training into run_dir (see the module docstring); return the summary. baseline: a train-baseline
+    run folder or checkpoint. on_progress(fraction of the meta-steps done) is called after every meta-step."""
     say = log or (lambda _: None)
     base = load_baseline(baseline)
-    camera0 = base["train"].camera if base["train"] is not None else cameras.BASELINE
-    cams, train_ids, test_ids = protocol_cameras(cfg, camera0)
+    cams, train_ids, test_ids = protocol_cameras(cfg, base.camera)
     layout = MetaLayout(pathlib.Path(run_dir))
-    train.prepare_folder(layout.root, "meta_train", {**cfg.to_dict(), "baseline": str(base["checkpoint"])},
-                         resume=resume, overwrite=overwrite, subfolders=(layout.data, layout.checkpoints))
+    runs.prepare_folder(layout.root, "meta_train", {**cfg.to_dict(), "baseline": str(base.checkpoint)},
+                        resume=resume, overwrite=overwrite, subfolders=(layout.data, layout.checkpoints))
     t_run = time.perf_counter()
-    mc = cfg.meta
     build_views(cfg, base, cams, layout, progress=progress, say=say)
-    t0 = time.perf_counter()
-    views_ = viewsm.ViewSet.load(layout.views)
-    tg = viewsm.targets(base["params"], base["policy"], views_, baseline=0)
-    say(f"views: {views_.num_states} states x {len(cams)} cameras at {views_.image_size} px; baseline features "
-        f"in {time.perf_counter() - t0:.1f} s")
-    action = mc.action_weight > 0
-    loss_fn = meta.view_loss(base["policy"], mc.action_weight)
-    theta, frozen = frozen_pytree(base["params"], tg, mc.normalize)
-    optimizer = meta.make_meta_optimizer(mc)
-    mesh = meta.task_mesh()
-    sharded = mesh.devices.size > 1  # tasks over devices; each device maps over its own (meta.meta_loss)
-    step_fn = meta.make_meta_step(loss_fn, optimizer, mc.first_order, mc.learn_inner_lr, mc.remat,
-                                  task_groups=mesh.devices.size)
-    score = meta.make_adapted_loss(loss_fn)
-    mp = jax.tree.map(lambda x: jax.numpy.array(x, copy=True), meta.init_meta_params(theta, mc))  # donated
-    opt_state = optimizer.init(mp)
-    baseline_mp = meta.init_meta_params(theta, mc)  # the fine-tune reference: baseline encoder, same K steps
-    history: list[dict] = []
-    start = 0
-    if resume and (last := checkpoint.latest(layout.checkpoints, CHECKPOINT_PREFIX)) is not None:
-        state, m = checkpoint.restore(last, {"meta_params": mp, "opt_state": opt_state})
-        mp, opt_state, history, start = state["meta_params"], state["opt_state"], list(m["history"]), m["step"]
-        say(f"resuming {layout.root} after meta-step {start} ({last})")
-    if sharded:
-        if mc.meta_batch % mesh.devices.size:
-            raise ValueError(f"meta_batch={mc.meta_batch} does not divide over the {mesh.devices.size} devices")
-        mp, opt_state, frozen = (meta.replicate(x, mesh) for x in (mp, opt_state, frozen))
-    evaluation = eval_tasks(views_, tg, test_ids, mc, cfg.seed, action)
-    zero_shot = _camera_losses(loss_fn, frozen, theta, views_, tg, action)
-    bar = _bar(mc.meta_steps - start, progress)
-    step_times: list[float] = []
-    compile_s = None
+    run = _Setup.make(cfg, base, layout, say)
+    if resume:
+        run.restore(layout, say)
+    meta_info = {"policy": _policy_dict(base.policy), "image_size": base.image_size, "meta_train": cfg.to_dict(),
+                 "baseline": str(base.checkpoint), "cameras": [c.to_dict() for c in cams], "train_cameras": train_ids,
+                 "test_cameras": test_ids}
+    evaluation = eval_tasks(run.views, run.targets, test_ids, cfg.meta, cfg.seed, run.action)
+    zero_shot = _camera_losses(run.loss_fn, run.frozen, run.theta, run.views, run.targets, run.action)
+    bar = progressm.bar(cfg.meta.meta_steps - run.start, "meta-train", enabled=progress)
     try:
-        for s in range(start, mc.meta_steps):
-            rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, s]))
-            tasks, chosen = viewsm.sample_tasks(rng, views_, tg, train_ids, mc.meta_batch, mc.support, mc.query,
-                                                action=action)
-            tasks = meta.shard_tasks(tasks, mesh) if sharded else tasks
-            t0 = time.perf_counter()
-            mp, opt_state, metrics = step_fn(mp, opt_state, frozen, tasks)
-            metrics = jax.device_get(metrics)
-            dt = time.perf_counter() - t0
-            if compile_s is None and s == start:
-                compile_s = dt
-            else:
-                step_times.append(dt)
-            if not bool(metrics["finite"]):
-                raise FloatingPointError(f"meta-step {s}: the meta-loss or its gradient is not finite (meta_loss "
-                                         f"{float(metrics['meta_loss'])}); the last good checkpoint is kept in "
-                                         f"{layout.checkpoints}")
+        for s in range(run.start, cfg.meta.meta_steps):
+            metrics = run.step(cfg, s, train_ids)
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(loss=f"{float(metrics['meta_loss']):.4f}")
             done = s + 1
             if on_progress is not None:
-                on_progress(done / mc.meta_steps)
-            if done % mc.eval_every == 0 or done == mc.meta_steps:
-                row = {"step": done, "meta_loss": float(metrics["meta_loss"]),
-                       "support_loss_before": float(metrics["support_loss_before"]),
-                       "grad_norm": float(metrics["grad_norm"]),
-                       "step_ms": 1000 * float(np.median(step_times)) if step_times else None,
-                       "compile_s": compile_s, "elapsed_s": time.perf_counter() - t_run}
-                row.update(_evaluate(score, mp, baseline_mp, frozen, evaluation))
-                history.append(row)
-                say(f"meta-step {done}: meta-train query loss {row['meta_loss']:.4f}; held-out camera: "
-                    f"{row['test_loss_maml_init']:.4f} at the meta-init -> {row['test_loss_maml']:.4f} after "
-                    f"{mc.inner_steps} step(s) (baseline encoder {row['test_loss_base_init']:.4f} -> "
-                    f"{row['test_loss_base']:.4f})")
-                m = {"step": done, "history": history, "policy": _policy_dict(base["policy"]),
-                     "image_size": base["image_size"], "meta_train": cfg.to_dict(), "baseline": str(base["checkpoint"]),
-                     "cameras": [c.to_dict() for c in cams], "train_cameras": train_ids, "test_cameras": test_ids}
-                checkpoint.save(checkpoint.round_dir(layout.checkpoints, done, CHECKPOINT_PREFIX),
-                                {"meta_params": jax.device_get(mp), "opt_state": jax.device_get(opt_state)}, m,
-                                overwrite=True)
-                checkpoint.prune(layout.checkpoints, cfg.keep_checkpoints, CHECKPOINT_PREFIX)
-                write_metrics(layout, history)
+                on_progress(done / cfg.meta.meta_steps)
+            if done % cfg.meta.eval_every == 0 or done == cfg.meta.meta_steps:
+                _checkpoint(cfg, run, layout, done, metrics, evaluation, meta_info, time.perf_counter() - t_run, say)
                 interrupt.check()
     finally:
         if bar is not None:
             bar.close()
-    return _finish(cfg, layout, history, cams, train_ids, test_ids, zero_shot, base, time.perf_counter() - t_run)
+    return _finish(cfg, layout, run.history, cams, train_ids, test_ids, zero_shot, base, time.perf_counter() - t_run)
+
+
+@dataclasses.dataclass
+class _Setup:
+    """Meta-training's working state: the views and their targets, the loss, the jitted meta-step, the
+    meta-parameters being learned and the history so far."""
+
+    views: Any
+    targets: dict
+    action: bool
+    loss_fn: Any
+    theta: Any  # the baseline encoder's parameters
+    frozen: Any
+    mesh: Any
+    step_fn: Any
+    score: Any
+    mp: Any
+    opt_state: Any
+    baseline_mp: Any  # the fine-tune reference: the baseline encoder, the same K inner steps
+    history: list
+    start: int = 0
+    compile_s: float | None = None
+    step_times: list = dataclasses.field(default_factory=list)
+
+    @classmethod
+    def make(cls, cfg: MetaTrainConfig, base: baselinem.BaselineRun, layout: MetaLayout, say) -> _Setup:
+        import jax
+
+        from mjx_visuomotor.learn import views as viewsm
+
+        mc = cfg.meta
+        t0 = time.perf_counter()
+        views_ = viewsm.ViewSet.load(layout.views)
+        tg = viewsm.targets(base.params, base.policy, views_, baseline=0)
+        say(f"views: {views_.num_states} states x {len(views_.camera_configs)} cameras at {views_.image_size} px; "
+            f"baseline features in {time.perf_counter() - t0:.1f} s")
+        loss_fn = meta.view_loss(base.policy, mc.action_weight)
+        theta, frozen = frozen_pytree(base.params, tg, mc.normalize)
+        optimizer = meta.make_meta_optimizer(mc)
+        mesh = meta.task_mesh()
+        step_fn = meta.make_meta_step(loss_fn, optimizer, mc.first_order, mc.learn_inner_lr, mc.remat,
+                                      task_groups=mesh.devices.size)
+        mp = jax.tree.map(lambda x: jax.numpy.array(x, copy=True), meta.init_meta_params(theta, mc))  # donated
+        run = cls(views_, tg, mc.action_weight > 0, loss_fn, theta, frozen, mesh, step_fn,
+                  meta.make_adapted_loss(loss_fn), mp, optimizer.init(mp), meta.init_meta_params(theta, mc), [])
+        if run.sharded:  # tasks over devices; each device maps over its own (meta.meta_loss)
+            if mc.meta_batch % mesh.devices.size:
+                raise ValueError(f"meta_batch={mc.meta_batch} does not divide over the {mesh.devices.size} devices")
+            run.mp, run.opt_state, run.frozen = (meta.replicate(x, mesh) for x in (run.mp, run.opt_state, frozen))
+        return run
+
+    @property
+    def sharded(self) -> bool:
+        return self.mesh.devices.size > 1
+
+    def restore(self, layout: MetaLayout, say) -> None:
+        """Continue after the newest checkpoint (nothing to do without one)."""
+        from mjx_visuomotor.learn import checkpoint
+
+        last = checkpoint.latest(layout.checkpoints, CHECKPOINT_PREFIX)
+        if last is None:
+            return
+        state, m = checkpoint.restore(last, {"meta_params": self.mp, "opt_state": self.opt_state})
+        self.mp, self.opt_state, self.history, self.start = (state["meta_params"], state["opt_state"],
+                                                             list(m["history"]), m["step"])
+        if self.sharded:
+            self.mp, self.opt_state = (meta.replicate(x, self.mesh) for x in (self.mp, self.opt_state))
+        say(f"resuming {layout.root} after meta-step {self.start} ({last})")
+
+    def step(self, cfg: MetaTrainConfig, s: int, train_ids: list[int]) -> dict:
+        """Meta-step s: its tasks (numpy RNG keyed by (seed, s), so resume is exact) and one meta-gradient step."""
+        import jax
+
+        from mjx_visuomotor.learn import views as viewsm
+
+        mc = cfg.meta
+        rng = seeding.numpy_rng(cfg.seed, s)
+        tasks, _ = viewsm.sample_tasks(rng, self.views, self.targets, train_ids, mc.meta_batch, mc.support, mc.query,
+                                       action=self.action)
+        tasks = meta.shard_tasks(tasks, self.mesh) if self.sharded else tasks
+        t0 = time.perf_counter()
+        self.mp, self.opt_state, metrics = self.step_fn(self.mp, self.opt_state, self.frozen, tasks)
+        metrics = jax.device_get(metrics)
+        dt = time.perf_counter() - t0
+        if self.compile_s is None and s == self.start:
+            self.compile_s = dt
+        else:
+            self.step_times.append(dt)
+        if not bool(metrics["finite"]):
+            raise FloatingPointError(f"meta-step {s}: the meta-loss or its gradient is not finite (meta_loss "
+                                     f"{float(metrics['meta_loss'])}); the last good checkpoint is kept")
+        return metrics
+
+
+def _checkpoint(cfg: MetaTrainConfig, run: _Setup, layout: MetaLayout, done: int, metrics: dict, evaluation: dict,
+                meta_info: dict, elapsed: float, say) -> None:
+    """After meta-step `done`: the meta-test score, a history row, a checkpoint and the metrics files."""
+    import jax
+
+    from mjx_visuomotor.learn import checkpoint
+
+    row = {"step": done, "meta_loss": float(metrics["meta_loss"]),
+           "support_loss_before": float(metrics["support_loss_before"]), "grad_norm": float(metrics["grad_norm"]),
+           "step_ms": 1000 * float(np.median(run.step_times)) if run.step_times else None,
+           "compile_s": run.compile_s, "elapsed_s": elapsed}
+    row.update(_evaluate(run.score, run.mp, run.baseline_mp, run.frozen, evaluation))
+    run.history.append(row)
+    say(f"meta-step {done}: meta-train query loss {row['meta_loss']:.4f}; held-out camera: "
+        f"{row['test_loss_maml_init']:.4f} at the meta-init -> {row['test_loss_maml']:.4f} after "
+        f"{cfg.meta.inner_steps} step(s) (baseline encoder {row['test_loss_base_init']:.4f} -> "
+        f"{row['test_loss_base']:.4f})")
+    checkpoint.save(checkpoint.round_dir(layout.checkpoints, done, CHECKPOINT_PREFIX),
+                    {"meta_params": jax.device_get(run.mp), "opt_state": jax.device_get(run.opt_state)},
+                    {"step": done, "history": run.history, **meta_info}, overwrite=True)
+    checkpoint.prune(layout.checkpoints, cfg.keep_checkpoints, CHECKPOINT_PREFIX)
+    write_metrics(layout, run.history)
+
+
+def load_baseline(path) -> baselinem.BaselineRun:
+    """The frozen baseline of camera adaptation: `baseline.load`, checked to have an external encoder to adapt."""
+    base = baselinem.load(path)
+    meta.external_key(base.policy)
+    return base
 
 
 def _policy_dict(cfg) -> dict:
@@ -345,9 +355,7 @@ def _row_fields() -> list[str]:
 
 def write_metrics(layout: MetaLayout, history: list[dict]) -> None:
     """metrics.json, metrics.csv and meta_curve.png, each written atomically."""
-    from mjx_visuomotor.learn import train
-
-    train.write_rows(layout.metrics_json, layout.metrics_csv, history, _row_fields())
+    runs.write_rows(layout.metrics_json, layout.metrics_csv, history, _row_fields())
     plot(history, layout.curve)
 
 
@@ -376,7 +384,7 @@ def _finish(cfg, layout, history, cams, train_ids, test_ids, zero_shot, base, se
     from mjx_visuomotor.learn import checkpoint
 
     final = history[-1] if history else {}
-    summary = {"run_dir": str(layout.root), "baseline": str(base["checkpoint"]), "protocol": cfg.protocol,
+    summary = {"run_dir": str(layout.root), "baseline": str(base.checkpoint), "protocol": cfg.protocol,
                "cameras": [c.to_dict() for c in cams], "train_cameras": train_ids, "test_cameras": test_ids,
                "zero_shot_loss": zero_shot, "meta_steps": final.get("step"), **{k: final.get(k) for k in _row_fields()
                                                                                  if k != "step"},
@@ -386,9 +394,25 @@ def _finish(cfg, layout, history, cams, train_ids, test_ids, zero_shot, base, se
     return summary
 
 
-def load_meta(path) -> dict:
-    """A meta-train run folder (or one of its step checkpoints) -> {"checkpoint", "meta_params", "meta" (the
-    checkpoint's meta dict), "config" (MetaTrainConfig)}."""
+@dataclasses.dataclass(frozen=True)
+class MetaRun:
+    """A finished (or checkpointed) meta-train run: checkpoint, the meta-learned {"theta", "lrs"}, the
+    checkpoint's meta (cameras, history), its MetaTrainConfig and the frozen baseline it adapted."""
+
+    checkpoint: pathlib.Path
+    meta_params: Any
+    info: dict
+    config: MetaTrainConfig
+    baseline: baselinem.BaselineRun
+
+    @property
+    def train_cameras(self) -> list[cameras.CameraConfig]:
+        """The cameras it meta-trained on (a camera among them is no held-out test)."""
+        return [cameras.CameraConfig.from_dict(self.info["cameras"][i]) for i in self.info.get("train_cameras", [])]
+
+
+def load(path) -> MetaRun:
+    """A meta-train run folder (its newest checkpoint) or one of its step checkpoints, as a `MetaRun`."""
     import jax
 
     from mjx_visuomotor.learn import checkpoint
@@ -405,15 +429,7 @@ def load_meta(path) -> dict:
         raise checkpoint.CheckpointError(f"{ckpt} is not a meta-train checkpoint (no 'meta_train' config)")
     cfg = config_from_dict(m["meta_train"])
     base = load_baseline(m["baseline"])
-    theta, _ = meta.split_encoder(base["params"])
+    theta, _ = meta.split_encoder(base.params)
     like = jax.eval_shape(lambda: {"meta_params": meta.init_meta_params(theta, cfg.meta)})
     state, m = checkpoint.restore(ckpt, like, partial=True)
-    return {"checkpoint": ckpt, "meta_params": state["meta_params"], "meta": m, "config": cfg, "baseline": base}
-
-
-def _bar(total: int, enabled: bool):
-    if not enabled or total <= 0:
-        return None
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, desc="meta-train", unit="step")
+    return MetaRun(ckpt, state["meta_params"], m, cfg, base)

@@ -1,15 +1,15 @@
-"""Evaluation of a policy: the one function every experiment (training curves, camera adaptation, the study) uses.
+"""Scoring a policy: the one path every stage (training rounds, evaluate, adapt, the study) reports through.
 
-    report = evaluate.evaluate(params, cfg, heldout="data/heldout.hdf5", camera_config=cameras.BASELINE,
-                               object_configs=100)
-    report["action_accuracy"]["accuracy"], report["closed_loop"]["success_rate"]
+    result = scoring.score(params, cfg, cameras.BASELINE, heldout="run/data/heldout.hdf5", object_configs=100,
+                           seed=..., env=env, accuracy_batch=64, rollout_batch=32)
+    result.to_row()   # {"action_accuracy": ..., "closed_loop_success": ..., "on_policy_accuracy": ..., ...}
 
 Two metrics, each count with a Wilson 95% interval:
 
-- `action_accuracy` (the paper's "success rate"): over every step of every episode of held-out datasets, a
+- action accuracy (the paper's "success rate"): over every step of every episode of held-out datasets, a
   prediction is correct when its xyz is within `tolerance` (Euclidean, m) of the expert's label and its gripper
   command (logit > 0 = close) equals the label's (label > `policy.GRIPPER_CLOSE_THRESHOLD` = close).
-- `closed_loop_success`: the policy alone (beta 0) drives the env on held-out object configurations through
+- closed-loop success: the policy alone (beta 0) drives the env on held-out object configurations through
   `rollout.rollout`; an episode succeeds when the cube rests on the target at its last step. Beside it, the
   same rollouts give the *on-policy* action accuracy: the expert labels every state the learner itself visits
   (as in a DAgger round, but nothing is trained) and the learner's action is scored as above. It is the
@@ -17,11 +17,15 @@ Two metrics, each count with a Wilson 95% interval:
   paper's metric scores the expert's states, the distribution plain BC trains on. Its Wilson interval counts
   steps as independent draws; steps of one episode are not, so the interval is narrower than the truth.
 
-Both return plain JSON values (ints, floats, lists), so a CLI can print them and a run folder can store them.
+Batch sizes are part of a result: XLA's convolutions round differently at other batch shapes (1e-7 in a
+prediction), and the renderer's tile layout follows the rollout batch (llvmpipe's edge pixels with it), so a
+closed loop can flip an episode. `score` takes both; the application layer passes a run's own, so every stage
+that scores one policy gets the same figures.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import os
@@ -32,13 +36,14 @@ from typing import Any
 import jax
 import numpy as np
 
-from mjx_visuomotor import cameras, data, observation, rollout
+from mjx_visuomotor import cameras, data, observation, rollout, seeding
+from mjx_visuomotor import progress as progressm
 from mjx_visuomotor.learn import policy as policym
 from mjx_visuomotor.sim import env as envm, objects
 
 TOLERANCE = 0.02  # m: a predicted xyz within this of the label counts as right
 Z95 = 1.959964  # the standard normal's 97.5% quantile: two-sided 95% intervals
-EVAL_SEED = 1000  # default seed of held-out object configs and rollout noise (collection defaults to seed 0)
+EVAL_SEED = seeding.DEFAULT_EVAL_SEED  # closed-loop configs and reset noise of a policy with no run seed
 
 
 def _is_int(v) -> bool:
@@ -185,7 +190,7 @@ def action_accuracy(params: dict, cfg: policym.PolicyConfig, heldout, *, camera_
     predict = jitted_predict(cfg)
     n = within = agree = correct = 0
     err_sum = 0.0
-    bar = _bar(len(loader), "accuracy", "batch", progress)
+    bar = progressm.bar(len(loader), "accuracy", enabled=progress, unit="batch")
     try:
         camera_names = [dict(names) for names in loader.camera_names]
         for batch in loader.epoch(0):
@@ -291,7 +296,7 @@ def closed_loop_success(params: dict, cfg: policym.PolicyConfig, camera_config: 
 
             renderer = Renderer(env.model, image_size, image_size, workers=render_workers,
                                 max_batch=min(batch_size, len(oc)), max_cameras=1)
-        bar = _bar(len(oc) * t_max, "closed loop", "step", progress)
+        bar = progressm.bar(len(oc) * t_max, "closed loop", enabled=progress)
         for b0 in range(0, len(oc), batch_size):
             b1 = min(len(oc), b0 + batch_size)
             res = rollout.rollout(env, renderer, [camera_config], oc[b0:b1], policy=act, params=params, beta=0.0,
@@ -324,43 +329,62 @@ def closed_loop_success(params: dict, cfg: policym.PolicyConfig, camera_config: 
             "seconds": round(time.perf_counter() - t0, 3)}
 
 
-def evaluate(params: dict, cfg: policym.PolicyConfig, *, heldout=None, camera_config=None, object_configs=None,
-             tolerance: float = TOLERANCE, seed: int = EVAL_SEED, image_size: int = 84, batch_size: int = 128,
-             rollout_batch_size: int = 50, n_steps: int | None = None, env=None, renderer=None,
-             render_workers: int | str = "auto", prefetch: int = 2, progress: bool = False) -> dict:
-    """Both metrics: {"action_accuracy": `action_accuracy(...)` or None without `heldout`,
-    "closed_loop": `closed_loop_success(...)` or None without `object_configs` (an (N, 5) array or a count)}.
+ROW_FIELDS = ("action_accuracy", "action_accuracy_lo", "action_accuracy_hi", "closed_loop_success", "closed_loop_lo",
+              "closed_loop_hi", "closed_loop_episodes", "closed_loop_lifted", "on_policy_accuracy", "on_policy_lo",
+              "on_policy_hi")
 
-    camera_config: the external camera, for both (a cameras.CameraConfig; for held-out data alone a stored name
-    or None, the stored "external_0", also do). image_size is checked against the held-out frames and renders
-    the rollouts. Every argument is checked before any work; values are plain JSON.
-    """
+
+@dataclasses.dataclass(frozen=True)
+class Score:
+    """Both metrics of one policy at one camera. action_accuracy: `action_accuracy`'s counts (None without held-out
+    data); closed_loop: `closed_loop_success`'s (None without closed-loop episodes). Plain JSON values."""
+
+    action_accuracy: dict | None
+    closed_loop: dict | None
+
+    def to_row(self) -> dict:
+        """The flat metric fields (`ROW_FIELDS`) that every metrics row and results table carries; None where a
+        metric was not measured."""
+        acc, cl = self.action_accuracy, self.closed_loop
+        row = dict.fromkeys(ROW_FIELDS)
+        if acc is not None:
+            row.update(action_accuracy=acc["accuracy"], action_accuracy_lo=acc["accuracy_ci"][0],
+                       action_accuracy_hi=acc["accuracy_ci"][1])
+        if cl is not None:
+            op = cl["on_policy"]
+            row.update(closed_loop_success=cl["success_rate"], closed_loop_lo=cl["success_ci"][0],
+                       closed_loop_hi=cl["success_ci"][1], closed_loop_episodes=cl["episodes"],
+                       closed_loop_lifted=cl["lifted_rate"], on_policy_accuracy=op["accuracy"],
+                       on_policy_lo=op["accuracy_ci"][0], on_policy_hi=op["accuracy_ci"][1])
+        return row
+
+    def to_dict(self) -> dict:
+        return {"action_accuracy": self.action_accuracy, "closed_loop": self.closed_loop}
+
+
+def score(params: dict, cfg: policym.PolicyConfig, camera_config: cameras.CameraConfig, *, heldout=None,
+          object_configs=None, seed: int = EVAL_SEED, env=None, renderer=None, accuracy_batch: int = 128,
+          rollout_batch: int = 50, image_size: int = 84, tolerance: float = TOLERANCE,
+          render_workers: int | str = "auto", progress: bool = False) -> Score:
+    """Both metrics of `params` seen through `camera_config`: action accuracy on `heldout` (a path or paths; None:
+    skip) in batches of `accuracy_batch`, closed loop on `object_configs` ((N, 5) or a count N drawn from `seed`;
+    None: skip) in rollout batches of `rollout_batch`. env: the env to roll out in (made, and closed, here when
+    None); renderer: one of env's scene at image_size (made here when None). Every argument is checked before
+    any work."""
     policym._check_cfg(cfg)
     _check_params(params)
     tolerance = _check_tolerance(tolerance)
-    _check_camera_config(camera_config)
     if heldout is not None:
         _check_paths(heldout)
         camera_selection(cfg, camera_config)
-        _check_int("batch_size", batch_size, 1)
+        _check_int("accuracy_batch", accuracy_batch, 1)
         _check_int("image_size", image_size, 1)
-        _check_int("prefetch", prefetch, 0)
     if object_configs is not None:
-        _check_closed_loop(cfg, camera_config, object_configs, seed, rollout_batch_size, image_size, n_steps,
-                           renderer)
+        _check_closed_loop(cfg, camera_config, object_configs, seed, rollout_batch, image_size, None, renderer)
     accuracy = None if heldout is None else action_accuracy(
-        params, cfg, heldout, camera_config=camera_config, tolerance=tolerance, batch_size=batch_size,
-        image_size=image_size, prefetch=prefetch, progress=progress)
+        params, cfg, heldout, camera_config=camera_config, tolerance=tolerance, batch_size=accuracy_batch,
+        image_size=image_size, progress=progress)
     closed = None if object_configs is None else closed_loop_success(
-        params, cfg, camera_config, object_configs, seed=seed, batch_size=rollout_batch_size,
-        image_size=image_size, n_steps=n_steps, env=env, renderer=renderer, render_workers=render_workers,
-        tolerance=tolerance, progress=progress)
-    return {"action_accuracy": accuracy, "closed_loop": closed}
-
-
-def _bar(total: int, desc: str, unit: str, enabled: bool):
-    if not enabled:
-        return None
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, desc=desc, unit=unit)
+        params, cfg, camera_config, object_configs, seed=seed, batch_size=rollout_batch, image_size=image_size,
+        env=env, renderer=renderer, render_workers=render_workers, tolerance=tolerance, progress=progress)
+    return Score(accuracy, closed)

@@ -1,51 +1,46 @@
 """Behaviour cloning, then DAgger: the baseline visuomotor policy at one external camera (the paper, section 3).
 
-    result = train.train(train.TrainConfig(...), "runs/baseline")        # or: mjxv train-baseline --preset cpu
+    state = dagger.train(dagger.TrainConfig(...), "runs/x/data")    # the algorithm; `app.baseline` runs it
+                                                                    # in a run folder with checkpoints
 
 Read top to bottom, one round at a time (round 0 is plain BC on expert demonstrations; rounds 1.. are DAgger):
   1. data: round 0 rolls the scripted expert out on `demos` object configurations; round r >= 1 rolls out the
      policy trained so far, executing the expert's action with probability beta(r) per env and step (imitation's
      DAgger; `LinearBeta` ramps 1 -> 0). Every visited state is stored with the expert's clean label, hand and
-     external views rendered at every control step, one HDF5 file per round (`collect.collect`).
+     external views rendered at every control step, one HDF5 file per round (`collect.collect`): the aggregate.
   2. train: `epochs` passes over the aggregate of all rounds so far (`data.DemoLoader` mixes the files),
      shuffled, minibatches of `batch_size`, random-shift augmentation, Adam (`step.make_train_step`). The
      parameters carry over from round to round.
-  3. evaluate: the paper's action accuracy on held-out expert episodes and closed-loop task success on held-out
-     object configurations (`evaluate`), both with Wilson 95% intervals.
-  4. checkpoint (orbax; params, optimiser state, metrics so far), metrics.csv / metrics.json, learning curve.
+  3. score: the paper's action accuracy on held-out expert episodes and closed-loop task success on held-out
+     object configurations (`scoring.score`), both with Wilson 95% intervals.
+  4. `on_round(state)`: the caller's hook after every round (the application layer checkpoints there).
 
-Everything is seeded by `TrainConfig.seed`: object configurations, reset and executed-action noise (`seeding`
-streams keyed by round and episode id), parameter init, minibatch order (the loader's epoch permutation), and
-augmentation keys; `resume` restarts after the last complete round and ends with the same parameters as an
-uninterrupted run (tested). Plain BC at the same number of expert-labelled episodes is this loop with
+Everything is seeded by `TrainConfig.seed` (stage seeds from `seeding`): object configurations, reset and
+executed-action noise (streams keyed by round and episode id), parameter init, minibatch order (the loader's
+epoch permutation), and augmentation keys; a `TrainState` saved after round r and passed back in continues as
+an uninterrupted run would (tested). Plain BC at the same number of expert-labelled episodes is this loop with
 `beta=ConstantBeta(1.0)`: every round then adds expert demonstrations instead of learner rollouts.
 
-Run folder: config.json, data/round_NNN.hdf5, data/heldout.hdf5, checkpoints/round_NNN/, metrics.csv,
-metrics.json, learning_curve.png, summary.json.
+Files in `data_dir`: round_NNN.hdf5 (a round's episodes) and heldout.hdf5 (held-out expert episodes).
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import io
-import json
 import math
 import os
 import pathlib
 import time
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from mjx_visuomotor import cameras, configs, interrupt
+from mjx_visuomotor import cameras, configs, data, interrupt, progress as progressm, seeding
 from mjx_visuomotor.learn import policy as policym
 from mjx_visuomotor.sim import env as envm
 
-HELDOUT_SEED_OFFSET = 1_000_003  # held-out expert episodes (action accuracy): object configs and noise
-EVAL_SEED_OFFSET = 2_000_003  # closed-loop evaluation object configurations and resets
-SEED_MAX = 2**32 - 1 - EVAL_SEED_OFFSET
+SEED_MAX = seeding.STAGE_SEED_MAX
 CAMERA_KEYS = {"hand": "hand", "external_0": "external_0"}  # batch key -> stored camera name in round files
 
 
@@ -243,144 +238,6 @@ def _env_from_dict(d: Mapping) -> envm.EnvConfig:
     return envm.EnvConfig(**kw)
 
 
-# --- the run folder -----------------------------------------------------------------------------------------
-@dataclasses.dataclass(frozen=True)
-class RunLayout:
-    """Where a run keeps each file (see the module docstring)."""
-
-    root: pathlib.Path
-
-    @property
-    def config(self) -> pathlib.Path:
-        return self.root / "config.json"
-
-    @property
-    def data(self) -> pathlib.Path:
-        return self.root / "data"
-
-    def round_data(self, r: int) -> pathlib.Path:
-        return self.data / f"round_{r:03d}.hdf5"
-
-    @property
-    def heldout(self) -> pathlib.Path:
-        return self.data / "heldout.hdf5"
-
-    @property
-    def checkpoints(self) -> pathlib.Path:
-        return self.root / "checkpoints"
-
-    @property
-    def metrics_csv(self) -> pathlib.Path:
-        return self.root / "metrics.csv"
-
-    @property
-    def metrics_json(self) -> pathlib.Path:
-        return self.root / "metrics.json"
-
-    @property
-    def curve(self) -> pathlib.Path:
-        return self.root / "learning_curve.png"
-
-    @property
-    def summary(self) -> pathlib.Path:
-        return self.root / "summary.json"
-
-
-class RunFolderError(ValueError):
-    """The run folder cannot be used as asked (exists without resume, or holds another config)."""
-
-
-def config_diff(a: Mapping, b: Mapping, prefix: str = "") -> list[str]:
-    """'field: a vs b' for every leaf where two config dicts differ."""
-    out = []
-    for k in sorted(set(a) | set(b)):
-        va, vb = a.get(k, "<missing>"), b.get(k, "<missing>")
-        if isinstance(va, Mapping) and isinstance(vb, Mapping):
-            out += config_diff(va, vb, f"{prefix}{k}.")
-        elif va != vb:
-            out.append(f"{prefix}{k}: {va!r} vs {vb!r}")
-    return out
-
-
-def prepare_run_folder(cfg: TrainConfig, run_dir: str | os.PathLike, *, resume: bool = False,
-                       overwrite: bool = False) -> RunLayout:
-    """Create (or check, for resume) the run folder before any work: a non-empty folder needs resume (same
-    config) or overwrite (everything in it is deleted)."""
-    layout = RunLayout(pathlib.Path(run_dir))
-    prepare_folder(layout.root, "train", cfg.to_dict(), resume=resume, overwrite=overwrite,
-                   subfolders=(layout.data, layout.checkpoints))
-    return layout
-
-
-def prepare_folder(root: pathlib.Path, section: str, config: Mapping, *, resume: bool, overwrite: bool,
-                   subfolders: tuple = ()) -> None:
-    """The run-folder contract of every command that writes one: config.json holds {section: config, machine};
-    resume requires an equal config (naming the fields that differ), a non-empty folder otherwise needs
-    overwrite (deleted first). Raises RunFolderError before any work."""
-    from mjx_visuomotor.data import atomic
-
-    if root.exists() and not root.is_dir():
-        raise RunFolderError(f"run folder {root} exists and is not a folder")
-    if resume and overwrite:
-        raise RunFolderError("resume and overwrite contradict each other")
-    hold_folder(root)
-    want = json.loads(json.dumps(config))
-    config_path = root / "config.json"
-    if resume:
-        if not config_path.is_file():
-            raise RunFolderError(f"cannot resume {root}: it has no config.json (not a run folder, or never started)")
-        try:
-            have = json.loads(config_path.read_text())[section]
-        except (OSError, ValueError, KeyError, TypeError) as e:
-            raise RunFolderError(f"cannot resume {root}: unreadable config.json (no {section!r} config?): {e}") from None
-        diff = config_diff(have, want)
-        if diff:
-            raise RunFolderError(f"cannot resume {root}: its config differs from this one: {'; '.join(diff[:8])}"
-                                 + (f" (+{len(diff) - 8} more)" if len(diff) > 8 else ""))
-        return
-    if root.is_dir() and any(root.iterdir()):
-        if not overwrite:
-            raise RunFolderError(f"run folder {root} exists and is not empty: pass resume to continue it or "
-                                 f"overwrite to start again")
-        import shutil
-
-        shutil.rmtree(root)
-    root.mkdir(parents=True, exist_ok=True)
-    for sub in subfolders:
-        sub.mkdir(parents=True, exist_ok=True)
-    from mjx_visuomotor import sysinfo
-
-    atomic.write_text(config_path, json.dumps({section: want, "machine": sysinfo.machine_info()}, indent=2) + "\n")
-
-
-_HELD: dict[str, int] = {}  # run folder -> fd of its lock, held by this process until it exits
-
-
-def hold_folder(root: pathlib.Path) -> None:
-    """Claim a run folder for this process: an exclusive flock on `.<name>.lock` beside it (it survives
-    --overwrite), released only when the process ends, however it ends. A second process pointed at the same
-    folder gets a RunFolderError naming the holder, instead of interleaved files."""
-    import fcntl
-
-    from mjx_visuomotor.data import atomic
-
-    key = os.path.realpath(root)
-    if key in _HELD:
-        return
-    root.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(atomic.lock_path(root), os.O_RDWR | os.O_CREAT, 0o666)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        holder = os.read(fd, 64).decode(errors="replace").strip() or "?"
-        os.close(fd)
-        raise RunFolderError(f"run folder {root} is in use by another process (pid {holder}); wait for it to "
-                             f"finish or stop it, then --resume") from None
-    os.ftruncate(fd, 0)
-    os.write(fd, str(os.getpid()).encode())
-    _HELD[key] = fd
-
-
 # --- seeds and object configurations -------------------------------------------------------------------------
 def train_object_configs(cfg: TrainConfig) -> np.ndarray:
     """(total_episodes, 5): round 0 takes the first `demos`, round r the next `episodes_per_round`."""
@@ -397,11 +254,11 @@ def round_slice(cfg: TrainConfig, r: int) -> slice:
 
 
 def heldout_seed(cfg: TrainConfig) -> int:
-    return cfg.seed + HELDOUT_SEED_OFFSET
+    return seeding.stage_seed(cfg.seed, seeding.Stage.HELDOUT)
 
 
 def eval_seed(cfg: TrainConfig) -> int:
-    return cfg.seed + EVAL_SEED_OFFSET
+    return seeding.stage_seed(cfg.seed, seeding.Stage.EVAL)
 
 
 def eval_object_configs(cfg: TrainConfig, n: int | None = None) -> np.ndarray:
@@ -412,14 +269,12 @@ def eval_object_configs(cfg: TrainConfig, n: int | None = None) -> np.ndarray:
 
 
 # --- the loop -----------------------------------------------------------------------------------------------
-
-def _metrics_row_fields() -> list[str]:
-    return ["round", "beta", "episodes", "expert_labelled_episodes", "samples", "epochs", "steps", "train_loss",
-            "train_xyz_error_m", "train_gripper_accuracy", "action_accuracy", "action_accuracy_lo",
-            "action_accuracy_hi", "closed_loop_success", "closed_loop_lo", "closed_loop_hi", "closed_loop_episodes",
-            "closed_loop_lifted", "on_policy_accuracy", "on_policy_lo", "on_policy_hi",
-            "rollout_success", "rollout_expert_fraction", "collect_s", "train_s", "eval_s", "step_ms",
-            "compile_s"]
+METRIC_FIELDS = ["round", "beta", "episodes", "expert_labelled_episodes", "samples", "epochs", "steps", "train_loss",
+                 "train_xyz_error_m", "train_gripper_accuracy", "action_accuracy", "action_accuracy_lo",
+                 "action_accuracy_hi", "closed_loop_success", "closed_loop_lo", "closed_loop_hi",
+                 "closed_loop_episodes", "closed_loop_lifted", "on_policy_accuracy", "on_policy_lo", "on_policy_hi",
+                 "rollout_success", "rollout_expert_fraction", "collect_s", "train_s", "eval_s", "step_ms",
+                 "compile_s"]  # one row per round (metrics.csv)
 
 
 def round_progress(cfg: TrainConfig) -> list[float]:
@@ -429,37 +284,64 @@ def round_progress(cfg: TrainConfig) -> list[float]:
     return list(work / work[-1])
 
 
-def train(cfg: TrainConfig, run_dir: str | os.PathLike, *, resume: bool = False, overwrite: bool = False,
-          progress: bool = True, log: Callable[[str], None] | None = print,
-          on_progress: Callable[[float], None] | None = None) -> dict:
-    """Run BC + DAgger into run_dir; return the summary (final metrics, per-round history, paths).
-    on_progress(fraction) is called after each round's checkpoint (`round_progress`)."""
+def round_file(data_dir: str | os.PathLike, r: int) -> pathlib.Path:
+    """Round r's episodes in `data_dir`."""
+    return pathlib.Path(data_dir) / f"round_{r:03d}.hdf5"
+
+
+def heldout_file(data_dir: str | os.PathLike) -> pathlib.Path:
+    """The held-out expert episodes (action accuracy) in `data_dir`."""
+    return pathlib.Path(data_dir) / "heldout.hdf5"
+
+
+class TrainState(NamedTuple):
+    """What carries over between rounds: the parameters, Adam's state, the metrics rows so far and the next
+    round to run (`rounds` when the run is done)."""
+
+    params: Any
+    opt_state: Any
+    history: list
+    next_round: int
+
+
+def make_optimizer(cfg: TrainConfig):
+    from mjx_visuomotor.learn import step as stepm
+
+    return stepm.make_optimizer(cfg.learning_rate, grad_clip=cfg.grad_clip, weight_decay=cfg.weight_decay,
+                                decay_steps=cfg.total_steps if cfg.lr_schedule == "cosine" else None)
+
+
+def _keys(cfg: TrainConfig):
+    """(init key, training key) of a run: PRNGKey(seed) split in two."""
     import jax
 
+    return jax.random.split(jax.random.PRNGKey(cfg.seed))
+
+
+def init_state(cfg: TrainConfig) -> TrainState:
+    """Round 0's start: freshly initialised parameters and optimiser state (also the structure to restore a
+    checkpoint into)."""
+    params = policym.init(_keys(cfg)[0], cfg.policy, cfg.image_size)
+    return TrainState(params, make_optimizer(cfg).init(params), [], 0)
+
+
+def train(cfg: TrainConfig, data_dir: str | os.PathLike, state: TrainState | None = None, *, progress: bool = True,
+          log: Callable[[str], None] | None = print,
+          on_round: Callable[[TrainState], None] | None = None) -> TrainState:
+    """Run rounds state.next_round .. cfg.rounds - 1 (all of them from `init_state` when state is None), keeping
+    the aggregate in `data_dir` (a round file already complete there is reused: it was written by the same
+    parameters before an interruption). on_round(state) is called after every round. Returns the final state."""
     from mjx_visuomotor import collect, render
-    from mjx_visuomotor.learn import checkpoint, evaluate, step as stepm
+    from mjx_visuomotor.learn import scoring, step as stepm
 
     say = log or (lambda _: None)
-    layout = prepare_run_folder(cfg, run_dir, resume=resume, overwrite=overwrite)
-    t_run = time.perf_counter()
-    key = jax.random.PRNGKey(cfg.seed)
-    k_init, k_train = jax.random.split(key)
-    optimizer = stepm.make_optimizer(cfg.learning_rate, grad_clip=cfg.grad_clip, weight_decay=cfg.weight_decay,
-                                     decay_steps=cfg.total_steps if cfg.lr_schedule == "cosine" else None)
-    train_step = stepm.make_train_step(cfg.policy, optimizer, cfg.shift)
-    params = policym.init(k_init, cfg.policy, cfg.image_size)
-    opt_state = optimizer.init(params)
-    history: list[dict] = []
-    start = 0
-    if resume and (last := checkpoint.latest(layout.checkpoints)) is not None:
-        state, meta = checkpoint.restore(last, {"params": params, "opt_state": opt_state})
-        params, opt_state, history = state["params"], state["opt_state"], list(meta["history"])
-        start = int(meta["round"]) + 1
-        say(f"resuming {layout.root} after round {meta['round']} ({last})")
-    if start >= cfg.rounds:
-        say(f"{layout.root}: all {cfg.rounds} rounds are done already")
-        return _finish(cfg, layout, history, params, time.perf_counter() - t_run, say)
-
+    state = init_state(cfg) if state is None else state
+    if state.next_round >= cfg.rounds:
+        return state
+    params, opt_state, history = state.params, state.opt_state, list(state.history)
+    train_step = stepm.make_train_step(cfg.policy, make_optimizer(cfg), cfg.shift)
+    k_train = _keys(cfg)[1]
+    heldout = heldout_file(data_dir)
     env = envm.make_env(cfg.env)
     renderer = render.Renderer(env.model, cfg.image_size, cfg.image_size, workers=cfg.render_workers,
                                max_batch=cfg.rollout_batch, max_cameras=1)
@@ -468,21 +350,21 @@ def train(cfg: TrainConfig, run_dir: str | os.PathLike, *, resume: bool = False,
     ccfg = collect.CollectConfig(image_size=cfg.image_size, action_noise=cfg.action_noise, seed=cfg.seed,
                                  render_workers=cfg.render_workers, batch_size=cfg.rollout_batch)
     try:
-        if not _complete_dataset(layout.heldout, cfg.heldout_episodes):
+        if not data.is_complete(heldout, cfg.heldout_episodes):
             say(f"held-out expert episodes for action accuracy: {cfg.heldout_episodes}")
             from mjx_visuomotor.sim import objects
 
-            collect.collect(layout.heldout, objects.sample_object_configs(heldout_seed(cfg), cfg.heldout_episodes),
+            collect.collect(heldout, objects.sample_object_configs(heldout_seed(cfg), cfg.heldout_episodes),
                             [cfg.camera], cfg.env, dataclasses.replace(ccfg, seed=heldout_seed(cfg)),
                             overwrite=True, progress=progress, env=env, renderer=renderer)
         eval_configs = eval_object_configs(cfg)
-        for r in range(start, cfg.rounds):
+        for r in range(state.next_round, cfg.rounds):
             row: dict[str, Any] = {"round": r, "beta": cfg.beta(r)}
             # 1. data: the expert (round 0) or the learner/expert mix, labelled by the expert at every state
             t0 = time.perf_counter()
-            path, sl = layout.round_data(r), round_slice(cfg, r)
+            path, sl = round_file(data_dir, r), round_slice(cfg, r)
             n_new = sl.stop - sl.start
-            if _complete_dataset(path, n_new):
+            if data.is_complete(path, n_new):
                 say(f"round {r}: reusing {path} (written before the interruption, by the same parameters)")
                 info = collect_summary(path)
             else:
@@ -498,60 +380,43 @@ def train(cfg: TrainConfig, run_dir: str | os.PathLike, *, resume: bool = False,
 
             # 2. train on the aggregate of rounds 0..r
             t0 = time.perf_counter()
-            files = [layout.round_data(k) for k in range(r + 1)]
-            params, opt_state, fit = _fit(cfg, train_step, params, opt_state, files, r, k_train, progress)
+            files = [round_file(data_dir, k) for k in range(r + 1)]
+            params, opt_state, fit = fit_round(cfg, train_step, params, opt_state, files, r, k_train, progress)
             row.update(fit)
             row["episodes"] = sl.stop
             row["expert_labelled_episodes"] = sl.stop
             row["train_s"] = time.perf_counter() - t0
 
-            # 3. evaluate: both metrics, at the training camera
+            # 3. score: both metrics, at the training camera
             t0 = time.perf_counter()
-            acc = evaluate.action_accuracy(params, cfg.policy, layout.heldout, camera_config=cfg.camera,
-                                           tolerance=cfg.tolerance, batch_size=cfg.batch_size,
-                                           image_size=cfg.image_size)
-            row.update(action_accuracy=acc["accuracy"], action_accuracy_lo=acc["accuracy_ci"][0],
-                       action_accuracy_hi=acc["accuracy_ci"][1])
-            last_round = r == cfg.rounds - 1
-            if cfg.eval_episodes and (cfg.eval_every_round or last_round):
-                cl = evaluate.closed_loop_success(params, cfg.policy, cfg.camera, eval_configs, seed=eval_seed(cfg),
-                                                  env=env, renderer=renderer, image_size=cfg.image_size,
-                                                  batch_size=cfg.rollout_batch, progress=progress)
-                row.update(closed_loop_success=cl["success_rate"], closed_loop_lo=cl["success_ci"][0],
-                           closed_loop_hi=cl["success_ci"][1], closed_loop_episodes=cl["episodes"],
-                           closed_loop_lifted=cl["lifted_rate"], on_policy_accuracy=cl["on_policy"]["accuracy"],
-                           on_policy_lo=cl["on_policy"]["accuracy_ci"][0],
-                           on_policy_hi=cl["on_policy"]["accuracy_ci"][1])
+            closed_loop = cfg.eval_episodes and (cfg.eval_every_round or r == cfg.rounds - 1)
+            result = scoring.score(params, cfg.policy, cfg.camera, heldout=heldout,
+                                   object_configs=eval_configs if closed_loop else None, seed=eval_seed(cfg),
+                                   env=env, renderer=renderer, accuracy_batch=cfg.batch_size,
+                                   rollout_batch=cfg.rollout_batch, image_size=cfg.image_size,
+                                   tolerance=cfg.tolerance, progress=progress)
+            row.update({k: v for k, v in result.to_row().items() if v is not None})
             row["eval_s"] = time.perf_counter() - t0
-            history.append({k: _json_num(v) for k, v in row.items()})
+            history.append({k: json_num(v) for k, v in row.items()})
             say(_round_line(row))
-
-            # 4. checkpoint, metrics, curve
-            ckpt_meta = {"round": r, "history": history, "policy": policym.config_to_dict(cfg.policy),
-                         "image_size": cfg.image_size, "train": json.loads(json.dumps(cfg.to_dict()))}
-            checkpoint.save(checkpoint.round_dir(layout.checkpoints, r),
-                            {"params": params, "opt_state": opt_state}, ckpt_meta, overwrite=True)
-            checkpoint.prune(layout.checkpoints, cfg.keep_checkpoints)
-            write_metrics(layout, history)
-            if on_progress is not None:
-                on_progress(round_progress(cfg)[r])
+            state = TrainState(params, opt_state, history, r + 1)
+            if on_round is not None:
+                on_round(state)
             interrupt.check()
     finally:
         renderer.close()
         if hasattr(env, "close"):
             env.close()
-    return _finish(cfg, layout, history, params, time.perf_counter() - t_run, say)
+    return state
 
 
-def _fit(cfg: TrainConfig, train_step, params, opt_state, files, r: int, k_train, progress: bool):
+def fit_round(cfg: TrainConfig, train_step, params, opt_state, files, r: int, k_train, progress: bool):
     """`cfg.epochs` epochs over the aggregate: returns (params, opt_state, row fields)."""
     import jax
 
-    from mjx_visuomotor import data
-
     loader = data.DemoLoader(files, cameras=CAMERA_KEYS, batch_size=cfg.batch_size, seed=cfg.seed,
                              drop_last=True, resolution=cfg.image_size)
-    bar = _bar(cfg.epochs * len(loader), f"round {r} train", progress)
+    bar = progressm.bar(cfg.epochs * len(loader), f"round {r} train", enabled=progress, leave=False)
     times, compile_s, last_metrics = [], 0.0, []
     try:
         for e in range(cfg.epochs):
@@ -602,27 +467,14 @@ def _check_finite(epoch_metrics: list, r: int, e: int) -> None:
                                      f"gradient overflowed); no checkpoint was written")
 
 
-def _complete_dataset(path: pathlib.Path, n: int) -> bool:
-    """True if path is a valid dataset with exactly n episodes (a file finished before an interruption)."""
-    if not path.is_file():
-        return False
-    from mjx_visuomotor import data
-
-    try:
-        return data.validate_dataset(path).num_episodes == n
-    except (OSError, ValueError):
-        return False
-
-
 def collect_summary(path: pathlib.Path) -> dict:
     """The success rate of a stored round file (its expert fraction is not stored: None)."""
-    from mjx_visuomotor import data
-
     return {"success_rate": data.dataset_summary(path)["success_rate"],
             "expert_fraction": None}
 
 
-def _json_num(v):
+def json_num(v):
+    """A plain JSON number: numpy scalars as Python ones, non-finite floats as None."""
     if isinstance(v, (np.floating, np.integer)):
         v = v.item()
     if isinstance(v, float) and not math.isfinite(v):
@@ -638,59 +490,3 @@ def _round_line(row: dict) -> str:
                      f"[{row['closed_loop_lo']:.2f}, {row['closed_loop_hi']:.2f}]")
     parts.append(f"step {row['step_ms']:.0f} ms")
     return ", ".join(parts)
-
-
-def write_rows(json_path: pathlib.Path, csv_path: pathlib.Path, rows: list[dict], fields: list[str]) -> None:
-    """Metric rows as JSON (every key) and CSV (`fields`, None as empty), each written atomically."""
-    from mjx_visuomotor.data import atomic
-
-    atomic.write_text(json_path, json.dumps(rows, indent=2) + "\n")
-    write_csv(csv_path, rows, fields)
-
-
-def write_csv(path: pathlib.Path, rows: list[dict], fields: list[str]) -> None:
-    """Rows as CSV (`fields` only, None or missing as empty), written atomically."""
-    from mjx_visuomotor.data import atomic
-
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore")
-    w.writeheader()
-    for row in rows:
-        w.writerow({k: "" if row.get(k) is None else row.get(k, "") for k in fields})
-    atomic.write_text(path, buf.getvalue())
-
-
-def write_metrics(layout: RunLayout, history: list[dict]) -> None:
-    """metrics.json, metrics.csv (one row per round) and learning_curve.png, each written atomically."""
-
-    write_rows(layout.metrics_json, layout.metrics_csv, history, _metrics_row_fields())
-    from mjx_visuomotor.learn import curve
-
-    curve.plot(history, layout.curve)
-
-
-def _finish(cfg: TrainConfig, layout: RunLayout, history: list[dict], params, seconds: float, say) -> dict:
-    from mjx_visuomotor.data import atomic
-    from mjx_visuomotor.learn import checkpoint
-
-    final = history[-1] if history else {}
-    summary = {"run_dir": str(layout.root), "rounds": len(history), "episodes": final.get("episodes"),
-               "action_accuracy": final.get("action_accuracy"),
-               "action_accuracy_ci95": [final.get("action_accuracy_lo"), final.get("action_accuracy_hi")],
-               "closed_loop_success": final.get("closed_loop_success"),
-               "closed_loop_ci95": [final.get("closed_loop_lo"), final.get("closed_loop_hi")],
-               "closed_loop_episodes": final.get("closed_loop_episodes"),
-               "on_policy_accuracy": final.get("on_policy_accuracy"),
-               "on_policy_ci95": [final.get("on_policy_lo"), final.get("on_policy_hi")],
-               "checkpoint": str(checkpoint.latest(layout.checkpoints)), "seconds_this_call": round(seconds, 1),
-               "metrics_csv": str(layout.metrics_csv), "learning_curve": str(layout.curve), "history": history}
-    atomic.write_text(layout.summary, json.dumps(summary, indent=2) + "\n")
-    return summary
-
-
-def _bar(total: int, desc: str, enabled: bool):
-    if not enabled:
-        return None
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, desc=desc, unit="step", leave=False)

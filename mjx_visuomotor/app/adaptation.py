@@ -1,0 +1,158 @@
+"""Adapting a baseline to a moved camera from N new episodes, and scoring it there: the one path every arm of
+`mjxv adapt` and the study's fine-tune / MAML / zero-shot cells share.
+
+    result = adaptation.adapt(base, camera, adapt.AdaptConfig(episodes=10), arm="maml", init=meta_theta, out_dir=...)
+
+The arms differ only in where the external encoder starts:
+  maml      the meta-learned initialisation (`meta_train`);
+  finetune  the baseline external encoder (isolates what meta-learning adds: same loss, same steps);
+  none      no adaptation: the baseline encoder evaluated at the new camera (the floor every arm must beat).
+
+Steps: (1) N expert episodes (object configurations from the adaptation stage's seed, `seeding.Stage.ADAPT`)
+rendered from the baseline and the new camera in one collection; (2) the frozen baseline's features of the
+baseline images (`views.targets`); (3) `adapt.fit` on the new camera's images; (4) both metrics at the new camera
+through `BaselineRun.score`, beside the baseline run's at its own camera: closed loop on the baseline run's
+evaluation configurations, action accuracy on its held-out episodes re-rendered from the new camera; (5) the
+adapted policy saved as a checkpoint that `mjxv evaluate --checkpoint` reads.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import tempfile
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from mjx_visuomotor import cameras, seeding
+from mjx_visuomotor.app.baseline import BaselineRun
+from mjx_visuomotor.learn import adapt as adaptm, meta
+
+ARMS = ("maml", "finetune", "none")
+
+
+def data_seed(base: BaselineRun, seed: int) -> int:
+    """The seed of the new episodes' object configurations and noise: the baseline's seed, the cell's seed, the
+    adaptation stage (so every arm of one seed sees the same N configurations)."""
+    return seeding.stage_seed(base.seed + seed, seeding.Stage.ADAPT)
+
+
+def adaptation_data(base: BaselineRun, camera: cameras.CameraConfig, cfg: adaptm.AdaptConfig, path: pathlib.Path, *,
+                    progress: bool = False) -> dict:
+    """N expert episodes, each rendered from the baseline camera (external_0) and the new one (external_1)."""
+    from mjx_visuomotor import collect
+    from mjx_visuomotor.sim import objects
+
+    seed = data_seed(base, cfg.seed)
+    return collect.collect(path, objects.sample_object_configs(seed, cfg.episodes), [base.camera, camera],
+                           base.env_config, collect.CollectConfig(image_size=base.image_size, seed=seed,
+                                                                  render_workers=cfg.render_workers),
+                           overwrite=True, progress=progress)
+
+
+def adapt(base: BaselineRun, camera: cameras.CameraConfig, cfg: adaptm.AdaptConfig, *, arm: str, init: Any = None,
+          out_dir: str | None = None, heldout: pathlib.Path | None = None, progress: bool = False,
+          log: Callable[[str], None] | None = None) -> dict:
+    """Run one arm at `camera` (see the module docstring); init: the meta-learned theta (arm "maml"); heldout: the
+    baseline's held-out episodes already rendered at `camera` (`BaselineRun.heldout_at`), so that a study scoring
+    many cells at one camera renders them once (default: rendered here). Writes out_dir/{data/adapt.hdf5,
+    checkpoint/, summary.json} when given. Returns the result: both metrics, timings, the losses."""
+    say = log or (lambda _: None)
+    _check(arm, init, cfg, camera)
+    out = pathlib.Path(out_dir) if out_dir is not None else None
+    t_all = time.perf_counter()
+    theta, frozen = meta.split_encoder(base.params)
+    timing: dict[str, Any] = {}
+    fit_info: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory(prefix="mjxv-adapt-") as tmpdir:
+        tmp = pathlib.Path(tmpdir)
+        if arm != "none":
+            data_path = (out / "data" / "adapt.hdf5") if out is not None else tmp / "adapt.hdf5"
+            theta, fit_info = _fit(base, camera, cfg, arm, init if arm == "maml" else theta, frozen, data_path,
+                                   timing, progress, say)
+        timing["adaptation_s"] = sum(timing.values())
+        params = meta.join_encoder(theta, frozen)
+        t0 = time.perf_counter()
+        say(f"{arm}: evaluating at the new camera")
+        if heldout is None:
+            heldout = base.heldout_at(camera, tmp / "heldout.hdf5", cfg.render_workers, progress=progress)
+        score = base.score(params, camera, heldout=heldout, episodes=cfg.eval_episodes, tolerance=cfg.tolerance,
+                           render_workers=cfg.render_workers, progress=progress)
+        timing["eval_s"] = time.perf_counter() - t0
+    result = {"arm": arm, "camera": camera.to_dict(), "episodes": cfg.episodes if arm != "none" else 0,
+              "steps": cfg.steps if arm != "none" else 0, **_metrics(score),
+              "baseline_camera": base.own_figures(), "baseline": str(base.checkpoint),
+              "loss_first": fit_info.get("losses", [None])[0], "loss_last": fit_info.get("losses", [None])[-1],
+              "step_ms": fit_info.get("step_ms"), "compile_s": fit_info.get("compile_s"),
+              **{k: round(v, 3) for k, v in timing.items()}, "seconds": round(time.perf_counter() - t_all, 3),
+              "config": dataclasses.asdict(cfg)}
+    if out is not None:
+        _save(base, params, result, fit_info, out)
+    return result
+
+
+def _check(arm: str, init, cfg: adaptm.AdaptConfig, camera) -> None:
+    if arm not in ARMS:
+        raise ValueError(f"arm={arm!r} must be one of {ARMS}")
+    if arm == "maml" and init is None:
+        raise ValueError("arm 'maml' needs the meta-learned initialisation (init=, from a meta-train run)")
+    if arm != "none" and cfg.episodes < 1:
+        raise ValueError(f"arm {arm!r} adapts from new episodes: episodes must be >= 1 (0 only with arm 'none')")
+    if not isinstance(camera, cameras.CameraConfig):
+        raise ValueError(f"camera must be a cameras.CameraConfig, got {type(camera).__name__}")
+
+
+def _fit(base: BaselineRun, camera, cfg: adaptm.AdaptConfig, arm: str, start, frozen, data_path: pathlib.Path,
+         timing: dict, progress: bool, say) -> tuple[Any, dict]:
+    """New episodes -> targets -> `adapt.fit` from `start`; fills timing's data_s, targets_s, fit_s."""
+    from mjx_visuomotor.learn import views as viewsm
+
+    data_path.parent.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    say(f"{arm}: {cfg.episodes} new episodes, rendered from the baseline and the new camera")
+    adaptation_data(base, camera, cfg, data_path, progress=progress)
+    timing["data_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    views_ = viewsm.ViewSet.load(data_path)
+    tg = viewsm.targets(base.params, base.policy, views_, baseline=0)
+    scale = tg["feature_scale"] if cfg.normalize else np.ones_like(tg["feature_scale"])
+    loss_fn = meta.view_loss(base.policy, float(cfg.action_weight))
+    timing["targets_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    say(f"{arm}: {cfg.steps} Adam steps (lr {cfg.lr:g}, batch {cfg.batch_size}) on {views_.num_states} states")
+    theta, info = adaptm.fit(start, {**frozen, "feature_scale": scale}, views_, tg, loss_fn, cfg, camera=1,
+                             action=cfg.action_weight > 0, progress=progress)
+    timing["fit_s"] = time.perf_counter() - t0
+    return theta, info
+
+
+def _metrics(score) -> dict:
+    """A `scoring.Score` as adapt's result fields (values with their Wilson intervals)."""
+    acc, cl = score.action_accuracy, score.closed_loop
+    return {"action_accuracy": None if acc is None else acc["accuracy"],
+            "action_accuracy_ci95": None if acc is None else list(acc["accuracy_ci"]),
+            "closed_loop_success": None if cl is None else cl["success_rate"],
+            "closed_loop_ci95": None if cl is None else list(cl["success_ci"]),
+            "closed_loop_episodes": None if cl is None else cl["episodes"],
+            "on_policy_accuracy": None if cl is None else cl["on_policy"]["accuracy"],
+            "on_policy_ci95": None if cl is None else list(cl["on_policy"]["accuracy_ci"])}
+
+
+def _save(base: BaselineRun, params, result: dict, fit_info: dict, out: pathlib.Path) -> None:
+    """The adapted policy as a checkpoint `mjxv evaluate` reads, and summary.json (with the loss curve)."""
+    from mjx_visuomotor.data import atomic
+    from mjx_visuomotor.learn import checkpoint, policy
+
+    out.mkdir(parents=True, exist_ok=True)
+    m = {"round": None, "policy": policy.config_to_dict(base.policy), "image_size": base.image_size,
+         "adapt": dict(result)}
+    if base.train is not None:
+        m["train"] = json.loads(json.dumps(base.train.to_dict()))
+    checkpoint.save(out / "checkpoint", {"params": params}, m, overwrite=True)
+    result["checkpoint"] = str(out / "checkpoint")
+    atomic.write_text(out / "summary.json", json.dumps({**result, "loss_curve": fit_info.get("losses")}, indent=2)
+                      + "\n")

@@ -1,0 +1,101 @@
+"""docs/results.md and README's results block are what benchmarks/results_doc.py makes of the committed result
+files (numbers in docs come from result files by a script), and the script reads the files rather than echoing
+a template. No JAX: the generator is stdlib + numpy.
+"""
+
+import csv
+import importlib.util
+import json
+import pathlib
+import shutil
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+FIX = "run `uv run python benchmarks/results_doc.py` and commit the result"
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("results_doc", ROOT / "benchmarks" / "results_doc.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+rd = _load()
+
+
+def _section(doc: str, heading: str) -> str:
+    """The text of one heading's section, up to the next heading of any level."""
+    start = doc.index(heading + "\n")
+    nxt = doc.find("\n#", start + len(heading))
+    return doc[start:nxt if nxt != -1 else len(doc)]
+
+
+def test_doc_matches_result_files():
+    committed = (ROOT / "docs" / "results.md").read_text()
+    assert committed == rd.render(rd.RESULTS), f"docs/results.md is stale: {FIX}"
+
+
+def test_readme_block_matches_result_files():
+    parts = rd.readme_split((ROOT / "README.md").read_text())
+    if parts is None:
+        pytest.skip("README.md has no results-table markers")
+    assert parts[1] == rd.readme_block(rd.RESULTS), f"README.md's results block is stale: {FIX}"
+
+
+def test_episodes_to_level_agrees_with_the_study_report():
+    """The rule mirrored here (WITHIN) gives the study's own episodes-to-level table (reproduce_cpu/report.md)."""
+    st = rd.Study(rd.RESULTS)
+    table = _section(st.report, "## Episodes needed to reach the baseline level")
+    rows = [line.split("|")[1:-1] for line in table.splitlines()[4:] if line.startswith("| ")]
+    assert len(rows) == len(st.cameras) * 2
+    names = {"closed-loop task success": "closed_loop_success", "action accuracy": "action_accuracy"}
+    for r in rows:
+        cells = [c.strip() for c in r]
+        cam = cells[0] if cells[0] == "mean" else int(cells[0])
+        for arm, want in zip(st.arms, cells[3:3 + len(st.arms)], strict=True):
+            n = st.episodes_to_level(cam, arm, names[cells[1]])
+            assert (str(n) if n is not None else f"> {max(st.ns)}") == want, (cam, arm, cells[1])
+
+
+def test_generator_reads_the_files(tmp_path):
+    """Change one number in summary.csv and one in a JSON: the doc and README block follow, the old values go."""
+    res = tmp_path / "results"
+    shutil.copytree(rd.RESULTS, res)
+    path = res / "reproduce_cpu" / "summary.csv"
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    row = next(r for r in rows if r["camera"] == "mean" and r["arm"] == "scratch" and r["episodes"] == "40")
+    lo, hi = float(row["closed_loop_success_min"]), float(row["closed_loop_success_max"])
+    old = f"{float(row['closed_loop_success_mean']):.2f} [{lo:.2f}, {hi:.2f}]"
+    row["closed_loop_success_mean"] = "0.512345"
+    new = f"0.51 [{lo:.2f}, {hi:.2f}]"
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    runs = json.loads((res / "baseline_runs.json").read_text())
+    assert runs["runs"][0]["run"].endswith("/cpu-cosine-s0")
+    runs["runs"][0]["closed_loop_success"] = 0.123
+    (res / "baseline_runs.json").write_text(json.dumps(runs))
+
+    doc, before = rd.render(res), rd.render(rd.RESULTS)
+    head_new = _section(doc, "### Headline: mean over held-out cameras")
+    head_old = _section(before, "### Headline: mean over held-out cameras")
+    assert old in head_old and new not in head_old
+    assert new in head_new and old not in head_new
+    block = rd.readme_block(res)
+    assert new in block and old not in block
+    runs_new, runs_old = _section(doc, "### Per run"), _section(before, "### Per run")
+    assert "| cpu-cosine-s0 |" in runs_new and "| 0.12 |" in runs_new and "| 0.12 |" not in runs_old
+
+    # --check: exit 1 on a stale doc or README block, 0 once written; it writes nothing itself
+    out, readme = tmp_path / "results.md", tmp_path / "README.md"
+    readme.write_text(f"intro\n{rd.BEGIN}\nhand-typed\n{rd.END}\nrest\n")
+    argv = ["--results", str(res), "--out", str(out), "--readme", str(readme)]
+    assert rd.main(["--check", *argv]) == 1 and not out.exists()
+    assert rd.main(argv) == 0
+    assert out.read_text() == doc
+    assert readme.read_text() == f"intro\n{rd.BEGIN}\n{block}{rd.END}\nrest\n"
+    assert rd.main(["--check", *argv]) == 0
