@@ -134,7 +134,7 @@ CHEAP_USAGE_ERRORS = [
     (["collect", "--cameras", "canonical", "--n-cameras", "3"], "--n-cameras applies only to --cameras sampled"),
     (["collect", "--n-cameras", "3"], "--n-cameras applies only to --cameras sampled, not to --cameras canonical"),
     (["collect", "--camera", CAM_A, "--n-cameras", "2"], "--n-cameras applies only to --cameras sampled"),
-    (["collect", "--cameras", "sampled", "--n-cameras", "0"], "--n-cameras must be >= 1, got 0"),
+    (["collect", "--cameras", "sampled", "--n-cameras", "0"], "--n-cameras must be >= 1 and <= 1000, got 0"),
     (["collect", "--camera", CAM_A, "--cameras", "baseline"], "not allowed with argument"),
     (["collect", "--camera", "50,30"], "--camera: expected az,el,dist,fovy"),
     (["collect", "--camera", "50,30,far,50"], "got '50,30,far,50'"),
@@ -284,7 +284,7 @@ def test_info_summarises_a_dataset(dataset):
                  "external_0 48x48 az 50 el 30 dist 0.9 fovy 50 roll 0 target (0.5, 0, 0)",
                  "external_1 48x48 az 90", "hand 48x48 eye_in_hand", f"({dataset.stat().st_size} bytes)"):
         assert part in text, part
-    rc, out, _, _ = mjxv("info", dataset, "--json")
+    rc, out, _ = mjxv("info", dataset, "--json")
     summary = json.loads(out)
     assert rc == 0 and summary["episodes"] == 1 and summary["samples"] == 80
     assert summary["bytes_on_disk"] == dataset.stat().st_size
