@@ -83,14 +83,14 @@ def main(argv=None) -> int:
     camera = cameras.CameraConfig.from_dict(m.info["cameras"][cam_idx])
     if cam_idx in m.info["train_cameras"]:
         print(f"warning: camera {cam_idx} was a meta-training camera of {args.meta}", file=sys.stderr)
-    base, init = m.baseline, m.meta_params["theta"]
+    base, meta_params = m.baseline, m.meta_params
     loss = {"normalize": m.config.meta.normalize, "action_weight": m.config.meta.action_weight}
     baseline = base.own_figures().get("closed_loop_success")
 
     def one(arm: str, n: int, at=None, loss=loss) -> dict:
         cfg = adapt.AdaptConfig(episodes=n, steps=args.steps if arm != "none" else 0, lr=args.lr,
                                 eval_episodes=args.eval_episodes, **loss)
-        r = adaptation.adapt(base, at or camera, cfg, arm=arm, init=init)
+        r = adaptation.adapt(base, at or camera, cfg, arm=arm, meta_params=meta_params)
         row = {k: r.get(k) for k in ("arm", "episodes", "steps", "closed_loop_success", "closed_loop_ci95",
                                      "action_accuracy", "adaptation_s", "data_s", "targets_s", "fit_s", "step_ms",
                                      "compile_s", "loss_first", "loss_last", "eval_s")}

@@ -602,3 +602,111 @@ def _candidate_draws():
 
     return jax.jit(lambda base, js: jax.vmap(lambda j: jax.random.uniform(jax.random.fold_in(base, j), (CONFIG_SIZE,),
                                                                            minval=-1.0, maxval=1.0))(js))
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraDistribution:
+    """External cameras drawn uniformly from the box `around` +- `ranges`, camera i from its own key.
+
+    Camera i of seed s is the first valid candidate among fold_in(fold_in(key(s, CAMERAS), i), j), j = 0, 1, ...
+    (`seeding`): a deterministic function of (s, i) alone, so any camera can be drawn without the others (camera
+    randomisation draws one per episode id, meta-training a fresh meta-batch per meta-step). With `outside` > 1 the
+    box is scaled by that factor and cameras inside the unscaled box are rejected: a shell just outside it, for
+    extrapolation. Two distributions with different seeds share no key, so their cameras differ.
+    """
+
+    around: CameraConfig = BASELINE
+    ranges: CameraRanges = CameraRanges()
+    seed: int = 0
+    outside: float = 1.0
+
+    def __post_init__(self):
+        if not isinstance(self.around, CameraConfig) or not isinstance(self.ranges, CameraRanges):
+            raise ValueError("CameraDistribution needs a CameraConfig `around` and CameraRanges `ranges`")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or not 0 <= self.seed < 2**32:
+            raise ValueError(f"CameraDistribution.seed={self.seed!r} must be an int in [0, 2**32)")
+        if not (math.isfinite(self.outside) and 1.0 <= self.outside <= 3.0):
+            raise ValueError(f"CameraDistribution.outside={self.outside!r} must be in [1, 3]")
+
+    def cameras(self, indices) -> tuple[CameraConfig, ...]:
+        """Cameras `indices` (ints >= 0) of this distribution, in order."""
+        idx = np.asarray(list(indices), np.int64)
+        if idx.size and (idx.min() < 0 or idx.max() >= 2**32):
+            raise ValueError(f"camera indices must be in [0, 2**32), got {idx.min()}..{idx.max()}")
+        centre = self.around.as_array()
+        half = _half_widths(self.around, self.ranges)
+        out: list[CameraConfig | None] = [None] * len(idx)
+        todo, block = list(range(len(idx))), 16
+        for j0 in range(0, 64 * block, block):
+            if not todo:
+                break
+            want = idx[todo].astype(np.uint32)
+            padded = np.resize(want, -(-len(want) // 16) * 16)  # shapes in steps of 16: few compiles
+            u = np.asarray(_index_draws()(self._key(), padded, j0, block), np.float64)[:len(want)]
+            still = []
+            for row, k in zip(u * self.outside, todo):
+                out[k] = next((c for c in (self._valid(centre + half * r, half, r) for r in row) if c), None)
+                if out[k] is None:
+                    still.append(k)
+            todo = still
+        if todo:
+            raise RuntimeError(f"no valid camera among {64 * block} candidates for indices {idx[todo][:5].tolist()}")
+        return tuple(out)
+
+    def camera(self, i: int) -> CameraConfig:
+        return self.cameras([i])[0]
+
+    def _key(self):
+        from mjx_visuomotor import seeding
+
+        return seeding.stream_key(int(self.seed), seeding.Stream.CAMERAS)
+
+    def _valid(self, row, half, unit) -> CameraConfig | None:
+        if self.outside > 1.0 and np.all(np.abs(unit) <= 1.0):
+            return None  # inside the unscaled box: not an extrapolation camera
+        try:
+            return CameraConfig.from_array(row)
+        except ValueError:
+            return None
+
+    def contains(self, config: CameraConfig) -> bool:
+        """Does `config` lie inside the (unscaled) box?"""
+        d = config.as_array() - self.around.as_array()
+        d[4] = (d[4] + 180.0) % 360.0 - 180.0  # azimuth wraps
+        half = _half_widths(self.around, self.ranges)
+        return bool(np.all(np.abs(d) <= half + 1e-9))
+
+    def to_dict(self) -> dict:
+        return {"around": self.around.to_dict(), "ranges": dataclasses.asdict(self.ranges), "seed": int(self.seed),
+                "outside": float(self.outside)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> CameraDistribution:
+        unknown = set(d) - {"around", "ranges", "seed", "outside"}
+        if unknown:
+            raise ValueError(f"CameraDistribution.from_dict: unknown keys {sorted(unknown)}")
+        return cls(around=CameraConfig.from_dict(d.get("around", BASELINE.to_dict())),
+                   ranges=CameraRanges(**d.get("ranges", {})), seed=int(d.get("seed", 0)),
+                   outside=float(d.get("outside", 1.0)))
+
+
+def _half_widths(around: CameraConfig, ranges: CameraRanges) -> np.ndarray:
+    """(8,) half-widths of the sampling box in CONFIG_FIELDS order (distance as a fraction of around's)."""
+    return np.array([ranges.target] * 3 + [ranges.distance * around.distance, ranges.azimuth, ranges.elevation,
+                                           ranges.roll, ranges.fovy])
+
+
+@functools.cache
+def _index_draws():
+    """jit((base key, indices (n,) uint32, j0, block) -> (n, block, 8) uniform [-1, 1) draws, candidate j of index i
+    from fold_in(fold_in(base, i), j))."""
+    import jax
+    import jax.numpy as jnp
+
+    def draws(base, idx, j0, block):
+        js = j0 + jnp.arange(block, dtype=jnp.uint32)
+        one = lambda i, j: jax.random.uniform(jax.random.fold_in(jax.random.fold_in(base, i), j), (CONFIG_SIZE,),
+                                              minval=-1.0, maxval=1.0)  # noqa: E731
+        return jax.vmap(lambda i: jax.vmap(lambda j: one(i, j))(js))(idx)
+
+    return jax.jit(draws, static_argnums=(3,))

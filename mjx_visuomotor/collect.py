@@ -57,8 +57,12 @@ class CollectConfig:
             raise ValueError(f"batch_size={self.batch_size!r} must be an int in [1, 4096]")
 
 
-def camera_configs_attr(external: Sequence[cameras.CameraConfig], image_size: int) -> dict:
-    out = {external_name(k): {**c.to_dict(), "height": image_size, "width": image_size}
+def camera_configs_attr(external: Sequence, image_size: int) -> dict:
+    """The file's `camera_configs` attribute: each external camera's config (a distribution's description where
+    each episode draws its own, `data.ATTR_EPISODE_CAMERAS`), the hand camera, every frame size."""
+    out = {external_name(k): {**(c.to_dict() if isinstance(c, cameras.CameraConfig) else
+                                 {"type": "distribution", "distribution": c.to_dict()}),
+                              "height": image_size, "width": image_size}
            for k, c in enumerate(external)}
     out[HAND] = {"type": "eye_in_hand", "mjcf_camera": scene.HAND_CAMERA, "height": image_size,
                  "width": image_size}
@@ -105,6 +109,8 @@ def collect(out_path, object_configs, camera_configs: Sequence[cameras.CameraCon
     HDF5 dataset; the stored actions are always the expert's clean labels at the visited states.
 
     object_configs: (N, 5); object_config_ids (default 0..N-1, unique) also key each episode's noise.
+    camera_configs: the external cameras; an entry that is a `cameras.CameraDistribution` gives each episode its
+    own camera, drawn for its id (camera randomisation), recorded with the episode (`Episode.camera_configs`).
     policy, params, beta: a DAgger round (`rollout.rollout`'s arguments: beta = probability of executing the
     expert's action); None = the expert alone. env, renderer: reuse open ones (not closed here); the renderer
     must render cfg.image_size images of env's scene for batches of cfg.batch_size. command: the invocation to
@@ -125,7 +131,7 @@ def collect(out_path, object_configs, camera_configs: Sequence[cameras.CameraCon
     if len(ids) != len(oc):
         raise ValueError(f"got {len(ids)} object_config_ids for {len(oc)} object configs")
     seeding.check_episode_ids(ids)  # unique ids: equal ids would draw identical noise
-    external = observation.check_camera_configs(camera_configs)
+    external, per_episode = _external(camera_configs, ids)
     attr = camera_configs_attr(external, cfg.image_size)
     if append:
         _check_append_cameras(out_path, attr)
@@ -154,7 +160,8 @@ def collect(out_path, object_configs, camera_configs: Sequence[cameras.CameraCon
     def episodes():
         for b0 in range(0, len(oc), cfg.batch_size):
             b1 = min(len(oc), b0 + cfg.batch_size)
-            res = rollout.rollout(env, renderer, external, oc[b0:b1], action_noise=cfg.action_noise,
+            res = rollout.rollout(env, renderer, external if per_episode is None else per_episode[b0:b1], oc[b0:b1],
+                                  action_noise=cfg.action_noise,
                                   gripper_flip_prob=cfg.gripper_flip_prob, seed=cfg.seed, round=dagger_round,
                                   episode_ids=ids[b0:b1], policy=policy, params=params, beta=beta,
                                   on_step=None if bar is None else lambda t, nb=b1 - b0: bar.update(nb))
@@ -188,6 +195,24 @@ def collect(out_path, object_configs, camera_configs: Sequence[cameras.CameraCon
             "steps": int(steps), "frames": int(frames), "bytes": int(os.path.getsize(out_path)),
             "seconds": round(dt, 2), "sim_seconds": round(totals["sim"], 2),
             "render_seconds": round(totals["render"], 2), "expert_fraction": totals["expert_steps"] / steps, "episodes_per_s": round(len(oc) / dt, 3), "frames_per_s": round(frames / dt, 1)}
+
+
+def _external(camera_configs, ids) -> tuple[list, np.ndarray | None]:
+    """(the external camera entries, each episode's own (N, C, 8) cameras or None): a `CameraDistribution` entry
+    gives episode id i its camera i, so an episode's camera depends on its id alone, not on its batch."""
+    entries = [camera_configs] if isinstance(camera_configs, (cameras.CameraConfig, cameras.CameraDistribution)) \
+        else list(camera_configs)
+    if not any(isinstance(c, cameras.CameraDistribution) for c in entries):
+        return observation.check_camera_configs(entries), None
+    columns = []
+    for k, c in enumerate(entries):
+        if isinstance(c, cameras.CameraDistribution):
+            columns.append(cameras.stack_configs(c.cameras(ids)))
+        elif isinstance(c, cameras.CameraConfig):
+            columns.append(np.broadcast_to(c.as_array(), (len(ids), cameras.CONFIG_SIZE)))
+        else:
+            raise ValueError(f"camera config {k} is a {type(c).__name__}, not a CameraConfig or CameraDistribution")
+    return entries, np.stack(columns, axis=1)
 
 
 def append_camera_mismatch(have: dict, attr: dict) -> list[str]:

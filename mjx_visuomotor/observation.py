@@ -23,8 +23,20 @@ def camera_names(n_external: int) -> tuple[str, ...]:
     return tuple(external_name(k) for k in range(n_external)) + (HAND,)
 
 
-def check_camera_configs(camera_configs) -> list[cameras.CameraConfig]:
-    """The external camera configs as a list; ValueError names an entry that is not a CameraConfig."""
+def check_camera_configs(camera_configs, n_states: int | None = None):
+    """The external camera configs as a list of C CameraConfigs (every state seen from them), or a validated (B, C,
+    8) array (state b seen from its own C cameras: camera randomisation); ValueError names a bad entry."""
+    if isinstance(camera_configs, np.ndarray):
+        arr = np.asarray(camera_configs, np.float64)
+        if arr.ndim != 3 or arr.shape[2] != cameras.CONFIG_SIZE or (n_states is not None and len(arr) != n_states):
+            raise ValueError(f"per-episode camera configs must be ({n_states or 'B'}, C, {cameras.CONFIG_SIZE}), got "
+                             f"shape {arr.shape}")
+        for b, row in enumerate(arr.reshape(-1, cameras.CONFIG_SIZE)):
+            try:
+                cameras.CameraConfig.from_array(row)
+            except ValueError as e:
+                raise ValueError(f"episode {b // arr.shape[1]}, camera {b % arr.shape[1]}: {e}") from None
+        return arr
     if isinstance(camera_configs, cameras.CameraConfig):
         return [camera_configs]
     configs = list(camera_configs)
@@ -34,9 +46,9 @@ def check_camera_configs(camera_configs) -> list[cameras.CameraConfig]:
     return configs
 
 
-def observe_vectors(state_vectors: np.ndarray, ee_pos, gripper, renderer,
-                    camera_configs: Sequence[cameras.CameraConfig]) -> dict:
-    """`observe` from (B, S) `STATE_SPEC` vectors, (B, 3) TCP positions and (B,) gripper openings."""
+def observe_vectors(state_vectors: np.ndarray, ee_pos, gripper, renderer, camera_configs) -> dict:
+    """`observe` from (B, S) `STATE_SPEC` vectors, (B, 3) TCP positions and (B,) gripper openings; camera_configs:
+    see `check_camera_configs`."""
     out = renderer.render(state_vectors, camera_configs, include_hand=True)
     images = {external_name(k): out["external"][:, k] for k in range(out["external"].shape[1])}
     images[HAND] = out["hand"]

@@ -95,6 +95,7 @@ class Rollout:
     episode_ids: np.ndarray  # (B,)
     round: int
     seconds: dict[str, float]
+    episode_cameras: np.ndarray | None = None  # (B, C, 8): each episode's own external cameras, when they differ
 
     @property
     def batch_size(self) -> int:
@@ -122,7 +123,10 @@ class Rollout:
                 states=self.states[i], success=self.success[i], lifted=self.lifted[i],
                 object_config_id=int(ids[i]),
                 object_config=objects.ObjectConfig.from_array(self.object_configs[i]).to_dict(),
-                episode_success=bool(self.success[i, -1]), round=int(rnd))
+                episode_success=bool(self.success[i, -1]), round=int(rnd),
+                camera_configs=None if self.episode_cameras is None else {
+                    observation.external_name(k): cameras.CameraConfig.from_array(c).to_dict()
+                    for k, c in enumerate(self.episode_cameras[i])})
 
     def summary(self) -> dict:
         """Episode-level rates: success (placed at the last step), lifted (at any step), expert share."""
@@ -151,15 +155,16 @@ def rollout(env, renderer, camera_configs: Sequence[cameras.CameraConfig], objec
     random_steps: the first k control steps execute uniform random actions (xyz in the controller's workspace box,
     gripper 0/1; stream RANDOM_ACTIONS) instead of the policy/expert mix - the states a poor learner leaves
     behind, to test that the expert takes over from them; labels are recorded as always. episode_ids (default 0..B-1, unique) and round key every random draw (`seeding`), with `seed`.
-    renderer: a `render.Renderer` of env's scene; camera_configs: the external cameras. renderer None (with
+    renderer: a `render.Renderer` of env's scene; camera_configs: the external cameras, C CameraConfigs for every
+    episode or a (B, C, 8) array of each episode's own (camera randomisation). renderer None (with
     policy None and record_images False) rolls the expert out without rendering anything, e.g. to measure its
     success (`mjxv expert`); `images` is then empty. Calls
     `interrupt.check()` every control step; `on_step(t)`, if given, after each (e.g. to drive a caller's progress
     bar). Returns a `Rollout` of (B, T, ...) arrays.
     """
-    cams = observation.check_camera_configs(camera_configs)
     oc = objects.validate_object_configs(object_configs)
     b = len(oc)
+    cams = observation.check_camera_configs(camera_configs, b)
     ids = seeding.check_episode_ids(np.arange(b) if episode_ids is None else episode_ids)
     if len(ids) != b:
         raise ValueError(f"got {len(ids)} episode_ids for {b} object configs")
@@ -248,7 +253,8 @@ def rollout(env, renderer, camera_configs: Sequence[cameras.CameraConfig], objec
         if bar is not None:
             bar.close()
     return Rollout(images=rec.pop("images"), expert_acted=coin, object_configs=oc, episode_ids=ids.astype(np.int64),
-                   round=int(round), seconds=timer, learner_actions=rec.pop("learner_actions", None), **rec)
+                   round=int(round), seconds=timer, learner_actions=rec.pop("learner_actions", None),
+                   episode_cameras=cams if isinstance(cams, np.ndarray) else None, **rec)
 
 
 def _check_policy_output(actions, b: int) -> np.ndarray:

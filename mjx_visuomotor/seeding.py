@@ -123,6 +123,9 @@ class Stage(enum.IntEnum):
     EVAL = 2_000_003  # closed-loop evaluation: object configurations and reset noise, never trained on
     META_TRAJECTORIES = 3_000_017  # reset noise of meta-training's baseline trajectories
     ADAPT = 4_000_037  # object configurations and noise of the new episodes an adaptation trains on
+    TRAIN_CAMERAS = 5_000_011  # camera randomisation: the camera of every training episode of a baseline
+    META_CAMERAS = 6_000_001  # the cameras of meta-training's tasks (protocol "distribution")
+    TEST_CAMERAS = 7_000_003  # meta-test and study cameras: drawn from the same box, never trained on
 
 
 class Salt(enum.IntEnum):

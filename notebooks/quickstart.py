@@ -42,8 +42,9 @@ from mjx_visuomotor.sim import objects
 
 SCALE = os.environ.get("QUICKSTART_SCALE", "smoke")
 study = presets.study(SCALE)
-if SCALE == "smoke":  # one cell per arm: N = 1, one seed, 2 closed-loop episodes
-    study = presets.study("smoke", episodes=(1,), seeds=1)
+if SCALE == "smoke":  # the smoke baseline (2 epochs a round), one cell per arm: N = 1, one seed, 2 episodes a cell
+    study = presets.study("smoke", train=presets.baseline("smoke", eval_episodes=2), episodes=(1,), seeds=1,
+                          zero_shot_episodes=2)
     study = reproduce.dataclasses.replace(study, adapt=reproduce.dataclasses.replace(study.adapt, eval_episodes=2))
 work = pathlib.Path(tempfile.mkdtemp(prefix="quickstart-"))
 print("scale:", SCALE, "| outputs in", work)

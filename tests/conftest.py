@@ -55,12 +55,17 @@ def smoke_run(tmp_path_factory):
     return root
 
 
+def meta_run_flags(baseline) -> list[str]:
+    """`mjxv meta-train` of the session's meta run: the smoke preset for 12 meta-steps, a checkpoint every 2."""
+    return ["meta-train", "--baseline", str(baseline), "--preset", "smoke", "--meta-steps", "12", "--eval-every", "2",
+            "--no-progress", "--workers", "1"]
+
+
 @pytest.fixture(scope="session")
 def meta_run(smoke_run):
     """The smoke meta-training (leave one out, camera 1 held out) on the session's baseline."""
     out = smoke_run.parent / "meta-smoke"
-    assert cli.main(["meta-train", "--baseline", str(smoke_run), "--preset", "smoke", "--out", str(out),
-                     "--no-progress", "--workers", "1"]) == 0
+    assert cli.main([*meta_run_flags(smoke_run), "--out", str(out)]) == 0
     return out
 
 

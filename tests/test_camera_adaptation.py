@@ -35,9 +35,9 @@ def test_meta_run_folder_views_and_metrics(meta_run):
     first = v.images[0][v.episode == 0]
     assert np.mean(first != ep.images["external_0"]) < 1e-3
     rows = (meta_run / "metrics.csv").read_text().splitlines()
-    assert len(rows) == 1 + 2 and rows[0].startswith("step,meta_loss")
+    assert len(rows) == 1 + 6 and rows[0].startswith("step,meta_loss")  # 12 meta-steps, evaluated every 2
     assert (meta_run / "meta_curve.png").stat().st_size > 1000
-    assert checkpoint.latest(meta_run / "checkpoints", "step").name == "step_000004"
+    assert checkpoint.latest(meta_run / "checkpoints", "step").name == "step_000012"
 
 
 def test_meta_training_leaves_the_policy_bit_identical_and_moves_only_the_external_encoder(smoke_run, meta_run):
@@ -60,23 +60,12 @@ def test_meta_training_leaves_the_policy_bit_identical_and_moves_only_the_extern
     assert _leaves_equal(again.params, base.params)
 
 
-def test_meta_train_resume_is_exact(smoke_run, meta_run, tmp_path):
+def test_meta_train_reports_progress_after_every_meta_step(smoke_run, tmp_path):
+    """What the study's progress bar follows (resume exactness: test_run_safety, through a SIGKILL)."""
     cfg = presets.meta_train("smoke")
-    full = tmp_path / "full"
     fractions = []
-    meta_train.meta_train(cfg, smoke_run, full, progress=False, log=None, on_progress=fractions.append)
+    meta_train.meta_train(cfg, smoke_run, tmp_path / "run", progress=False, log=None, on_progress=fractions.append)
     assert fractions == [(s + 1) / cfg.meta.meta_steps for s in range(cfg.meta.meta_steps)]
-    killed = tmp_path / "killed"
-    meta_train.meta_train(cfg, smoke_run, killed, progress=False, log=None)
-    import shutil
-
-    shutil.rmtree(killed / "checkpoints" / "step_000004")  # as if killed between the two checkpoints
-    meta_train.meta_train(cfg, smoke_run, killed, resume=True, progress=False, log=None)
-    a = meta_train.load(full).meta_params
-    b = meta_train.load(killed).meta_params
-    assert _leaves_equal(a, b)
-    assert (full / "metrics.csv").read_text().splitlines()[1].split(",")[:3] == \
-        (killed / "metrics.csv").read_text().splitlines()[1].split(",")[:3]
 
 
 def test_adapt_arms_through_the_cli(meta_run, tmp_path, capsys):
@@ -234,3 +223,42 @@ def test_protocol_cameras():
         meta_train.protocol_cameras(presets.meta_train("cpu"), moved)
     with pytest.raises(ValueError, match="heldout_camera"):
         presets.meta_train("cpu", heldout_camera=6)
+
+
+def test_maml_meta_tests_with_exactly_the_meta_runs_inner_loop(meta_run):
+    """rule "inner": the adaptation is `meta.inner_loop` itself, with the meta run's own K and rates, on a support
+    batch of the new states: bit for bit what an independent call of meta.inner_loop gives."""
+    import functools
+
+    from mjx_visuomotor import seeding
+
+    m = meta_train.load(meta_run)
+    base = m.baseline
+    v = views.ViewSet.load(meta_run / "data" / "views.hdf5")
+    tg = views.targets(base.params, base.policy, v)
+    theta, frozen = meta_train.frozen_pytree(base.params, tg, False)
+    loss_fn = meta.view_loss(base.policy)
+    cfg = adapt.AdaptConfig(rule="inner", inner_batch=16, seed=3)
+    got, info = adapt.inner_fit(m.meta_params, frozen, v, tg, loss_fn, cfg, camera=1)
+    idx = views.sample_indices(seeding.numpy_rng(3, seeding.Salt.ADAPT_BATCHES), np.arange(v.num_states), 16)
+    support = views.batch(v, tg, 1, idx)
+    want, losses = jax.jit(functools.partial(meta.inner_loop, loss_fn))(m.meta_params["theta"], m.meta_params["lrs"],
+                                                                         frozen, support)
+    assert _leaves_equal(got, want) and info["losses"] == [float(x) for x in np.asarray(losses)]
+    assert info["steps"] == m.config.meta.inner_steps == 1 and not _leaves_equal(got, m.meta_params["theta"])
+
+
+def test_meta_training_over_a_camera_distribution_never_sees_its_test_cameras(smoke_run, tmp_path):
+    """Protocol "distribution": every meta-step's tasks are fresh cameras drawn from the box (camera s * T + t of
+    the meta-camera stream), rendered from the stored trajectories; the meta-test cameras come from the test stream.
+    The two streams share no key, so the camera sets are disjoint by construction (and here, in fact)."""
+    cfg = presets.meta_train("smoke", protocol="distribution", test_cameras=2)
+    summary = meta_train.meta_train(cfg, smoke_run, tmp_path / "dist", progress=False, log=None)
+    base = meta_train.load_baseline(smoke_run)
+    train = cfg.train_distribution(base.camera).cameras(range(cfg.meta.meta_steps * cfg.meta.meta_batch))
+    test = [cameras.CameraConfig.from_dict(c) for c in summary["cameras"][1:]]
+    assert test == list(cfg.test_distribution(base.camera).cameras(range(2))) and summary["train_cameras"] == []
+    assert not {c.to_json() for c in train} & {c.to_json() for c in test}
+    assert len({c.to_json() for c in train}) == len(train) == 8  # a fresh camera for every task
+    assert all(cfg.train_distribution(base.camera).contains(c) for c in [*train, *test])
+    assert summary["meta_steps"] == cfg.meta.meta_steps and np.isfinite(summary["meta_loss"])

@@ -34,6 +34,21 @@ def mjxv(*args, cwd=None, timeout=120):
     return out.returncode, out.stdout, out.stderr
 
 
+@pytest.fixture
+def run(capsys, monkeypatch):
+    """`mjxv ARGS` in this process (`cli.main`, what the entry point calls): (returncode, stdout, stderr). The real
+    runs below use it; the entry point itself is exercised by --help, --version, the no-JAX refusals and Ctrl-C."""
+
+    def call(*args, cwd=None):
+        if cwd is not None:
+            monkeypatch.chdir(cwd)
+        rc = cli.main([str(a) for a in args])
+        out, err = capsys.readouterr()
+        return rc, out, err
+
+    return call
+
+
 def look_at(az, el, dist, fovy, size=48) -> dict:
     c = cameras.CameraConfig(target=cameras.WORKSPACE_CENTER, distance=dist, azimuth=az, elevation=el, fovy=fovy)
     return {**c.to_dict(), "height": size, "width": size}
@@ -67,14 +82,14 @@ def _subparsers():
 
 
 @pytest.mark.parametrize("name", list(cli.EXAMPLES))
-def test_every_option_has_help_a_default_and_the_command_an_example(name):
+def test_every_option_has_help_a_default_and_the_command_an_example(name, run):
     sub = _subparsers()[name]
     formatter = cli._Formatter(name)
     for action in sub._actions:
         assert action.help, f"{name} {action.dest}: no help"
         if action.option_strings and action.nargs != 0 and action.dest != "help" and not action.required:
             assert "default" in formatter._get_help_string(action), f"{name} {action.dest}: default not shown"
-    rc, out, _ = mjxv(name, "--help")
+    rc, out, _ = run(name, "--help")
     assert rc == 0
     assert sub.description in " ".join(out.split()) and "\nexample" in out
     assert all(e in out for e in cli.EXAMPLES[name])
@@ -82,8 +97,8 @@ def test_every_option_has_help_a_default_and_the_command_an_example(name):
                                          and a.dest != "help" and not a.required)
 
 
-def test_collect_help_shows_the_actual_defaults():
-    out = mjxv("collect", "--help")[1]
+def test_collect_help_shows_the_actual_defaults(run):
+    out = run("collect", "--help")[1]
     flat = " ".join(out.split())
     for text in ("(default: 84)", "(default: data/demos.hdf5)", "(default: auto)", "(default: canonical)",
                  "(default: 6)", "(default: 0.0)"):
@@ -146,34 +161,34 @@ CHEAP_USAGE_ERRORS = [
 
 
 @pytest.mark.parametrize("argv,message", CHEAP_USAGE_ERRORS, ids=[" ".join(a) for a, _ in CHEAP_USAGE_ERRORS])
-def test_usage_errors_exit_2_at_once(tmp_path, argv, message):
+def test_usage_errors_exit_2_at_once(tmp_path, argv, message, run):
     out_flag = {"collect": ["--out", tmp_path / "out.hdf5"], "render-grid": ["--out", tmp_path / "g.png"]}
-    rc, out, err = mjxv(*argv, *out_flag.get(argv[0] if argv else "", []), cwd=tmp_path)
+    rc, out, err = run(*argv, *out_flag.get(argv[0] if argv else "", []), cwd=tmp_path)
     assert rc == 2, err
     assert message in err and "Traceback" not in err
     assert err.strip().splitlines()[-1].startswith("mjxv")
     assert list(tmp_path.iterdir()) == [] and out == ""
 
 
-def test_existing_outputs_are_never_replaced_without_overwrite(tmp_path, dataset):
+def test_existing_outputs_are_never_replaced_without_overwrite(tmp_path, dataset, run):
     old = tmp_path / "old.bin"
     old.write_bytes(b"precious")
     for argv in (["collect", "--out", old], ["collect", "--out", old, *SMALL, "--camera", CAM_A],
                  ["scene", "--out", old], ["render-grid", "--out", old], ["rerender", dataset, "--out", old]):
-        rc, _, err = mjxv(*argv)
+        rc, _, err = run(*argv)
         assert rc == 2 and f"{old} exists; pass --overwrite to replace it" in err, (argv, err)
     assert old.read_bytes() == b"precious"
     # `mjxv scene` and `mjxv render-grid` default to files committed under assets/
     for name, default in (("scene", "assets/pick_place_scene.xml"), ("render-grid", "assets/render_grid.png")):
         assert (REPO / default).exists()
-        rc, _, err = mjxv(name, cwd=REPO)
+        rc, _, err = run(name, cwd=REPO)
         assert rc == 2 and f"{default} exists; pass --overwrite" in err
-    rc, _, err = mjxv("rerender", dataset, "--out", dataset, "--overwrite")
+    rc, _, err = run("rerender", dataset, "--out", dataset, "--overwrite")
     assert rc == 2 and "is the source file" in err
 
 
 # ---- runtime errors (exit 1): missing, invalid or unwritable files --------------------------------------
-def test_missing_invalid_and_unwritable_files_exit_1_with_one_line(tmp_path):
+def test_missing_invalid_and_unwritable_files_exit_1_with_one_line(tmp_path, run):
     blocker = tmp_path / "file.txt"
     blocker.write_text("a regular file, not a folder")
     garbage = tmp_path / "garbage.hdf5"
@@ -193,7 +208,7 @@ def test_missing_invalid_and_unwritable_files_exit_1_with_one_line(tmp_path):
         (["scene", "--out", "/proc/scene.xml"], "cannot write files in the output folder /proc"),
     ]
     for argv, message in cases:
-        rc, _, err = mjxv(*argv)
+        rc, _, err = run(*argv)
         assert rc == 1, (argv, err)
         assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, (argv, err)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file.txt", "garbage.hdf5"]
@@ -214,7 +229,7 @@ def no_work(monkeypatch):
         monkeypatch.setattr(module, name, forbidden)
 
 
-def test_values_checked_by_the_library_configs_are_refused_before_any_work(tmp_path, dataset, no_work, capsys):
+def test_values_checked_by_the_library_configs_are_refused_before_any_work(tmp_path, dataset, no_work, capsys, run):
     """Camera files, append compatibility, sizes against the source: exit 2, nothing run (the flags' own ranges are
     in CHEAP_USAGE_ERRORS)."""
     out = tmp_path / "out" / "o.hdf5"
@@ -242,7 +257,7 @@ def test_values_checked_by_the_library_configs_are_refused_before_any_work(tmp_p
         assert message in err, (argv, err)
     assert not out.parent.exists()  # no output folder is made for a refused command
     # a flag's range through the entry point, without output
-    rc, _, err = mjxv("render-grid", "--size", "0", "--out", out.with_suffix(".png"))
+    rc, _, err = run("render-grid", "--size", "0", "--out", out.with_suffix(".png"))
     assert rc == 2 and "--size must be >= 32" in err and not out.parent.exists()
 
 
@@ -275,8 +290,8 @@ def test_collect_with_custom_cameras_stores_their_configs(dataset):
     assert info.env_args["backend"] == "mujoco"
 
 
-def test_info_summarises_a_dataset(dataset):
-    rc, out, err = mjxv("info", dataset)
+def test_info_summarises_a_dataset(dataset, run):
+    rc, out, err = run("info", dataset)
     assert rc == 0, err
     text = " ".join(out.split())
     for part in ("episodes 1 (80 samples)", "success rate 100.0% (1/1)", "rounds 0: 1 episode",
@@ -284,7 +299,7 @@ def test_info_summarises_a_dataset(dataset):
                  "external_0 48x48 az 50 el 30 dist 0.9 fovy 50 roll 0 target (0.5, 0, 0)",
                  "external_1 48x48 az 90", "hand 48x48 eye_in_hand", f"({dataset.stat().st_size} bytes)"):
         assert part in text, part
-    rc, out, _ = mjxv("info", dataset, "--json")
+    rc, out, _ = run("info", dataset, "--json")
     summary = json.loads(out)
     assert rc == 0 and summary["episodes"] == 1 and summary["samples"] == 80
     assert summary["bytes_on_disk"] == dataset.stat().st_size
@@ -293,39 +308,39 @@ def test_info_summarises_a_dataset(dataset):
             "mujoco --workers 1") in text
 
 
-def test_rerender_with_a_cameras_file_in_the_dataset_format(tmp_path, dataset):
+def test_rerender_with_a_cameras_file_in_the_dataset_format(tmp_path, dataset, run):
     src_configs = data.validate_dataset(dataset).camera_configs
     cams = tmp_path / "cams.json"
     cams.write_text(json.dumps(src_configs))  # includes the "hand" entry and height/width
-    rc, _, err = mjxv("rerender", dataset, "--cameras-file", cams, "--workers", "1", "--out", tmp_path / "r.hdf5")
+    rc, _, err = run("rerender", dataset, "--cameras-file", cams, "--workers", "1", "--out", tmp_path / "r.hdf5")
     assert rc == 0, err
     assert data.validate_dataset(tmp_path / "r.hdf5").camera_configs == src_configs
 
 
-def test_expert_canonical_episodes_takes_the_first_n():
-    rc, out, err = mjxv("expert", "--canonical", "--episodes", "2", "--backend", "mujoco")
+def test_expert_canonical_episodes_takes_the_first_n(run):
+    rc, out, err = run("expert", "--canonical", "--episodes", "2", "--backend", "mujoco")
     assert rc == 0, err
     summary = json.loads(out)
     assert summary["episodes"] == 2 and summary["control_steps"] == 160
 
 
-def test_append_with_the_files_cameras(tmp_path, dataset):
+def test_append_with_the_files_cameras(tmp_path, dataset, run):
     path = tmp_path / "a.hdf5"
     shutil.copy(dataset, path)
-    rc, _, err = mjxv("collect", "--append", "--episodes", "1", "--round", "1", "--seed", "5",
+    rc, _, err = run("collect", "--append", "--episodes", "1", "--round", "1", "--seed", "5",
                          "--cameras-file", dataset, *SMALL, "--out", path)
     assert rc == 0, err
     info = data.validate_dataset(path)
     assert info.num_episodes == 2 and info.rounds == (0, 1)
 
 
-def test_append_of_sampled_configs_continues_the_seeds_sequence(tmp_path):
+def test_append_of_sampled_configs_continues_the_seeds_sequence(tmp_path, run):
     """An append with the same --seed adds NEW object configurations (ids continue), not copies of the first."""
     from mjx_visuomotor.sim import objects
 
     path = tmp_path / "s.hdf5"
     for extra in ([], ["--append"]):
-        rc, _, err = mjxv("collect", "--episodes", "1", "--seed", "5", "--cameras", "baseline", *SMALL,
+        rc, _, err = run("collect", "--episodes", "1", "--seed", "5", "--cameras", "baseline", *SMALL,
                              "--out", path, *extra)
         assert rc == 0, err
     first, second = data.read_episode(path, 0), data.read_episode(path, 1)
@@ -362,7 +377,7 @@ def test_ctrl_c_stops_promptly_and_leaves_the_old_output(tmp_path, dataset):
     assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(temp)]
 
 
-def test_an_objects_file_is_validated_entry_by_entry_before_any_work(tmp_path, no_work, capsys):
+def test_an_objects_file_is_validated_entry_by_entry_before_any_work(tmp_path, no_work, capsys, run):
     """Unreachable, overlapping, NaN, malformed or unknown-key object configurations: exit 2, naming the entry."""
     good = {"cube_x": 0.45, "cube_y": -0.1, "cube_yaw": 0.2, "target_x": 0.58, "target_y": 0.12}
     files = {
@@ -400,16 +415,16 @@ def test_an_objects_file_is_validated_entry_by_entry_before_any_work(tmp_path, n
     np.save(tmp_path / "two.npy", np.array([list(good.values())] * 2))
     rc = cli.main(["collect", "--objects-file", str(tmp_path / "two.npy"), "--episodes", "3", "--out", str(out)])
     assert rc == 2 and "holds only 2 object configurations" in capsys.readouterr().err
-    rc, _, err = mjxv("collect", "--objects-file", tmp_path / "two.npy", "--canonical", "--out", out)
+    rc, _, err = run("collect", "--objects-file", tmp_path / "two.npy", "--canonical", "--out", out)
     assert rc == 2 and "not allowed with argument" in err
     assert not out.parent.exists()
 
 
-def test_collect_from_an_objects_file_records_those_configurations(tmp_path):
+def test_collect_from_an_objects_file_records_those_configurations(tmp_path, run):
     rows = [[0.40, 0.15, -0.3, 0.60, -0.15], [0.55, -0.18, 0.0, 0.40, 0.10]]
     (tmp_path / "oc.json").write_text(json.dumps(rows))
     path = tmp_path / "d.hdf5"
-    rc, _, err = mjxv("collect", "--objects-file", tmp_path / "oc.json", "--episodes", "1", "--cameras",
+    rc, _, err = run("collect", "--objects-file", tmp_path / "oc.json", "--episodes", "1", "--cameras",
                          "baseline", *SMALL, "--out", path)
     assert rc == 0, err
     info = data.validate_dataset(path)
@@ -422,38 +437,38 @@ def _arrays(path):
     return ep.states, ep.actions, {k: v for k, v in ep.images.items()}
 
 
-def test_a_dataset_records_its_invocation_and_config_collects_it_again(tmp_path, dataset):
+def test_a_dataset_records_its_invocation_and_config_collects_it_again(tmp_path, dataset, run):
     """`collect --config DATASET` re-runs the recorded invocation: the same episodes, bit for bit."""
     d = tmp_path / "d.hdf5"
-    rc, _, err = mjxv("collect", "--episodes", "1", "--seed", "3", "--noise", "0.01", "--camera", CAM_A, *SMALL,
+    rc, _, err = run("collect", "--episodes", "1", "--seed", "3", "--noise", "0.01", "--camera", CAM_A, *SMALL,
                          "--out", d)
     assert rc == 0, err
     (cmd,) = data.read_commands(d)
     assert cmd["command"] == "collect" and cmd["args"]["seed"] == 3 and cmd["args"]["camera"] == [CAM_A]
     again = tmp_path / "again.hdf5"
-    rc, _, err = mjxv("collect", "--config", d, "--out", again)
+    rc, _, err = run("collect", "--config", d, "--out", again)
     assert rc == 0, err
     for a, b in zip(_arrays(d)[:2], _arrays(again)[:2]):
         np.testing.assert_array_equal(a, b)
     assert all(np.array_equal(v, _arrays(again)[2][k]) for k, v in _arrays(d)[2].items())
     assert data.read_commands(again)[0]["args"] == cmd["args"]
     # a flag overrides; a camera flag replaces the saved camera choice; appends are recorded, not re-run
-    rc, _, err = mjxv("collect", "--config", d, "--camera", CAM_B, "--seed", "4", "--out", tmp_path / "b.hdf5")
+    rc, _, err = run("collect", "--config", d, "--camera", CAM_B, "--seed", "4", "--out", tmp_path / "b.hdf5")
     assert rc == 0, err
     args_b = data.read_commands(tmp_path / "b.hdf5")[0]["args"]
     assert args_b["camera"] == [CAM_B] and args_b["seed"] == 4 and args_b["noise"] == 0.01
-    rc, _, err = mjxv("collect", "--append", "--episodes", "1", "--seed", "3", "--camera", CAM_A, *SMALL,
+    rc, _, err = run("collect", "--append", "--episodes", "1", "--seed", "3", "--camera", CAM_A, *SMALL,
                          "--out", d)
     assert rc == 0, err
     assert [c["args"]["append"] for c in data.read_commands(d)] == [False, True]
-    rc, _, err = mjxv("collect", "--config", d, "--out", tmp_path / "c.hdf5")
+    rc, _, err = run("collect", "--config", d, "--out", tmp_path / "c.hdf5")
     assert rc == 0 and data.validate_dataset(tmp_path / "c.hdf5").num_episodes == 1
     # rerender records its own invocation after the source's; --config re-renders the same way
     r = tmp_path / "r.hdf5"
-    rc, _, err = mjxv("rerender", again, "--camera", CAM_B, "--workers", "1", "--out", r)
+    rc, _, err = run("rerender", again, "--camera", CAM_B, "--workers", "1", "--out", r)
     assert rc == 0, err
     assert [c["command"] for c in data.read_commands(r)] == ["collect", "rerender"]
-    rc, _, err = mjxv("rerender", "--config", r, "--out", tmp_path / "r2.hdf5")
+    rc, _, err = run("rerender", "--config", r, "--out", tmp_path / "r2.hdf5")
     assert rc == 0, err
     assert all(np.array_equal(v, _arrays(tmp_path / "r2.hdf5")[2][k]) for k, v in _arrays(r)[2].items())
 
@@ -538,39 +553,39 @@ def test_command_line_of_a_saved_invocation_parses_back_to_it():
     assert flags.saved(again) == saved
 
 
-def test_expert_out_records_its_config_and_config_reruns_it(tmp_path):
+def test_expert_out_records_its_config_and_config_reruns_it(tmp_path, run):
     report = tmp_path / "r" / "expert.json"
-    rc, out, err = mjxv("expert", "--episodes", "2", "--seed", "9", "--backend", "mujoco", "--out", report)
+    rc, out, err = run("expert", "--episodes", "2", "--seed", "9", "--backend", "mujoco", "--out", report)
     assert rc == 0, err
     saved = json.loads(report.read_text())
     assert saved["expert"] == {"episodes": 2, "canonical": False, "objects_file": None, "backend": "mujoco", "seed": 9}
     assert saved["result"]["success_rate"] == json.loads(out)["success_rate"]
     assert saved["result"]["failed_episodes"] == []
-    rc, out, err = mjxv("expert", "--config", report, "--episodes", "1")
+    rc, out, err = run("expert", "--config", report, "--episodes", "1")
     assert rc == 0, err
     assert json.loads(out)["episodes"] == 1 and json.loads(out)["backend"] == "mujoco"
     for argv, message in [(["--out", report], "exists; pass --overwrite"), (["--overwrite"], "--overwrite applies to"),
                           (["--out", tmp_path / "e.txt"], "give a .json path"),
                           (["--config", tmp_path / "none.json"], "no such file (for mjxv expert: the report its --out")]:
-        rc, _, err = mjxv("expert", *argv)
+        rc, _, err = run("expert", *argv)
         assert rc == 2 and message in err, (argv, err)
 
 
-def test_render_grid_records_its_invocation_in_the_png(tmp_path):
+def test_render_grid_records_its_invocation_in_the_png(tmp_path, run):
     from PIL import Image
 
     png = tmp_path / "grid.png"
-    rc, _, err = mjxv("render-grid", "--size", "32", "--out", png)
+    rc, _, err = run("render-grid", "--size", "32", "--out", png)
     assert rc == 0, err
     with Image.open(png) as im:
         assert json.loads(im.text["mjxv_command"]) == {"command": "render-grid", "args": {"size": 32}}
-    rc, _, err = mjxv("render-grid", "--config", png, "--out", tmp_path / "again.png")
+    rc, _, err = run("render-grid", "--config", png, "--out", tmp_path / "again.png")
     assert rc == 0, err
     assert (tmp_path / "again.png").read_bytes() == png.read_bytes()
     Image.new("RGB", (4, 4)).save(tmp_path / "plain.png")
     (tmp_path / "broken.png").write_bytes(b"not a png")
     for config, message in [(tmp_path / "plain.png", "the PNG records no `mjxv render-grid` invocation"),
                             (tmp_path / "broken.png", "not a readable PNG")]:
-        rc, _, err = mjxv("render-grid", "--config", config, "--out", tmp_path / "x.png")
+        rc, _, err = run("render-grid", "--config", config, "--out", tmp_path / "x.png")
         assert rc == 2 and message in err, err
     assert not (tmp_path / "x.png").exists()

@@ -143,3 +143,29 @@ def test_rerender_names_an_old_scene_hash_version(dataset, tmp_path):
     with pytest.raises(data.DatasetError, match=r"older mjx_visuomotor .* \(version 1\) covered fewer fields"):
         collect.rerender(old, tmp_path / "new.hdf5", cameras.CANONICAL[:1], render_workers=1, progress=False)
     assert not (tmp_path / "new.hdf5").exists()
+
+
+def test_a_camera_distribution_gives_each_episode_its_own_camera(tmp_path, c_env):
+    """Camera randomisation: a `CameraDistribution` entry draws episode id i's camera i (whatever the batch), the
+    episode records it, and its images are those a collection at that fixed camera gives (edge pixels aside)."""
+    dist = cameras.CameraDistribution(seed=11)
+    oc = objects.canonical_object_configs()[:3]
+    cfg = collect.CollectConfig(image_size=48, render_workers=1, batch_size=2)
+    path = tmp_path / "random.hdf5"
+    collect.collect(path, oc, [dist], c_env.cfg, cfg, object_config_ids=[4, 5, 6], progress=False, env=c_env)
+    info = data.validate_dataset(path, deep=True)
+    assert info.camera_configs["external_0"]["type"] == "distribution"
+    assert cameras.CameraDistribution.from_dict(info.camera_configs["external_0"]["distribution"]) == dist
+    drawn = dist.cameras([4, 5, 6])
+    assert len({c.to_json() for c in drawn}) == 3 and all(dist.contains(c) for c in drawn)
+    assert cameras.BASELINE not in drawn
+    for i, cam in enumerate(drawn):
+        ep = data.read_episode(path, i)
+        assert cameras.CameraConfig.from_dict(ep.camera_configs["external_0"]) == cam
+        fixed = tmp_path / f"fixed{i}.hdf5"
+        collect.collect(fixed, oc[i:i + 1], [cam], c_env.cfg, cfg, object_config_ids=[4 + i], progress=False,
+                        env=c_env)
+        ref = data.read_episode(fixed, 0)
+        np.testing.assert_array_equal(ep.states, ref.states)  # the same episode (noise keyed by id)
+        assert_pixels_close(ep.images["external_0"], ref.images["external_0"], i)
+        assert ref.camera_configs is None  # a fixed camera records none per episode

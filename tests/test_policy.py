@@ -12,10 +12,12 @@ from mjx_visuomotor.sim import objects
 
 SIZE = 84
 KEY = jax.random.PRNGKey(0)
-GN = nets.EncoderConfig(width=4, groups=2)
+# Two ResNet stages of one block each: every kind of layer of the ResNet-18 topology, at a fraction of its compile
+# time (the full topology's parameter count is pinned in test_nets.py).
+GN = nets.EncoderConfig(width=4, groups=2, stage_sizes=(1, 1))
 # hand: GroupNorm + average pooling; external: BatchNorm + spatial softmax with a learned temperature.
 MIXED = policy.PolicyConfig(encoder=GN, hidden=(16,), encoder_overrides={"external": nets.EncoderConfig(
-    width=4, norm="batch", head="spatial_softmax", keypoints=4, learnable_temperature=True)})
+    width=4, norm="batch", head="spatial_softmax", keypoints=4, learnable_temperature=True, stage_sizes=(1, 1))})
 
 
 def _batch(b, seed=0, size=SIZE):
@@ -36,7 +38,7 @@ def test_params_are_one_pytree_per_encoder_plus_the_head():
     assert set(params) == {"encoders", "head"} and list(params["encoders"]) == ["hand", "external"]
     assert set(params["encoders"]["hand"]) == {"params"}
     assert set(params["encoders"]["external"]) == {"params", "batch_stats"}
-    assert MIXED.input_dim == 32 + 2 * 4 + 4  # hand avgpool (8w), external keypoints (2K), ee xyz, gripper
+    assert MIXED.input_dim == 8 + 2 * 4 + 4  # hand avgpool (2w after 2 stages), external keypoints (2K), ee, gripper
     assert params["head"]["hidden0"]["kernel"].shape == (MIXED.input_dim, 16)
     assert params["head"]["out"]["kernel"].shape == (16, 4)
 
@@ -118,7 +120,7 @@ def test_a_tiny_bc_fit_makes_the_loss_fall():
         return optax.apply_updates(params, updates), opt, aux["metrics"]
 
     history = []
-    for _ in range(25):
+    for _ in range(80):
         params, opt, m = step(params, opt)
         history.append({k: float(v) for k, v in m.items()})
     first, last = history[0], history[-1]

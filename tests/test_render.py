@@ -192,6 +192,29 @@ def test_workers_give_the_same_pixels(model, renderer):
                                                                       CANONICAL[:3])["external"])
 
 
+def test_each_state_can_have_its_own_cameras(model, renderer):
+    """(B, C, 8) camera configs: state b seen from its own C cameras (a camera drawn per episode). A view lands
+    in the tile the shared-camera call would give it, so a state whose cameras equal the shared ones gets the
+    same pixels, bit for bit; in worker processes too."""
+    states = _states(model, 4)
+    own = np.stack([cameras.stack_configs([CANONICAL[b], CANONICAL[b + 1]]) for b in range(4)])  # (4, 2, 8)
+    out = renderer.render(states, own)
+    assert out["external"].shape == (4, 2, 84, 84, 3) and out["external_depth"].shape == (4, 2, 84, 84)
+    for b in range(4):
+        shared = renderer.render(states, [CANONICAL[b], CANONICAL[b + 1]])  # every state from b's cameras
+        np.testing.assert_array_equal(out["external"][b], shared["external"][b])
+        np.testing.assert_array_equal(out["hand"][b], shared["hand"][b])
+    assert not np.array_equal(out["external"][0, 0], out["external"][1, 0])  # the cameras differ per state
+    with render.Renderer(model, 84, 84, depth=True, max_batch=3, max_cameras=2, workers=1) as local, \
+            render.Renderer(model, 84, 84, depth=True, max_batch=3, max_cameras=2, workers=2) as pool:
+        a, b = local.render(states, own), pool.render(states, own)  # > max_batch: two rounds of per-state cameras
+    for k in out:
+        np.testing.assert_array_equal(b[k], a[k])
+        np.testing.assert_array_equal(a[k][:3], out[k][:3])  # the first round: the same tiles as one call
+    with pytest.raises(ValueError, match="per-state camera configs for 3 states, but 4"):
+        renderer.render(states, own[:3])
+
+
 def test_render_batch_convenience(model, renderer):
     states = _states(model, 2)
     out = render.render_batch(states, CANONICAL[:2], model=model)

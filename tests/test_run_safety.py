@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from conftest import SMOKE, SMOKE_RUN_FLAGS
+from conftest import SMOKE, SMOKE_RUN_FLAGS, meta_run_flags
 
 from mjx_visuomotor import cli, presets
 from mjx_visuomotor.app import baseline, runs
@@ -102,17 +102,19 @@ def test_train_baseline_sigkilled_after_a_round_resumes_to_the_same_parameters(s
     assert rows[0] == rows[1] and len(rows[0]) == 2
 
 
-def test_meta_train_sigkilled_midway_resumes_to_the_same_meta_parameters(smoke_run, tmp_path):
+def test_meta_train_sigkilled_midway_resumes_to_the_same_meta_parameters(smoke_run, meta_run, tmp_path):
+    """The session's meta run is the reference: the same command SIGKILLed after its first checkpoint, then
+    --resume: the same meta-parameters and metrics rows."""
     from mjx_visuomotor.app import meta_train
 
-    flags = ["meta-train", "--baseline", str(smoke_run), "--preset", "smoke", "--meta-steps", "12", "--eval-every",
-             "2", "--no-progress", "--workers", "1"]
-    assert cli.main([*flags, "--out", str(tmp_path / "ref")]) == 0
+    flags = meta_run_flags(smoke_run)
     killed = tmp_path / "killed"
     _kill_when([sys.executable, "-m", "mjx_visuomotor.cli", *flags, "--out", str(killed)],
                lambda: checkpoint.latest(killed / "checkpoints", "step") is not None)
     assert 2 in checkpoint.rounds(killed / "checkpoints", "step") and not (killed / "summary.json").exists()
     assert cli.main([*flags, "--out", str(killed), "--resume"]) == 0
-    a, b = (meta_train.load(d).meta_params for d in (tmp_path / "ref", killed))
+    a, b = (meta_train.load(d).meta_params for d in (meta_run, killed))
     assert _same_leaves(a, b)
-    assert (tmp_path / "ref" / "metrics.csv").read_text().count("\n") == (killed / "metrics.csv").read_text().count("\n")
+    rows = [(d / "metrics.csv").read_text().splitlines() for d in (meta_run, killed)]
+    assert len(rows[0]) == len(rows[1]) == 1 + 6
+    assert [r.split(",")[:3] for r in rows[0]] == [r.split(",")[:3] for r in rows[1]]  # step, losses

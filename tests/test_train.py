@@ -129,17 +129,18 @@ def test_bc_gradients_reach_every_parameter_and_a_tiny_run_learns():
              "gripper": jnp.asarray(rng.random((b, 1)) * 0.04, jnp.float32),
              "actions": jnp.asarray(np.c_[rng.normal([0.5, 0, 0.2], 0.05, (b, 3)), grip], jnp.float32)}
     params = policy.init(jax.random.PRNGKey(0), cfg, 40)
-    grads = jax.grad(lambda p: policy.loss(p, batch, cfg, train=True)[0])(params)
-    dead = [jax.tree_util.keystr(k) for k, g in jax.tree_util.tree_leaves_with_path(grads)
-            if not np.any(np.asarray(g))]
-    assert not dead, f"no gradient reaches {dead}"
-    opt = step.make_optimizer(3e-3)
+    init = jax.tree.map(np.array, params)
+    opt = step.make_optimizer(3e-3, grad_clip=None)
     st = opt.init(params)
     fn = step.make_train_step(cfg, opt, 0)
-    first = None
-    for i in range(150):
+    params, st, m = fn(params, st, batch, jax.random.PRNGKey(0))
+    first = float(m["loss"])
+    # Adam moves a parameter iff its gradient is non-zero: one step moves every leaf, so a gradient reaches each
+    still = [jax.tree_util.keystr(k) for (k, a), b in zip(jax.tree_util.tree_leaves_with_path(params),
+                                                          jax.tree.leaves(init)) if np.array_equal(np.asarray(a), b)]
+    assert not still, f"no gradient reaches {still}"
+    for i in range(1, 150):
         params, st, m = fn(params, st, batch, jax.random.PRNGKey(i))
-        first = float(m["loss"]) if first is None else first
     assert float(m["loss"]) < 0.5 * first
     assert float(m["gripper_accuracy"]) > 0.8  # chance is ~0.5
 
@@ -235,3 +236,29 @@ def test_interrupted_and_resumed_run_ends_with_the_same_parameters(smoke_run, tm
     hb = json.loads((root / "metrics.json").read_text())
     assert [h["train_loss"] for h in ha] == [h["train_loss"] for h in hb]
     assert [h["closed_loop_success"] for h in ha] == [h["closed_loop_success"] for h in hb]
+
+
+def test_camera_randomisation_draws_every_training_episodes_camera_from_the_distribution(tmp_path):
+    """A camera-randomised baseline: every training episode (demos and DAgger rollouts) is seen from its own camera,
+    camera i of the distribution for episode id i, none at the baseline pose; held-out data and the closed loop
+    stay at the baseline camera."""
+    from mjx_visuomotor import cameras, data
+
+    dist = cameras.CameraDistribution(seed=21)
+    cfg = dataclasses.replace(SMOKE, camera_distribution=dist, rounds=2, epochs=1)
+    summary = baseline.train_baseline(cfg, tmp_path / "run", progress=False, log=None)
+    layout = baseline.RunLayout(tmp_path / "run")
+    seen = []
+    for r in range(cfg.rounds):
+        info = data.validate_dataset(layout.round_data(r))
+        assert info.camera_configs["external_0"]["type"] == "distribution"
+        for i in range(info.num_episodes):
+            ep = data.read_episode(layout.round_data(r), i)
+            cam = cameras.CameraConfig.from_dict(ep.camera_configs["external_0"])
+            assert cam == dist.camera(ep.object_config_id)
+            seen.append(cam)
+    assert len(seen) == cfg.total_episodes and len({c.to_json() for c in seen}) == len(seen)
+    assert cameras.BASELINE not in seen and all(dist.contains(c) for c in seen)
+    assert data.find_cameras(layout.heldout, cameras.BASELINE)  # held-out episodes at the baseline camera
+    assert summary["closed_loop_episodes"] == cfg.eval_episodes
+    assert dagger.config_from_dict(json.loads(layout.config.read_text())["train"]) == cfg

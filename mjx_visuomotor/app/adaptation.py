@@ -1,19 +1,26 @@
 """Adapting a baseline to a moved camera from N new episodes, and scoring it there: the one path every arm of
 `mjxv adapt` and the study's fine-tune / MAML / zero-shot cells share.
 
-    result = adaptation.adapt(base, camera, adapt.AdaptConfig(episodes=10), arm="maml", init=meta_theta, out_dir=...)
+    run = meta_train.load("runs/meta-cpu")
+    result = adaptation.adapt(run.baseline, camera, adapt.AdaptConfig(episodes=5, rule="inner"), arm="maml",
+                              meta_params=run.meta_params, out_dir=...)
 
 The arms differ only in where the external encoder starts:
   maml      the meta-learned initialisation (`meta_train`);
   finetune  the baseline external encoder (isolates what meta-learning adds: same loss, same steps);
   none      no adaptation: the baseline encoder evaluated at the new camera (the floor every arm must beat).
+and in the rule (`AdaptConfig.rule`): "inner" runs the meta run's own inner loop (its K steps and rates, so MAML is
+meta-tested as it was meta-trained; with arm finetune the same K steps from the baseline encoder), "adam" runs
+`steps` clipped-Adam steps (longer fine-tuning).
 
 Steps: (1) N expert episodes (object configurations from the adaptation stage's seed, `seeding.Stage.ADAPT`)
 rendered from the baseline and the new camera in one collection; (2) the frozen baseline's features of the
-baseline images (`views.targets`); (3) `adapt.fit` on the new camera's images; (4) both metrics at the new camera
-through `BaselineRun.score`, beside the baseline run's at its own camera: closed loop on the baseline run's
-evaluation configurations, action accuracy on its held-out episodes re-rendered from the new camera; (5) the
-adapted policy saved as a checkpoint that `mjxv evaluate --checkpoint` reads.
+baseline images (`views.targets`); (3) `adapt.inner_fit` or `adapt.fit` on the new camera's images; (4) both
+metrics at the new camera through `BaselineRun.score`, beside the baseline run's at its own camera: closed loop
+on the baseline run's evaluation configurations, action accuracy on its held-out episodes re-rendered from the
+new camera (and the same for each `AdaptConfig.snapshots` step count); (5) the adapted policy saved as a
+checkpoint that `mjxv evaluate --checkpoint` reads. Time is reported split into data (collecting and rendering
+the new episodes, then the targets) and adaptation compute (compile apart).
 """
 
 from __future__ import annotations
@@ -54,15 +61,16 @@ def adaptation_data(base: BaselineRun, camera: cameras.CameraConfig, cfg: adaptm
                            overwrite=True, progress=progress)
 
 
-def adapt(base: BaselineRun, camera: cameras.CameraConfig, cfg: adaptm.AdaptConfig, *, arm: str, init: Any = None,
-          out_dir: str | None = None, heldout: pathlib.Path | None = None, progress: bool = False,
-          log: Callable[[str], None] | None = None) -> dict:
-    """Run one arm at `camera` (see the module docstring); init: the meta-learned theta (arm "maml"); heldout: the
-    baseline's held-out episodes already rendered at `camera` (`BaselineRun.heldout_at`), so that a study scoring
-    many cells at one camera renders them once (default: rendered here). Writes out_dir/{data/adapt.hdf5,
-    checkpoint/, summary.json} when given. Returns the result: both metrics, timings, the losses."""
+def adapt(base: BaselineRun, camera: cameras.CameraConfig, cfg: adaptm.AdaptConfig, *, arm: str,
+          meta_params: Any = None, out_dir: str | None = None, heldout: pathlib.Path | None = None,
+          progress: bool = False, log: Callable[[str], None] | None = None) -> dict:
+    """Run one arm at `camera` (see the module docstring); meta_params: the meta run's {"theta", "lrs"} (arm "maml",
+    and rule "inner" with any arm); heldout: the baseline's held-out episodes already rendered at `camera`
+    (`BaselineRun.heldout_at`), so that a study scoring many cells at one camera renders them once (default:
+    rendered here). Writes out_dir/{data/adapt.hdf5, checkpoint/, summary.json} when given. Returns the result:
+    both metrics (and per snapshot), the time split, the losses."""
     say = log or (lambda _: None)
-    _check(arm, init, cfg, camera)
+    _check(arm, meta_params, cfg, camera)
     out = pathlib.Path(out_dir) if out_dir is not None else None
     t_all = time.perf_counter()
     theta, frozen = meta.split_encoder(base.params)
@@ -72,8 +80,9 @@ def adapt(base: BaselineRun, camera: cameras.CameraConfig, cfg: adaptm.AdaptConf
         tmp = pathlib.Path(tmpdir)
         if arm != "none":
             data_path = (out / "data" / "adapt.hdf5") if out is not None else tmp / "adapt.hdf5"
-            theta, fit_info = _fit(base, camera, cfg, arm, init if arm == "maml" else theta, frozen, data_path,
-                                   timing, progress, say)
+            start = {"theta": meta_params["theta"] if arm == "maml" else theta,
+                     "lrs": None if meta_params is None else meta_params["lrs"]}
+            theta, fit_info = _fit(base, camera, cfg, arm, start, frozen, data_path, timing, progress, say)
         timing["adaptation_s"] = sum(timing.values())
         params = meta.join_encoder(theta, frozen)
         t0 = time.perf_counter()
@@ -82,33 +91,40 @@ def adapt(base: BaselineRun, camera: cameras.CameraConfig, cfg: adaptm.AdaptConf
             heldout = base.heldout_at(camera, tmp / "heldout.hdf5", cfg.render_workers, progress=progress)
         score = base.score(params, camera, heldout=heldout, episodes=cfg.eval_episodes, tolerance=cfg.tolerance,
                            render_workers=cfg.render_workers, progress=progress)
+        snapshots = [{"steps": k, **_metrics(base.score(meta.join_encoder(t, frozen), camera, heldout=heldout,
+                                                        episodes=cfg.eval_episodes, tolerance=cfg.tolerance,
+                                                        render_workers=cfg.render_workers))}
+                     for k, t in fit_info.get("snapshots", {}).items()]
         timing["eval_s"] = time.perf_counter() - t0
     result = {"arm": arm, "camera": camera.to_dict(), "episodes": cfg.episodes if arm != "none" else 0,
-              "steps": cfg.steps if arm != "none" else 0, **_metrics(score),
-              "baseline_camera": base.own_figures(), "baseline": str(base.checkpoint),
+              "rule": cfg.rule if arm != "none" else None, "steps": fit_info.get("steps", cfg.steps) if arm != "none"
+              else 0, **_metrics(score), "baseline_camera": base.own_figures(), "baseline": str(base.checkpoint),
               "loss_first": fit_info.get("losses", [None])[0], "loss_last": fit_info.get("losses", [None])[-1],
               "step_ms": fit_info.get("step_ms"), "compile_s": fit_info.get("compile_s"),
+              "compute_s": None if fit_info.get("compute_s") is None else round(fit_info["compute_s"], 3),
               **{k: round(v, 3) for k, v in timing.items()}, "seconds": round(time.perf_counter() - t_all, 3),
-              "config": dataclasses.asdict(cfg)}
+              "snapshots": snapshots, "config": dataclasses.asdict(cfg)}
     if out is not None:
         _save(base, params, result, fit_info, out)
     return result
 
 
-def _check(arm: str, init, cfg: adaptm.AdaptConfig, camera) -> None:
+def _check(arm: str, meta_params, cfg: adaptm.AdaptConfig, camera) -> None:
     if arm not in ARMS:
         raise ValueError(f"arm={arm!r} must be one of {ARMS}")
-    if arm == "maml" and init is None:
-        raise ValueError("arm 'maml' needs the meta-learned initialisation (init=, from a meta-train run)")
+    if meta_params is None and (arm == "maml" or (arm != "none" and cfg.rule == "inner")):
+        raise ValueError(f"arm {arm!r} with rule {cfg.rule!r} needs the meta run's parameters (meta_params=, from "
+                         f"a meta-train run: its initialisation and inner learning rates)")
     if arm != "none" and cfg.episodes < 1:
         raise ValueError(f"arm {arm!r} adapts from new episodes: episodes must be >= 1 (0 only with arm 'none')")
     if not isinstance(camera, cameras.CameraConfig):
         raise ValueError(f"camera must be a cameras.CameraConfig, got {type(camera).__name__}")
 
 
-def _fit(base: BaselineRun, camera, cfg: adaptm.AdaptConfig, arm: str, start, frozen, data_path: pathlib.Path,
-         timing: dict, progress: bool, say) -> tuple[Any, dict]:
-    """New episodes -> targets -> `adapt.fit` from `start`; fills timing's data_s, targets_s, fit_s."""
+def _fit(base: BaselineRun, camera, cfg: adaptm.AdaptConfig, arm: str, start: dict, frozen,
+         data_path: pathlib.Path, timing: dict, progress: bool, say) -> tuple[Any, dict]:
+    """New episodes -> targets -> `adapt.inner_fit` or `adapt.fit` from start {"theta", "lrs"}; fills timing's
+    data_s, targets_s, fit_s."""
     from mjx_visuomotor.learn import views as viewsm
 
     data_path.parent.mkdir(parents=True, exist_ok=True)
@@ -123,11 +139,25 @@ def _fit(base: BaselineRun, camera, cfg: adaptm.AdaptConfig, arm: str, start, fr
     loss_fn = meta.view_loss(base.policy, float(cfg.action_weight))
     timing["targets_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    say(f"{arm}: {cfg.steps} Adam steps (lr {cfg.lr:g}, batch {cfg.batch_size}) on {views_.num_states} states")
-    theta, info = adaptm.fit(start, {**frozen, "feature_scale": scale}, views_, tg, loss_fn, cfg, camera=1,
-                             action=cfg.action_weight > 0, progress=progress)
+    frozen = {**frozen, "feature_scale": scale}
+    if cfg.rule == "inner":
+        k = _inner_steps(start["lrs"])
+        say(f"{arm}: the meta run's inner loop, {k} step(s), on {cfg.inner_batch} of {views_.num_states} states")
+        theta, info = adaptm.inner_fit(start, frozen, views_, tg, loss_fn, cfg, camera=1,
+                                       action=cfg.action_weight > 0)
+    else:
+        say(f"{arm}: {cfg.steps} Adam steps (lr {cfg.lr:g}, batch {cfg.batch_size}) on {views_.num_states} states")
+        theta, info = adaptm.fit(start["theta"], frozen, views_, tg, loss_fn, cfg, camera=1,
+                                 action=cfg.action_weight > 0, progress=progress)
     timing["fit_s"] = time.perf_counter() - t0
     return theta, info
+
+
+def _inner_steps(lrs) -> int:
+    """K, the meta run's number of inner steps (the length of its per-leaf rate vectors)."""
+    import jax
+
+    return int(np.shape(jax.tree.leaves(lrs)[0])[0])
 
 
 def _metrics(score) -> dict:

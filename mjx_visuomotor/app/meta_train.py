@@ -38,20 +38,23 @@ from mjx_visuomotor import cameras, configs, interrupt, progress as progressm, s
 from mjx_visuomotor.app import baseline as baselinem, runs
 from mjx_visuomotor.learn import meta
 
-PROTOCOLS = ("leave_one_out", "sampled")
+PROTOCOLS = ("leave_one_out", "sampled", "distribution")
 CHECKPOINT_PREFIX = "step"
 
 
 @dataclasses.dataclass(frozen=True)
 class MetaTrainConfig:
     """What to meta-train on and how. episodes: baseline trajectories (the first `episodes` of the seeded
-    canonical object-configuration sampler, so 20 = the paper's canonical set)."""
+    canonical object-configuration sampler, so 20 = the paper's canonical set). protocol "distribution": every
+    meta-step's tasks are fresh cameras from `distribution(seed)` (the box `camera_ranges` around the baseline
+    camera), rendered from the stored trajectories; `test_cameras` more from the test stage's seed score it."""
 
     meta: meta.MetaConfig = meta.MetaConfig()  # noqa: RUF009 - frozen
     protocol: str = "leave_one_out"
     heldout_camera: int = 1  # leave_one_out: index into cameras.CANONICAL (1..5; 0 is the baseline)
     train_cameras: int = 5  # sampled protocol
-    test_cameras: int = 1  # sampled protocol
+    test_cameras: int = 1  # sampled and distribution protocols
+    camera_ranges: cameras.CameraRanges = cameras.CameraRanges()  # noqa: RUF009 - distribution protocol: the box
     episodes: int = 20
     seed: int = 0
     render_workers: int | str = "auto"
@@ -60,6 +63,9 @@ class MetaTrainConfig:
     def __post_init__(self):
         if not isinstance(self.meta, meta.MetaConfig):
             raise ValueError(f"MetaTrainConfig.meta must be a meta.MetaConfig, got {type(self.meta).__name__}")
+        if not isinstance(self.camera_ranges, cameras.CameraRanges):
+            raise ValueError(f"MetaTrainConfig.camera_ranges must be a cameras.CameraRanges, got "
+                             f"{type(self.camera_ranges).__name__}")
         if self.protocol not in PROTOCOLS:
             raise ValueError(f"MetaTrainConfig.protocol={self.protocol!r} must be one of {PROTOCOLS}")
         n = len(cameras.CANONICAL)
@@ -76,13 +82,28 @@ class MetaTrainConfig:
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["meta"] = self.meta.to_dict()
+        if self.protocol != "distribution":  # written only where it is used: older configs compare equal
+            del d["camera_ranges"]
         return d
+
+    def train_distribution(self, around: cameras.CameraConfig) -> cameras.CameraDistribution:
+        """Meta-training's tasks (protocol "distribution"): camera i of meta-step s is camera s * meta_batch + i."""
+        return cameras.CameraDistribution(around, self.camera_ranges,
+                                          seeding.stage_seed(self.seed, seeding.Stage.META_CAMERAS))
+
+    def test_distribution(self, around: cameras.CameraConfig) -> cameras.CameraDistribution:
+        """The same box with the test stage's seed: cameras no training stage draws."""
+        return cameras.CameraDistribution(around, self.camera_ranges,
+                                          seeding.stage_seed(self.seed, seeding.Stage.TEST_CAMERAS))
 
 
 def config_from_dict(d: Mapping) -> MetaTrainConfig:
     kw = configs.json_fields(d, MetaTrainConfig, "a meta-train config")
     if "meta" in kw:
         kw["meta"] = meta.MetaConfig(**configs.json_fields(kw["meta"], meta.MetaConfig, "a meta config"))
+    if "camera_ranges" in kw:
+        kw["camera_ranges"] = cameras.CameraRanges(**configs.json_fields(kw["camera_ranges"], cameras.CameraRanges,
+                                                                         "camera ranges"))
     return MetaTrainConfig(**kw)
 
 
@@ -110,6 +131,9 @@ def protocol_cameras(cfg: MetaTrainConfig, baseline: cameras.CameraConfig) -> tu
         cams = list(cameras.CANONICAL)
         test = [cfg.heldout_camera]
         return cams, [i for i in range(len(cams)) if i not in test], test
+    if cfg.protocol == "distribution":  # tasks are drawn fresh each meta-step; the rendered views: baseline + test
+        tests = cfg.test_distribution(baseline).cameras(range(cfg.test_cameras))
+        return [baseline, *tests], [], list(range(1, 1 + cfg.test_cameras))
     sampled = cameras.sample_camera_configs(cfg.seed, cfg.train_cameras + cfg.test_cameras, around=baseline)
     cams = [baseline, *sampled]
     n = cfg.train_cameras
@@ -190,6 +214,8 @@ def meta_train(cfg: MetaTrainConfig, baseline, run_dir, *, resume: bool = False,
     finally:
         if bar is not None:
             bar.close()
+        if run.renderer is not None:
+            run.renderer.close()
     return _finish(cfg, layout, run.history, cams, train_ids, test_ids, zero_shot, base, time.perf_counter() - t_run)
 
 
@@ -214,6 +240,8 @@ class _Setup:
     start: int = 0
     compile_s: float | None = None
     step_times: list = dataclasses.field(default_factory=list)
+    distribution: Any = None  # protocol "distribution": the cameras tasks are drawn from
+    renderer: Any = None  # ... and the renderer that shows the stored states from them
 
     @classmethod
     def make(cls, cfg: MetaTrainConfig, base: baselinem.BaselineRun, layout: MetaLayout, say) -> _Setup:
@@ -236,6 +264,13 @@ class _Setup:
         mp = jax.tree.map(lambda x: jax.numpy.array(x, copy=True), meta.init_meta_params(theta, mc))  # donated
         run = cls(views_, tg, mc.action_weight > 0, loss_fn, theta, frozen, mesh, step_fn,
                   meta.make_adapted_loss(loss_fn), mp, optimizer.init(mp), meta.init_meta_params(theta, mc), [])
+        if cfg.protocol == "distribution":
+            from mjx_visuomotor.render import Renderer
+
+            run.distribution = cfg.train_distribution(base.camera)
+            run.renderer = Renderer(_model(base), base.image_size, base.image_size,
+                                    workers=cfg.render_workers, max_batch=mc.meta_batch * (mc.support + mc.query),
+                                    max_cameras=1)
         if run.sharded:  # tasks over devices; each device maps over its own (meta.meta_loss)
             if mc.meta_batch % mesh.devices.size:
                 raise ValueError(f"meta_batch={mc.meta_batch} does not divide over the {mesh.devices.size} devices")
@@ -268,8 +303,13 @@ class _Setup:
 
         mc = cfg.meta
         rng = seeding.numpy_rng(cfg.seed, s)
-        tasks, _ = viewsm.sample_tasks(rng, self.views, self.targets, train_ids, mc.meta_batch, mc.support, mc.query,
-                                       action=self.action)
+        if self.distribution is not None:  # fresh cameras: camera s * meta_batch + t is task t's
+            cams = self.distribution.cameras(range(s * mc.meta_batch, (s + 1) * mc.meta_batch))
+            tasks = viewsm.sample_rendered_tasks(rng, self.views, self.targets, self.renderer, cams, mc.support,
+                                                 mc.query, action=self.action)
+        else:
+            tasks, _ = viewsm.sample_tasks(rng, self.views, self.targets, train_ids, mc.meta_batch, mc.support,
+                                           mc.query, action=self.action)
         tasks = meta.shard_tasks(tasks, self.mesh) if self.sharded else tasks
         t0 = time.perf_counter()
         self.mp, self.opt_state, metrics = self.step_fn(self.mp, self.opt_state, self.frozen, tasks)
@@ -307,6 +347,13 @@ def _checkpoint(cfg: MetaTrainConfig, run: _Setup, layout: MetaLayout, done: int
                     {"step": done, "history": run.history, **meta_info}, overwrite=True)
     checkpoint.prune(layout.checkpoints, cfg.keep_checkpoints, CHECKPOINT_PREFIX)
     write_metrics(layout, run.history)
+
+
+def _model(base: baselinem.BaselineRun):
+    """The scene model the baseline's env simulates (what the renderer draws)."""
+    from mjx_visuomotor.sim import scene
+
+    return scene.build_model(base.env_config.scene)
 
 
 def load_baseline(path) -> baselinem.BaselineRun:

@@ -295,10 +295,10 @@ def adapt(f: flags.AdaptFlags, s: Session) -> str:
         raise FlagError(f"--out {out} exists and is not a folder")
     if out.is_dir() and any(out.iterdir()) and not f.overwrite:
         raise FlagError(f"--out {out} exists; pass --overwrite to replace it")
-    init, loss = None, {}
+    meta_params, loss = None, {}
     if f.meta is not None:
         m = mt.load(f.meta)
-        base, init = m.baseline, m.meta_params["theta"]
+        base, meta_params = m.baseline, m.meta_params
         loss = {"normalize": m.config.meta.normalize, "action_weight": m.config.meta.action_weight}
         if f.arm == "maml" and camera in m.train_cameras:
             s.log(f"note: this camera was one of the meta-training cameras of {f.meta}: not a held-out test")
@@ -307,7 +307,8 @@ def adapt(f: flags.AdaptFlags, s: Session) -> str:
     cfg = adaptm.AdaptConfig(episodes=f.episodes, steps=f.steps, lr=f.lr, batch_size=f.batch_size,
                              eval_episodes=f.eval_episodes, seed=f.seed, render_workers=f.workers, **loss)
     runs.prepare_folder(out, "adapt", flags.invocation("adapt", f)["args"], resume=False, overwrite=True)
-    r = adaptation.adapt(base, camera, cfg, arm=f.arm, init=init, out_dir=out, progress=not f.no_progress, log=s.log)
+    r = adaptation.adapt(base, camera, cfg, arm=f.arm, meta_params=meta_params, out_dir=out,
+                         progress=not f.no_progress, log=s.log)
     r["config_file"] = str(out / "config.json")
     return _json(r) if f.json else "\n".join(text.adapt_lines(r))
 

@@ -158,6 +158,9 @@ def _inspect_unprefixed(f: h5py.File, path: str) -> DatasetInfo:
         _attr(g.attrs, ATTR_OBJECT_CONFIG_ID, where, "int")
         if not isinstance(_attr(g.attrs, ATTR_OBJECT_CONFIG, where, "json"), dict):
             raise DatasetError(f"{where}: attribute {ATTR_OBJECT_CONFIG!r} must be a JSON object")
+        if ATTR_EPISODE_CAMERAS in g.attrs and not isinstance(_attr(g.attrs, ATTR_EPISODE_CAMERAS, where, "json"),
+                                                              dict):
+            raise DatasetError(f"{where}: attribute {ATTR_EPISODE_CAMERAS!r} must be a JSON object")
         successes.append(_attr(g.attrs, ATTR_SUCCESS, where, "bool"))
         rounds.append(_attr(g.attrs, ATTR_ROUND, where, "int"))
         if rounds[-1] < 0:
@@ -275,6 +278,8 @@ def read_episode(path_or_handle: str | os.PathLike | h5py.File, i: int, *, camer
             object_config=_attr(g.attrs, ATTR_OBJECT_CONFIG, name, "json"),
             episode_success=_attr(g.attrs, ATTR_SUCCESS, name, "bool"),
             round=_attr(g.attrs, ATTR_ROUND, name, "int"),
+            camera_configs=(_attr(g.attrs, ATTR_EPISODE_CAMERAS, name, "json") if ATTR_EPISODE_CAMERAS in g.attrs
+                            else None),
         )
     except (DatasetError, *H5_ERRORS) as e:
         raise DatasetError(f"{where}: {e}") from e

@@ -53,9 +53,9 @@ writer's configs against the file's before storing its episodes under them.
 Every dataset carries the fletcher32 checksum filter on its data, so ``validate_dataset(path, deep=True)``
 detects flipped bits, and new files are written in HDF5's 1.10 format (`write.LIBVER`), whose metadata (object
 headers, chunk indexes) is checksummed too: a damaged byte anywhere a reader looks is an error, never frames
-silently read from the wrong place. Files in the older format still validate and load. The set of image cameras may differ between files but is the same in
-every demo of a file, with the same (H, W) per camera. Image chunks are one frame each, filtered
-deflate then fletcher32 (gzip) or lzf.
+silently read from the wrong place. Files in the older format still validate and load. The set of image cameras
+may differ between files but is the same in every demo of a file, with the same (H, W) per camera. Image chunks
+are one frame each, filtered deflate then fletcher32 (gzip) or lzf.
 
 Writers (`write_dataset`, `append_episodes`) never modify a file in place. They write a
 temporary ``.<name>.tmp-<hex>`` in the same directory, fsync it, `os.replace` it onto the
@@ -71,7 +71,7 @@ has the file open keeps its old snapshot after a replace.
 
 from __future__ import annotations
 
-__all__ = ['HAND', 'EXTERNAL_NAME_RE', 'external_name', 'external_index', 'ACTIONS', 'ACTION_DIM', 'ATTR_CAMERA_CONFIGS', 'ATTR_COMMANDS', 'ATTR_ENV_ARGS', 'ATTR_NUM_SAMPLES', 'ATTR_OBJECT_CONFIG', 'ATTR_OBJECT_CONFIG_ID', 'ATTR_ROUND', 'ATTR_SCHEMA_VERSION', 'ATTR_STATE_SPEC', 'ATTR_SUCCESS', 'ATTR_TOTAL', 'CONFIG_ATOL', 'COMPRESSIONS', 'RESOLUTION_KEYS', 'DATA_GROUP', 'DEFAULT_STATE_SPEC', 'DEMO_PREFIX', 'DatasetError', 'EE_POS', 'EE_POS_DIM', 'EXECUTED_ACTIONS', 'Episode', 'camera_config_diff', 'camera_config_dict', 'FIELDS', 'GRIPPER', 'GRIPPER_DIM', 'IMAGE_CHANNELS', 'IMAGE_SUFFIX', 'LIFTED', 'MASK_GROUP', 'OBS_GROUP', 'SCHEMA_VERSION', 'STATES', 'SUCCESS', 'SUPPORTED_SCHEMA_VERSIONS', 'demo_name', 'image_key']
+__all__ = ['HAND', 'EXTERNAL_NAME_RE', 'external_name', 'external_index', 'ACTIONS', 'ACTION_DIM', 'ATTR_CAMERA_CONFIGS', 'ATTR_COMMANDS', 'ATTR_EPISODE_CAMERAS', 'ATTR_ENV_ARGS', 'ATTR_NUM_SAMPLES', 'ATTR_OBJECT_CONFIG', 'ATTR_OBJECT_CONFIG_ID', 'ATTR_ROUND', 'ATTR_SCHEMA_VERSION', 'ATTR_STATE_SPEC', 'ATTR_SUCCESS', 'ATTR_TOTAL', 'CONFIG_ATOL', 'COMPRESSIONS', 'RESOLUTION_KEYS', 'DATA_GROUP', 'DEFAULT_STATE_SPEC', 'DEMO_PREFIX', 'DatasetError', 'EE_POS', 'EE_POS_DIM', 'EXECUTED_ACTIONS', 'Episode', 'camera_config_diff', 'camera_config_dict', 'FIELDS', 'GRIPPER', 'GRIPPER_DIM', 'IMAGE_CHANNELS', 'IMAGE_SUFFIX', 'LIFTED', 'MASK_GROUP', 'OBS_GROUP', 'SCHEMA_VERSION', 'STATES', 'SUCCESS', 'SUPPORTED_SCHEMA_VERSIONS', 'demo_name', 'image_key']
 
 import json
 import re
@@ -109,6 +109,9 @@ ATTR_OBJECT_CONFIG_ID = "object_config_id"
 ATTR_OBJECT_CONFIG = "object_config"
 ATTR_SUCCESS = "success"
 ATTR_ROUND = "round"
+# Optional: the episode's own external camera configs {name: config}, where a file's camera entry is a distribution
+# (camera randomisation: each episode drawn from it); the file-level entry then describes the distribution.
+ATTR_EPISODE_CAMERAS = "camera_configs"
 
 # Per-step datasets; these are also the `Episode` field names.
 EE_POS = "ee_pos"
@@ -246,6 +249,7 @@ class Episode:
     object_config: Mapping[str, Any]
     episode_success: bool | None = None
     round: int = 0
+    camera_configs: Mapping[str, Any] | None = None  # this episode's own external cameras (camera randomisation)
 
     def __post_init__(self) -> None:
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
@@ -277,6 +281,12 @@ class Episode:
         if not _is_int(self.round) or self.round < 0:
             raise DatasetError(f"Episode.round: expected int >= 0, got {self.round!r}")
         set_("round", int(self.round))
+        if self.camera_configs is not None:
+            if not isinstance(self.camera_configs, Mapping):
+                raise DatasetError(f"Episode.camera_configs: expected mapping camera -> config, got "
+                                   f"{type(self.camera_configs).__name__}")
+            _json_dumps(self.camera_configs, "Episode.camera_configs")
+            set_("camera_configs", types.MappingProxyType(dict(self.camera_configs)))
 
     @property
     def num_samples(self) -> int:

@@ -66,6 +66,8 @@ def _write_demo(data: h5py.Group, i: int, ep: Episode, image_kwargs: dict) -> No
     g.attrs[ATTR_OBJECT_CONFIG] = _json_dumps(ep.object_config, "Episode.object_config")
     g.attrs[ATTR_SUCCESS] = np.bool_(ep.episode_success)
     g.attrs[ATTR_ROUND] = ep.round
+    if ep.camera_configs is not None:
+        g.attrs[ATTR_EPISODE_CAMERAS] = _json_dumps(dict(ep.camera_configs), "Episode.camera_configs")
     obs = g.create_group(OBS_GROUP)
     for camera, img in ep.images.items():
         obs.create_dataset(image_key(camera), data=img, chunks=(1, *img.shape[1:]), fletcher32=True, **image_kwargs)

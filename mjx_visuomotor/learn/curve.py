@@ -14,7 +14,7 @@ from collections.abc import Sequence
 
 
 def plot(history: Sequence[dict], path: str | os.PathLike, title: str | None = None) -> None:
-    """history: metrics rows (train.py's: episodes, action_accuracy(_lo/_hi), closed_loop_success(closed_loop_lo/
+    """history: metrics rows (`dagger.train`'s: episodes, action_accuracy(_lo/_hi), closed_loop_success(closed_loop_lo/
     _hi), on_policy_accuracy(on_policy_lo/_hi; absent in older runs), train_loss, beta); path: the PNG to write."""
     from matplotlib.figure import Figure
 

@@ -104,6 +104,8 @@ class TrainConfig:
     lr_schedule: "constant", or "cosine" (from learning_rate to 1% of it over `total_steps`, across rounds).
     eval_episodes: closed-loop episodes (held-out object configurations; 0 = skip), after every round when
     eval_every_round, else after the last. keep_checkpoints: newest round checkpoints kept (None = all).
+    camera_distribution: camera randomisation, every training episode (demos and DAgger rollouts) seen from its own
+    external camera drawn from this distribution; `camera` stays the one held-out data and closed loop are scored at.
     """
 
     policy: policym.PolicyConfig = policym.PolicyConfig()  # noqa: RUF009 - frozen
@@ -130,12 +132,17 @@ class TrainConfig:
     rollout_batch: int = 32
     render_workers: int | str = "auto"
     keep_checkpoints: int | None = None
+    camera_distribution: cameras.CameraDistribution | None = None
 
     def __post_init__(self):
         if not isinstance(self.policy, policym.PolicyConfig):
             raise ValueError(f"TrainConfig.policy must be a policy.PolicyConfig, got {type(self.policy).__name__}")
         if not isinstance(self.camera, cameras.CameraConfig):
             raise ValueError(f"TrainConfig.camera must be a cameras.CameraConfig, got {type(self.camera).__name__}")
+        if self.camera_distribution is not None and not isinstance(self.camera_distribution,
+                                                                   cameras.CameraDistribution):
+            raise ValueError(f"TrainConfig.camera_distribution must be None or a cameras.CameraDistribution, got "
+                             f"{type(self.camera_distribution).__name__}")
         if not isinstance(self.env, envm.EnvConfig):
             raise ValueError(f"TrainConfig.env must be an env.EnvConfig, got {type(self.env).__name__}")
         if not isinstance(self.beta, (LinearBeta, ConstantBeta)):
@@ -197,6 +204,10 @@ class TrainConfig:
                      **dataclasses.asdict(self.beta)}
         if self.lr_schedule == "constant":  # written only when set, so configs saved before the field still match
             del d["lr_schedule"]
+        if self.camera_distribution is None:  # likewise
+            del d["camera_distribution"]
+        else:
+            d["camera_distribution"] = self.camera_distribution.to_dict()
         return d
 
 
@@ -215,6 +226,8 @@ def config_from_dict(d: Mapping) -> TrainConfig:
         kw["policy"] = policym.config_from_dict(kw["policy"])
     if "camera" in kw:
         kw["camera"] = cameras.CameraConfig.from_dict(kw["camera"])
+    if kw.get("camera_distribution") is not None:
+        kw["camera_distribution"] = cameras.CameraDistribution.from_dict(kw["camera_distribution"])
     if "env" in kw:
         kw["env"] = _env_from_dict(kw["env"])
     if "beta" in kw:
@@ -371,7 +384,7 @@ def train(cfg: TrainConfig, data_dir: str | os.PathLike, state: TrainState | Non
                 what = "expert demonstrations" if row["beta"] == 1 else f"DAgger rollouts at beta={row['beta']:.2f}"
                 say(f"round {r}: {what} x {n_new}")
                 learner = {} if row["beta"] == 1 else {"policy": act, "params": params, "beta": row["beta"]}
-                info = collect.collect(path, configs[sl], [cfg.camera], cfg.env, ccfg,
+                info = collect.collect(path, configs[sl], [cfg.camera_distribution or cfg.camera], cfg.env, ccfg,
                                        object_config_ids=list(range(sl.start, sl.stop)), dagger_round=r,
                                        overwrite=True, progress=progress, env=env, renderer=renderer, **learner)
             row["rollout_success"] = info["success_rate"]

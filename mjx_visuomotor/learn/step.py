@@ -1,4 +1,4 @@
-"""One supervised training step of the whole policy (both encoders + head), shared by BC/DAgger (`train`), the
+"""One supervised training step of the whole policy (both encoders + head), shared by BC/DAgger (`dagger`), the
 throughput benchmark and, later, fine-tuning: augmentation, loss, gradients, optimiser update in one jit.
 
     optimizer = step.make_optimizer(learning_rate=1e-3)

@@ -42,6 +42,7 @@ class ViewSet:
     episode: np.ndarray
     camera_configs: tuple[cameras.CameraConfig, ...]
     path: str = ""
+    states: np.ndarray | None = None  # (N, S) simulator state vectors: to render the states from other cameras
 
     @property
     def num_states(self) -> int:
@@ -78,7 +79,7 @@ class ViewSet:
         configs = tuple(cameras.CameraConfig.from_dict({k: v for k, v in info.camera_configs[c].items()
                                                         if k not in ("height", "width")}) for c in names)
         ids = range(info.num_episodes) if episodes is None else list(episodes)
-        imgs, hand, low, ep = [[] for _ in names], [], {"ee_pos": [], "gripper": [], "actions": []}, []
+        imgs, hand, low, ep = [[] for _ in names], [], {"ee_pos": [], "gripper": [], "actions": [], "states": []}, []
         with data.open_dataset(path) as f:
             for j, i in enumerate(ids):
                 e = data.read_episode(f, i, cameras=[*names, observation.HAND])
@@ -91,7 +92,7 @@ class ViewSet:
         return cls(images=np.stack([np.concatenate(x) for x in imgs]), hand=np.concatenate(hand),
                    ee_pos=np.concatenate(low["ee_pos"]), gripper=np.concatenate(low["gripper"]),
                    actions=np.concatenate(low["actions"]), episode=np.concatenate(ep), camera_configs=configs,
-                   path=str(path))
+                   path=str(path), states=np.concatenate(low["states"]))
 
 
 def _short(c: cameras.CameraConfig) -> str:
@@ -189,6 +190,34 @@ def sample_tasks(rng: np.random.Generator, views: ViewSet, tg: dict, cameras_: S
         tasks.append({"support": batch(views, tg, int(c), s_idx, action=action),
                       "query": batch(views, tg, int(c), q_idx, action=action)})
     return jax.tree.map(lambda *xs: np.stack(xs), *tasks), [int(c) for c in chosen]
+
+
+def sample_rendered_tasks(rng: np.random.Generator, views: ViewSet, tg: dict, renderer, task_cameras: Sequence,
+                          support: int, query: int, *, action: bool = False) -> dict:
+    """The meta-batch of `sample_tasks` for cameras that are not in the view set (a fresh draw from a camera
+    distribution): task t is camera task_cameras[t], its support and query states from disjoint random halves of the
+    episodes, rendered from the stored states in one `renderer` call (each state from its task's camera)."""
+    if views.states is None:
+        raise ValueError(f"{views.path or 'the view set'} holds no state vectors to render other cameras from")
+    per_episode = _episode_states(views)
+    picks = []
+    for _ in task_cameras:
+        sup, qry = split_episodes(rng, views.num_episodes)
+        picks.append((sample_indices(rng, np.concatenate([per_episode[e] for e in sup]), support),
+                      sample_indices(rng, np.concatenate([per_episode[e] for e in qry]), query)))
+    idx = np.concatenate([np.concatenate(p) for p in picks])
+    cams = np.repeat(cameras.stack_configs(list(task_cameras))[:, None], support + query, axis=0)
+    images = renderer.render(views.states[idx], cams, include_hand=False)["external"][:, 0]
+    tasks = []
+    for t, (s_idx, q_idx) in enumerate(picks):
+        rows = images[t * (support + query):(t + 1) * (support + query)]
+        tasks.append({"support": _with_images(batch(views, tg, 0, s_idx, action=action), rows[:support]),
+                      "query": _with_images(batch(views, tg, 0, q_idx, action=action), rows[support:])})
+    return jax.tree.map(lambda *xs: np.stack(xs), *tasks)
+
+
+def _with_images(b: dict, images: np.ndarray) -> dict:
+    return {**b, "images": images}
 
 
 def to_device(tree):

@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 
 from mjx_visuomotor.render.platform import gl_backend
-from mjx_visuomotor.render.sheet import SheetRenderer, gl_cameras
+from mjx_visuomotor.render.sheet import GL_CAMERA_SIZE, SheetRenderer, gl_cameras
 from mjx_visuomotor.render.workers import WorkerPool
 from mjx_visuomotor.sim.state import STATE_SPEC
 
@@ -111,15 +111,17 @@ class Renderer:
         """Images of every state from every camera config.
 
         state_vectors: (B, S) float64 `env.STATE_SPEC` vectors (or one (S,) vector). camera_configs: (C, 8)
-        config arrays, a sequence of CameraConfig, or one CameraConfig (C = 0 is allowed with the hand view).
+        config arrays, a sequence of CameraConfig, or one CameraConfig (C = 0 is allowed with the hand view);
+        or a (B, C, 8) array: state b seen from its own C cameras (e.g. a camera drawn per episode). A view's
+        pixels depend on its tile, not on which cameras the other states have.
         Returns external (B, C, H, W, 3) uint8 and, with include_hand, hand (B, H, W, 3); with depth=True also
         external_depth (B, C, H, W) and hand_depth (B, H, W), float32 metres.
         """
         if self._local is None and self._pool is None:
             raise RuntimeError("Renderer.render called after close()")
         states = self._check_states(state_vectors)
-        cams = gl_cameras(camera_configs)
-        n, c, h, w = len(states), len(cams), self.height, self.width
+        cams = per_state_cameras(camera_configs, len(states))
+        n, c, h, w = len(states), cams.shape[1], self.height, self.width
         per_state = c + int(include_hand)
         rgb = np.empty((n, per_state, h, w, 3), np.uint8)
         dep = np.empty((n, per_state, h, w), np.float32) if self.depth else None
@@ -144,13 +146,25 @@ class Renderer:
         for b0 in range(0, len(states), self.max_batch):
             b1 = min(len(states), b0 + self.max_batch)
             if self._local is not None:
-                self._local.render(states[b0:b1], cams, include_hand, rgb[b0:b1],
+                self._local.render(states[b0:b1], cams[b0:b1], include_hand, rgb[b0:b1],
                                    None if dep is None else dep[b0:b1])
                 continue
-            r, d = self._pool.render(states[b0:b1], cams, include_hand)
+            r, d = self._pool.render(states[b0:b1], cams[b0:b1], include_hand)
             rgb[b0:b1] = r
             if dep is not None:
                 dep[b0:b1] = d
+
+
+def per_state_cameras(camera_configs, n_states: int) -> np.ndarray:
+    """(B, C, 10) GL camera rows: the same C cameras for every state, or each state's own ((B, C, 8) arrays)."""
+    arr = np.asarray(camera_configs, dtype=np.float64) if isinstance(camera_configs, np.ndarray) else None
+    if arr is not None and arr.ndim == 3:
+        if arr.shape[0] != n_states:
+            raise ValueError(f"per-state camera configs for {arr.shape[0]} states, but {n_states} states given")
+        rows = gl_cameras(arr.reshape(-1, arr.shape[-1])) if arr.size else np.zeros((0, GL_CAMERA_SIZE))
+        return rows.reshape(n_states, arr.shape[1], GL_CAMERA_SIZE)
+    rows = gl_cameras(camera_configs)
+    return np.broadcast_to(rows, (n_states, *rows.shape))
 
 
 _CACHE: dict[tuple, Renderer] = {}

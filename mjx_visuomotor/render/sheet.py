@@ -136,7 +136,8 @@ class SheetRenderer:
 
     def render(self, states: np.ndarray, cams: np.ndarray, include_hand: bool, rgb_out: np.ndarray,
                depth_out: np.ndarray | None, first_tile: int = 0):
-        """Fill rgb_out (n, C + hand, H, W, 3) [and depth_out (n, C + hand, H, W)], hand last.
+        """Fill rgb_out (n, C + hand, H, W, 3) [and depth_out (n, C + hand, H, W)], hand last. cams: (n, C, 10)
+        GL camera rows, state b seen from cams[b].
 
         first_tile: index in the whole call of this part's first tile (workers render parts of a call).
         """
@@ -144,7 +145,7 @@ class SheetRenderer:
             raise RuntimeError("render called after close")
         self._gl.make_current()
         m, d, scn, con = self.model, self._data, self._scene, self._con
-        n_cams = len(cams)
+        n_cams = cams.shape[1]
         per_state = n_cams + int(include_hand)
         # Render order per state: the hand first (the scene's camera right after mjv_updateScene), then the
         # external cameras; output order: external cameras, then the hand.
@@ -164,7 +165,7 @@ class SheetRenderer:
                     start = slot = 0
                     pending = []
                 if j < n_cams:
-                    self._set_camera(cams[j])
+                    self._set_camera(cams[b, j])
                 mujoco.mjr_render(self._rects[slot], scn, con)
                 pending.append(b * per_state + j)
                 slot += 1

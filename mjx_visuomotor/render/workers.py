@@ -50,7 +50,7 @@ def _worker_main(fd: int) -> None:
             try:
                 per_state = n_cams + int(include_hand)
                 states = np.ndarray(shapes["states"], np.float64, blocks["states"].buf)[b0:b1]
-                cams = np.ndarray(shapes["cams"], np.float64, blocks["cams"].buf)[:n_cams]
+                cams = np.ndarray(shapes["cams"], np.float64, blocks["cams"].buf)[b0:b1, :n_cams]
                 rgb = np.ndarray((n_states, per_state, height, width, 3), np.uint8, blocks["rgb"].buf)[b0:b1]
                 dep = (np.ndarray((n_states, per_state, height, width), np.float32, blocks["depth"].buf)[b0:b1]
                        if depth else None)
@@ -87,8 +87,8 @@ class WorkerPool:
         self._procs, self._conns, self._blocks = [], [], {}
         per_state = max_cameras + 1
         nstate = mujoco.mj_stateSize(model, STATE_SPEC)
-        self.shapes = {"states": (max_batch, nstate), "cams": (max(1, max_cameras), GL_CAMERA_SIZE)}
-        sizes = {"states": max_batch * nstate * 8, "cams": max(1, max_cameras) * GL_CAMERA_SIZE * 8,
+        self.shapes = {"states": (max_batch, nstate), "cams": (max_batch, max(1, max_cameras), GL_CAMERA_SIZE)}
+        sizes = {"states": max_batch * nstate * 8, "cams": max_batch * max(1, max_cameras) * GL_CAMERA_SIZE * 8,
                  "rgb": max_batch * per_state * height * width * 3}
         if depth:
             sizes["depth"] = max_batch * per_state * height * width * 4
@@ -133,14 +133,16 @@ class WorkerPool:
         assert kind == expected, kind
 
     def render(self, states, cams, include_hand):
-        n, per_state = len(states), len(cams) + int(include_hand)
+        """cams: (n, C, 10) GL camera rows, state b seen from cams[b]."""
+        n, n_cams = len(states), cams.shape[1]
+        per_state = n_cams + int(include_hand)
         self.states[:n] = states
-        self.cams[: len(cams)] = cams
+        self.cams[:n, :n_cams] = cams
         bounds = np.linspace(0, n, len(self._conns) + 1).round().astype(int)
         busy = []
         for i, (b0, b1) in enumerate(zip(bounds[:-1], bounds[1:])):
             if b1 > b0:
-                self._conns[i].send((int(b0), int(b1), n, len(cams), include_hand))
+                self._conns[i].send((int(b0), int(b1), n, n_cams, include_hand))
                 busy.append(i)
         for i in busy:
             self._receive(i, "ok")

@@ -395,12 +395,12 @@ def run_cell(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, say
         acfg = dataclasses.replace(acfg, eval_episodes=cfg.zero_shot_eval_episodes)
         row = _adapt_row(cell, adaptation.adapt(base, camera, acfg, arm="none", heldout=heldout))
     elif cell.arm in ("finetune", "maml"):
-        init, loss = None, cfg.meta.meta
+        meta_params, loss = None, cfg.meta.meta
         if cell.arm == "maml":
             m = state["meta"][cell.camera]
-            init, loss = m.meta_params["theta"], m.config.meta
+            meta_params, loss = m.meta_params, m.config.meta
         acfg = dataclasses.replace(acfg, normalize=loss.normalize, action_weight=loss.action_weight)
-        res = adaptation.adapt(base, camera, acfg, arm=cell.arm, init=init, heldout=heldout)
+        res = adaptation.adapt(base, camera, acfg, arm=cell.arm, meta_params=meta_params, heldout=heldout)
         row = _adapt_row(cell, res)
         row.update(final_loss=res["loss_last"], loss_first=res["loss_first"])
     else:
