@@ -3,6 +3,8 @@ baseline camera's closed-loop success (within 5 points).
 
     uv run python benchmarks/adaptation_speed.py --meta runs/meta-cpu [--camera 1] [--episodes 1 2 5 10 20 40]
         [--arms maml finetune] [--steps 200] [--eval-episodes 100] [--floors] [--loss-options 10] [--out PATH]
+    uv run python benchmarks/adaptation_speed.py --cameras sampled --meta RUN ...   # adaptation_sampled.py: every
+                                                                                   # arm at unseen cameras
 
 For every arm and N: `adaptation.adapt` end to end (N expert episodes rendered from the baseline and the held-out
 camera, baseline features, `--steps` Adam steps, then both metrics at the held-out camera on the baseline run's
@@ -59,6 +61,14 @@ def plot(rows: list[dict], floor: dict, baseline: float | None, camera: dict, pa
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if "--cameras" in argv:  # --cameras sampled: every arm at unseen cameras (adaptation_sampled.py)
+        i = argv.index("--cameras")
+        if argv[i + 1:i + 2] != ["sampled"]:
+            raise SystemExit("--cameras takes one value: sampled (unseen cameras of the meta run's test stream)")
+        import adaptation_sampled
+
+        return adaptation_sampled.main(argv[:i] + argv[i + 2:])
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--meta", type=pathlib.Path, required=True, help="a meta-train run folder")
     p.add_argument("--camera", type=int, default=None, help="canonical camera index (default: the run's test camera)")

@@ -63,12 +63,14 @@ def adaptation_data(base: BaselineRun, camera: cameras.CameraConfig, cfg: adaptm
 
 def adapt(base: BaselineRun, camera: cameras.CameraConfig, cfg: adaptm.AdaptConfig, *, arm: str,
           meta_params: Any = None, out_dir: str | None = None, heldout: pathlib.Path | None = None,
-          progress: bool = False, log: Callable[[str], None] | None = None) -> dict:
+          data_path: pathlib.Path | None = None, progress: bool = False,
+          log: Callable[[str], None] | None = None) -> dict:
     """Run one arm at `camera` (see the module docstring); meta_params: the meta run's {"theta", "lrs"} (arm "maml",
     and rule "inner" with any arm); heldout: the baseline's held-out episodes already rendered at `camera`
     (`BaselineRun.heldout_at`), so that a study scoring many cells at one camera renders them once (default:
-    rendered here). Writes out_dir/{data/adapt.hdf5, checkpoint/, summary.json} when given. Returns the result:
-    both metrics (and per snapshot), the time split, the losses."""
+    rendered here); data_path: where the new episodes are (or go): a complete file there is reused, so that arms
+    of one (camera, seed, N) share their episodes (data_s is then 0). Writes out_dir/{data/adapt.hdf5,
+    checkpoint/, summary.json} when given. Returns the result: both metrics (and per snapshot), the time split."""
     say = log or (lambda _: None)
     _check(arm, meta_params, cfg, camera)
     out = pathlib.Path(out_dir) if out_dir is not None else None
@@ -79,7 +81,8 @@ def adapt(base: BaselineRun, camera: cameras.CameraConfig, cfg: adaptm.AdaptConf
     with tempfile.TemporaryDirectory(prefix="mjxv-adapt-") as tmpdir:
         tmp = pathlib.Path(tmpdir)
         if arm != "none":
-            data_path = (out / "data" / "adapt.hdf5") if out is not None else tmp / "adapt.hdf5"
+            if data_path is None:
+                data_path = (out / "data" / "adapt.hdf5") if out is not None else tmp / "adapt.hdf5"
             start = {"theta": meta_params["theta"] if arm == "maml" else theta,
                      "lrs": None if meta_params is None else meta_params["lrs"]}
             theta, fit_info = _fit(base, camera, cfg, arm, start, frozen, data_path, timing, progress, say)
@@ -127,10 +130,15 @@ def _fit(base: BaselineRun, camera, cfg: adaptm.AdaptConfig, arm: str, start: di
     data_s, targets_s, fit_s."""
     from mjx_visuomotor.learn import views as viewsm
 
+    from mjx_visuomotor import data
+
     data_path.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    say(f"{arm}: {cfg.episodes} new episodes, rendered from the baseline and the new camera")
-    adaptation_data(base, camera, cfg, data_path, progress=progress)
+    if data.is_complete(data_path, cfg.episodes):
+        say(f"{arm}: reusing the {cfg.episodes} new episodes in {data_path}")
+    else:
+        say(f"{arm}: {cfg.episodes} new episodes, rendered from the baseline and the new camera")
+        adaptation_data(base, camera, cfg, data_path, progress=progress)
     timing["data_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     views_ = viewsm.ViewSet.load(data_path)

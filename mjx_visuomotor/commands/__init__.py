@@ -192,6 +192,8 @@ def train_baseline_config(f: flags.TrainBaselineFlags):
         overrides["render_workers"] = f.workers
     if f.bc:
         overrides["beta"] = dagger.ConstantBeta(1.0)
+    if f.randomize_camera:
+        overrides["camera_distribution"] = dagger.randomisation(saved or presets.baseline(preset), f.seed)
     if f.head is not None:
         base = (saved or presets.baseline(preset)).policy
         overrides["policy"] = dataclasses.replace(
@@ -200,6 +202,7 @@ def train_baseline_config(f: flags.TrainBaselineFlags):
     cfg = _typed(f"--preset {preset} with {overrides}", lambda: presets.baseline(preset, **overrides)
                  if saved is None else dataclasses.replace(saved, **overrides))
     out = f.out or (pathlib.Path("runs") / (preset + ("-bc" if f.bc else "") + (f"-{f.head}" if f.head else "")
+                                            + ("-randomized" if f.randomize_camera else "")
                                             + (f"-seed{f.seed}" if f.seed else ""))
                     if saved is None else pathlib.Path("runs") / f"{name}-rerun")
     return cfg, out, preset if saved is None else f"from {f.config}"
@@ -304,7 +307,8 @@ def adapt(f: flags.AdaptFlags, s: Session) -> str:
             s.log(f"note: this camera was one of the meta-training cameras of {f.meta}: not a held-out test")
     else:
         base = mt.load_baseline(f.baseline)
-    cfg = adaptm.AdaptConfig(episodes=f.episodes, steps=f.steps, lr=f.lr, batch_size=f.batch_size,
+    rule = f.rule or ("inner" if f.arm == "maml" else "adam")
+    cfg = adaptm.AdaptConfig(episodes=f.episodes, steps=f.steps, lr=f.lr, batch_size=f.batch_size, rule=rule,
                              eval_episodes=f.eval_episodes, seed=f.seed, render_workers=f.workers, **loss)
     runs.prepare_folder(out, "adapt", flags.invocation("adapt", f)["args"], resume=False, overwrite=True)
     r = adaptation.adapt(base, camera, cfg, arm=f.arm, meta_params=meta_params, out_dir=out,

@@ -512,6 +512,9 @@ class TrainBaselineFlags:
     out: Path | None = flag(None, "run folder (default: runs/PRESET[-bc][-HEAD][-seedN])", rerun=False)
     resume: bool = flag(False, "continue the run in --out after its last finished round", rerun=False)
     overwrite: bool = flag(False, "delete --out and start again", rerun=False)
+    randomize_camera: bool = flag(False, "camera randomisation: every training episode seen from its own external "
+                                         "camera drawn from the sampling box around the baseline camera (held-out "
+                                         "data and the closed loop stay at the baseline camera)")
     bc: bool = flag(False, "plain behaviour cloning: every round adds expert demonstrations (beta 1) instead of learner "
                            "rollouts (the DAgger comparison at the same number of expert-labelled episodes)")
     seed: int | None = _seed(None, f"random seed, 0 to {RUN_SEED_MAX}: data, init, batches (default: 0, or the "
@@ -583,9 +586,11 @@ class MetaTrainFlags:
     out: Path | None = flag(None, "run folder (default: runs/meta-PRESET[-camK][-sampled][-seedN])", rerun=False)
     resume: bool = flag(False, "continue the run in --out after its last checkpoint", rerun=False)
     overwrite: bool = flag(False, "delete --out and start again", rerun=False)
-    protocol: str | None = flag(None, "leave_one_out: the 6 canonical cameras, one held out; sampled: random cameras, "
-                                      "meta-test on unseen ones (default: leave_one_out, or the --config's)",
-                                choices=("leave_one_out", "sampled"))
+    protocol: str | None = flag(None, "leave_one_out: the 6 canonical cameras, one held out; sampled: a fixed set of "
+                                      "random cameras, meta-test on unseen ones; distribution: fresh cameras from the "
+                                      "sampling box every meta-step, meta-test on cameras of another seed (default: "
+                                      "leave_one_out, or the --config's)",
+                                choices=("leave_one_out", "sampled", "distribution"))
     heldout_camera: int | None = flag(None, "leave_one_out: canonical camera index held out for meta-test, 1-5 "
                                             "(default: 1)", lo=1, hi=len(cameras.CANONICAL) - 1)
     episodes: int | None = flag(None, "baseline trajectories, i.e. object configurations, 2 to 10000 (default: the "
@@ -631,7 +636,10 @@ class AdaptFlags:
     episodes: int = flag(10, "new episodes rendered at the camera", lo=0)
     arm: str = flag("maml", "maml: start from the meta-learned encoder; finetune: from the baseline encoder; none: no "
                             "adaptation (the floor)", choices=("maml", "finetune", "none"))
-    steps: int = flag(200, "adaptation steps (clipped Adam)", lo=0)
+    rule: str | None = flag(None, "inner: the meta run's own inner loop (its K steps and rates: MAML as it was "
+                                  "meta-trained); adam: --steps clipped-Adam steps (default: inner for --arm maml, "
+                                  "adam otherwise)", choices=("inner", "adam"))
+    steps: int = flag(200, "adaptation steps with --rule adam (clipped Adam)", lo=0)
     lr: float = flag(1e-3, "adaptation learning rate", above=0.0)
     batch_size: int = flag(64, "adaptation minibatch", lo=1)
     eval_episodes: int = flag(100, "closed-loop episodes at the camera (0: skip)", lo=0)
@@ -657,6 +665,8 @@ class AdaptFlags:
         if self.arm != "none" and self.episodes < 1:
             raise FlagError(f"--arm {self.arm} adapts from new episodes: --episodes must be >= 1 (0 only with --arm "
                             f"none)")
+        if self.rule == "inner" and self.meta is None:
+            raise FlagError("--rule inner runs a meta run's inner loop: give --meta RUN")
 
 
 @_flags

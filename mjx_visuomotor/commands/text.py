@@ -92,10 +92,12 @@ def adapt_lines(r: dict) -> list[str]:
     def beside(key: str) -> str:
         return f"   baseline camera {b[key]:.3f}" if b.get(key) is not None else ""
 
-    lines = [f"arm               {r['arm']} ({r['episodes']} new episodes, {r['steps']} steps)",
+    rule = {"inner": "the meta run's inner loop", "adam": "clipped Adam"}.get(r.get("rule"), "no adaptation")
+    lines = [f"arm               {r['arm']} ({r['episodes']} new episodes, {r['steps']} steps: {rule})",
              f"camera            {camera_line(r['camera'])}",
-             f"adaptation time   {r['adaptation_s']:.1f} s (rendering {r.get('data_s', 0):.1f} s, "
-             f"targets {r.get('targets_s', 0):.1f} s, steps {r.get('fit_s', 0):.1f} s)"]
+             f"adaptation time   {r['adaptation_s']:.1f} s: data {r.get('data_s', 0):.1f} s (collecting and rendering "
+             f"the episodes), targets {r.get('targets_s', 0):.1f} s, compute {r.get('compute_s') or 0:.2f} s "
+             f"(+ {r.get('compile_s') or 0:.1f} s compiling)"]
     if r["action_accuracy"] is not None:
         lo, hi = r["action_accuracy_ci95"]
         lines.append(f"action accuracy   {r['action_accuracy']:.3f} [{lo:.3f}, {hi:.3f}]{beside('action_accuracy')}")

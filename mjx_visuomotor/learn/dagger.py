@@ -266,6 +266,13 @@ def round_slice(cfg: TrainConfig, r: int) -> slice:
     return slice(start, start + cfg.episodes_per_round)
 
 
+def randomisation(cfg: TrainConfig, seed: int | None = None) -> cameras.CameraDistribution:
+    """The camera randomisation of a baseline trained with `cfg` (and `seed`, default cfg's): the default sampling
+    box around its camera, drawn from the training-camera stage's seed (never a meta-training or test camera)."""
+    return cameras.CameraDistribution(cfg.camera, cameras.CameraRanges(),
+                                      seeding.stage_seed(cfg.seed if seed is None else seed, seeding.Stage.TRAIN_CAMERAS))
+
+
 def heldout_seed(cfg: TrainConfig) -> int:
     return seeding.stage_seed(cfg.seed, seeding.Stage.HELDOUT)
 

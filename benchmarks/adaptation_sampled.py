@@ -1,0 +1,227 @@
+"""Adaptation at cameras no training run has seen: every arm, against new episodes and against adaptation steps.
+
+    uv run python benchmarks/adaptation_speed.py --cameras sampled --meta runs/meta-cpu-distribution
+        [--randomized-meta runs/meta-cpu-randomized-distribution] [--n-cameras 8] [--outside 2] [--canonical 1 2]
+        [--seeds 3] [--episodes 1 5] [--steps-grid 10 50 200] [--steps-episodes 5] [--eval-episodes 50] [--out PATH]
+
+Cameras: `--n-cameras` drawn from the meta run's test stream (`MetaTrainConfig.test_distribution`: the sampling box
+around the baseline camera, a seed no training stage draws from), `--outside` from the shell just outside that box
+(`CameraDistribution(outside=1.25)`: extrapolation), and the `--canonical` views. At each camera: the baseline
+unchanged (zero shot), and for each seed and N new episodes (shared by every arm of that seed and N):
+  maml          the meta run's own inner loop from its meta-learned initialisation (its K steps and rates);
+  maml-adam     clipped Adam from the meta-learned initialisation (with --maml-adam), at each --steps-grid count;
+  finetune      clipped Adam from the baseline encoder at each --steps-grid count (one run, snapshots);
+  finetune-K    the meta run's inner loop (K steps, its rates) from the baseline encoder: what MAML's start adds;
+  randomized-*  with --randomized-meta: the camera-randomised baseline zero shot, fine-tuned (Adam), and MAML from
+                it (its own meta run).
+Every row gives both metrics with their intervals, the new episodes' collection + rendering time (data_s), the
+targets' time, the adaptation compute (compile apart) and the compile. Writes JSON and a PNG (success against N,
+against adaptation steps, and the zero-shot floor against how far each camera is from the baseline).
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+
+from _common import RESULTS, machine, print_table, write_json  # noqa: E402
+
+WITHIN = 0.05
+METRICS = ("closed_loop_success", "closed_loop_ci95", "action_accuracy", "action_accuracy_ci95", "on_policy_accuracy")
+TIMES = ("data_s", "targets_s", "compute_s", "compile_s", "fit_s", "adaptation_s", "eval_s")
+
+
+def camera_set(m, args) -> list[tuple[str, int, object]]:
+    """(kind, index, CameraConfig) of every camera measured."""
+    from mjx_visuomotor import cameras
+
+    base_cam = m.baseline.camera
+    test = m.config.test_distribution(base_cam)
+    shell = cameras.CameraDistribution(base_cam, test.ranges, test.seed, outside=1.25)
+    out = [("sampled", i, c) for i, c in enumerate(test.cameras(range(args.n_cameras)))]
+    out += [("outside", i, c) for i, c in enumerate(shell.cameras(range(args.outside)))]
+    out += [("canonical", k, cameras.CANONICAL[k]) for k in args.canonical]
+    return out
+
+
+def row_of(kind: str, index: int, cam, arm: str, seed: int, n: int, r: dict, steps: int | None = None) -> dict:
+    from mjx_visuomotor import cameras
+
+    d = cam.as_array() - cameras.BASELINE.as_array()
+    return {"kind": kind, "index": index, "camera": cam.to_dict(), "d_azimuth": round(float(d[4]), 2),
+            "d_elevation": round(float(d[5]), 2), "d_distance": round(float(d[3]), 3), "arm": arm, "seed": seed,
+            "episodes": n, "steps": r.get("steps") if steps is None else steps, **{k: r.get(k) for k in METRICS},
+            **{k: r.get(k) for k in TIMES}}
+
+
+def measure(args) -> dict:
+    import tempfile
+
+    from mjx_visuomotor.app import adaptation, meta_train
+    from mjx_visuomotor.learn import adapt
+
+    m = meta_train.load(args.meta)
+    rm = meta_train.load(args.randomized_meta) if args.randomized_meta else None
+    base = m.baseline
+    loss = {"normalize": m.config.meta.normalize, "action_weight": m.config.meta.action_weight}
+    common = dict(eval_episodes=args.eval_episodes, lr=args.lr, render_workers=args.workers, **loss)
+    rows: list[dict] = []
+    level = adaptation.adapt(base, base.camera, adapt.AdaptConfig(episodes=0, **common), arm="none")
+    work = pathlib.Path(tempfile.mkdtemp(prefix="adaptation-sampled-"))
+    top = max(args.steps_grid)
+    for kind, i, cam in camera_set(m, args):
+        print(f"camera {kind} {i}: {cam}", flush=True)
+        zs = adaptation.adapt(base, cam, adapt.AdaptConfig(episodes=0, **common), arm="none")
+        rows.append(row_of(kind, i, cam, "none", 0, 0, zs))
+        if rm is not None:
+            rows.append(row_of(kind, i, cam, "randomized-none", 0, 0,
+                               adaptation.adapt(rm.baseline, cam, adapt.AdaptConfig(episodes=0, **common), arm="none")))
+        for seed in range(args.seeds):
+            for n in args.episodes:
+                shared = work / f"{kind}{i}-s{seed}-n{n}.hdf5"
+                sweep = n == args.steps_episodes
+                inner = adapt.AdaptConfig(episodes=n, seed=seed, rule="inner", **common)
+                adam = adapt.AdaptConfig(episodes=n, seed=seed, rule="adam", steps=top, **common,
+                                         snapshots=tuple(k for k in args.steps_grid if k < top) if sweep else ())
+                runs = [("maml", m, "maml", inner), ("finetune", m, "finetune", adam)]
+                if sweep:
+                    runs.append(("finetune-K", m, "finetune", inner))
+                    if args.maml_adam:
+                        runs.append(("maml-adam", m, "maml", adam))
+                if rm is not None:
+                    runs += [("randomized-finetune", rm, "finetune", adam), ("randomized-maml", rm, "maml", inner)]
+                for label, run, arm, cfg in runs:
+                    r = adaptation.adapt(run.baseline, cam, cfg, arm=arm, meta_params=run.meta_params,
+                                         data_path=shared)
+                    rows.append(row_of(kind, i, cam, label, seed, n, r))
+                    for snap in r.get("snapshots", []):
+                        rows.append(row_of(kind, i, cam, label, seed, n, {**r, **snap}, steps=snap["steps"]))
+                    print(f"  {label:>20} seed {seed} N={n} steps {rows[-1]['steps']}: closed loop "
+                          f"{r['closed_loop_success']:.2f}, compute {r.get('compute_s') or 0:.2f} s, data "
+                          f"{r.get('data_s') or 0:.1f} s", flush=True)
+    return {"machine": machine(), "meta_run": str(args.meta), "randomized_meta_run": args.randomized_meta,
+            "meta_config": m.config.to_dict(), "baseline_camera": level["closed_loop_success"],
+            "baseline_camera_ci95": level["closed_loop_ci95"], "within": WITHIN, "rows": rows,
+            "argv": sys.argv[1:], "args": {k: (str(v) if isinstance(v, pathlib.Path) else v)
+                                           for k, v in vars(args).items()}}
+
+
+def summarise(payload: dict) -> list[dict]:
+    """Mean [min, max] over cameras and seeds of closed-loop success per (kind, arm, N, steps)."""
+    import numpy as np
+
+    groups: dict[tuple, list[float]] = {}
+    for r in payload["rows"]:
+        key = (r["kind"], r["arm"], r["episodes"], r["steps"])
+        groups.setdefault(key, []).append(r["closed_loop_success"])
+    out = []
+    for (kind, arm, n, steps), v in sorted(groups.items(), key=lambda kv: tuple(str(x) for x in kv[0])):
+        out.append({"kind": kind, "arm": arm, "episodes": n, "steps": steps, "cells": len(v),
+                    "closed_loop_mean": round(float(np.mean(v)), 4), "min": round(float(np.min(v)), 4),
+                    "max": round(float(np.max(v)), 4)})
+    return out
+
+
+def plot(payload: dict, path: pathlib.Path) -> None:
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    from mjx_visuomotor.learn import curve
+
+    rows = [r for r in payload["rows"] if r["kind"] == "sampled"]
+    fig = Figure(figsize=(15, 4.2))
+    ax_n, ax_k, ax_z = fig.subplots(1, 3)
+    level = payload["baseline_camera"]
+    colors = {"maml": "tab:green", "finetune": "tab:blue", "finetune-K": "tab:cyan", "maml-adam": "tab:olive",
+              "randomized-finetune": "tab:purple", "randomized-maml": "tab:red"}
+    main_steps = {}
+    for r in rows:
+        if r["arm"] in ("maml", "randomized-maml", "finetune-K"):
+            main_steps[r["arm"]] = r["steps"]
+    for arm, color in colors.items():
+        pts = {}
+        for r in rows:
+            top = max((x["steps"] for x in rows if x["arm"] == arm), default=None)
+            if r["arm"] == arm and r["steps"] == top:
+                pts.setdefault(r["episodes"], []).append(r["closed_loop_success"])
+        if pts:
+            n = sorted(pts)
+            ax_n.plot(n, [np.mean(pts[k]) for k in n], marker="o", color=color, label=arm)
+            ax_n.fill_between(n, [min(pts[k]) for k in n], [max(pts[k]) for k in n], color=color, alpha=0.12)
+        k_pts = {}
+        for r in rows:
+            if r["arm"] == arm and r["episodes"] == payload["args"]["steps_episodes"] and r["steps"]:
+                k_pts.setdefault(r["steps"], []).append(r["closed_loop_success"])
+        if k_pts:
+            ks = sorted(k_pts)
+            ax_k.plot(ks, [np.mean(k_pts[k]) for k in ks], marker="o", color=color, label=arm)
+    for ax in (ax_n, ax_k):
+        ax.axhspan(level - WITHIN, level, color="0.85")
+        ax.axhline(level, color="k", lw=1, label="baseline camera")
+        zs = [r["closed_loop_success"] for r in rows if r["arm"] == "none"]
+        if zs:
+            ax.axhline(float(np.mean(zs)), color="0.4", ls=":", label="zero shot (mean)")
+        ax.set(ylim=(0, 1.02), ylabel="closed-loop success (mean over cameras, seeds)")
+        ax.grid(alpha=0.3)
+    ax_n.set(xscale="log", xlabel="new episodes N", title="against new episodes")
+    ax_k.set(xscale="log", xlabel="adaptation steps", title=f"against steps (N = {payload['args']['steps_episodes']})")
+    ax_n.legend(fontsize=7)
+    for arm, color, marker in (("none", "0.3", "o"), ("randomized-none", "tab:purple", "s")):
+        pts = [(abs(r["d_azimuth"]), r["closed_loop_success"]) for r in payload["rows"] if r["arm"] == arm]
+        if pts:
+            x, y = zip(*pts)
+            ax_z.scatter(x, y, color=color, marker=marker, label=arm.replace("none", "zero shot"))
+    ax_z.set(xlabel="|azimuth - baseline's| (deg)", ylabel="closed-loop success", ylim=(0, 1.02),
+             title="zero shot at every camera (sampled, outside, canonical)")
+    ax_z.grid(alpha=0.3)
+    ax_z.legend(fontsize=7)
+    curve.save_png(fig, path)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--meta", type=pathlib.Path, required=True, help="a meta-train run (its baseline is adapted)")
+    p.add_argument("--randomized-meta", type=pathlib.Path, default=None,
+                   help="a meta-train run on the camera-randomised baseline (its arms and its zero shot)")
+    p.add_argument("--n-cameras", type=int, default=8, help="unseen cameras from the meta run's test stream")
+    p.add_argument("--outside", type=int, default=2, help="cameras from the shell just outside the sampling box")
+    p.add_argument("--canonical", type=int, nargs="*", default=[1, 2], help="canonical camera indices")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--episodes", type=int, nargs="+", default=[1, 5])
+    p.add_argument("--steps-grid", type=int, nargs="+", default=[10, 50, 200], help="Adam step counts")
+    p.add_argument("--steps-episodes", type=int, default=5, help="N at which the steps sweep runs")
+    p.add_argument("--maml-adam", action="store_true", help="also Adam from the meta-learned start")
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--eval-episodes", type=int, default=50)
+    p.add_argument("--workers", default="auto")
+    p.add_argument("--out", type=pathlib.Path, default=None,
+                   help="JSON path (default: results/adaptation_sampled.json; the PNG beside it)")
+    args = p.parse_args(argv)
+    if args.workers != "auto":
+        args.workers = int(args.workers)
+    import mjx_visuomotor  # noqa: F401
+
+    payload = measure(args)
+    payload["summary"] = summarise(payload)
+    print_table(payload["summary"], ["kind", "arm", "episodes", "steps", "cells", "closed_loop_mean", "min", "max"])
+    print(f"baseline camera closed loop {payload['baseline_camera']}")
+    if args.out is not None:
+        import json
+
+        from mjx_visuomotor.data import atomic
+
+        atomic.write_text(args.out, json.dumps(payload, indent=2, default=float))
+        png = args.out.with_suffix(".png")
+    else:
+        print(f"wrote {write_json('adaptation_sampled', payload)}")
+        png = RESULTS / "adaptation_sampled.png"
+    plot(payload, png)
+    print(f"wrote {png}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
