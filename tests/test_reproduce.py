@@ -4,6 +4,7 @@ resumed, gives a byte-identical results.csv."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -84,6 +85,53 @@ def test_plan_runs_zero_shot_then_meta_then_whole_seeds():
     assert all(reproduce.task_cost(cfg, k, w) > 0 for k, w in tasks)
 
 
+def test_a_sampled_study_plans_every_camera_arm_n_seed_and_its_cameras_are_unseen():
+    """--cameras sampled: both baselines zero shot at the canonical and the adapted cameras, one meta run per
+    baseline, then one cell per (camera, arm, N, seed) of every arm, the new ones included; the adapted cameras are
+    the meta run's test stream (never a meta-training camera) and the shell just outside the box."""
+    from mjx_visuomotor import cameras
+
+    cfg = reproduce.at_sampled_cameras(presets.study("cpu"), arms=reproduce.ARMS, randomized=True, test_cameras=8,
+                                       outside_cameras=2, seeds=3)
+    assert cfg.meta.protocol == "distribution" and cfg.maml_rule == "inner"
+    assert cfg.steps_grid == (10, 50, 200) and cfg.steps_episodes == min(cfg.episodes)
+    tasks = reproduce.plan(cfg)
+    kinds = [k for k, _ in tasks]
+    assert kinds[:2] == ["baseline", "randomized_baseline"]
+    codes = list(cfg.adapted_cameras)
+    assert codes == [100 + i for i in range(8)] + [200, 201]
+    zero = [(w.arm, w.camera) for k, w in tasks if k == "zero_shot"]
+    assert sorted(zero) == sorted((a, c) for a in ("none", "randomized_none") for c in [*range(6), *codes])
+    assert [w for k, w in tasks if k == "meta"] == ["baseline", "randomized"]
+    cells = [(w.camera, w.arm, w.episodes, w.seed) for k, w in tasks if k == "cell"]
+    assert sorted(cells) == sorted((c, a, n, s) for c in codes for a in reproduce.ARMS for n in cfg.episodes
+                                   for s in range(3))
+    base = cfg.train.camera
+    test = cfg.meta.test_distribution(base)
+    train = cfg.meta.train_distribution(base).cameras(range(cfg.meta.meta.meta_steps * cfg.meta.meta.meta_batch))
+    train_poses = {tuple(np.round(c.as_array(), 6)) for c in train}
+    for code, cam in cfg.adapted_cameras.items():
+        assert tuple(np.round(cam.as_array(), 6)) not in train_poses
+        inside = test.contains(cam)
+        assert inside == (code < reproduce.OUTSIDE), (code, cam)
+        assert not np.allclose(cam.as_array(), cameras.CANONICAL[0].as_array())
+    assert all(reproduce.task_cost(cfg, k, w) > 0 for k, w in tasks)
+    assert reproduce.config_from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+
+
+@pytest.mark.parametrize("change, words", [
+    (dict(arms=("maml", "randomized_maml")), "need randomized=True"),
+    (dict(cameras="sampled"), "meta-trains with protocol 'distribution'"),
+    (dict(steps_grid=(50, 10)), "steps_grid"),
+    (dict(steps_grid=(10,), steps_episodes=7), "steps_episodes=7"),
+    (dict(maml_rule="sgd"), "maml_rule='sgd'"),
+    (dict(test_cameras=0), "test_cameras=0"),
+])
+def test_sampled_study_config_names_the_bad_value(change, words):
+    with pytest.raises(ValueError, match=words.replace("(", r"\(").replace(")", r"\)")):
+        presets.study("cpu", **change)
+
+
 # --- report arithmetic on known numbers ---------------------------------------------------------------------
 def _rows():
     rows = [{"camera": 0, "arm": "none", "episodes": 0, "seed": 0, "closed_loop_success": 0.8,
@@ -122,6 +170,51 @@ def test_aggregate_reach_and_verdict_from_known_numbers():
     assert report.verdict(None, 10, 40)[0] is False
 
 
+def test_a_sampled_studys_report_answers_from_known_numbers():
+    """Groups, the targets section (MAML vs fine-tuning at the smallest N, the time split, camera randomisation)
+    and success against adaptation steps, from rows whose answers are known."""
+    cfg = reproduce.at_sampled_cameras(presets.study("cpu"), arms=("finetune", "maml", "randomized_finetune"),
+                                       randomized=True, test_cameras=2, outside_cameras=1, episodes=(5, 10), seeds=2)
+    rows = [{"camera": 0, "arm": "none", "episodes": 0, "seed": 0, "closed_loop_success": 0.9,
+             "action_accuracy": 0.95}]
+    for code in (100, 101, 200):
+        rows.append({"camera": code, "arm": "none", "episodes": 0, "seed": 0, "closed_loop_success": 0.1,
+                     "action_accuracy": 0.4})
+        rows.append({"camera": code, "arm": "randomized_none", "episodes": 0, "seed": 0,
+                     "closed_loop_success": 0.6 if code < 200 else 0.2, "action_accuracy": 0.8})
+        for arm, v in (("finetune", 0.5), ("maml", 0.8), ("randomized_finetune", 0.7)):
+            for n in (5, 10):
+                for seed in (0, 1):
+                    steps = 1 if arm == "maml" else 200
+                    snaps = [] if arm == "maml" else [{"steps": 10, "closed_loop_success": v - 0.2,
+                                                       "action_accuracy": 0.5}]
+                    rows.append({"camera": code, "arm": arm, "episodes": n, "seed": seed,
+                                 "closed_loop_success": v + (0.1 if n == 10 else 0) - (0.3 if code == 200 else 0),
+                                 "action_accuracy": 0.9, "steps": steps, "rule": "inner" if arm == "maml" else "adam",
+                                 "compute_s": 0.5 if arm == "maml" else 60.0, "data_s": 9.0 if arm == "finetune" else 0.1,
+                                 "data_reused": arm != "finetune", "snapshots": snaps})
+    summary = report.aggregate(rows, report.report_groups(cfg))
+    m = next(s for s in summary if s["camera"] == "sampled" and s["arm"] == "maml" and s["episodes"] == 5)
+    assert m["seeds"] == 2 and math.isclose(m["closed_loop_success_mean"], 0.8)
+    o = next(s for s in summary if s["camera"] == "outside" and s["arm"] == "maml" and s["episodes"] == 5)
+    assert math.isclose(o["closed_loop_success_mean"], 0.5)  # one camera in the group: its own mean
+    level = report.baseline_level(rows)
+    reach = report.reach_table(cfg, summary, level)
+    assert reach["sampled"]["closed_loop_success"]["episodes"] == {"finetune": None, "maml": 10,
+                                                                   "randomized_finetune": None}
+    steps = report.steps_rows(cfg, rows)
+    assert {(r["arm"], r["steps"]) for r in steps} == {("maml", 1), ("finetune", 10), ("finetune", 200),
+                                                       ("randomized_finetune", 10), ("randomized_finetune", 200)}
+    assert all(r["episodes"] == 5 for r in steps) and len(steps) == 3 * 2 * 5
+    text = report.markdown(cfg, rows, summary, level, reach, [], None, steps)
+    assert "Cells finished: 36 of 36" in text
+    assert "MAML minus fine-tuning: +0.30" in text  # 0.80 - 0.50 at N = 5 over the sampled cameras
+    assert "MAML is not within 5 points of the baseline camera (0.80 against 0.90)" in text
+    assert "camera-randomised baseline zero shot (0.60) does not beat the best adaptation arm (maml, 0.80)" in text
+    assert "median 0.50 s of compute" in text and "rendering the 5 episode(s) (once per camera and seed, shared by the arms): median 9.0 s" in text
+    assert "| sampled 1 |" in text and "| outside 0 |" in text
+
+
 # --- end to end ---------------------------------------------------------------------------------------------
 def test_study_outputs_are_read_from_its_cells(study_run):
     rows = json.loads((study_run / "results.json").read_text())
@@ -141,6 +234,33 @@ def test_study_outputs_are_read_from_its_cells(study_run):
     text = (study_run / "report.md").read_text()
     assert "Episodes needed to reach the baseline level" in text and "Cells finished: 3 of 3" in text
     assert (study_run / "figure2.png").stat().st_size > 10_000 and not (study_run / "work").exists()
+
+
+def test_a_sampled_study_end_to_end_writes_one_row_per_camera_arm_n_seed(smoke_run, tmp_path):
+    """The smallest sampled study with every arm, on the session's baseline (its camera-randomised twin trained
+    inside): one unseen camera, N = 1, one seed, one closed-loop episode a cell."""
+    cfg = reproduce.at_sampled_cameras(study_slice(), arms=reproduce.ARMS, randomized=True, test_cameras=1,
+                                       zero_shot_episodes=1)
+    cfg = dataclasses.replace(cfg, meta=dataclasses.replace(cfg.meta, meta=dataclasses.replace(
+        cfg.meta.meta, meta_steps=2, eval_every=2)), adapt=dataclasses.replace(cfg.adapt, eval_episodes=1))
+    out = reproduce.reproduce(cfg, tmp_path / "s", baseline=smoke_run, progress=False, log=None)
+    rows = json.loads((tmp_path / "s" / "results.json").read_text())
+    cells = sorted((r["camera"], r["arm"], r["episodes"], r["seed"]) for r in rows)
+    assert cells == sorted([(c, a, 0, 0) for a in ("none", "randomized_none") for c in [*range(6), 100]]
+                           + [(100, a, 1, 0) for a in reproduce.ARMS])
+    csv = (tmp_path / "s" / "results.csv").read_text().splitlines()
+    assert csv[0] == ",".join(report.RESULT_FIELDS + report.SAMPLED_FIELDS) and len(csv) == 1 + len(cells)
+    by = {r["arm"]: r for r in rows if r["episodes"] == 1}
+    assert by["maml"]["rule"] == "inner" and by["maml"]["steps"] == cfg.meta.meta.inner_steps
+    assert by["finetune_k"]["rule"] == "inner" and by["finetune"]["steps"] == cfg.adapt.steps
+    assert [s["steps"] for s in by["finetune"]["snapshots"]] == [k for k in cfg.steps_grid if k < cfg.adapt.steps]
+    # the first adaptation arm renders the (camera, N, seed)'s episodes, the rest reuse them
+    assert [r["data_reused"] for r in by.values() if r["arm"] != "scratch"] == [False] + [True] * 4
+    print({r["arm"]: r["seconds"] for r in rows})
+    rcfg = json.loads((tmp_path / "s" / "baseline-randomized" / "config.json").read_text())["train"]
+    assert rcfg["camera_distribution"] is not None
+    assert (tmp_path / "s" / "steps.png").is_file() and out["steps_csv"].endswith("steps.csv")
+    assert "## At unseen cameras: which arm wins where" in (tmp_path / "s" / "report.md").read_text()
 
 
 def test_the_zero_shot_row_at_the_baseline_camera_is_the_baseline_runs_own_score(study_run, smoke_run):

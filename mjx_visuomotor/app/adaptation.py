@@ -14,7 +14,7 @@ meta-tested as it was meta-trained; with arm finetune the same K steps from the 
 `steps` clipped-Adam steps (longer fine-tuning).
 
 Steps: (1) N expert episodes (object configurations from the adaptation stage's seed, `seeding.Stage.ADAPT`)
-rendered from the baseline and the new camera in one collection; (2) the frozen baseline's features of the
+rendered from the baseline and the new camera in one collection (reused when data_path already holds them: data_reused); (2) the frozen baseline's features of the
 baseline images (`views.targets`); (3) `adapt.inner_fit` or `adapt.fit` on the new camera's images; (4) both
 metrics at the new camera through `BaselineRun.score`, beside the baseline run's at its own camera: closed loop
 on the baseline run's evaluation configurations, action accuracy on its held-out episodes re-rendered from the
@@ -86,6 +86,7 @@ def adapt(base: BaselineRun, camera: cameras.CameraConfig, cfg: adaptm.AdaptConf
             start = {"theta": meta_params["theta"] if arm == "maml" else theta,
                      "lrs": None if meta_params is None else meta_params["lrs"]}
             theta, fit_info = _fit(base, camera, cfg, arm, start, frozen, data_path, timing, progress, say)
+        reused = timing.pop("data_reused", False)
         timing["adaptation_s"] = sum(timing.values())
         params = meta.join_encoder(theta, frozen)
         t0 = time.perf_counter()
@@ -105,7 +106,8 @@ def adapt(base: BaselineRun, camera: cameras.CameraConfig, cfg: adaptm.AdaptConf
               "loss_first": fit_info.get("losses", [None])[0], "loss_last": fit_info.get("losses", [None])[-1],
               "step_ms": fit_info.get("step_ms"), "compile_s": fit_info.get("compile_s"),
               "compute_s": None if fit_info.get("compute_s") is None else round(fit_info["compute_s"], 3),
-              **{k: round(v, 3) for k, v in timing.items()}, "seconds": round(time.perf_counter() - t_all, 3),
+              **{k: round(v, 3) for k, v in timing.items()}, "data_reused": reused,
+              "seconds": round(time.perf_counter() - t_all, 3),
               "snapshots": snapshots, "config": dataclasses.asdict(cfg)}
     if out is not None:
         _save(base, params, result, fit_info, out)
@@ -134,7 +136,8 @@ def _fit(base: BaselineRun, camera, cfg: adaptm.AdaptConfig, arm: str, start: di
 
     data_path.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    if data.is_complete(data_path, cfg.episodes):
+    timing["data_reused"] = data.is_complete(data_path, cfg.episodes)
+    if timing["data_reused"]:
         say(f"{arm}: reusing the {cfg.episodes} new episodes in {data_path}")
     else:
         say(f"{arm}: {cfg.episodes} new episodes, rendered from the baseline and the new camera")

@@ -322,7 +322,10 @@ def reproduce(f: flags.ReproduceFlags, s: Session) -> str:
     from mjx_visuomotor.app.study import reproduce as study
 
     out = f.resume if isinstance(f.resume, pathlib.Path) else f.out
-    overrides = _given(f, ("heldout_cameras", "episodes", "seeds"))
+    overrides = _given(f, ("heldout_cameras", "episodes", "seeds", "cameras", "test_cameras", "outside_cameras",
+                           "maml_rule", "steps_grid", "steps_episodes"))
+    if f.randomized:
+        overrides["randomized"] = True
     if f.arms is not None:
         overrides["arms"] = tuple(a.strip() for a in f.arms.split(","))
     if f.resume is not None and f.config is None and f.preset is None and out is not None \
@@ -332,7 +335,18 @@ def reproduce(f: flags.ReproduceFlags, s: Session) -> str:
     preset = f.preset or "smoke"
 
     def make():
-        cfg = presets.study(preset, **overrides) if saved is None else dataclasses.replace(saved, **overrides)
+        cfg = presets.study(preset) if saved is None else saved
+        kw = {k: v for k, v in overrides.items() if k != "cameras"}
+        if overrides.get("cameras") == "sampled" and cfg.cameras != "sampled":
+            return study.at_sampled_cameras(cfg, **kw)
+        if overrides.get("cameras") == "canonical" and cfg.cameras != "canonical":
+            kw.update(cameras="canonical", meta=dataclasses.replace(cfg.meta, protocol="leave_one_out"))
+        if "steps_grid" in kw and "steps_episodes" not in kw and cfg.steps_episodes is None:
+            kw["steps_episodes"] = min(kw.get("episodes", cfg.episodes))
+        return dataclasses.replace(cfg, **kw) if kw else cfg
+
+    def make_all():
+        cfg = make()
         if f.eval_episodes is not None:
             cfg = dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, eval_episodes=f.eval_episodes))
         if f.workers != "auto":
@@ -343,7 +357,7 @@ def reproduce(f: flags.ReproduceFlags, s: Session) -> str:
         return cfg
 
     flagged = {k.replace("_", "-"): v for k, v in overrides.items()}
-    cfg = _typed(f"--preset {preset}{f' with {flagged}' if flagged else ''}", make)
+    cfg = _typed(f"--preset {preset}{f' with {flagged}' if flagged else ''}", make_all)
     out = out or pathlib.Path("runs") / (f"reproduce-{preset}" if saved is None else f"{name}-rerun")
     runs.check_empty(out, resume=f.resume is not None, overwrite=f.overwrite)
     if f.baseline is not None:
@@ -353,8 +367,10 @@ def reproduce(f: flags.ReproduceFlags, s: Session) -> str:
     if f.resume is not None and (note := runs.xla_flags_note(out, "reproduce", resume=True)):
         s.log(note)
     s.interrupt_hint = f"; finished cells are kept in {out}: continue with mjxv reproduce --resume {out}"
-    s.log(f"mjxv reproduce: preset {preset if saved is None else f'from {f.config}'}, held-out cameras "
-          f"{list(cfg.heldout_cameras)}, N in {list(cfg.episodes)}, {cfg.seeds} seed(s), arms {list(cfg.arms)} "
+    where = (f"held-out cameras {list(cfg.heldout_cameras)}" if cfg.cameras == "canonical" else
+             f"{cfg.test_cameras} unseen sampled camera(s) + {cfg.outside_cameras} outside the box"
+             + (", camera-randomised baseline too" if cfg.randomized else ""))
+    s.log(f"mjxv reproduce: preset {preset if saved is None else f'from {f.config}'}, {where}, N in {list(cfg.episodes)}, {cfg.seeds} seed(s), arms {list(cfg.arms)} "
           f"-> {out}")
     result = study.reproduce(cfg, out, baseline=f.baseline, resume=f.resume is not None, overwrite=f.overwrite,
                              progress=not f.no_progress, log=s.log)

@@ -31,7 +31,7 @@ RUN_SEED_MAX = seeding.STAGE_SEED_MAX  # a run's seed leaves room for its stage 
 CAMERA_SETS = ("canonical", "baseline", "sampled")
 DEFAULT_N_SAMPLED = 6
 BACKENDS = ("auto", "mujoco", "mjx")
-ARMS = ("scratch", "finetune", "maml")  # the study's arms (`reproduce.ARMS`)
+ARMS = ("scratch", "finetune", "maml", "finetune_k", "randomized_finetune", "randomized_maml")  # `reproduce.ARMS`
 N_CANONICAL_OBJECTS = 20  # `objects.N_CANONICAL`
 
 Path = pathlib.Path
@@ -689,7 +689,29 @@ class ReproduceFlags:
     episodes: tuple[int, ...] | None = flag(None, "the grid of new episodes N (default: the preset's)", parse=int_list,
                                             metavar="N[,N...]", append=False)
     seeds: int | None = flag(None, "seeds per cell, 1 to 100 (default: the preset's)", lo=1, hi=100)
-    arms: str | None = flag(None, "a subset of scratch,finetune,maml (default: all three)", metavar="ARM[,ARM...]")
+    arms: str | None = flag(None, "a subset of scratch,finetune,maml,finetune_k (the meta run's inner loop from the "
+                                  "baseline encoder),randomized_finetune,randomized_maml (from the camera-randomised "
+                                  "baseline: --randomized) (default: the preset's)", metavar="ARM[,ARM...]")
+    cameras: str | None = flag(None, "canonical: adapt at held-out canonical cameras, meta-training with each left out "
+                                     "(the paper's protocol); sampled: adapt at unseen cameras drawn from the box "
+                                     "around the baseline camera, meta-training over the box, MAML adapting with the meta "
+                                     "run's own inner loop, success against 10, 50 and all adaptation steps (default: "
+                                     "the preset's)",
+                               choices=("canonical", "sampled"))
+    test_cameras: int | None = flag(None, "--cameras sampled: unseen cameras from the box, 1 to 99 (default: the "
+                                          "preset's)", lo=1, hi=99)
+    outside_cameras: int | None = flag(None, "--cameras sampled: cameras just outside the box (extrapolation), 0 to "
+                                             "99 (default: the preset's)", lo=0, hi=99)
+    randomized: bool = flag(False, "also train the camera-randomised baseline: scored zero shot everywhere, and its "
+                                   "arms randomized_finetune, randomized_maml (default: the preset's)")
+    maml_rule: str | None = flag(None, "how the maml arms adapt: inner (the meta run's own inner loop) or adam (the "
+                                       "study's Adam fine-tuning from the meta-learned start) (default: the preset's)",
+                                 choices=("inner", "adam"))
+    steps_grid: tuple[int, ...] | None = flag(None, "also score the Adam arms after these step counts, each at most "
+                                                    "the adaptation steps (success against adaptation steps: "
+                                                    "steps.csv, steps.png)",
+                                              parse=int_list, metavar="K[,K...]", append=False)
+    steps_episodes: int | None = flag(None, "the N of --steps-grid (default: the smallest N)", lo=1)
     eval_episodes: int | None = flag(None, "closed-loop episodes per cell (default: the preset's)", lo=1)
     workers: int | str = _workers()
     no_progress: bool = flag(False, "no progress bar", rerun=False)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -25,14 +25,21 @@ METRICS = (("closed_loop_success", "closed-loop task success"),
 RESULT_FIELDS = ["camera", "arm", "episodes", "seed", "closed_loop_success", "closed_loop_lo", "closed_loop_hi",
                  "closed_loop_episodes", "action_accuracy", "action_accuracy_lo", "action_accuracy_hi", "final_loss",
                  "on_policy_accuracy", "on_policy_lo", "on_policy_hi"]  # on-policy: learner vs expert label, closed loop
+SAMPLED_FIELDS = ["steps", "rule", "data_s", "compute_s", "compile_s"]  # a sampled study's rows also carry these
 SUMMARY_FIELDS = ["camera", "arm", "episodes", "seeds", *[f"{m}_{s}" for m, _ in METRICS
                                                          for s in ("mean", "std", "min", "max")]]
 WITHIN = 0.05  # "reaches the baseline level": within 5 points
 PAPER = {"meta_episodes": 40, "meta_success": 0.82, "without_episodes": 80}
-ARMS = ("scratch", "finetune", "maml")
-COLORS = {"scratch": "tab:red", "finetune": "tab:blue", "maml": "tab:green"}
+ARMS = ("scratch", "finetune", "maml", "finetune_k", "randomized_finetune", "randomized_maml")
+ZERO_SHOT_ARMS = ("none", "randomized_none")
+COLORS = {"scratch": "tab:red", "finetune": "tab:blue", "maml": "tab:green", "finetune_k": "tab:cyan",
+          "randomized_finetune": "tab:pink", "randomized_maml": "tab:olive", "none": "tab:purple",
+          "randomized_none": "tab:brown"}
 LABELS = {"scratch": "scratch (perception + policy, BC + DAgger)", "finetune": "fine-tune (baseline encoder)",
-          "maml": "MAML init (meta-learned encoder)"}
+          "maml": "MAML init (meta-learned encoder)", "finetune_k": "the meta run's inner loop from the baseline encoder",
+          "randomized_finetune": "camera-randomised baseline, fine-tuned",
+          "randomized_maml": "MAML from the camera-randomised baseline", "none": "zero shot (no adaptation)",
+          "randomized_none": "camera-randomised baseline, zero shot"}
 
 
 # --- numbers ------------------------------------------------------------------------------------------------
@@ -48,33 +55,49 @@ def baseline_level(rows: Sequence[dict], base=None) -> dict:
     return {m: None for m, _ in METRICS} | {"source": None}
 
 
-def zero_shot(rows: Sequence[dict]) -> dict[int, dict]:
-    return {r["camera"]: r for r in rows if r["arm"] == "none"}
+def zero_shot(rows: Sequence[dict], arm: str = "none") -> dict[int, dict]:
+    return {r["camera"]: r for r in rows if r["arm"] == arm}
 
 
-def aggregate(rows: Sequence[dict], cameras_: Sequence[int]) -> list[dict]:
-    """Mean / std / min / max over seeds per (camera, arm, N); camera "mean": the per-camera means averaged over
-    the held-out cameras (only where every held-out camera has that cell)."""
+def report_groups(cfg) -> dict:
+    """{report key: camera codes}: each held-out canonical camera (key: its index) and their "mean", or a sampled
+    study's "sampled" and "outside" groups (their means)."""
+    return {(int(k) if k.isdigit() else k): v for k, v in cfg.groups.items()}
+
+
+def group_title(key) -> str:
+    return {"mean": "mean over held-out cameras", "sampled": "mean over unseen sampled cameras",
+            "outside": "mean over cameras outside the box"}.get(key, f"held-out camera {key}")
+
+
+def aggregate(rows: Sequence[dict], groups) -> list[dict]:
+    """Mean / std / min / max over seeds per (camera, arm, N); then, per group of several cameras ({name: codes};
+    a plain list is the group "mean"), the per-seed means over its cameras (only where every camera of the group
+    has that cell). Zero-shot rows are not aggregated (see `zero_shot_value`)."""
+    if not isinstance(groups, Mapping):
+        groups = {"mean": list(groups)} if len(groups) > 1 else {}
     out = []
-    groups: dict[tuple, list[dict]] = {}
+    cells: dict[tuple, list[dict]] = {}
     for r in rows:
-        if r["arm"] != "none":
-            groups.setdefault((r["camera"], r["arm"], r["episodes"]), []).append(r)
-    for (cam, arm, n), rs in sorted(groups.items()):
+        if r["arm"] not in ZERO_SHOT_ARMS:
+            cells.setdefault((r["camera"], r["arm"], r["episodes"]), []).append(r)
+    for (cam, arm, n), rs in sorted(cells.items()):
         out.append(_stats(cam, arm, n, rs))
-    if len(cameras_) > 1:
-        for arm in sorted({k[1] for k in groups}):
-            for n in sorted({k[2] for k in groups if k[1] == arm}):
-                per = [s for s in out if s["arm"] == arm and s["episodes"] == n and s["camera"] in cameras_]
-                if len(per) != len(cameras_):
+    for name, cams in groups.items():
+        if list(cams) == [name]:  # a canonical camera's own key: its rows are the per-camera ones
+            continue
+        for arm in sorted({k[1] for k in cells}):
+            for n in sorted({k[2] for k in cells if k[1] == arm}):
+                per = [s for s in out if s["arm"] == arm and s["episodes"] == n and s["camera"] in cams]
+                if len(per) != len(cams):
                     continue
                 seeds = min(s["seeds"] for s in per)
                 by_seed = []
                 for seed in range(seeds):
-                    vals = [next((r for r in groups[(c, arm, n)] if r["seed"] == seed), None) for c in cameras_]
+                    vals = [next((r for r in cells[(c, arm, n)] if r["seed"] == seed), None) for c in cams]
                     if all(v is not None for v in vals):
                         by_seed.append({m: _mean([v[m] for v in vals]) for m, _ in METRICS})
-                out.append(_stats("mean", arm, n, by_seed))
+                out.append(_stats(name, arm, n, by_seed))
     return out
 
 
@@ -135,19 +158,78 @@ def write_all(cfg, layout, rows: list[dict], base) -> dict:
     the episodes-to-level table."""
     from mjx_visuomotor.app import runs
 
-    runs.write_rows(layout.results_json, layout.results_csv, rows, RESULT_FIELDS)
-    summary = aggregate(rows, list(cfg.heldout_cameras))
+    fields = RESULT_FIELDS + (SAMPLED_FIELDS if cfg.extended_rows else [])
+    runs.write_rows(layout.results_json, layout.results_csv, rows, fields)
+    summary = aggregate(rows, report_groups(cfg))
     runs.write_csv(layout.summary_csv, summary, SUMMARY_FIELDS)
     level = baseline_level(rows, base)
     history = _baseline_history(base)
     plot(cfg, rows, summary, level, history, layout.figure)
     reach = reach_table(cfg, summary, level)
-    text = markdown(cfg, rows, summary, level, reach, history, base)
+    steps = steps_rows(cfg, rows)
+    if cfg.steps_grid:
+        runs.write_csv(layout.steps_csv, steps, STEPS_FIELDS)
+        plot_steps(cfg, steps, level, layout.steps_figure)
+    text = markdown(cfg, rows, summary, level, reach, history, base, steps)
     from mjx_visuomotor.data import atomic
 
     atomic.write_text(layout.report, text)
-    return {"results_csv": str(layout.results_csv), "summary_csv": str(layout.summary_csv),
-            "figure": str(layout.figure), "report": str(layout.report), "reach": reach, "level": level}
+    out = {"results_csv": str(layout.results_csv), "summary_csv": str(layout.summary_csv),
+           "figure": str(layout.figure), "report": str(layout.report), "reach": reach, "level": level}
+    if cfg.steps_grid:
+        out.update(steps_csv=str(layout.steps_csv), steps_figure=str(layout.steps_figure))
+    return out
+
+
+STEPS_FIELDS = ["camera", "arm", "episodes", "seed", "steps", "closed_loop_success", "action_accuracy"]
+
+
+def steps_rows(cfg, rows: Sequence[dict]) -> list[dict]:
+    """Success against adaptation steps at N = steps_episodes: every adaptation cell's own step count (K for the
+    inner-loop arms, adapt.steps for Adam) and each of its snapshots, one row per (camera, arm, seed, steps)."""
+    out = []
+    for r in rows:
+        if r["episodes"] != cfg.steps_episodes or r.get("steps") is None or r["arm"] == "scratch":
+            continue
+        for sn in [*r.get("snapshots", []), r]:
+            out.append({"camera": r["camera"], "arm": r["arm"], "episodes": r["episodes"], "seed": r["seed"],
+                        "steps": sn["steps"], "closed_loop_success": sn["closed_loop_success"],
+                        "action_accuracy": sn["action_accuracy"]})
+    return sorted(out, key=lambda r: (r["camera"], r["arm"], r["seed"], r["steps"]))
+
+
+def plot_steps(cfg, steps: Sequence[dict], level: dict, path) -> None:
+    """steps.png: closed-loop success against adaptation steps per arm at N = steps_episodes, mean over the
+    first report group's cameras and seeds, min-max band; the baseline camera's level."""
+    from matplotlib.figure import Figure
+
+    from mjx_visuomotor.learn import curve
+
+    groups = report_groups(cfg)
+    fig = Figure(figsize=(5.5 * len(groups), 4.0), layout="constrained")
+    axes = fig.subplots(1, len(groups), squeeze=False)[0]
+    for ax, (key, cams) in zip(axes, groups.items()):
+        lv = level.get("closed_loop_success")
+        if lv is not None:
+            ax.axhline(lv, color="0.3", ls="--", lw=1, label="baseline camera (within 5 points shaded)")
+            ax.axhspan(lv - WITHIN, lv, color="0.5", alpha=0.12)
+        for arm in ARMS:
+            by_k: dict[int, list[float]] = {}
+            for r in steps:
+                if r["arm"] == arm and r["camera"] in cams and r["closed_loop_success"] is not None:
+                    by_k.setdefault(r["steps"], []).append(r["closed_loop_success"])
+            if not by_k:
+                continue
+            ks = sorted(by_k)
+            ax.plot(ks, [np.mean(by_k[k]) for k in ks], marker="o", color=COLORS[arm], label=LABELS[arm])
+            ax.fill_between(ks, [min(by_k[k]) for k in ks], [max(by_k[k]) for k in ks], color=COLORS[arm],
+                            alpha=0.15)
+        ax.set_xscale("log")
+        ax.set(ylim=(0, 1.02), xlabel="adaptation steps", ylabel="closed-loop task success",
+               title=f"{group_title(key)}, N = {cfg.steps_episodes}")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+    curve.save_png(fig, path)
 
 
 def _baseline_history(base) -> list[dict]:
@@ -160,7 +242,7 @@ def _baseline_history(base) -> list[dict]:
 
 def reach_table(cfg, summary, level) -> dict:
     """{camera or "mean": {metric: {arm: N or None}}, plus "verdict"}: episodes each arm needs."""
-    cams: list = list(cfg.heldout_cameras) + (["mean"] if len(cfg.heldout_cameras) > 1 else [])
+    cams: list = list(report_groups(cfg))
     max_n = max(cfg.episodes)
     out: dict[str, Any] = {}
     for cam in cams:
@@ -195,8 +277,8 @@ def plot(cfg, rows, summary, level, history, path) -> None:
 
     from mjx_visuomotor.learn import curve
 
-    cams: list = list(cfg.heldout_cameras) + (["mean"] if len(cfg.heldout_cameras) > 1 else [])
-    zs = zero_shot(rows)
+    groups = report_groups(cfg)
+    cams: list = list(groups)
     fig = Figure(figsize=(11, 3.4 * len(cams) + 1.0), layout="constrained")
     axes = fig.subplots(len(cams), 2, squeeze=False)
     grid = list(cfg.episodes)
@@ -209,9 +291,10 @@ def plot(cfg, rows, summary, level, history, path) -> None:
             if lv is not None:
                 ax.axhline(lv, color="0.3", ls="--", lw=1, label="baseline camera (within 5 points shaded)")
                 ax.axhspan(lv - WITHIN, lv, color="0.5", alpha=0.12)
-            floor = _zero_shot_value(zs, cam, cfg.heldout_cameras, m)
-            if floor is not None:
-                ax.axhline(floor, color="tab:purple", ls=":", lw=1.5, label="zero shot (no adaptation)")
+            for zarm, ls in (("none", ":"), ("randomized_none", "-.")):
+                floor = zero_shot_value(rows, groups[cam], m, zarm)
+                if floor is not None:
+                    ax.axhline(floor, color=COLORS[zarm], ls=ls, lw=1.5, label=LABELS[zarm])
             for arm in cfg.arms:
                 pts = sorted((s for s in summary if s["camera"] == cam and s["arm"] == arm
                               and s.get(f"{m}_mean") is not None), key=lambda s: s["episodes"])
@@ -237,8 +320,7 @@ def plot(cfg, rows, summary, level, history, path) -> None:
             ax.set_xticklabels([str(t) for t in ticks], fontsize=7)
             ax.minorticks_off()
             ax.set(ylim=(0, 1.02), xlim=xlim, xlabel="new episodes at the moved camera (N)", ylabel=label,
-                   title=f"{'mean over held-out cameras' if cam == 'mean' else f'held-out camera {cam}'}: "
-                         f"{label.split(' (')[0]}")
+                   title=f"{group_title(cam)}: {label.split(' (')[0]}")
             ax.grid(alpha=0.3)
     handles = {}
     for ax in axes[0]:
@@ -250,11 +332,11 @@ def plot(cfg, rows, summary, level, history, path) -> None:
     curve.save_png(fig, path)
 
 
-def _zero_shot_value(zs, cam, heldout, m):
-    if cam == "mean":
-        vals = [zs[c][m] for c in heldout if c in zs and zs[c].get(m) is not None]
-        return float(np.mean(vals)) if len(vals) == len(heldout) else None
-    return zs[cam][m] if cam in zs else None
+def zero_shot_value(rows: Sequence[dict], cams: Sequence[int], m: str, arm: str = "none") -> float | None:
+    """A zero-shot arm's metric averaged over cameras `cams` (None unless every one of them has it)."""
+    zs = zero_shot(rows, arm)
+    vals = [zs[c][m] for c in cams if c in zs and zs[c].get(m) is not None]
+    return float(np.mean(vals)) if vals and len(vals) == len(cams) else None
 
 
 # --- report.md ----------------------------------------------------------------------------------------------
@@ -262,18 +344,22 @@ def _fmt(v, digits=2) -> str:
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
 
 
-def markdown(cfg, rows, summary, level, reach, history, base) -> str:
+def markdown(cfg, rows, summary, level, reach, history, base, steps=()) -> str:
     """report.md. Long: its sections one after another, in the order a reader meets them."""
     from mjx_visuomotor import cameras
 
-    n_cells = len([r for r in rows if r["arm"] != "none"])
-    planned = len(cfg.heldout_cameras) * len(cfg.episodes) * cfg.seeds * len(cfg.arms)
+    n_cells = len([r for r in rows if r["arm"] not in ZERO_SHOT_ARMS])
+    planned = len(cfg.adapted_cameras) * len(cfg.episodes) * cfg.seeds * len(cfg.arms)
+    where = (f"Held-out cameras {list(cfg.heldout_cameras)}" if cfg.cameras == "canonical" else
+             f"{cfg.test_cameras} unseen cameras sampled from the box around the baseline camera (its test stream: a "
+             f"seed no training stage draws from)" + (f" and {cfg.outside_cameras} just outside the box"
+                                                      if cfg.outside_cameras else ""))
     seconds = sum(r.get("seconds", 0) or 0 for r in rows)
     L = ["# Adapting to a moved camera: the study (Figure 2)", ""]
     L += [f"Cells finished: {n_cells} of {planned}" + ("" if n_cells == planned else " (the study is still "
                                                                                      "running or was interrupted: "
                                                                                      "continue with --resume)"),
-          f"Held-out cameras {list(cfg.heldout_cameras)}, N in {list(cfg.episodes)}, seeds 0..{cfg.seeds - 1}, arms "
+          f"{where}, N in {list(cfg.episodes)}, seeds 0..{cfg.seeds - 1}, arms "
           f"{list(cfg.arms)}; closed loop on {cfg.eval_episodes} held-out object configurations per cell (the same "
           f"for every arm); {seconds:.0f} s of cell time.", ""]
     L += ["Every number below is read from this run's `cells/*.json` (also `results.csv`, `summary.csv`).",
@@ -295,9 +381,14 @@ def markdown(cfg, rows, summary, level, reach, history, base) -> str:
         L.append(f"| {c}{' (baseline)' if c == 0 else ''} | {pose} | "
                  f"{_fmt(r and r['closed_loop_success'])} | {_fmt(r and r['action_accuracy'], 3)} | "
                  f"{_fmt(r and r.get('on_policy_accuracy'), 3)} | {'yes' if c in cfg.heldout_cameras else ''} |")
-    L += ["", "The held-out cameras are fixed in the preset (`mjx_visuomotor/presets/`, its `study()`): chosen "
-              "where the zero-shot closed loop falls furthest below the baseline's, so that adaptation has something "
-              "to recover.", ""]
+    if cfg.cameras == "canonical":
+        L += ["", "The held-out cameras are fixed in the preset (`mjx_visuomotor/presets/`, its `study()`): chosen "
+                  "where the zero-shot closed loop falls furthest below the baseline's, so that adaptation has "
+                  "something to recover.", ""]
+    else:
+        L += [""] + _sampled_cameras(cfg, rows) + _targets(cfg, rows, summary, level)
+    if steps:
+        L += _steps_section(cfg, steps)
     # episodes needed
     L += ["## Episodes needed to reach the baseline level", "",
           "| camera | metric | level | " + " | ".join(cfg.arms) + " | MAML <= half of scratch? |",
@@ -314,8 +405,8 @@ def markdown(cfg, rows, summary, level, reach, history, base) -> str:
     L += _comparison(cfg, rows, summary, reach, history)
     # the tables
     L += ["## Results (mean over seeds, [min, max])", ""]
-    for cam in [*cfg.heldout_cameras, *(["mean"] if len(cfg.heldout_cameras) > 1 else [])]:
-        L += [f"### {'mean over held-out cameras' if cam == 'mean' else f'camera {cam}'}", "",
+    for cam in report_groups(cfg):
+        L += [f"### {group_title(cam) if isinstance(cam, str) else f'camera {cam}'}", "",
               "| arm | N | seeds | closed loop | action accuracy |", "|---|---|---|---|---|"]
         for s in summary:
             if s["camera"] != cam:
@@ -351,8 +442,10 @@ def _comparison(cfg, rows, summary, reach, history) -> list[str]:
     def has_data(k):
         return any(v is not None for v in reach[k]["closed_loop_success"]["measured_up_to"].values())
 
-    key = next((k for k in (["mean"] if "mean" in reach else []) + [str(c) for c in cfg.heldout_cameras]
-                if has_data(k)), "mean" if "mean" in reach else str(cfg.heldout_cameras[0]))
+    keys = [str(k) for k in report_groups(cfg)]
+    order = [k for k in ("mean", "sampled") if k in reach] + [k for k in keys if k not in ("mean", "sampled")]
+    key = next((k for k in order if has_data(k)), order[0])
+    summary_key = int(key) if key.isdigit() else key
     acc = reach[key]["action_accuracy"]["episodes"]
     cl = reach[key]["closed_loop_success"]["episodes"]
     max_n = max(cfg.episodes)
@@ -363,12 +456,12 @@ def _comparison(cfg, rows, summary, reach, history) -> list[str]:
          f"The paper (its metric is action accuracy): with meta-learning {PAPER['meta_success']} at "
          f"{PAPER['meta_episodes']} new episodes, about {PAPER['without_episodes']} without; training from scratch "
          f"slightly ahead beyond 100.", "",
-         f"Here ({'mean over held-out cameras' if key == 'mean' else f'camera {key}'}), episodes to the baseline "
+         f"Here ({group_title(summary_key)}), episodes to the baseline "
          f"level: action accuracy " + ", ".join(f"{a} {_needed(acc.get(a), upto_acc[a], max_n)}" for a in cfg.arms)
          + "; closed loop " + ", ".join(f"{a} {_needed(cl.get(a), upto_cl[a], max_n)}" for a in cfg.arms) + ".", ""]
     why = []
     at = PAPER["meta_episodes"]
-    accs = {a: next((s["action_accuracy_mean"] for s in summary if s["camera"] == (key if key == "mean" else int(key))
+    accs = {a: next((s["action_accuracy_mean"] for s in summary if s["camera"] == summary_key
                      and s["arm"] == a and s["episodes"] == at), None) for a in cfg.arms}
     if any(v is not None for v in accs.values()):
         why.append(f"the paper's own number, action accuracy {PAPER['meta_success']} at N = {at} with meta-learning: "
@@ -410,3 +503,78 @@ def _comparison(cfg, rows, summary, reach, history) -> list[str]:
                f"paper's action accuracy (see the README)")
     L += [f"- {w}." for w in why] + [""]
     return L
+
+
+def _sampled_cameras(cfg, rows) -> list[str]:
+    """The adapted cameras of a sampled study: how far each is from the baseline camera, and both baselines'
+    zero-shot closed loop there."""
+    from mjx_visuomotor import cameras
+    from mjx_visuomotor.app.study import reproduce
+
+    zs, rz = zero_shot(rows), zero_shot(rows, "randomized_none")
+    L = ["The adapted cameras (differences from the baseline camera):", "",
+         "| camera | azimuth | elevation | distance | fovy | zero shot | camera-randomised, zero shot |",
+         "|---|---|---|---|---|---|---|"]
+    b = cameras.CANONICAL[0]
+    for code, cam in cfg.adapted_cameras.items():
+        z, r = zs.get(code), rz.get(code)
+        L.append(f"| {reproduce.camera_label(code)} | {cam.azimuth - b.azimuth:+.1f} | {cam.elevation - b.elevation:+.1f}"
+                 f" | {cam.distance - b.distance:+.3f} | {cam.fovy - b.fovy:+.1f} | "
+                 f"{_fmt(z and z['closed_loop_success'])} | {_fmt(r and r['closed_loop_success'])} |")
+    return L + [""]
+
+
+def _targets(cfg, rows, summary, level) -> list[str]:
+    """A sampled study's questions, answered from its numbers: at the smallest N, does MAML come within 5 points
+    of the baseline camera and beat fine-tuning, how long does it take, and does camera randomisation beat it?"""
+    lv = level.get("closed_loop_success")
+    L = ["## At unseen cameras: which arm wins where", ""]
+    for key, cams in report_groups(cfg).items():
+        stats = {(s["arm"], s["episodes"]): s for s in summary if s["camera"] == key}
+        if not stats:
+            continue
+        n = min(e for _, e in stats)
+        at = {a: stats[(a, n)]["closed_loop_success_mean"] for a in cfg.arms if (a, n) in stats}
+        L.append(f"{group_title(key)}, N = {n} (closed loop, mean over cameras and seeds): "
+                 + ", ".join(f"{a} {_fmt(v)}" for a, v in at.items())
+                 + "; zero shot " + _fmt(zero_shot_value(rows, cams, "closed_loop_success"))
+                 + (f", camera-randomised zero shot {_fmt(zero_shot_value(rows, cams, 'closed_loop_success', 'randomized_none'))}"
+                    if cfg.randomized else "") + f"; baseline camera {_fmt(lv)}.")
+        lines = []
+        if at.get("maml") is not None and lv is not None:
+            lines.append(f"MAML is {'within' if at['maml'] >= lv - WITHIN - 1e-9 else 'not within'} "
+                         f"{round(WITHIN * 100)} points of the baseline camera ({_fmt(at['maml'])} against {_fmt(lv)})")
+        if at.get("maml") is not None and at.get("finetune") is not None:
+            d = at["maml"] - at["finetune"]
+            lines.append(f"MAML minus fine-tuning: {d:+.2f} (target: +0.15 or more)")
+        best = max(((a, v) for a, v in at.items() if v is not None), key=lambda kv: kv[1], default=None)
+        rz = zero_shot_value(rows, cams, "closed_loop_success", "randomized_none")
+        if best is not None and rz is not None:
+            lines.append(f"the camera-randomised baseline zero shot ({_fmt(rz)}) "
+                         f"{'beats' if rz > best[1] else 'does not beat'} the best adaptation arm ({best[0]}, "
+                         f"{_fmt(best[1])})")
+        compute = [r["compute_s"] for r in rows if r["arm"] == "maml" and r["episodes"] == n and r["camera"] in cams
+                   and r.get("compute_s") is not None]
+        data = [r["data_s"] for r in rows if r["episodes"] == n and r["camera"] in cams and r.get("data_s") is not None
+                and r.get("data_reused") is False]
+        if compute:
+            lines.append(f"MAML's adaptation: median {np.median(compute):.2f} s of compute (compile apart)"
+                         + (f"; collecting and rendering the {n} episode(s) (once per camera and seed, shared by the "
+                            f"arms): median {np.median(data):.1f} s" if data else ""))
+        L += [f"- {x}." for x in lines] + [""]
+    return L
+
+
+def _steps_section(cfg, steps) -> list[str]:
+    """Success against adaptation steps (steps.csv, steps.png)."""
+    L = [f"## Success against adaptation steps (N = {cfg.steps_episodes})", "",
+         "| cameras | arm | steps | cells | closed loop | action accuracy |", "|---|---|---|---|---|---|"]
+    for key, cams in report_groups(cfg).items():
+        by: dict[tuple, list[dict]] = {}
+        for r in steps:
+            if r["camera"] in cams:
+                by.setdefault((r["arm"], r["steps"]), []).append(r)
+        for (arm, k), rs in sorted(by.items(), key=lambda kv: (ARMS.index(kv[0][0]), kv[0][1])):
+            L.append(f"| {key} | {arm} | {k} | {len(rs)} | {_fmt(_mean([r['closed_loop_success'] for r in rs]))} | "
+                     f"{_fmt(_mean([r['action_accuracy'] for r in rs]), 3)} |")
+    return L + ["", "![success against adaptation steps](steps.png)", ""]

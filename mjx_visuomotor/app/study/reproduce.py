@@ -19,13 +19,24 @@ Read top to bottom; every stage is resumable, and one finished cell is never run
   4. outputs, rewritten after every cell: results.csv / results.json (one row per camera, arm, N, seed),
      summary.csv (mean, std, min, max over seeds), figure2.png and report.md (`study.report`).
 
+At unseen cameras (`at_sampled_cameras`, `mjxv reproduce --cameras sampled`): the cells sit at `test_cameras`
+cameras drawn from the meta run's test stream of the sampling box around the baseline camera (codes 100 + i) and
+`outside_cameras` from the shell just outside it (200 + i); meta-training runs once, over the box (protocol
+distribution); the maml arms adapt with the meta run's own inner loop; finetune_k runs that inner loop from the
+baseline encoder (what the meta-learned start adds); with `randomized`, a camera-randomised baseline
+(baseline-randomized/, every training episode from its own camera of the box) is scored zero shot everywhere, and
+fine-tuned and meta-trained from (randomized_finetune, randomized_maml). The adaptation arms of one (camera, N,
+seed) share one rendering of their episodes; the Adam arms at N = steps_episodes also score after each
+steps_grid count (steps.csv, steps.png).
+
 Data budget: N counts every episode rendered from the new camera that an arm trains on. For `scratch` that is
 its expert demonstrations plus its DAgger rollouts; for `finetune` / `maml` the N expert episodes (each also
 rendered from the baseline camera, whose frozen features are the targets). The same seed gives the same N object
 configurations to every arm.
 
-Run folder: config.json, baseline/, meta-cam<K>/, cells/<camera>-<arm>-n<N>-s<seed>.json, work/ (a cell in
-progress), results.csv, results.json, summary.csv, figure2.png, report.md.
+Run folder: config.json, baseline/ (and baseline-randomized/), meta-cam<K>/ (or meta/, meta-randomized/),
+cells/cam<camera>-<arm>-n<N>-s<seed>.json, work/ (a cell in progress, shared episodes), results.csv, results.json,
+summary.csv, figure2.png, report.md (and steps.csv, steps.png).
 """
 
 from __future__ import annotations
@@ -45,29 +56,49 @@ from mjx_visuomotor import cameras, configs, interrupt, progress as progressm, s
 from mjx_visuomotor.app import adaptation, baseline as baselinem, meta_train, runs
 from mjx_visuomotor.learn import adapt, dagger
 
-ARMS = ("scratch", "finetune", "maml")
+ARMS = ("scratch", "finetune", "maml", "finetune_k", "randomized_finetune", "randomized_maml")
+DEFAULT_ARMS = ("scratch", "finetune", "maml")  # the paper's
 ZERO_SHOT = "none"
+RANDOMIZED_ZERO_SHOT = "randomized_none"  # the camera-randomised baseline, unchanged
+CAMERA_SETS = ("canonical", "sampled")
+SAMPLED, OUTSIDE = 100, 200  # camera codes: canonical k -> k, unseen sampled i -> 100 + i, outside the box -> 200 + i
 
 
 @dataclasses.dataclass(frozen=True)
 class StudyConfig:
     """The whole study. train: the baseline's (and every scratch run's) TrainConfig; meta: the meta-training
-    template (its heldout_camera is set per held-out camera); heldout_cameras: canonical indices (1-5) adapted to;
-    episodes: the grid of N; seeds: seeds 0..seeds-1 per cell; adapt: the finetune / maml adaptation (its
+    template; episodes: the grid of N; seeds: seeds 0..seeds-1 per cell; adapt: the finetune / maml adaptation (its
     episodes and seed are set per cell); scratch_epochs: epochs per round of every scratch run (None: the
     baseline's); scratch_rounds: BC + DAgger rounds of a scratch run (fewer when N is smaller);
-    zero_shot_episodes: closed-loop episodes per canonical camera in the zero-shot stage (None: adapt's)."""
+    zero_shot_episodes: closed-loop episodes per camera in the zero-shot stage (None: adapt's).
+
+    cameras "canonical" (the paper's protocol): adapt at canonical `heldout_cameras` (1-5), meta-training once per
+    held-out camera with it left out (leave_one_out). cameras "sampled": adapt at `test_cameras` cameras drawn from
+    the test stream of the sampling box around the baseline camera (a seed no training stage uses) and
+    `outside_cameras` from the shell just outside it, meta-training once over the box (protocol distribution).
+    randomized: also the camera-randomised baseline (every training episode from its own camera of the box), zero
+    shot at every camera and in the arms randomized_finetune / randomized_maml. maml_rule: how the maml arms adapt
+    ("inner": the meta run's own inner loop; "adam": adapt.steps clipped-Adam steps from the meta-learned start).
+    steps_grid / steps_episodes: the finetune arms at N = steps_episodes also report their success after each of
+    these Adam step counts (one run, snapshots): success against adaptation steps."""
 
     train: dagger.TrainConfig = dagger.TrainConfig()  # noqa: RUF009 - frozen
     meta: meta_train.MetaTrainConfig = meta_train.MetaTrainConfig()  # noqa: RUF009 - frozen
     heldout_cameras: tuple[int, ...] = (1,)
     episodes: tuple[int, ...] = (1, 2)
     seeds: int = 2
-    arms: tuple[str, ...] = ARMS
+    arms: tuple[str, ...] = DEFAULT_ARMS
     adapt: adapt.AdaptConfig = adapt.AdaptConfig()  # noqa: RUF009 - frozen
     scratch_epochs: int | None = None
     scratch_rounds: int = 2
     zero_shot_episodes: int | None = None
+    cameras: str = "canonical"
+    test_cameras: int = 8
+    outside_cameras: int = 0
+    randomized: bool = False
+    maml_rule: str = "adam"
+    steps_grid: tuple[int, ...] = ()
+    steps_episodes: int | None = None
 
     def __post_init__(self):
         if not isinstance(self.train, dagger.TrainConfig):
@@ -101,19 +132,82 @@ class StudyConfig:
             raise ValueError(f"StudyConfig.scratch_rounds={self.scratch_rounds!r} must be an int in [1, 20]")
         if self.adapt.eval_episodes < 1:
             raise ValueError("StudyConfig.adapt.eval_episodes must be >= 1: every cell is scored closed loop")
-        if self.meta.protocol != "leave_one_out":
-            raise ValueError(f"StudyConfig.meta.protocol={self.meta.protocol!r}: the study holds canonical cameras "
-                             f"out (leave_one_out)")
+        self._check_cameras_and_rules(arms, eps)
         if not np.allclose(self.train.camera.as_array(), cameras.CANONICAL[0].as_array(), atol=1e-6):
             raise ValueError("StudyConfig.train.camera must be the baseline camera cameras.CANONICAL[0] (the "
                              "held-out cameras are the other canonical views)")
 
+    def _check_cameras_and_rules(self, arms: tuple, eps: tuple) -> None:
+        """The camera set, its meta-training protocol, the randomised arms, the maml rule and the steps grid."""
+        if self.cameras not in CAMERA_SETS:
+            raise ValueError(f"StudyConfig.cameras={self.cameras!r} must be one of {CAMERA_SETS}")
+        want = "leave_one_out" if self.cameras == "canonical" else "distribution"
+        if self.meta.protocol != want:
+            raise ValueError(f"StudyConfig.meta.protocol={self.meta.protocol!r}: cameras {self.cameras!r} meta-trains "
+                             f"with protocol {want!r}")
+        for name, lo, hi in (("test_cameras", 1, 99), ("outside_cameras", 0, 99)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise ValueError(f"StudyConfig.{name}={v!r} must be an int in [{lo}, {hi}]")
+        if not isinstance(self.randomized, bool):
+            raise ValueError(f"StudyConfig.randomized={self.randomized!r} must be a bool")
+        if any(a.startswith("randomized") for a in arms) and not self.randomized:
+            raise ValueError(f"StudyConfig.arms={self.arms!r}: the randomized arms need randomized=True")
+        if self.adapt.rule != "adam":
+            raise ValueError(f"StudyConfig.adapt.rule={self.adapt.rule!r}: the arms choose the rule (maml_rule for the "
+                             f"maml arms, the inner loop for finetune_k); adapt is the Adam fine-tuning")
+        if self.maml_rule not in adapt.RULES:
+            raise ValueError(f"StudyConfig.maml_rule={self.maml_rule!r} must be one of {adapt.RULES}")
+        grid = tuple(self.steps_grid)
+        if any(isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= self.adapt.steps for k in grid) or \
+                list(grid) != sorted(set(grid)):
+            raise ValueError(f"StudyConfig.steps_grid={self.steps_grid!r} must be increasing step counts in [1, "
+                             f"adapt.steps={self.adapt.steps}]")
+        if grid and self.steps_episodes not in eps:
+            raise ValueError(f"StudyConfig.steps_episodes={self.steps_episodes!r} must be one of episodes {eps}")
+
     def to_dict(self) -> dict:
-        return {"train": self.train.to_dict(), "meta": self.meta.to_dict(),
-                "heldout_cameras": list(self.heldout_cameras),
-                "episodes": list(self.episodes), "seeds": self.seeds, "arms": list(self.arms),
-                "adapt": dataclasses.asdict(self.adapt), "scratch_epochs": self.scratch_epochs,
-                "scratch_rounds": self.scratch_rounds, "zero_shot_episodes": self.zero_shot_episodes}
+        d = {"train": self.train.to_dict(), "meta": self.meta.to_dict(),
+             "heldout_cameras": list(self.heldout_cameras),
+             "episodes": list(self.episodes), "seeds": self.seeds, "arms": list(self.arms),
+             "adapt": _adapt_dict(self.adapt), "scratch_epochs": self.scratch_epochs,
+             "scratch_rounds": self.scratch_rounds, "zero_shot_episodes": self.zero_shot_episodes}
+        for f in dataclasses.fields(self)[10:]:  # the fields added since: written only when set (older runs match)
+            v = getattr(self, f.name)
+            if v != f.default:
+                d[f.name] = list(v) if isinstance(v, tuple) else v
+        return d
+
+    @property
+    def adapted_cameras(self) -> dict[int, cameras.CameraConfig]:
+        """{camera code: config} of every camera the arms adapt to (codes: see SAMPLED, OUTSIDE)."""
+        if self.cameras == "canonical":
+            return {k: cameras.CANONICAL[k] for k in self.heldout_cameras}
+        test = self.meta.test_distribution(self.train.camera)
+        shell = cameras.CameraDistribution(test.around, test.ranges, test.seed, outside=1.25)
+        return {**{SAMPLED + i: c for i, c in enumerate(test.cameras(range(self.test_cameras)))},
+                **{OUTSIDE + i: c for i, c in enumerate(shell.cameras(range(self.outside_cameras)))}}
+
+    @property
+    def zero_shot_cameras(self) -> dict[int, cameras.CameraConfig]:
+        """Every camera of the zero-shot stage: the canonical six, and the adapted ones."""
+        return {**dict(enumerate(cameras.CANONICAL)), **self.adapted_cameras}
+
+    @property
+    def groups(self) -> dict[str, list[int]]:
+        """Camera groups the report averages over: each held-out canonical camera (and their mean), or the unseen
+        sampled cameras and those outside the box."""
+        if self.cameras == "canonical":
+            cams = list(self.heldout_cameras)
+            return {**{str(c): [c] for c in cams}, **({"mean": cams} if len(cams) > 1 else {})}
+        codes = list(self.adapted_cameras)
+        return {k: v for k, v in (("sampled", [c for c in codes if c < OUTSIDE]),
+                                  ("outside", [c for c in codes if c >= OUTSIDE])) if v}
+
+    @property
+    def extended_rows(self) -> bool:
+        """Do the result rows carry steps, rule, the time split and the snapshots (report.SAMPLED_FIELDS)?"""
+        return self.cameras == "sampled" or bool(self.steps_grid)
 
     @property
     def eval_episodes(self) -> int:
@@ -122,6 +216,16 @@ class StudyConfig:
     @property
     def zero_shot_eval_episodes(self) -> int:
         return self.zero_shot_episodes or self.adapt.eval_episodes
+
+
+def at_sampled_cameras(cfg: StudyConfig, **overrides) -> StudyConfig:
+    """cfg switched to unseen sampled cameras (what `mjxv reproduce --cameras sampled` runs): meta-training over the
+    camera box (protocol distribution), the maml arms adapting with the meta run's own inner loop, and success
+    against adaptation steps (10, 50 and adapt.steps) at the smallest N; any field replaced by `overrides`."""
+    grid = tuple(k for k in (10, 50) if k < cfg.adapt.steps) + (cfg.adapt.steps,)
+    kw = dict(cameras="sampled", meta=dataclasses.replace(cfg.meta, protocol="distribution"), maml_rule="inner",
+              steps_grid=grid, steps_episodes=min(overrides.get("episodes", cfg.episodes)))
+    return dataclasses.replace(cfg, **{**kw, **overrides})
 
 
 def config_from_dict(d: Mapping) -> StudyConfig:
@@ -133,10 +237,27 @@ def config_from_dict(d: Mapping) -> StudyConfig:
         kw["meta"] = meta_train.config_from_dict(kw["meta"])
     if "adapt" in kw:
         kw["adapt"] = adapt.AdaptConfig(**configs.json_fields(kw["adapt"], adapt.AdaptConfig, "an adapt config"))
-    for k in ("heldout_cameras", "episodes", "arms"):
+    for k in ("heldout_cameras", "episodes", "arms", "steps_grid"):
         if k in kw:
             kw[k] = tuple(kw[k])
     return StudyConfig(**kw)
+
+
+def _adapt_dict(cfg: adapt.AdaptConfig) -> dict:
+    """An AdaptConfig as JSON, its fields added since written only when set (older runs' configs compare equal)."""
+    d = dataclasses.asdict(cfg)
+    for f in dataclasses.fields(cfg):
+        if f.name in ("rule", "inner_batch", "snapshots") and getattr(cfg, f.name) == f.default:
+            del d[f.name]
+    if "snapshots" in d:
+        d["snapshots"] = list(d["snapshots"])
+    return d
+
+
+def camera_label(code: int) -> str:
+    """A camera code as the report names it."""
+    return f"sampled {code - SAMPLED}" if SAMPLED <= code < OUTSIDE else f"outside {code - OUTSIDE}" \
+        if code >= OUTSIDE else f"canonical {code}"
 
 
 # --- the run folder -------------------------------------------------------------------------------------------
@@ -146,6 +267,10 @@ class StudyLayout:
 
     config = property(lambda self: self.root / "config.json")
     baseline = property(lambda self: self.root / "baseline")
+    randomized_baseline = property(lambda self: self.root / "baseline-randomized")
+    cameras = property(lambda self: self.root / "cameras.json")
+    steps_csv = property(lambda self: self.root / "steps.csv")
+    steps_figure = property(lambda self: self.root / "steps.png")
     cells = property(lambda self: self.root / "cells")
     work = property(lambda self: self.root / "work")
     results_csv = property(lambda self: self.root / "results.csv")
@@ -154,8 +279,10 @@ class StudyLayout:
     figure = property(lambda self: self.root / "figure2.png")
     report = property(lambda self: self.root / "report.md")
 
-    def meta(self, camera: int) -> pathlib.Path:
-        return self.root / f"meta-cam{camera}"
+    def meta(self, key: int | str) -> pathlib.Path:
+        """A canonical held-out camera's meta run (meta-camK), or a sampled study's ("meta", "meta-randomized")."""
+        return self.root / (f"meta-cam{key}" if isinstance(key, int) else "meta" if key == "baseline"
+                            else f"meta-{key}")
 
     def cell(self, camera: int, arm: str, n: int, seed: int) -> pathlib.Path:
         return self.cells / f"cam{camera}-{arm}-n{n}-s{seed}.json"
@@ -172,12 +299,17 @@ class Cell:
 
 
 def plan(cfg: StudyConfig) -> list[tuple[str, Any]]:
-    """The study's tasks in run order: ("baseline", None), ("zero_shot", Cell) per canonical camera, then per
-    held-out camera ("meta", camera) and its cells (seed-major, so an interrupted study has whole seeds)."""
-    tasks: list[tuple[str, Any]] = [("baseline", None)]
-    tasks += [("zero_shot", Cell(c, ZERO_SHOT, 0, 0)) for c in range(len(cameras.CANONICAL))]
-    for cam in cfg.heldout_cameras:
-        if "maml" in cfg.arms:
+    """The study's tasks in run order: the baseline(s), the zero-shot stage (every canonical camera, and in a sampled
+    study every adapted one, for each baseline), then the meta run(s) and the cells (seed-major, so an interrupted
+    study has whole seeds). A canonical study meta-trains once per held-out camera, before its cells."""
+    tasks: list[tuple[str, Any]] = [("baseline", None)] + ([("randomized_baseline", None)] if cfg.randomized else [])
+    zero = [ZERO_SHOT] + ([RANDOMIZED_ZERO_SHOT] if cfg.randomized else [])
+    tasks += [("zero_shot", Cell(c, arm, 0, 0)) for arm in zero for c in cfg.zero_shot_cameras]
+    if cfg.cameras == "sampled":
+        tasks += [("meta", key) for key, arm in (("baseline", "maml"), ("randomized", "randomized_maml"))
+                  if arm in cfg.arms or (key == "baseline" and "finetune_k" in cfg.arms)]
+    for cam in cfg.adapted_cameras:
+        if cfg.cameras == "canonical" and ("maml" in cfg.arms or "finetune_k" in cfg.arms):
             tasks.append(("meta", cam))
         for s in range(cfg.seeds):
             for n in cfg.episodes:
@@ -190,7 +322,7 @@ def task_cost(cfg: StudyConfig, kind: str, what: Any) -> float:
     t = cfg.train
     steps_per_ep = t.env.episode_length
     eval_cost = cfg.eval_episodes * steps_per_ep / 64
-    if kind == "baseline":
+    if kind in ("baseline", "randomized_baseline"):
         return _train_cost(t, t.epochs) + t.rounds * t.eval_episodes * steps_per_ep / 64
     if kind == "zero_shot":
         return cfg.zero_shot_eval_episodes * steps_per_ep / 64
@@ -199,7 +331,10 @@ def task_cost(cfg: StudyConfig, kind: str, what: Any) -> float:
         return m.meta_steps * m.meta_batch * (1 + m.inner_steps) * (m.support + m.query) / 128
     if what.arm == "scratch":
         return _train_cost(scratch_config(cfg, what), scratch_config(cfg, what).epochs) + eval_cost
-    return 0.5 * cfg.adapt.steps * cfg.adapt.batch_size / 64 + what.episodes * steps_per_ep / 64 + eval_cost
+    inner = what.arm in ("finetune_k",) or (what.arm in ("maml", "randomized_maml") and cfg.maml_rule == "inner")
+    fit = 2.0 if inner else 0.5 * cfg.adapt.steps * cfg.adapt.batch_size / 64
+    evals = 1 + (len(cfg.steps_grid) if what.episodes == cfg.steps_episodes and what.arm.endswith("finetune") else 0)
+    return fit + what.episodes * steps_per_ep / 64 + evals * eval_cost
 
 
 def _train_cost(t: dagger.TrainConfig, epochs: int) -> float:
@@ -220,7 +355,7 @@ def scratch_config(cfg: StudyConfig, cell: Cell) -> dagger.TrainConfig:
     demos = n - (rounds - 1) * per
     batch = min(t.batch_size, demos * t.env.episode_length)
     return dataclasses.replace(
-        t, camera=cameras.CANONICAL[cell.camera], demos=demos, rounds=rounds, episodes_per_round=per,
+        t, camera=cfg.zero_shot_cameras[cell.camera], demos=demos, rounds=rounds, episodes_per_round=per,
         epochs=cfg.scratch_epochs or t.epochs, batch_size=batch, beta=dagger.LinearBeta(max(1, rounds - 1)),
         seed=adapt_seed(cfg, cell.seed), heldout_episodes=1, eval_episodes=0, keep_checkpoints=1)
 
@@ -292,8 +427,14 @@ def _run_task(cfg: StudyConfig, layout: StudyLayout, state: dict, kind: str, wha
         ran = _run_baseline(cfg, base_dir, own_baseline, say, advance)
         state["base"] = meta_train.load_baseline(base_dir)
         return ran
+    if kind == "randomized_baseline":
+        rcfg = dataclasses.replace(cfg, train=randomized_config(cfg))
+        ran = _run_baseline(rcfg, layout.randomized_baseline.absolute(), True, say, advance, "randomised baseline")
+        state["rbase"] = meta_train.load_baseline(layout.randomized_baseline.absolute())
+        return ran
     if kind == "meta":
-        ran, state["meta"][what] = _run_meta(cfg, layout, base_dir, what, say, advance)
+        source = layout.randomized_baseline.absolute() if what == "randomized" else base_dir
+        ran, state["meta"][what] = _run_meta(cfg, layout, source, what, say, advance)
         return ran
     path = layout.cell(what.camera, what.arm, what.episodes, what.seed)
     if path.is_file():
@@ -340,7 +481,13 @@ def _advancer(bar, cost: float) -> Callable[[float], None]:
     return advance
 
 
-def _run_baseline(cfg: StudyConfig, run: pathlib.Path, own: bool, say, advance=None) -> bool:
+def randomized_config(cfg: StudyConfig) -> dagger.TrainConfig:
+    """The camera-randomised baseline: the study's TrainConfig, every training episode from its own camera of the
+    sampling box (the training-camera stage's seed: never a meta-training or test camera)."""
+    return dataclasses.replace(cfg.train, camera_distribution=dagger.randomisation(cfg.train))
+
+
+def _run_baseline(cfg: StudyConfig, run: pathlib.Path, own: bool, say, advance=None, what: str = "baseline") -> bool:
     from mjx_visuomotor.learn import checkpoint
 
     done = checkpoint.rounds(run / "checkpoints")
@@ -349,17 +496,19 @@ def _run_baseline(cfg: StudyConfig, run: pathlib.Path, own: bool, say, advance=N
     if not own:
         raise ValueError(f"baseline {run} is not finished ({len(done)} of {cfg.train.rounds} rounds): finish it "
                          f"with mjxv train-baseline --resume first")
-    say(f"baseline: BC + DAgger at the baseline camera ({cfg.train.total_episodes} expert-labelled episodes) -> {run}")
+    say(f"{what}: BC + DAgger ({cfg.train.total_episodes} expert-labelled episodes) -> {run}")
     baselinem.train_baseline(cfg.train, run, resume=run.is_dir() and (run / "config.json").is_file(), progress=False,
-                             log=lambda m: say(f"  baseline {m}"), on_progress=advance)
+                             log=lambda m: say(f"  {what} {m}"), on_progress=advance)
     return True
 
 
-def _run_meta(cfg: StudyConfig, layout: StudyLayout, base_dir: pathlib.Path, camera: int, say,
+def _run_meta(cfg: StudyConfig, layout: StudyLayout, base_dir: pathlib.Path, key: int | str, say,
               advance=None) -> tuple[bool, meta_train.MetaRun]:
-    """(whether it ran now, the finished meta run with `camera` held out)."""
-    mcfg = dataclasses.replace(cfg.meta, heldout_camera=camera)
-    run = layout.meta(camera)
+    """(whether it ran now, the finished meta run): canonical camera `key` held out, or (a sampled study) over the
+    camera distribution from the baseline ("baseline") or the randomised baseline ("randomized")."""
+    mcfg = dataclasses.replace(cfg.meta, heldout_camera=key) if isinstance(key, int) else cfg.meta
+    camera = key
+    run = layout.meta(key)
     summary = run / "summary.json"
     finished = False
     if summary.is_file():
@@ -378,7 +527,8 @@ def _run_meta(cfg: StudyConfig, layout: StudyLayout, base_dir: pathlib.Path, cam
             raise ValueError(f"{run} is a finished meta-train run of another config: {'; '.join(diff[:6])}; delete it "
                              f"to meta-train again")
     if not finished:
-        say(f"meta-training with camera {camera} held out ({mcfg.meta.meta_steps} meta-steps) -> {run}")
+        say(f"meta-training {f'with camera {camera} held out' if isinstance(camera, int) else f'over the camera box ({camera})'} "
+            f"({mcfg.meta.meta_steps} meta-steps) -> {run}")
         meta_train.meta_train(mcfg, base_dir, run, resume=(run / "config.json").is_file(), progress=False,
                               log=lambda m: say(f"  meta {m}"), on_progress=advance)
     return not finished, meta_train.load(run)
@@ -386,35 +536,57 @@ def _run_meta(cfg: StudyConfig, layout: StudyLayout, base_dir: pathlib.Path, cam
 
 def run_cell(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, say) -> dict:
     """One cell through the shared path; returns its result row (metrics + timing + what it trained on)."""
-    base = state["base"]
-    camera = cameras.CANONICAL[cell.camera]
+    camera = cfg.zero_shot_cameras[cell.camera]
     t0 = time.perf_counter()
     acfg = dataclasses.replace(cfg.adapt, episodes=cell.episodes, seed=cell.seed)
     heldout = _heldout(cfg, layout, state, cell.camera)
-    if cell.arm == ZERO_SHOT:
+    if cell.arm in (ZERO_SHOT, RANDOMIZED_ZERO_SHOT):
+        base = state["rbase" if cell.arm == RANDOMIZED_ZERO_SHOT else "base"]
         acfg = dataclasses.replace(acfg, eval_episodes=cfg.zero_shot_eval_episodes)
         row = _adapt_row(cell, adaptation.adapt(base, camera, acfg, arm="none", heldout=heldout))
-    elif cell.arm in ("finetune", "maml"):
-        meta_params, loss = None, cfg.meta.meta
-        if cell.arm == "maml":
-            m = state["meta"][cell.camera]
-            meta_params, loss = m.meta_params, m.config.meta
-        acfg = dataclasses.replace(acfg, normalize=loss.normalize, action_weight=loss.action_weight)
-        res = adaptation.adapt(base, camera, acfg, arm=cell.arm, meta_params=meta_params, heldout=heldout)
-        row = _adapt_row(cell, res)
-        row.update(final_loss=res["loss_last"], loss_first=res["loss_first"])
-    else:
+    elif cell.arm == "scratch":
         row = _scratch(cfg, layout, state, cell, acfg, heldout)
+    else:
+        row = _adapt_cell(cfg, layout, state, cell, acfg, camera, heldout)
     row["seconds"] = round(time.perf_counter() - t0, 2)
     return row
 
 
+def _adapt_cell(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, acfg, camera, heldout) -> dict:
+    """A fine-tune / MAML cell: which baseline, which start and which rule the arm means (ARMS), on the new
+    episodes every arm of this (camera, N, seed) shares (rendered once into work/)."""
+    randomized = cell.arm.startswith("randomized")
+    base = state["rbase" if randomized else "base"]
+    meta_key = ("randomized" if randomized else "baseline") if cfg.cameras == "sampled" else cell.camera
+    m = state["meta"].get(meta_key)
+    loss = m.config.meta if m is not None else cfg.meta.meta
+    acfg = dataclasses.replace(acfg, normalize=loss.normalize, action_weight=loss.action_weight)
+    arm = "maml" if cell.arm.endswith("maml") else "finetune"
+    if cell.arm == "finetune_k" or (arm == "maml" and cfg.maml_rule == "inner"):
+        acfg = dataclasses.replace(acfg, rule="inner")
+    elif cfg.steps_grid and cell.episodes == cfg.steps_episodes:  # success against adaptation steps, one run
+        acfg = dataclasses.replace(acfg, snapshots=tuple(k for k in cfg.steps_grid if k < acfg.steps))
+    data_path = layout.work / f"adapt-cam{cell.camera}-n{cell.episodes}-s{cell.seed}.hdf5"
+    res = adaptation.adapt(base, camera, acfg, arm=arm, meta_params=None if m is None else m.meta_params,
+                           heldout=heldout, data_path=data_path)
+    row = _adapt_row(cell, res)
+    row.update(final_loss=res["loss_last"], loss_first=res["loss_first"])
+    if cfg.extended_rows:  # fields a canonical study without a steps grid does not write (its CSV stays as it was)
+        row.update(steps=res["steps"], rule=res["rule"], data_s=res.get("data_s"), data_reused=res["data_reused"],
+                   compute_s=res.get("compute_s"),
+                   compile_s=res.get("compile_s"),
+                   snapshots=[{"steps": sn["steps"], "closed_loop_success": sn["closed_loop_success"],
+                               "action_accuracy": sn["action_accuracy"]} for sn in res["snapshots"]])
+    return row
+
+
 def _heldout(cfg: StudyConfig, layout: StudyLayout, state: dict, camera: int) -> pathlib.Path | None:
-    """The baseline's held-out episodes at canonical `camera`, rendered once per study call into work/ (every
-    cell at that camera scores on the same file, so it is the same pixels whichever cell renders it)."""
+    """The baseline's held-out episodes at `camera` (a camera code), rendered once per study call into work/
+    (every cell at that camera, of either baseline, scores on the same file: the same pixels whichever cell
+    renders it)."""
     if camera not in state["heldout"]:
         layout.work.mkdir(parents=True, exist_ok=True)
-        state["heldout"][camera] = state["base"].heldout_at(cameras.CANONICAL[camera],
+        state["heldout"][camera] = state["base"].heldout_at(cfg.zero_shot_cameras[camera],
                                                             layout.work / f"heldout-cam{camera}.hdf5",
                                                             cfg.adapt.render_workers)
     return state["heldout"][camera]
@@ -430,7 +602,7 @@ def _scratch(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, acf
         shutil.rmtree(run)
     summary = baselinem.train_baseline(tcfg, run, resume=resume, progress=False, log=None)
     scratch = baselinem.load(run)
-    score = base.score(scratch.params, cameras.CANONICAL[cell.camera], heldout=heldout, episodes=acfg.eval_episodes,
+    score = base.score(scratch.params, tcfg.camera, heldout=heldout, episodes=acfg.eval_episodes,
                        policy=scratch.policy, render_workers=acfg.render_workers)
     shutil.rmtree(run, ignore_errors=True)
     row = _row(cell, score.to_row())
@@ -479,5 +651,5 @@ def _done_rows(layout: StudyLayout) -> list[dict]:
                 rows.append(json.loads(p.read_text()))
             except ValueError as e:
                 raise ValueError(f"{p}: unreadable cell result ({e}); delete it to run the cell again") from None
-    order = {a: i for i, a in enumerate((ZERO_SHOT, *ARMS))}
+    order = {a: i for i, a in enumerate((ZERO_SHOT, RANDOMIZED_ZERO_SHOT, *ARMS))}
     return sorted(rows, key=lambda r: (r["camera"], order.get(r["arm"], 99), r["episodes"], r["seed"]))
