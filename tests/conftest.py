@@ -3,7 +3,7 @@
 study on it. Environments are built once per session (MJX compiles are the slow part).
 
 The persistent XLA compile cache is a fresh folder per session, so a run here costs what it costs in CI, where
-no cache exists (`.ci/run`); subprocesses a test starts share it.
+no cache exists (`.ci/run`); xdist workers and the subprocesses a test starts share it.
 """
 
 import dataclasses
@@ -11,7 +11,8 @@ import os
 import tempfile
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="mjxv-tests-jax-cache-")
+if "PYTEST_XDIST_WORKER" not in os.environ:  # xdist's workers inherit the controller's folder: one cache for all
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="mjxv-tests-jax-cache-")
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
@@ -77,6 +78,22 @@ def study_run(smoke_run):
     out = smoke_run.parent / "study"
     reproduce.reproduce(study_slice(), out, baseline=smoke_run, progress=False, log=None)
     return out
+
+
+TRAINED = ("smoke_run", "meta_run", "study_run")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under `pytest -n 2` (README's test command) every test that reads a trained artefact runs on one worker, in
+    collection order, so the artefacts are trained once and no two processes touch a run folder at once; the
+    other tests spread over both workers (XLA compiles are single-threaded, so two run side by side). The tests on
+    the session's MJX env share a worker too: its compiles are the slow part, made once there."""
+    for item in items:
+        names = getattr(item, "fixturenames", ())
+        if any(name in names for name in TRAINED):
+            item.add_marker(pytest.mark.xdist_group("trained"))
+        elif "mjx_env" in names:
+            item.add_marker(pytest.mark.xdist_group("mjx"))
 
 
 def wilson_reference(k: int, n: int) -> tuple[float, float]:

@@ -256,7 +256,6 @@ def test_a_sampled_study_end_to_end_writes_one_row_per_camera_arm_n_seed(smoke_r
     assert [s["steps"] for s in by["finetune"]["snapshots"]] == [k for k in cfg.steps_grid if k < cfg.adapt.steps]
     # the first adaptation arm renders the (camera, N, seed)'s episodes, the rest reuse them
     assert [r["data_reused"] for r in by.values() if r["arm"] != "scratch"] == [False] + [True] * 4
-    print({r["arm"]: r["seconds"] for r in rows})
     rcfg = json.loads((tmp_path / "s" / "baseline-randomized" / "config.json").read_text())["train"]
     assert rcfg["camera_distribution"] is not None
     assert (tmp_path / "s" / "steps.png").is_file() and out["steps_csv"].endswith("steps.csv")

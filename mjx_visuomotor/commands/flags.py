@@ -709,7 +709,8 @@ class ReproduceFlags:
                                  choices=("inner", "adam"))
     steps_grid: tuple[int, ...] | None = flag(None, "also score the Adam arms after these step counts, each at most "
                                                     "the adaptation steps (success against adaptation steps: "
-                                                    "steps.csv, steps.png)",
+                                                    "steps.csv, steps.png) (default: none; with --cameras sampled "
+                                                    "10,50 and all the adaptation steps)",
                                               parse=int_list, metavar="K[,K...]", append=False)
     steps_episodes: int | None = flag(None, "the N of --steps-grid (default: the smallest N)", lo=1)
     eval_episodes: int | None = flag(None, "closed-loop episodes per cell (default: the preset's)", lo=1)
