@@ -99,7 +99,7 @@ def measure(args) -> dict:
                     rows.append(row_of(kind, i, cam, label, seed, n, r))
                     for snap in r.get("snapshots", []):
                         rows.append(row_of(kind, i, cam, label, seed, n, {**r, **snap}, steps=snap["steps"]))
-                    print(f"  {label:>20} seed {seed} N={n} steps {rows[-1]['steps']}: closed loop "
+                    print(f"  {label:>20} seed {seed} N={n} steps {r.get('steps')}: closed loop "
                           f"{r['closed_loop_success']:.2f}, compute {r.get('compute_s') or 0:.2f} s, data "
                           f"{r.get('data_s') or 0:.1f} s", flush=True)
     return {"machine": machine(), "meta_run": str(args.meta), "randomized_meta_run": args.randomized_meta,
