@@ -97,8 +97,10 @@ def measure(args) -> dict:
                     r = adaptation.adapt(run.baseline, cam, cfg, arm=arm, meta_params=run.meta_params,
                                          data_path=shared)
                     rows.append(row_of(kind, i, cam, label, seed, n, r))
-                    for snap in r.get("snapshots", []):
-                        rows.append(row_of(kind, i, cam, label, seed, n, {**r, **snap}, steps=snap["steps"]))
+                    for snap in r.get("snapshots", []):  # compute: the snapshot's share of the run's steps
+                        share = {"compute_s": round(r["compute_s"] * snap["steps"] / r["steps"], 3)} \
+                            if r.get("compute_s") is not None and r.get("steps") else {}
+                        rows.append(row_of(kind, i, cam, label, seed, n, {**r, **snap, **share}, steps=snap["steps"]))
                     print(f"  {label:>20} seed {seed} N={n} steps {r.get('steps')}: closed loop "
                           f"{r['closed_loop_success']:.2f}, compute {r.get('compute_s') or 0:.2f} s, data "
                           f"{r.get('data_s') or 0:.1f} s", flush=True)

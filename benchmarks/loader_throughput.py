@@ -14,11 +14,10 @@ with thread start-up, is left out). The two cached modes hold a copy of the imag
 (cache off) and the RAM cache (its fill time apart), each with and without a prefetch thread. A consumer that
 does nothing cannot show what prefetch is for (overlap with a training step), only what it costs.
 
-The default loader (auto cache + prefetch) must deliver 5x what the `cpu` training preset
-consumes. That preset is not built yet, so its consumption is an explicit assumption
-(--consumer-samples-per-s, recorded in the JSON): ResNet-18 width 16 at 84 px trains in ~172-205 ms per step
-at batch 128 for ONE encoder (the team's measurements of 2026-12-13, 2 cores); two encoders at batch 250 ~0.7-0.8 s per
-step, i.e. ~330-370 samples/s; default 350. Writes benchmarks/results/loader_throughput.json
+The default loader (auto cache + prefetch) must deliver 5x what training consumes, given as
+--consumer-samples-per-s (recorded in the JSON), default 350: above the `cpu` preset's measured rate (batch 64 at
+233-313 ms a two-encoder step on 2 cores, 200-275 samples/s; mjx_visuomotor/presets/cpu.py) and the paper-width
+estimate (two encoders at batch 250, ~0.7-0.8 s a step, ~330-370 samples/s). Writes benchmarks/results/loader_throughput.json
 (loader_throughput_quick.json with --quick).
 """
 
@@ -174,8 +173,8 @@ def main(argv=None):
                                   "episodes": episodes, "epochs": epochs},
         "assumption": {"consumer_samples_per_s": args.consumer_samples_per_s, "target_factor": TARGET_FACTOR,
                        "target_samples_per_s": target,
-                       "source": "ResNet-18 width 16, 84 px, JAX train step 172-205 ms at batch 128 for one "
-                                 "encoder (team measurements, 2026-12-13); two encoders at batch 250 ~0.7-0.8 s/step"},
+                       "source": "above the cpu preset's 200-275 samples/s (batch 64, 233-313 ms a two-encoder "
+                                 "step, presets/cpu.py) and the paper width's ~330-370 (batch 250, ~0.7-0.8 s/step)"},
         "dataset": {k: summary[k] for k in ("episodes", "samples", "bytes_on_disk", "env_args")},
         "rows": rows, "pass": ok})
     print(f"wrote {out}")

@@ -37,12 +37,14 @@ METRIC_NAMES = {"closed_loop_success": "closed loop", "action_accuracy": "action
 FIGURES = {  # PNG -> (what it shows, the section embedding it); any other PNG is listed by its name
     "reproduce_cpu/figure2.png": ("The cpu study: success against N per arm", "The cpu study"),
     "adaptation_speed.png": ("Adaptation at a held-out camera", "Adaptation speed at one held-out camera"),
+    "adaptation_sampled.png": ("Every arm at unseen sampled cameras", "Adaptation at unseen sampled cameras"),
 }
 OTHER_ROWS = 20  # a generically rendered list longer than this is only counted
 COMMANDS = {  # what regenerates each file (the benchmark scripts' docstrings; argv is shown where a file keeps it)
     "baseline_runs": "uv run python benchmarks/baseline_runs.py RUN [RUN ...]",
     "dagger_vs_bc_gap": "uv run python benchmarks/dagger_vs_bc_gap.py DAGGER_RUN:BC_RUN [...]",
     "adaptation_speed": "uv run python benchmarks/adaptation_speed.py --meta runs/meta-cpu --floors",
+    "adaptation_sampled": "uv run python benchmarks/adaptation_speed.py --cameras sampled --meta RUN",
     "meta_grad_cost": "uv run python benchmarks/meta_grad_cost.py --vmap",
     "train_throughput": "uv run --extra bench-torch python benchmarks/train_throughput.py",
     "xla_flag_ab": "uv run python benchmarks/xla_flag_ab.py",
@@ -591,6 +593,69 @@ def sec_adaptation(results: pathlib.Path) -> list[str] | None:
     return L
 
 
+SAMPLED_ARMS = {"none": "none (zero shot)", "maml": "MAML (its inner loop)", "finetune": "fine-tune (Adam)",
+                "finetune-K": "baseline encoder + MAML's inner loop", "maml-adam": "MAML start + Adam",
+                "randomized-none": "camera-randomised, zero shot", "randomized-finetune": "camera-randomised + Adam",
+                "randomized-maml": "camera-randomised + MAML"}
+
+
+def sec_adaptation_sampled(results: pathlib.Path) -> list[str] | None:
+    """Every arm at unseen cameras (benchmarks/adaptation_sampled.py): per (camera kind, arm, steps), mean [min, max]
+    over cameras and seeds, with the time split; then closed loop per camera."""
+    d = _load(results, "adaptation_sampled.json")
+    if d is None:
+        return None
+    rows = d.get("rows", [])
+    args = d.get("args") or {}
+    cmd = "uv run python benchmarks/adaptation_speed.py --cameras sampled " + " ".join(
+        a for a in d.get("argv", []) if a != "--cameras" and a != "sampled")
+    L = ["## Adaptation at unseen sampled cameras", ""]
+    L += source(["adaptation_sampled.json", "adaptation_sampled.png"], cmd.strip(), d.get("machine"))
+    seeds = sorted({r["seed"] for r in rows if r["arm"] != "none"})
+    L += ["", f"Meta-training run `{_base(d.get('meta_run'))}` (over the camera box); cameras: "
+          f"{args.get('n_cameras', '?')} drawn from its test stream (sampled), {args.get('outside', 0)} outside the "
+          f"box, canonical {args.get('canonical') or []}; seeds {seeds}; {args.get('eval_episodes', '?')} closed-loop "
+          f"episodes a cell. Baseline camera's closed loop {ci(d.get('baseline_camera'), d.get('baseline_camera_ci95'))}"
+          f". Compute: the adaptation steps alone (compile apart; at a snapshot of a longer run, its share of the run's "
+          f"steps); data: collecting and rendering the new episodes (by the first arm at a camera, N and seed; the "
+          f"others reuse them). Mean [min, max] over cameras and seeds.", ""]
+    if (results / "adaptation_sampled.png").is_file():
+        L += [f"![Adaptation at unseen sampled cameras]({LINK}/adaptation_sampled.png)", ""]
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["kind"], r["arm"], r["episodes"], r["steps"] or 0), []).append(r)
+    order = {k: i for i, k in enumerate(SAMPLED_ARMS)}
+    out = []
+    for (kind, arm, n, steps), g in sorted(groups.items(), key=lambda kv: (kv[0][0], order.get(kv[0][1], 99),
+                                                                            kv[0][2], kv[0][3])):
+        def stat(key, digits=2):
+            v = [r[key] for r in g if r.get(key) is not None]
+            return mmm(float(np.mean(v)), min(v), max(v), digits) if v else "-"
+
+        def med(key):
+            v = [r[key] for r in g if r.get(key) is not None]
+            return fn(float(np.median(v))) if v else "-"
+        out.append([kind, SAMPLED_ARMS.get(arm, arm), n, steps, len(g), stat("closed_loop_success"),
+                    stat("action_accuracy", 3), stat("on_policy_accuracy", 3), med("compute_s"), med("data_s")])
+    L += [table(["cameras", "arm", "N", "steps", "cells", "closed loop", "action accuracy", "on-policy accuracy",
+                 "compute s (median)", "data s (median)"], out), ""]
+    cams = list(dict.fromkeys((r["kind"], r["index"]) for r in rows))
+    cols = sorted(dict.fromkeys((r["arm"], r["steps"] or 0) for r in rows), key=lambda c: (order.get(c[0], 99), c[1]))
+    by = {}
+    for r in rows:
+        by.setdefault((r["kind"], r["index"], r["arm"], r["steps"] or 0), []).append(r["closed_loop_success"])
+    first = {(r["kind"], r["index"]): r for r in rows}
+    L += ["### Closed loop per camera", "", "Camera offsets from the baseline camera (azimuth, elevation in degrees; "
+          "distance in m); a cell with several seeds gives their mean.", ""]
+    L += [table(["camera", "d azimuth", "d elevation", "d distance"]
+                + [f"{SAMPLED_ARMS.get(a, a)}" + (f", {k} steps" if k else "") for a, k in cols],
+                [[f"{kind} {i}", fn(first[(kind, i)].get("d_azimuth")), fn(first[(kind, i)].get("d_elevation")),
+                  fn(first[(kind, i)].get("d_distance"))]
+                 + [fx(float(np.mean(by[(kind, i, a, k)]))) if (kind, i, a, k) in by else "-" for a, k in cols]
+                 for kind, i in cams]), ""]
+    return L
+
+
 def sec_meta_grad(results: pathlib.Path) -> list[str] | None:
     d = _load(results, "meta_grad_cost.json")
     if d is None:
@@ -909,17 +974,17 @@ def sec_other(results: pathlib.Path) -> list[str] | None:
 def render(results_dir=RESULTS) -> str:
     """docs/results.md as the result files give it."""
     results = pathlib.Path(results_dir)
-    sections = [sec_study, sec_baseline, sec_gap, sec_adaptation, sec_meta_grad, sec_train, sec_xla, sec_expert,
-                sec_pybullet]
+    sections = [sec_study, sec_baseline, sec_gap, sec_adaptation, sec_adaptation_sampled, sec_meta_grad, sec_train,
+                sec_xla, sec_expert, sec_pybullet]
     throughput = [sec_sim, sec_render, sec_collect, sec_rollout, sec_loader]
-    body: list[list[str]] = [s for s in (f(results) for f in sections[:7]) if s]
+    body: list[list[str]] = [s for s in (f(results) for f in sections[:8]) if s]
     tp = [s for s in (f(results) for f in throughput) if s]
     if tp:
         intro = ["## Simulation, rendering, collection, rollout and loader throughput", "",
                  "`uv run --extra pybullet python benchmarks/report.py` runs these scripts (and the PyBullet "
                  f"reference) in turn and writes [report.md]({LINK}/report.md), timestamped.", ""]
         body.append(intro + [line for s in tp for line in s])
-    body += [s for s in (f(results) for f in [*sections[7:], sec_other]) if s]
+    body += [s for s in (f(results) for f in [*sections[8:], sec_other]) if s]
     head = ["# Results", "",
             f"Generated by `benchmarks/results_doc.py` from the files in `{SHOWN}/`: do not edit by hand. After "
             f"changing a result file run `{SCRIPT_CMD}`; CI runs it with `--check`.", "",

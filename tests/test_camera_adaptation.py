@@ -262,3 +262,32 @@ def test_meta_training_over_a_camera_distribution_never_sees_its_test_cameras(sm
     assert len({c.to_json() for c in train}) == len(train) == 8  # a fresh camera for every task
     assert all(cfg.train_distribution(base.camera).contains(c) for c in [*train, *test])
     assert summary["meta_steps"] == cfg.meta.meta_steps and np.isfinite(summary["meta_loss"])
+
+
+def test_the_adaptation_benchmark_at_sampled_cameras_writes_every_arm_json_and_png(meta_run, tmp_path):
+    """`benchmarks/adaptation_speed.py --cameras sampled` on the session's meta run, at its smallest: one camera
+    from the test stream, N = 1, the Adam steps sweep 2, 4."""
+    import pathlib
+    import sys
+
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
+    import adaptation_speed
+
+    out = tmp_path / "sampled.json"
+    assert adaptation_speed.main(["--cameras", "sampled", "--meta", str(meta_run), "--n-cameras", "1", "--outside",
+                                  "0", "--canonical", "--seeds", "1", "--episodes", "1", "--steps-grid", "2", "4",
+                                  "--steps-episodes", "1", "--eval-episodes", "1", "--workers", "1",
+                                  "--out", str(out)]) == 0
+    d = json.loads(out.read_text())
+    k = meta_train.load(meta_run).config.meta.inner_steps
+    cells = sorted((r["kind"], r["arm"], r["steps"]) for r in d["rows"])
+    assert cells == sorted(("sampled", arm, steps) for arm, steps in
+                           (("none", 0), ("maml", k), ("finetune", 2), ("finetune", 4), ("finetune-K", k)))
+    by = {(r["arm"], r["steps"]): r for r in d["rows"]}
+    full, snap = by[("finetune", 4)], by[("finetune", 2)]
+    assert snap["compute_s"] == round(full["compute_s"] * 2 / 4, 3) and full["compute_s"] > 0
+    assert snap["closed_loop_success"] is not None and snap["action_accuracy"] is not None
+    # the first arm renders the N new episodes, the others reuse them
+    assert by[("maml", k)]["data_s"] > by[("finetune", 4)]["data_s"]
+    assert [s["kind"] for s in d["summary"]] == ["sampled"] * 5
+    assert out.with_suffix(".png").stat().st_size > 10_000
