@@ -92,7 +92,10 @@ def test_expert_rollout_records_every_visited_state(c_env, renderer):
     assert eps[1].object_config_id == 1 and eps[1].round == 2 and eps[1].num_samples == 6
     assert eps[2].object_config == objects.ObjectConfig.from_array(OC[2]).to_dict()
     s = res.summary()
-    assert s["episodes"] == 3 and s["expert_fraction"] == 1.0 and 0 <= s["success_rate"] <= 1
+    # the rates are the env rollout's own outcomes (placed at the last step; lifted at any step)
+    assert s["episodes"] == 3 and s["steps"] == 6 and s["expert_fraction"] == 1.0
+    assert s["success_rate"] == float(traj["success"][-1].mean())
+    assert s["lifted_rate"] == float(traj["lifted"].any(0).mean())
 
 
 def test_an_episode_does_not_depend_on_its_batch(c_env, renderer):
