@@ -43,6 +43,15 @@ def write_json(name: str, payload: dict) -> pathlib.Path:
     return atomic.write_text(RESULTS / f"{name}.json", json.dumps(payload, indent=2, default=float))
 
 
+def write_result(name: str, payload: dict, out: pathlib.Path | None) -> pathlib.Path:
+    """Write `payload` to `out`, or to results/<name>.json without one, atomically; print the path and return
+    the PNG path beside it (where the script's figure goes)."""
+    path = write_json(name, payload) if out is None else atomic.write_text(
+        out, json.dumps(payload, indent=2, default=float))
+    print(f"wrote {path}")
+    return path.with_suffix(".png")
+
+
 def print_table(rows: list[dict], columns: list[str]) -> None:
     widths = {c: max(len(c), *(len(_fmt(r.get(c))) for r in rows)) for c in columns}
     print(" | ".join(c.ljust(widths[c]) for c in columns))

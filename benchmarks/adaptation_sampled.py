@@ -27,7 +27,7 @@ import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-from _common import RESULTS, machine, print_table, write_json  # noqa: E402
+from _common import machine, print_table, write_result  # noqa: E402
 
 WITHIN = 0.05
 METRICS = ("closed_loop_success", "closed_loop_ci95", "action_accuracy", "action_accuracy_ci95", "on_policy_accuracy")
@@ -210,16 +210,7 @@ def main(argv=None) -> int:
     payload["summary"] = summarise(payload)
     print_table(payload["summary"], ["kind", "arm", "episodes", "steps", "cells", "closed_loop_mean", "min", "max"])
     print(f"baseline camera closed loop {payload['baseline_camera']}")
-    if args.out is not None:
-        import json
-
-        from mjx_visuomotor.data import atomic
-
-        atomic.write_text(args.out, json.dumps(payload, indent=2, default=float))
-        png = args.out.with_suffix(".png")
-    else:
-        print(f"wrote {write_json('adaptation_sampled', payload)}")
-        png = RESULTS / "adaptation_sampled.png"
+    png = write_result("adaptation_sampled", payload, args.out)
     plot(payload, png)
     print(f"wrote {png}")
     return 0

@@ -24,7 +24,7 @@ import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-from _common import RESULTS, machine, print_table, write_json  # noqa: E402
+from _common import machine, print_table, write_result  # noqa: E402
 
 WITHIN = 0.05  # success within this of the baseline camera's counts as recovered
 
@@ -136,16 +136,7 @@ def main(argv=None) -> int:
                "baseline_camera_success": baseline, "within": WITHIN, "floor": floor, "floors": floors, "loss_options": options,
                "rows": rows,
                "episodes_needed": needed, "argv": sys.argv[1:]}
-    if args.out is not None:
-        import json
-
-        from mjx_visuomotor.data import atomic
-
-        atomic.write_text(args.out, json.dumps(payload, indent=2, default=float))
-        png = args.out.with_suffix(".png")
-    else:
-        print(f"wrote {write_json('adaptation_speed', payload)}")
-        png = RESULTS / "adaptation_speed.png"
+    png = write_result("adaptation_speed", payload, args.out)
     plot(rows, floor, baseline, camera.to_dict(), png)
     print(f"wrote {png}")
     return 0
