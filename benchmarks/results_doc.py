@@ -38,6 +38,8 @@ FIGURES = {  # PNG -> (what it shows, the section embedding it); any other PNG i
     "reproduce_cpu/figure2.png": ("The cpu study: success against N per arm", "The cpu study"),
     "adaptation_speed.png": ("Adaptation at a held-out camera", "Adaptation speed at one held-out camera"),
     "adaptation_sampled.png": ("Every arm at unseen sampled cameras", "Adaptation at unseen sampled cameras"),
+    "adaptation_sampled_maml_adam.png": ("Adam from the meta-learned start at unseen sampled cameras",
+                                         "Adam from the meta-learned start at unseen sampled cameras"),
 }
 OTHER_ROWS = 20  # a generically rendered list longer than this is only counted
 COMMANDS = {  # what regenerates each file (the benchmark scripts' docstrings; argv is shown where a file keeps it)
@@ -45,6 +47,8 @@ COMMANDS = {  # what regenerates each file (the benchmark scripts' docstrings; a
     "dagger_vs_bc_gap": "uv run python benchmarks/dagger_vs_bc_gap.py DAGGER_RUN:BC_RUN [...]",
     "adaptation_speed": "uv run python benchmarks/adaptation_speed.py --meta runs/meta-cpu --floors",
     "adaptation_sampled": "uv run python benchmarks/adaptation_speed.py --cameras sampled --meta RUN",
+    "adaptation_sampled_maml_adam": "uv run python benchmarks/adaptation_speed.py --cameras sampled --maml-adam "
+                                    "--meta RUN --out benchmarks/results/adaptation_sampled_maml_adam.json",
     "meta_grad_cost": "uv run python benchmarks/meta_grad_cost.py --vmap",
     "train_throughput": "uv run --extra bench-torch python benchmarks/train_throughput.py",
     "xla_flag_ab": "uv run python benchmarks/xla_flag_ab.py",
@@ -599,18 +603,30 @@ SAMPLED_ARMS = {"none": "none (zero shot)", "maml": "MAML (its inner loop)", "fi
                 "randomized-maml": "camera-randomised + MAML"}
 
 
+SAMPLED_FILES = {  # adaptation_sampled.py's result files -> their section titles
+    "adaptation_sampled": "Adaptation at unseen sampled cameras",
+    "adaptation_sampled_maml_adam": "Adam from the meta-learned start at unseen sampled cameras",
+}
+
+
 def sec_adaptation_sampled(results: pathlib.Path) -> list[str] | None:
-    """Every arm at unseen cameras (benchmarks/adaptation_sampled.py): per (camera kind, arm, steps), mean [min, max]
-    over cameras and seeds, with the time split; then closed loop per camera."""
-    d = _load(results, "adaptation_sampled.json")
+    """Every arm at unseen cameras (benchmarks/adaptation_sampled.py), one section per file of SAMPLED_FILES."""
+    out = [line for name, title in SAMPLED_FILES.items() for line in (_sampled_section(results, name, title) or [])]
+    return out or None
+
+
+def _sampled_section(results: pathlib.Path, name: str, title: str) -> list[str] | None:
+    """Per (camera kind, arm, steps), mean [min, max] over cameras and seeds, with the time split; then closed
+    loop per camera."""
+    d = _load(results, f"{name}.json")
     if d is None:
         return None
     rows = d.get("rows", [])
     args = d.get("args") or {}
     cmd = "uv run python benchmarks/adaptation_speed.py --cameras sampled " + " ".join(
         a for a in d.get("argv", []) if a != "--cameras" and a != "sampled")
-    L = ["## Adaptation at unseen sampled cameras", ""]
-    L += source(["adaptation_sampled.json", "adaptation_sampled.png"], cmd.strip(), d.get("machine"))
+    L = [f"## {title}", ""]
+    L += source([f"{name}.json", f"{name}.png"], cmd.strip(), d.get("machine"))
     seeds = sorted({r["seed"] for r in rows if r["arm"] != "none"})
     L += ["", f"Meta-training run `{_base(d.get('meta_run'))}` (over the camera box); cameras: "
           f"{args.get('n_cameras', '?')} drawn from its test stream (sampled), {args.get('outside', 0)} outside the "
@@ -619,8 +635,8 @@ def sec_adaptation_sampled(results: pathlib.Path) -> list[str] | None:
           f". Compute: the adaptation steps alone (compile apart; at a snapshot of a longer run, its share of the run's "
           f"steps); data: collecting and rendering the new episodes (by the first arm at a camera, N and seed; the "
           f"others reuse them). Mean [min, max] over cameras and seeds.", ""]
-    if (results / "adaptation_sampled.png").is_file():
-        L += [f"![Adaptation at unseen sampled cameras]({LINK}/adaptation_sampled.png)", ""]
+    if (results / f"{name}.png").is_file():
+        L += [f"![{title}]({LINK}/{name}.png)", ""]
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
         groups.setdefault((r["kind"], r["arm"], r["episodes"], r["steps"] or 0), []).append(r)
