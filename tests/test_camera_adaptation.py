@@ -291,3 +291,23 @@ def test_the_adaptation_benchmark_at_sampled_cameras_writes_every_arm_json_and_p
     assert by[("maml", k)]["data_s"] > by[("finetune", 4)]["data_s"]
     assert [s["kind"] for s in d["summary"]] == ["sampled"] * 5
     assert out.with_suffix(".png").stat().st_size > 10_000
+
+
+def test_shared_adaptation_episodes_are_reused_only_for_their_own_camera_and_count(tmp_path):
+    """Arms of one (camera, N, seed) share a file of new episodes; a file made for another camera or another N is
+    rendered again, never silently reused."""
+    import types
+
+    from mjx_visuomotor import collect
+    from mjx_visuomotor.app import adaptation
+    from mjx_visuomotor.sim import env as envm
+    from mjx_visuomotor.sim import objects
+
+    path = tmp_path / "shared.hdf5"
+    collect.collect(path, objects.canonical_object_configs()[:1], [cameras.BASELINE, cameras.CANONICAL[1]],
+                    envm.EnvConfig(), collect.CollectConfig(image_size=32, render_workers=1))
+    base = types.SimpleNamespace(camera=cameras.BASELINE)
+    assert adaptation._reusable(path, base, cameras.CANONICAL[1], 1)
+    assert not adaptation._reusable(path, base, cameras.CANONICAL[2], 1)
+    assert not adaptation._reusable(path, base, cameras.CANONICAL[1], 2)
+    assert not adaptation._reusable(tmp_path / "none.hdf5", base, cameras.CANONICAL[1], 1)

@@ -126,17 +126,26 @@ def _check(arm: str, meta_params, cfg: adaptm.AdaptConfig, camera) -> None:
         raise ValueError(f"camera must be a cameras.CameraConfig, got {type(camera).__name__}")
 
 
+def _reusable(path: pathlib.Path, base: BaselineRun, camera: cameras.CameraConfig, n: int) -> bool:
+    """True if `path` already holds the n new episodes rendered from the baseline camera and from `camera` (another
+    arm's, shared); a file for another camera or count is rendered again, never reused."""
+    from mjx_visuomotor import data
+
+    if not data.is_complete(path, n):
+        return False
+    info = data.validate_dataset(path)
+    return "external_0" in data.find_cameras(info, base.camera) and "external_1" in data.find_cameras(info, camera)
+
+
 def _fit(base: BaselineRun, camera, cfg: adaptm.AdaptConfig, arm: str, start: dict, frozen,
          data_path: pathlib.Path, timing: dict, progress: bool, say) -> tuple[Any, dict]:
     """New episodes -> targets -> `adapt.inner_fit` or `adapt.fit` from start {"theta", "lrs"}; fills timing's
     data_s, targets_s, fit_s."""
     from mjx_visuomotor.learn import views as viewsm
 
-    from mjx_visuomotor import data
-
     data_path.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    timing["data_reused"] = data.is_complete(data_path, cfg.episodes)
+    timing["data_reused"] = _reusable(data_path, base, camera, cfg.episodes)
     if timing["data_reused"]:
         say(f"{arm}: reusing the {cfg.episodes} new episodes in {data_path}")
     else:
