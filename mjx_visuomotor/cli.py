@@ -50,6 +50,7 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
                   "mjxv reproduce --resume runs/reproduce-cpu",
                   "mjxv reproduce --preset cpu --baseline runs/cpu-constant --heldout-cameras 1,2 --seeds 3   # a "
                   "train-baseline run with the study's TrainConfig: --preset cpu --lr-schedule constant"),
+    "view": ("mjxv view data/demos.hdf5 --episode 3", "mjxv view --checkpoint runs/smoke --camera 90,30,0.9,50 --loop"),
 }
 # Commands that check interrupt.check() at safe points (elsewhere Ctrl-C raises at once).
 CHECKS_INTERRUPT = ("collect", "rerender", "train-baseline", "meta-train", "adapt", "evaluate", "reproduce")
@@ -139,7 +140,8 @@ def main(argv=None) -> int:
     except SystemExit as e:
         return e.code
     except flags.FlagError as e:
-        args.parser.print_usage(sys.stderr)
+        if not isinstance(e, flags.NoDisplay):
+            args.parser.print_usage(sys.stderr)
         print(f"{name}: error: {e}", file=sys.stderr)
         return 2
     out = getattr(f, "out", None)

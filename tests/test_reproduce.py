@@ -229,6 +229,15 @@ def test_study_outputs_are_read_from_its_cells(study_run):
     for r in rows:
         assert_wilson(r["on_policy_accuracy"], r["on_policy_lo"], r["on_policy_hi"], n=2 * 40)
         assert_wilson(r["closed_loop_success"], r["closed_loop_lo"], r["closed_loop_hi"], n=2)
+    # one episode video each: the baseline camera, zero shot at the held-out camera, each adaptation arm there
+    success = {(r["camera"], r["arm"]): r["closed_loop_success"] for r in rows}
+    videos = sorted(p.name for p in (study_run / "videos").glob("*.mp4"))
+    assert [v.split("-episode_")[0] for v in videos] == ["cam0-none-n0", "cam1-finetune-n1", "cam1-maml-n1",
+                                                         "cam1-none-n0"]
+    assert len(list((study_run / "videos").glob("*.gif"))) == 4
+    for v in videos:  # episode 0 of 2: "placed" only where the cell's success counts it (0.0 rules it out)
+        cam, arm = int(v.split("-")[0][3:]), v.split("-")[1]
+        assert v.endswith("_failed.mp4") or success[(cam, arm)] > 0, v
     csv = (study_run / "results.csv").read_text().splitlines()
     assert csv[0] == ",".join(report.RESULT_FIELDS) and len(csv) == 1 + 6 + 3
     text = (study_run / "report.md").read_text()

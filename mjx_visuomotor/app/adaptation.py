@@ -64,13 +64,14 @@ def adaptation_data(base: BaselineRun, camera: cameras.CameraConfig, cfg: adaptm
 def adapt(base: BaselineRun, camera: cameras.CameraConfig, cfg: adaptm.AdaptConfig, *, arm: str,
           meta_params: Any = None, out_dir: str | None = None, heldout: pathlib.Path | None = None,
           data_path: pathlib.Path | None = None, progress: bool = False,
-          log: Callable[[str], None] | None = None) -> dict:
+          log: Callable[[str], None] | None = None, videos=None) -> dict:
     """Run one arm at `camera` (see the module docstring); meta_params: the meta run's {"theta", "lrs"} (arm "maml",
     and rule "inner" with any arm); heldout: the baseline's held-out episodes already rendered at `camera`
     (`BaselineRun.heldout_at`), so that a study scoring many cells at one camera renders them once (default:
     rendered here); data_path: where the new episodes are (or go): a complete file there is reused, so that arms
     of one (camera, seed, N) share their episodes (data_s is then 0). Writes out_dir/{data/adapt.hdf5,
-    checkpoint/, summary.json} when given. Returns the result: both metrics (and per snapshot), the time split."""
+    checkpoint/, summary.json} when given; videos: an `on_rollout` callback (`video.EpisodeVideos`) that sees the
+    adapted system's closed-loop episodes. Returns the result: both metrics (and per snapshot), the time split."""
     say = log or (lambda _: None)
     _check(arm, meta_params, cfg, camera)
     out = pathlib.Path(out_dir) if out_dir is not None else None
@@ -94,7 +95,7 @@ def adapt(base: BaselineRun, camera: cameras.CameraConfig, cfg: adaptm.AdaptConf
         if heldout is None:
             heldout = base.heldout_at(camera, tmp / "heldout.hdf5", cfg.render_workers, progress=progress)
         score = base.score(params, camera, heldout=heldout, episodes=cfg.eval_episodes, tolerance=cfg.tolerance,
-                           render_workers=cfg.render_workers, progress=progress)
+                           render_workers=cfg.render_workers, progress=progress, on_rollout=videos)
         snapshots = [{"steps": k, **_metrics(base.score(meta.join_encoder(t, frozen), camera, heldout=heldout,
                                                         episodes=cfg.eval_episodes, tolerance=cfg.tolerance,
                                                         render_workers=cfg.render_workers))}

@@ -7,7 +7,7 @@ re-renders held-out data from.
     result = base.score(base.params, cameras.CANONICAL[1], heldout=base.heldout_at(cam, tmp), episodes=50)
 
 Run folder: config.json, data/round_NNN.hdf5, data/heldout.hdf5, checkpoints/round_NNN/, metrics.csv,
-metrics.json, learning_curve.png, summary.json. `resume` restarts after the last checkpointed round and ends with
+metrics.json, learning_curve.png, summary.json, tensorboard/ (event files while it trains). `resume` restarts after the last checkpointed round and ends with
 the same parameters as an uninterrupted run (tested).
 """
 
@@ -22,7 +22,7 @@ from collections.abc import Callable
 from typing import Any
 
 from mjx_visuomotor import cameras, seeding
-from mjx_visuomotor.app import runs
+from mjx_visuomotor.app import events, runs
 from mjx_visuomotor.learn import dagger
 
 
@@ -73,9 +73,19 @@ def train_baseline(cfg: dagger.TrainConfig, run_dir: str | os.PathLike, *, resum
     if state.next_round >= cfg.rounds:
         say(f"{layout.root}: all {cfg.rounds} rounds are done already")
     fractions = dagger.round_progress(cfg)
+    tb = events.EventLog(layout.root)
+    done_steps = sum(int(h.get("steps") or 0) for h in state.history)  # the global step a resumed run goes on from
+
+    def on_step(r: int, k: int, values: dict) -> None:
+        tb.scalars(done_steps + k, {f"train/{name}": v for name, v in values.items()})
 
     def on_round(s: dagger.TrainState) -> None:
+        nonlocal done_steps
         r = s.next_round - 1
+        row = s.history[-1]
+        done_steps += int(row.get("steps") or 0)
+        tb.scalars(done_steps, {f"round/{k}": row.get(k) for k in events.ROUND_SCALARS} | {"round/round": r})
+        tb.flush()
         meta = {"round": r, "history": s.history, "policy": _policy_dict(cfg.policy), "image_size": cfg.image_size,
                 "train": json.loads(json.dumps(cfg.to_dict()))}
         checkpoint.save(checkpoint.round_dir(layout.checkpoints, r), {"params": s.params, "opt_state": s.opt_state},
@@ -85,7 +95,10 @@ def train_baseline(cfg: dagger.TrainConfig, run_dir: str | os.PathLike, *, resum
         if on_progress is not None:
             on_progress(fractions[r])
 
-    state = dagger.train(cfg, layout.data, state, progress=progress, log=say, on_round=on_round)
+    try:
+        state = dagger.train(cfg, layout.data, state, progress=progress, log=say, on_round=on_round, on_step=on_step)
+    finally:
+        tb.close()
     return _finish(layout, state.history, time.perf_counter() - t_run)
 
 
@@ -217,11 +230,12 @@ class BaselineRun:
 
     def score(self, params, camera: cameras.CameraConfig, *, heldout: pathlib.Path | None = None,
               episodes: int = 0, seed: int | None = None, policy=None, tolerance: float | None = None,
-              render_workers: int | str = "auto", progress: bool = False):
+              render_workers: int | str = "auto", progress: bool = False, on_rollout=None):
         """Both metrics of `params` (a policy of this run's kind; `policy`: its config, default this run's) at
         `camera`: action accuracy on `heldout` (None: skip), closed loop on `episodes` configurations of `seed`
         (default the run's evaluation seed; 0 episodes: skip), in the run's own batch sizes, so every stage
-        that scores a policy of this run agrees with training (tolerance: default the run's). A `scoring.Score`."""
+        that scores a policy of this run agrees with training (tolerance: default the run's); on_rollout: called
+        with every closed-loop batch, images recorded (`video.EpisodeVideos`). A `scoring.Score`."""
         from mjx_visuomotor.learn import scoring
         from mjx_visuomotor.sim import env as envm
 
@@ -234,7 +248,7 @@ class BaselineRun:
             return scoring.score(params, pcfg, camera, heldout=heldout, object_configs=episodes or None, seed=seed,
                                  env=env, accuracy_batch=self.accuracy_batch, rollout_batch=self.rollout_batch,
                                  image_size=self.image_size, tolerance=tolerance, render_workers=render_workers,
-                                 progress=progress)
+                                 progress=progress, on_rollout=on_rollout)
         finally:
             if env is not None and hasattr(env, "close"):
                 env.close()

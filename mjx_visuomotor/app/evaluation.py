@@ -24,11 +24,15 @@ COLLECTED_HELDOUT_EPISODES = 10  # expert episodes collected at the camera when 
 
 def evaluate(base: BaselineRun, camera: cameras.CameraConfig, *, episodes: int = 100, seed: int | None = None,
              heldout: pathlib.Path | None = None, tolerance: float = 0.02, render_workers: int | str = "auto",
-             progress: bool = False, log: Callable[[str], None] | None = None) -> dict:
+             progress: bool = False, log: Callable[[str], None] | None = None, video: pathlib.Path | None = None,
+             video_episodes: int = 10) -> dict:
     """{"checkpoint", "round", "camera", "seed", "action_accuracy", "closed_loop"} of `base`'s policy at `camera`:
     closed loop on `episodes` configurations of `seed` (default the run's evaluation seed; 0: skip), action
-    accuracy on `heldout` (default the run's held-out episodes) seen from `camera`."""
+    accuracy on `heldout` (default the run's held-out episodes) seen from `camera`. video: a folder the first
+    `video_episodes` closed-loop episodes are written to as MP4s (and preview.gif); the result then lists them
+    under "videos"."""
     from mjx_visuomotor import collect
+    from mjx_visuomotor.figures import video as videom
     from mjx_visuomotor.learn import checkpoint
     from mjx_visuomotor.sim import objects
 
@@ -49,8 +53,12 @@ def evaluate(base: BaselineRun, camera: cameras.CameraConfig, *, episodes: int =
                                                                    render_workers=render_workers),
                             progress=progress)
             src = path
+        videos = None if video is None else videom.EpisodeVideos(video, video_episodes)
         result = base.score(base.params, camera, heldout=src, episodes=episodes, seed=seed, tolerance=tolerance,
-                            render_workers=render_workers, progress=progress).to_dict()
+                            render_workers=render_workers, progress=progress, on_rollout=videos).to_dict()
+    if videos is not None:
+        result["videos"] = [str(p) for p in videos.paths]
+        say(f"wrote {sum(p.suffix == '.mp4' for p in videos.paths)} episode videos and preview.gif to {video}")
     if src != given:  # the temporary file is gone: name where its episodes came from
         result["action_accuracy"]["paths"] = [f"{given} re-rendered at the camera" if given is not None else
                                               f"{COLLECTED_HELDOUT_EPISODES} expert episodes collected at the camera"]

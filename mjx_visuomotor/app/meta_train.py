@@ -20,7 +20,8 @@ Read top to bottom:
      with the same K steps gives), an orbax checkpoint, metrics.csv/json and meta_curve.png.
 
 Tasks are split over every device of `jax.devices()` when there are several (`meta.shard_tasks`).
-Run folder: config.json, data/, checkpoints/step_NNNNNN/, metrics.csv, metrics.json, meta_curve.png, summary.json.
+Run folder: config.json, data/, checkpoints/step_NNNNNN/, metrics.csv, metrics.json, meta_curve.png, summary.json,
+tensorboard/ (event files while it trains).
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from mjx_visuomotor import cameras, configs, interrupt, progress as progressm, seeding
-from mjx_visuomotor.app import baseline as baselinem, runs
+from mjx_visuomotor.app import baseline as baselinem, events, runs
 from mjx_visuomotor.learn import meta
 
 PROTOCOLS = ("leave_one_out", "sampled", "distribution")
@@ -199,19 +200,26 @@ def meta_train(cfg: MetaTrainConfig, baseline, run_dir, *, resume: bool = False,
     evaluation = eval_tasks(run.views, run.targets, test_ids, cfg.meta, cfg.seed, run.action)
     zero_shot = _camera_losses(run.loss_fn, run.frozen, run.theta, run.views, run.targets, run.action)
     bar = progressm.bar(cfg.meta.meta_steps - run.start, "meta-train", enabled=progress)
+    tb = events.EventLog(layout.root)
     try:
         for s in range(run.start, cfg.meta.meta_steps):
             metrics = run.step(cfg, s, train_ids)
+            loss = float(metrics["meta_loss"])
             if bar is not None:
                 bar.update(1)
-                bar.set_postfix(loss=f"{float(metrics['meta_loss']):.4f}")
+                bar.set_postfix(loss=f"{loss:.4f}")
             done = s + 1
+            tb.scalars(done, {"train/meta_loss": loss, "train/support_loss_before":
+                              float(metrics["support_loss_before"]), "train/grad_norm": float(metrics["grad_norm"])})
             if on_progress is not None:
                 on_progress(done / cfg.meta.meta_steps)
             if done % cfg.meta.eval_every == 0 or done == cfg.meta.meta_steps:
                 _checkpoint(cfg, run, layout, done, metrics, evaluation, meta_info, time.perf_counter() - t_run, say)
+                tb.scalars(done, {f"eval/{k}": run.history[-1].get(k) for k in events.EVAL_SCALARS})
+                tb.flush()
                 interrupt.check()
     finally:
+        tb.close()
         if bar is not None:
             bar.close()
         if run.renderer is not None:

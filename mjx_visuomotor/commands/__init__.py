@@ -243,9 +243,11 @@ def evaluate(f: flags.EvaluateFlags, s: Session) -> str:
     base = baseline.load(f.checkpoint)  # FileNotFoundError / CheckpointError -> exit 1, naming the path
     if base.run is not None and (note := runs.xla_flags_note(base.run, "evaluate")):
         s.log(note)
+    if f.video is not None:
+        datasets.output_folder(f.video / "probe")  # can we write videos there? (exit 1 before any work)
     result = evaluation.evaluate(base, camera or base.camera, episodes=f.episodes, seed=f.seed, heldout=f.heldout,
                                  tolerance=f.tolerance, render_workers=f.workers, progress=not f.no_progress,
-                                 log=s.log)
+                                 log=s.log, video=f.video, video_episodes=f.video_episodes)
     _write_report("evaluate", f, result, s)
     return _json(result) if f.json else "\n".join(text.evaluate_lines(result, f.tolerance))
 
@@ -377,10 +379,31 @@ def reproduce(f: flags.ReproduceFlags, s: Session) -> str:
     return _json({k: v for k, v in result.items() if k != "rows"})
 
 
+def view(f: flags.ViewFlags, s: Session) -> str:
+    from mjx_visuomotor.app import view as viewm
+
+    model = viewm.scene_model()
+    if f.file is not None:
+        datasets.dataset_input(f.file, "")
+        states, dt = viewm.dataset_episode(f.file, f.episode)
+        what = f"{f.file} demo {f.episode}"
+    else:
+        from mjx_visuomotor.app import baseline
+
+        base = baseline.load(f.checkpoint)  # FileNotFoundError / CheckpointError -> exit 1, naming the path
+        camera = f.camera[0].config if f.camera else base.camera
+        s.log(f"rolling out closed-loop episode {f.episode} of {base.checkpoint}")
+        states, placed = viewm.policy_episode(base, camera, f.seed, f.episode)
+        dt = 1.0 / base.env_config.control_hz
+        what = f"{base.checkpoint}, episode {f.episode} ({'placed' if placed else 'failed'})"
+    viewm.replay(model, viewm.check_states(model, states), dt, speed=f.speed, loop=f.loop, log=s.log)
+    return f"replayed {what}"
+
+
 COMMANDS: dict[str, Callable] = {
     "scene": scene, "expert": expert, "collect": collect, "rerender": rerender, "info": info,
     "render-grid": render_grid, "train-baseline": train_baseline, "evaluate": evaluate, "meta-train": meta_train,
-    "adapt": adapt, "reproduce": reproduce,
+    "adapt": adapt, "reproduce": reproduce, "view": view,
 }
 
 

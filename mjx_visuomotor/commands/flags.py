@@ -124,6 +124,10 @@ class FlagError(ValueError):
     """A flag's value, or a combination of flags, is refused before any work (the command line's exit 2)."""
 
 
+class NoDisplay(FlagError):
+    """`mjxv view` on a machine without a display: exit 2 with one line (no usage: the flags were fine)."""
+
+
 def flag_name(field: str) -> str:
     return "--" + field.replace("_", "-")
 
@@ -506,7 +510,8 @@ class RenderGridFlags:
 class TrainBaselineFlags:
     """Train the baseline policy: expert demos, BC, DAgger rounds, both metrics per round, into a run folder."""
 
-    preset: str | None = _preset("smoke (CI-sized, ~30 s), cpu (ResNet-18 topology at width 16, <= 30 min on 2 cores), "
+    preset: str | None = _preset("smoke (CI-sized, ~30 s), quick (a small ResNet, ~5 min on 2 cores, ~0.8 closed loop), "
+                                 "cpu (ResNet-18 topology at width 16, <= 30 min on 2 cores), "
                                  "paper (width 64, 6 x 15 epochs, batch 250; for a GPU)")
     config: Path | None = _run_config()
     out: Path | None = flag(None, "run folder (default: runs/PRESET[-bc][-HEAD][-seedN])", rerun=False)
@@ -566,6 +571,11 @@ class EvaluateFlags:
     overwrite: bool = _overwrite()
     config: Path | None = _rerun("FILE", "evaluate as an earlier --out result was: its checkpoint, camera, held-out "
                                          "data, episodes and seed; flags given here override them (default: none)")
+    video: Path | None = flag(None, "also write closed-loop episodes as MP4 videos into this folder (hand and external "
+                                    "views side by side, step and outcome marked) and preview.gif (default: none)",
+                              metavar="DIR", rerun=False)
+    video_episodes: int = flag(10, "with --video: the first N closed-loop episodes are written", lo=1, hi=1000,
+                               rerun=False)
 
     def check(self):
         if self.checkpoint is None:
@@ -573,6 +583,13 @@ class EvaluateFlags:
         if self.camera and len(self.camera) > 1:
             raise FlagError("evaluate takes one external camera: give --camera once")
         _report_out(self)
+        if self.video is not None:
+            if self.episodes == 0:
+                raise FlagError("--video records closed-loop episodes, but --episodes is 0")
+            if self.video.exists() and not self.video.is_dir():
+                raise FlagError(f"--video {self.video} is a file; give a folder")
+            if self.video.is_dir() and any(self.video.glob("episode_*.mp4")):
+                raise FlagError(f"--video {self.video} holds episode videos already; give an empty or new folder")
 
 
 @_flags
@@ -581,7 +598,8 @@ class MetaTrainFlags:
     policy stays frozen)."""
 
     baseline: Path = flag(help="a train-baseline run folder (its newest checkpoint) or a round checkpoint")
-    preset: str | None = _preset("smoke (CI-sized), cpu (2 cores, the cpu baseline), paper (K=5, for a GPU)")
+    preset: str | None = _preset("smoke (CI-sized), quick (about a minute, the quick baseline), cpu (2 cores, the cpu "
+                                 "baseline), paper (K=5, for a GPU)")
     config: Path | None = _run_config()
     out: Path | None = flag(None, "run folder (default: runs/meta-PRESET[-camK][-sampled][-seedN])", rerun=False)
     resume: bool = flag(False, "continue the run in --out after its last checkpoint", rerun=False)
@@ -741,11 +759,42 @@ class ReproduceFlags:
                                 + (f" ({', '.join(map(repr, bad))} is not one)" if bad else ""))
 
 
+@_flags
+class ViewFlags:
+    """Replay an episode in MuJoCo's interactive viewer: a stored episode of a dataset, or one closed-loop episode of
+    a policy (needs a display; exit 2 without one)."""
+
+    file: Path | None = flag(None, "a dataset whose episode --episode is replayed (default: none; give it or "
+                                   "--checkpoint)", positional=True, nargs="?")
+    episode: int = flag(0, "the dataset's demo, or the policy's closed-loop episode (its object configuration)", lo=0)
+    checkpoint: Path | None = flag(None, "roll out one closed-loop episode of this run's policy, then replay it "
+                                         "(default: none)")
+    camera: tuple[CameraArg, ...] | None = flag(None, "with --checkpoint: the external camera (default: the one it was "
+                                                      "trained at)", parse=camera_arg, metavar="AZ,EL,DIST,FOVY")
+    seed: int | None = _seed(None, "with --checkpoint: seed of the object configurations (default: the run's "
+                                   "evaluation seed)")
+    speed: float = flag(1.0, "playback speed, x real time", above=0.0, hi=100.0)
+    loop: bool = flag(False, "replay until the window is closed")
+
+    def check(self):
+        if (self.file is None) == (self.checkpoint is None):
+            raise FlagError("give a dataset FILE or --checkpoint RUN (one of them)")
+        if self.file is not None and (self.camera or self.seed is not None):
+            raise FlagError("--camera and --seed apply to --checkpoint; a dataset's episode is replayed as stored")
+        if self.camera and len(self.camera) > 1:
+            raise FlagError("view takes one external camera: give --camera once")
+        from mjx_visuomotor.app.view import display_problem  # no JAX: the check stays instant
+
+        if (problem := display_problem()) is not None:
+            raise NoDisplay(problem)
+
+
 # The command name -> its flags; `cli.build_parser` adds them in this order.
 COMMANDS: dict[str, type] = {
     "scene": SceneFlags, "expert": ExpertFlags, "collect": CollectFlags, "rerender": RerenderFlags,
     "info": InfoFlags, "render-grid": RenderGridFlags, "train-baseline": TrainBaselineFlags,
     "evaluate": EvaluateFlags, "meta-train": MetaTrainFlags, "adapt": AdaptFlags, "reproduce": ReproduceFlags,
+    "view": ViewFlags,
 }
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import pathlib
 
 from mjx_visuomotor.commands import flags
 from mjx_visuomotor.commands.datasets import is_external, plural
@@ -82,6 +83,9 @@ def evaluate_lines(r: dict, tolerance: float) -> list[str]:
         lo, hi = op["accuracy_ci"]
         lines.append(f"on-policy acc.    {op['accuracy']:.3f} [{lo:.3f}, {hi:.3f}]  ({op['correct']}/{op['n']} steps the "
                      f"policy visited, scored against the expert's labels there)")
+    if r.get("videos"):
+        mp4 = [v for v in r["videos"] if v.endswith(".mp4")]
+        lines.append(f"videos            {len(mp4)} MP4s in {pathlib.Path(mp4[0]).parent}")
     return lines
 
 

@@ -347,10 +347,12 @@ def init_state(cfg: TrainConfig) -> TrainState:
 
 def train(cfg: TrainConfig, data_dir: str | os.PathLike, state: TrainState | None = None, *, progress: bool = True,
           log: Callable[[str], None] | None = print,
-          on_round: Callable[[TrainState], None] | None = None) -> TrainState:
+          on_round: Callable[[TrainState], None] | None = None,
+          on_step: Callable[[int, int, dict], None] | None = None) -> TrainState:
     """Run rounds state.next_round .. cfg.rounds - 1 (all of them from `init_state` when state is None), keeping
     the aggregate in `data_dir` (a round file already complete there is reused: it was written by the same
-    parameters before an interruption). on_round(state) is called after every round. Returns the final state."""
+    parameters before an interruption). on_round(state) is called after every round; on_step(round, step in the
+    round, {loss, xyz_error_m, gripper_accuracy}) every `STEP_EVERY` training steps. Returns the final state."""
     from mjx_visuomotor import collect, render
     from mjx_visuomotor.learn import scoring, step as stepm
 
@@ -401,7 +403,8 @@ def train(cfg: TrainConfig, data_dir: str | os.PathLike, state: TrainState | Non
             # 2. train on the aggregate of rounds 0..r
             t0 = time.perf_counter()
             files = [round_file(data_dir, k) for k in range(r + 1)]
-            params, opt_state, fit = fit_round(cfg, train_step, params, opt_state, files, r, k_train, progress)
+            params, opt_state, fit = fit_round(cfg, train_step, params, opt_state, files, r, k_train, progress,
+                                               on_step)
             row.update(fit)
             row["episodes"] = sl.stop
             row["expert_labelled_episodes"] = sl.stop
@@ -430,7 +433,11 @@ def train(cfg: TrainConfig, data_dir: str | os.PathLike, state: TrainState | Non
     return state
 
 
-def fit_round(cfg: TrainConfig, train_step, params, opt_state, files, r: int, k_train, progress: bool):
+STEP_EVERY = 10  # training steps between on_step calls (and progress-bar losses): each reads the loss back
+
+
+def fit_round(cfg: TrainConfig, train_step, params, opt_state, files, r: int, k_train, progress: bool,
+              on_step: Callable[[int, int, dict], None] | None = None):
     """`cfg.epochs` epochs over the aggregate: returns (params, opt_state, row fields)."""
     import jax
 
@@ -452,10 +459,15 @@ def fit_round(cfg: TrainConfig, train_step, params, opt_state, files, r: int, k_
                     compile_s = time.perf_counter() - t0
                 else:
                     times.append(time.perf_counter() - t0)
+                k = e * len(loader) + i
+                if k % STEP_EVERY == 0 and (bar is not None or on_step is not None):
+                    values = {name: float(m[name]) for name in ("loss", "xyz_error_m", "gripper_accuracy")}
+                    if bar is not None:
+                        bar.set_postfix(loss=f"{values['loss']:.4f}")
+                    if on_step is not None:
+                        on_step(r, k, values)
                 if bar is not None:
                     bar.update(1)
-                    if i % 10 == 0:
-                        bar.set_postfix(loss=f"{float(m['loss']):.4f}")
                 interrupt.check()
             _check_finite(epoch_metrics, r, e)
             last_metrics = epoch_metrics

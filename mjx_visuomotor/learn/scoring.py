@@ -265,13 +265,15 @@ def _check_closed_loop(cfg, camera_config, object_configs, seed, batch_size, ima
 def closed_loop_success(params: dict, cfg: policym.PolicyConfig, camera_config: cameras.CameraConfig,
                         object_configs=50, *, seed: int = EVAL_SEED, batch_size: int = 50, image_size: int = 84,
                         n_steps: int | None = None, env=None, renderer=None, render_workers: int | str = "auto",
-                        tolerance: float = TOLERANCE, progress: bool = False) -> dict:
+                        tolerance: float = TOLERANCE, progress: bool = False,
+                        on_rollout: Callable[[rollout.Rollout], None] | None = None) -> dict:
     """Closed-loop task success of the policy alone (beta 0) seen through `camera_config` (the external view).
 
     object_configs: (N, 5) held-out configurations, or an int N: the first N of
     `objects.sample_object_configs(seed)`. Episodes run `batch_size` at a time (episode ids 0..N-1, so an
     episode's reset noise does not depend on its batch), `n_steps` control steps each (default: the episode
-    length). image_size must be the size the policy was trained on. env (default `make_env(EnvConfig())`) and
+    length). on_rollout, if given, is called with every batch's `rollout.Rollout`, its images recorded (episode
+    videos); without it no image is kept. image_size must be the size the policy was trained on. env (default `make_env(EnvConfig())`) and
     renderer (default one of env's scene at image_size) are made, and then closed, here when not given.
     Returns {episodes, successes, success_rate, success_ci, lifted (episodes lifted at any step), lifted_rate,
     lifted_ci, episode_success (list of bool), on_policy (the learner's action against the expert's label at every
@@ -300,8 +302,11 @@ def closed_loop_success(params: dict, cfg: policym.PolicyConfig, camera_config: 
         for b0 in range(0, len(oc), batch_size):
             b1 = min(len(oc), b0 + batch_size)
             res = rollout.rollout(env, renderer, [camera_config], oc[b0:b1], policy=act, params=params, beta=0.0,
-                                  seed=seed, episode_ids=range(b0, b1), n_steps=t_max, record_images=False,
+                                  seed=seed, episode_ids=range(b0, b1), n_steps=t_max,
+                                  record_images=on_rollout is not None,
                                   on_step=None if bar is None else lambda t, nb=b1 - b0: bar.update(nb))
+            if on_rollout is not None:
+                on_rollout(res)
             success.append(res.success[:, -1])
             lifted.append(res.lifted.any(axis=1))
             learner, labels = res.learner_actions.reshape(-1, 4), res.actions.reshape(-1, 4)
@@ -365,7 +370,8 @@ class Score:
 def score(params: dict, cfg: policym.PolicyConfig, camera_config: cameras.CameraConfig, *, heldout=None,
           object_configs=None, seed: int = EVAL_SEED, env=None, renderer=None, accuracy_batch: int = 128,
           rollout_batch: int = 50, image_size: int = 84, tolerance: float = TOLERANCE,
-          render_workers: int | str = "auto", progress: bool = False) -> Score:
+          render_workers: int | str = "auto", progress: bool = False,
+          on_rollout: Callable[[rollout.Rollout], None] | None = None) -> Score:
     """Both metrics of `params` seen through `camera_config`: action accuracy on `heldout` (a path or paths; None:
     skip) in batches of `accuracy_batch`, closed loop on `object_configs` ((N, 5) or a count N drawn from `seed`;
     None: skip) in rollout batches of `rollout_batch`. env: the env to roll out in (made, and closed, here when
@@ -386,5 +392,6 @@ def score(params: dict, cfg: policym.PolicyConfig, camera_config: cameras.Camera
         image_size=image_size, progress=progress)
     closed = None if object_configs is None else closed_loop_success(
         params, cfg, camera_config, object_configs, seed=seed, batch_size=rollout_batch, image_size=image_size,
-        env=env, renderer=renderer, render_workers=render_workers, tolerance=tolerance, progress=progress)
+        env=env, renderer=renderer, render_workers=render_workers, tolerance=tolerance, progress=progress,
+        on_rollout=on_rollout)
     return Score(accuracy, closed)

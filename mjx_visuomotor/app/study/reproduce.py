@@ -36,7 +36,8 @@ configurations to every arm.
 
 Run folder: config.json, baseline/ (and baseline-randomized/), meta-cam<K>/ (or meta/, meta-randomized/),
 cells/cam<camera>-<arm>-n<N>-s<seed>.json, work/ (a cell in progress, shared episodes), results.csv, results.json,
-summary.csv, figure2.png, report.md (and steps.csv, steps.png).
+summary.csv, figure2.png, report.md (and steps.csv, steps.png), videos/ (one closed-loop episode as MP4 + GIF: the
+baseline camera, zero shot at each adapted camera, each arm there at the largest N, seed 0).
 """
 
 from __future__ import annotations
@@ -278,6 +279,7 @@ class StudyLayout:
     summary_csv = property(lambda self: self.root / "summary.csv")
     figure = property(lambda self: self.root / "figure2.png")
     report = property(lambda self: self.root / "report.md")
+    videos = property(lambda self: self.root / "videos")
 
     def meta(self, key: int | str) -> pathlib.Path:
         """A canonical held-out camera's meta run (meta-camK), or a sampled study's ("meta", "meta-randomized")."""
@@ -540,19 +542,35 @@ def run_cell(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, say
     t0 = time.perf_counter()
     acfg = dataclasses.replace(cfg.adapt, episodes=cell.episodes, seed=cell.seed)
     heldout = _heldout(cfg, layout, state, cell.camera)
+    videos = _videos(cfg, layout, cell)
     if cell.arm in (ZERO_SHOT, RANDOMIZED_ZERO_SHOT):
         base = state["rbase" if cell.arm == RANDOMIZED_ZERO_SHOT else "base"]
         acfg = dataclasses.replace(acfg, eval_episodes=cfg.zero_shot_eval_episodes)
-        row = _adapt_row(cell, adaptation.adapt(base, camera, acfg, arm="none", heldout=heldout))
+        row = _adapt_row(cell, adaptation.adapt(base, camera, acfg, arm="none", heldout=heldout, videos=videos))
     elif cell.arm == "scratch":
         row = _scratch(cfg, layout, state, cell, acfg, heldout)
     else:
-        row = _adapt_cell(cfg, layout, state, cell, acfg, camera, heldout)
+        row = _adapt_cell(cfg, layout, state, cell, acfg, camera, heldout, videos)
     row["seconds"] = round(time.perf_counter() - t0, 2)
     return row
 
 
-def _adapt_cell(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, acfg, camera, heldout) -> dict:
+def _videos(cfg: StudyConfig, layout: StudyLayout, cell: Cell):
+    """The episode video a cell writes (videos/cam<K>-<arm>-n<N>-episode_000_<outcome>.mp4 and a GIF), or None: the
+    baseline system at the baseline camera and zero shot at every adapted camera, and each adaptation arm at the
+    largest N, seed 0 (one closed-loop episode each: what a reader watches to see the drop and the recovery)."""
+    from mjx_visuomotor.figures import video
+
+    zero = cell.arm in (ZERO_SHOT, RANDOMIZED_ZERO_SHOT) and (cell.camera == 0 or cell.camera in cfg.adapted_cameras)
+    adapted = cell.arm != "scratch" and cell.episodes == max(cfg.episodes) and cell.seed == 0
+    if not (zero or adapted):
+        return None
+    title = f"{camera_label(cell.camera)}, {cell.arm}" + (f", N = {cell.episodes}" if cell.episodes else "")
+    return video.EpisodeVideos(layout.videos, 1, title=title, prefix=f"cam{cell.camera}-{cell.arm}-n{cell.episodes}-")
+
+
+def _adapt_cell(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, acfg, camera, heldout,
+                videos=None) -> dict:
     """A fine-tune / MAML cell: which baseline, which start and which rule the arm means (ARMS), on the new
     episodes every arm of this (camera, N, seed) shares (rendered once into work/)."""
     randomized = cell.arm.startswith("randomized")
@@ -568,7 +586,7 @@ def _adapt_cell(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, 
         acfg = dataclasses.replace(acfg, snapshots=tuple(k for k in cfg.steps_grid if k < acfg.steps))
     data_path = layout.work / f"adapt-cam{cell.camera}-n{cell.episodes}-s{cell.seed}.hdf5"
     res = adaptation.adapt(base, camera, acfg, arm=arm, meta_params=None if m is None else m.meta_params,
-                           heldout=heldout, data_path=data_path)
+                           heldout=heldout, data_path=data_path, videos=videos)
     row = _adapt_row(cell, res)
     row.update(final_loss=res["loss_last"], loss_first=res["loss_first"])
     if cfg.extended_rows:  # fields a canonical study without a steps grid does not write (its CSV stays as it was)

@@ -1,0 +1,69 @@
+"""quick: README's main job, the paper's result in miniature in about ten minutes on 2 cores from a fresh clone.
+
+A small ResNet (3 stages of one BasicBlock at width 8, 64 px frames) learns pick-and-place by BC + DAgger, is
+scored at its own camera and zero shot at held-out canonical camera 1 (40 degrees of azimuth away), and its
+external encoder is then adapted there from N = 5 and 10 new episodes (fine-tuning, and from the MAML start
+meta-learned with camera 1 left out). It is sized by wall time: every field below says what it costs.
+"""
+
+from __future__ import annotations
+
+from mjx_visuomotor.app.meta_train import MetaTrainConfig
+from mjx_visuomotor.app.study.reproduce import StudyConfig
+from mjx_visuomotor.learn import adapt, meta, nets, policy
+from mjx_visuomotor.learn.dagger import LinearBeta, TrainConfig
+
+
+def baseline() -> TrainConfig:
+    return TrainConfig(
+        policy=policy.PolicyConfig(
+            encoder=nets.EncoderConfig(
+                width=8,  # stage widths 8, 16, 32
+                groups=8,  # GroupNorm groups = the first stage's channels
+                stage_sizes=(1, 1, 1),  # 3 stages of one BasicBlock: a 4x4 map at 64 px, never 2x2
+                head="spatial_softmax",  # the cpu preset's head: keypoints keep where the cube is
+                keypoints=16,  # 16 keypoints -> 32 features per camera
+            ),
+        ),
+        image_size=64,  # 64 px: a 27 ms two-encoder step at batch 32 on 2 cores (84 px: 112 ms at batch 64)
+        demos=30,  # round 0: BC on 30 expert episodes
+        rounds=4,  # then 3 DAgger rounds
+        episodes_per_round=15,  # of 15 rollouts each (75 expert-labelled episodes in all)
+        epochs=12,  # 12 passes over the growing aggregate per round
+        batch_size=32,  # small batches: more steps in the same time
+        heldout_episodes=5,  # action accuracy on 5 held-out expert episodes (400 steps)
+        eval_episodes=50,  # closed loop on 50 held-out configurations after every round
+        beta=LinearBeta(3),  # beta 1, 0.67, 0.33, 0: the last round is all learner
+        keep_checkpoints=1,  # only the final round's checkpoint
+        lr_schedule="cosine",  # the cpu preset's schedule
+    )
+
+
+def meta_train() -> MetaTrainConfig:
+    return MetaTrainConfig(
+        meta=meta.MetaConfig(
+            inner_steps=1,  # K = 1: second-order MAML through one inner step
+            meta_batch=4,  # the 4 training cameras (canonical 2-5) per meta-step
+            support=32,  # 32 support states per task
+            query=32,  # 32 query states per task
+            meta_steps=150,  # about a minute on 2 cores
+            eval_every=50,  # held-out camera loss and a checkpoint every 50 meta-steps
+        ),
+        episodes=20,  # the paper's 20 canonical trajectories, re-rendered from every camera
+    )
+
+
+def study() -> StudyConfig:
+    return StudyConfig(
+        train=baseline(),  # the baseline above (and the scratch arm's recipe)
+        meta=meta_train(),  # camera 1 left out
+        heldout_cameras=(1,),  # one held-out camera: 90 degrees of azimuth against the baseline's 50
+        episodes=(5, 10),  # N = 5 and 10 new episodes
+        seeds=1,  # one seed per cell: time goes to 50 closed-loop episodes a cell instead
+        arms=("finetune", "maml"),  # scratch from <= 10 episodes scores 0 (the cpu study) and costs a training run
+        adapt=adapt.AdaptConfig(
+            steps=100,  # 100 clipped-Adam steps per adaptation
+            eval_episodes=50,  # 50 closed-loop episodes per cell (Wilson interval about +-0.13)
+        ),
+        zero_shot_episodes=50,  # 50 closed-loop episodes per canonical camera
+    )
