@@ -358,6 +358,13 @@ MUTATIONS = {
                               r"camera 'external_0' has no entry in camera_configs"),
     "total mismatch": (lambda f: f["data"].attrs.modify("total", 99), r"'total' is 99 but demos hold 12"),
     "bad success attr": (lambda f: f["data/demo_0"].attrs.__setitem__("success", 1), r"attribute 'success' must be bool"),
+    "wrong rewards dtype": (lambda f: _replace(f, "data/demo_1/rewards", np.zeros(4, np.float32)),
+                            r"data/demo_1/rewards: expected dtype float64, got float32"),
+    "mismatched dones length": (lambda f: _replace(f, "data/demo_2/dones", np.zeros(3, np.int64)),
+                                r"data/demo_2/dones: length 3 does not match num_samples=5"),
+    "mask names no demo": (lambda f: _replace(f, "mask/valid", np.array([b"demo_1", b"demo_9"])),
+                           r"mask/valid: names \['demo_9'\], not demos of this file \(demo_0 .. demo_2\)"),
+    "mask not names": (lambda f: _replace(f, "mask/train", np.arange(3)), r"mask/train: expected a 1-D dataset of demo"),
 }
 
 
@@ -377,6 +384,78 @@ def test_robomimic_mask_group_tolerated(valid_file):
     with h5py.File(valid_file, "r+") as f:
         f["data/mask/train"] = np.array([b"demo_0", b"demo_1"])
     assert D.validate_dataset(valid_file).num_episodes == 3
+
+
+# --- robomimic's fields ---------------------------------------------------------------------
+
+
+def _names(ds) -> list[str]:
+    return [b.decode() for b in ds[()]]
+
+
+def test_writers_add_robomimics_rewards_dones_and_masks(valid_file):
+    """rewards = success (r(s')), dones = the last step, mask/train + mask/valid at the file's root (robomimic's
+    place); ENV_ARGS here lack robomimic's env keys, which `conventions` names."""
+    with h5py.File(valid_file, "r") as f:
+        for i, T in enumerate((3, 4, 5)):
+            g = f[f"data/demo_{i}"]
+            assert g["rewards"].dtype == np.float64 and g["dones"].dtype == np.int64 and g["rewards"].fletcher32
+            np.testing.assert_array_equal(g["rewards"][()], g["success"][()].astype(float))
+            assert g["dones"][()].tolist() == [0] * (T - 1) + [1]
+        assert _names(f["mask/train"]) == ["demo_0", "demo_2"] and _names(f["mask/valid"]) == ["demo_1"]
+    assert D.conventions(valid_file)["robomimic"] == {
+        "meets": False, "missing": ["env_args.env_name", "env_args.type", "env_args.env_kwargs"]}
+    D.validate_dataset(valid_file, deep=True)
+
+
+@pytest.mark.parametrize("n,valid", [(0, []), (1, []), (2, [1]), (3, [1]), (14, [7]), (15, [3, 11]),
+                                     (20, [5, 15]), (25, [4, 12, 20])])
+def test_the_train_valid_split_is_a_fixed_tenth_evenly_spaced(n, valid):
+    masks = D.split_masks(n)
+    assert masks["valid"] == [D.demo_name(i) for i in valid]
+    assert masks["train"] == [D.demo_name(i) for i in range(n) if i not in valid]
+
+
+def strip_robomimic_fields(path) -> None:
+    """What a file written before robomimic's fields were added holds: no rewards, dones, masks or env keys."""
+    with h5py.File(path, "r+") as f:
+        for name in f["data"]:
+            for key in ("rewards", "dones"):
+                del f["data"][name][key]
+        del f["mask"]
+        env = {k: v for k, v in json.loads(f["data"].attrs["env_args"]).items()
+               if k not in ("env_name", "type", "env_kwargs")}
+        f["data"].attrs["env_args"] = json.dumps(env)
+
+
+def test_an_older_file_still_validates_and_loads_and_appending_adds_the_derived_fields(valid_file, tmp_path):
+    before = [D.read_episode(valid_file, i) for i in range(3)]
+    strip_robomimic_fields(valid_file)
+    info = D.validate_dataset(valid_file, deep=True)
+    assert info.num_episodes == 3 and info.total == 12
+    assert all(_episodes_equal(D.read_episode(valid_file, i), before[i]) for i in range(3))
+    with DemoLoader(valid_file, CAMERAS, batch_size=4, seed=0, prefetch=0, as_numpy=True) as loader:
+        assert len(next(iter(loader))["actions"]) == 4
+    assert D.conventions(valid_file)["robomimic"]["missing"] == [
+        "rewards", "dones", "env_args.env_name", "env_args.type", "env_args.env_kwargs", "mask/train", "mask/valid"]
+    D.append_episodes(valid_file, [make_episode(T=2, demo=3)])
+    with h5py.File(valid_file, "r") as f:
+        for i in range(4):
+            g = f[f"data/demo_{i}"]
+            np.testing.assert_array_equal(g["rewards"][()], g["success"][()].astype(float))
+            assert g["dones"][()].tolist() == [0] * (len(g["success"]) - 1) + [1]
+        assert _names(f["mask/train"]) == ["demo_0", "demo_1", "demo_3"] and _names(f["mask/valid"]) == ["demo_2"]
+    assert D.conventions(valid_file)["robomimic"]["missing"] == ["env_args.env_name", "env_args.type",
+                                                                 "env_args.env_kwargs"]
+    D.validate_dataset(valid_file, deep=True)
+
+
+def test_appending_keeps_other_filter_keys(valid_file):
+    with h5py.File(valid_file, "r+") as f:
+        f["mask/successes"] = np.array([b"demo_0", b"demo_2"])
+    D.append_episodes(valid_file, [make_episode(demo=3)])
+    with h5py.File(valid_file, "r") as f:
+        assert _names(f["mask/successes"]) == ["demo_0", "demo_2"] and _names(f["mask/valid"]) == ["demo_2"]
 
 
 def test_deep_validation_detects_bit_flip(valid_file):
@@ -409,6 +488,7 @@ def test_dataset_summary(valid_file):
         "hand": {"config": CAMERA_CONFIGS["hand"], "height": 6, "width": 8, "frames": 16}}
     assert s["env_args"] == ENV_ARGS and s["state_spec"] == D.DEFAULT_STATE_SPEC and s["state_dim"] == S
     assert s["bytes_on_disk"] == valid_file.stat().st_size
+    assert s["conventions"] == D.conventions(valid_file) and s["conventions"]["robomimic"]["meets"] is False
     json.dumps(s)  # CLI-printable
 
 

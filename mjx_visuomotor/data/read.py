@@ -1,4 +1,5 @@
-"""Reading and validating datasets: `validate_dataset`, `open_dataset`, `read_episode`, `dataset_summary`."""
+"""Reading and validating datasets: `validate_dataset`, `open_dataset`, `read_episode`, `dataset_summary`,
+`conventions` (which of robomimic's fields a file carries)."""
 
 from __future__ import annotations
 
@@ -13,8 +14,8 @@ import h5py
 import numpy as np
 
 from mjx_visuomotor.data.schema import *  # noqa: F403 - the layout names
-from mjx_visuomotor.data.schema import (_DEMO_MEMBERS, _DEMO_RE, _IMAGE_DTYPE, _OBS_LOW_DIM, _check_camera_config,
-                                        _is_int, _shape_doc)
+from mjx_visuomotor.data.schema import (_DEMO_MEMBERS, _DEMO_RE, _IMAGE_DTYPE, _OBS_LOW_DIM, _STEP_SIGNALS,
+                                        _check_camera_config, _is_int, _shape_doc)
 
 
 @dataclass(frozen=True)
@@ -170,6 +171,9 @@ def _inspect_unprefixed(f: h5py.File, path: str) -> DatasetInfo:
                 raise DatasetError(f"{where}/{member}: unexpected member")
         if OBS_GROUP not in g or not isinstance(g[OBS_GROUP], h5py.Group):
             raise DatasetError(f"{where}/{OBS_GROUP}: missing group")
+        for key, dtype in _STEP_SIGNALS.items():  # optional: older files have none
+            if key in g:
+                _dataset(g, key, where, dtype, (), "(T,)", T)
         for name, spec in FIELDS.items():
             ds = _dataset(g, spec.key, where, spec.dtype, spec.trailing, _shape_doc(spec.trailing_doc), T)
             if name == STATES:
@@ -199,8 +203,30 @@ def _inspect_unprefixed(f: h5py.File, path: str) -> DatasetInfo:
         num_samples.append(T)
     if total != sum(num_samples):
         raise DatasetError(f"{DATA_GROUP}: attribute {ATTR_TOTAL!r} is {total} but demos hold {sum(num_samples)} samples")
+    _filter_keys(f, len(indices))
     return DatasetInfo(path, version, env_args, camera_configs, state_spec, cameras or (), image_shapes, state_dim,
                        tuple(num_samples), tuple(rounds), tuple(successes))
+
+
+def _filter_keys(f: h5py.File, n: int) -> dict[str, list[str]]:
+    """The root `mask` group's filter keys {key: demo names}, each checked to be 1-D bytes naming demos of the
+    file; {} when there is none (an older file). Reads the names (a few bytes per demo)."""
+    if MASK_GROUP not in f:
+        return {}
+    if not isinstance(f[MASK_GROUP], h5py.Group):
+        raise DatasetError(f"{MASK_GROUP}: expected a group of filter keys, got a {type(f[MASK_GROUP]).__name__}")
+    keys = {}
+    for key, ds in f[MASK_GROUP].items():
+        where = f"{MASK_GROUP}/{key}"
+        if not isinstance(ds, h5py.Dataset) or ds.ndim != 1 or ds.dtype.kind != "S":
+            raise DatasetError(f"{where}: expected a 1-D dataset of demo names (bytes), got "
+                               f"{getattr(ds, 'dtype', type(ds).__name__)} {getattr(ds, 'shape', '')}")
+        names = [b.decode("ascii", "replace") for b in ds[()]]
+        bad = [name for name in names if not (_DEMO_RE.match(name) and int(name[len(DEMO_PREFIX):]) < n)]
+        if bad:
+            raise DatasetError(f"{where}: names {bad[:3]}, not demos of this file (demo_0 .. demo_{n - 1})")
+        keys[key] = names
+    return keys
 
 
 def _deep_check(f: h5py.File, info: DatasetInfo) -> None:
@@ -216,7 +242,8 @@ def _deep_check(f: h5py.File, info: DatasetInfo) -> None:
 def _deep_check_unwrapped(f: h5py.File, info: DatasetInfo) -> None:
     for i in range(info.num_episodes):
         g = f[DATA_GROUP][demo_name(i)]
-        keys = [spec.key for spec in FIELDS.values()] + [f"{OBS_GROUP}/{image_key(c)}" for c in info.cameras]
+        keys = ([spec.key for spec in FIELDS.values()] + [k for k in _STEP_SIGNALS if k in g]
+                + [f"{OBS_GROUP}/{image_key(c)}" for c in info.cameras])
         for key in keys:
             where = f"{info.path}: {DATA_GROUP}/{demo_name(i)}/{key}"
             ds = g[key]
@@ -297,11 +324,41 @@ def find_cameras(source: str | os.PathLike | DatasetInfo, config: Any, *, atol: 
     return tuple(c for c in names if not camera_config_diff(info.camera_configs[c], wanted, atol=atol))
 
 
+def conventions(path: str | os.PathLike) -> dict:
+    """Which outside conventions a valid file meets: {"robomimic": {"meets": bool, "missing": [what it lacks]}}.
+
+    robomimic's: per-step `rewards` and `dones` in every demo, `env_args` with env_name (str), type (int) and
+    env_kwargs (dict), `num_samples` and `total` (always there), and the filter keys `mask/train`, `mask/valid`.
+    Files written before these were added lack some; `append_episodes` adds the derived ones.
+    """
+    path = os.fspath(path)
+    with _open_h5(path) as f:
+        info = _inspect(f, path)
+        try:
+            data = f[DATA_GROUP]
+            have = {key: sum(key in data[demo_name(i)] for i in range(info.num_episodes)) for key in _STEP_SIGNALS}
+            masks = _filter_keys(f, info.num_episodes)
+        except H5_ERRORS as e:
+            raise DatasetError(f"{path}: damaged HDF5 structure ({type(e).__name__}: {e})") from None
+    missing = [key if k == 0 else f"{key} ({info.num_episodes - k} of {info.num_episodes} demos)"
+               for key, k in have.items() if k < info.num_episodes]
+    kinds = {"env_name": str, "type": int, "env_kwargs": dict}
+    for key in ROBOMIMIC_ENV_KEYS:
+        value = info.env_args.get(key)
+        if key not in info.env_args:
+            missing.append(f"env_args.{key}")
+        elif not isinstance(value, kinds[key]) or isinstance(value, bool):
+            missing.append(f"env_args.{key} (a {type(value).__name__}, not {kinds[key].__name__})")
+    missing += [f"{MASK_GROUP}/{key}" for key in (MASK_TRAIN, MASK_VALID) if key not in masks]
+    return {"robomimic": {"meets": not missing, "missing": missing}}
+
+
 def dataset_summary(path: str | os.PathLike) -> dict:
     """What `mjxv info FILE` shows, as a JSON-serialisable dict (validates the layout, reads no bulk data).
 
     Per camera (every entry of camera_configs) its stored config, frame size and frame count; episodes and
-    success rate per DAgger round; env_args (backend, model_hash, control_hz, ...); state_spec; bytes on disk.
+    success rate per DAgger round; env_args (backend, model_hash, control_hz, ...); state_spec; bytes on disk;
+    the `conventions` it meets.
     """
     path = os.fspath(path)
     info = validate_dataset(path)
@@ -327,6 +384,7 @@ def dataset_summary(path: str | os.PathLike) -> dict:
         "state_spec": info.state_spec,
         "state_dim": info.state_dim,
         "bytes_on_disk": os.path.getsize(path),
+        "conventions": conventions(path),
     }
 
 

@@ -1,17 +1,22 @@
 """Dataset schema: the HDF5 layout (one name per concept), the in-memory `Episode`, `DatasetError`.
 
 Expert demos and DAgger rounds live in one HDF5 file per dataset, laid out by robomimic's
-conventions (``data/demo_<i>/obs/<key>``, ``actions``, ``states``, ``num_samples``, ``total``,
-JSON ``env_args``, uint8 HWC ``*_image`` obs); it stores no ``rewards``/``dones``, which some of
-robomimic's offline-RL algorithms read.
+conventions (``data/demo_<i>/obs/<key>``, ``actions``, ``rewards``, ``dones``, ``states``,
+``num_samples``, ``total``, JSON ``env_args`` with ``env_name``/``type``/``env_kwargs``, uint8 HWC
+``*_image`` obs, ``mask/train`` and ``mask/valid`` filter keys), so robomimic's own `SequenceDataset`
+reads a file as it is (tests/test_ecosystem.py). `read.conventions` says which of robomimic's fields
+a file carries; files written before they were added (no rewards, dones, masks or robomimic env keys)
+still validate and load, and `append_episodes` adds the derived ones (rewards, dones, masks) to them.
 
 Layout, schema_version 1 (every name below is a module-level constant; use those, not literals)::
 
     data/                                   group
       .attrs schema_version  int            SCHEMA_VERSION; readers reject other versions
       .attrs env_args        str (JSON)     env metadata: control_hz, substeps, episode_length,
-                                            backend, model hash, ... (free-form dict; robomimic's
-                                            env tooling additionally expects env_name/type/env_kwargs)
+                                            backend, model hash, ... (a dict), and robomimic's keys:
+                                            env_name (str), type (int, ROBOMIMIC_ENV_TYPE),
+                                            env_kwargs (dict: the EnvConfig to rebuild the env);
+                                            older files lack the robomimic keys (see below)
       .attrs camera_configs  str (JSON)     {camera name: config dict}, one entry per image camera
                                             at least (e.g. external_0..external_5, hand); if a config
                                             has int "height"/"width", the images must match them
@@ -27,18 +32,50 @@ Layout, schema_version 1 (every name below is a module-level constant; use those
         obs/ee_pos           float32 (T, 3)        end-effector position (m)
         obs/gripper          float32 (T, 1)        gripper opening (m)
         actions              float32 (T, 4)        expert label: ee target xyz + gripper closed 0/1
+        rewards              float64 (T,)          sparse reward r(s'): 1.0 where success[t], else 0.0
+        dones                int64   (T,)          1 at t = T-1 only, else 0 (see below)
         executed_actions     float32 (T, 4)        what ran: the learner's / noisy action
         states               float64 (T, S)        opaque simulator state (see state_spec), enough
                                                    to re-render; S is fixed within a file
         success              bool    (T,)
         lifted               bool    (T,)
-      mask/                                 optional robomimic filter keys; ignored
+      mask/                                 older files' misplaced filter keys: tolerated, ignored
+    mask/                                   robomimic filter keys (the file's root, as robomimic reads them)
+      train                  bytes   (n_train,)    demo names, b"demo_<i>", in index order
+      valid                  bytes   (n_valid,)    the rest: VALID_FRACTION of the demos (`split_masks`)
+      <key>                  bytes   (k,)          any other filter key a user adds: kept, names checked
+
+Optional members: ``rewards``, ``dones`` and the root ``mask`` group are written by every writer since
+they were added, but a file without them (an older one) is still valid; when present they are checked
+(dtype, shape, demo names). In ``env_args`` the robomimic keys are likewise optional.
 
 Per-step alignment (t = 0 .. T-1 within a demo): ``obs/*`` and ``states`` at index t are observed
 BEFORE action t is executed; ``actions[t]`` is the expert's clean label at that state and
 ``executed_actions[t]`` the action that actually ran from it (the learner's, or a noisy expert's);
 ``success[t]`` and ``lifted[t]`` are measured AFTER step t. So (obs[t], actions[t]) is a
 behaviour-cloning pair and ``states[t + 1]`` is the result of ``executed_actions[t]``.
+
+robomimic's fields, and why these values:
+
+* ``rewards[t] = float(success[t])``: the task's sparse reward for the transition out of step t (robomimic's
+  ``r(s')``, what robosuite's pick-and-place tasks give without reward shaping), from the per-step success the
+  file already stores, so it is defined for every demo, old or new, expert or DAgger.
+* ``dones[t] = 1`` only at the demo's last step (robomimic's ``dataset_states_to_obs --done_mode 1``): our
+  episodes run a fixed length and go on after success, so the only end is the last step. ``done_mode 0`` or
+  ``2`` (also done on success) is ``dones | rewards``.
+* ``mask/train``, ``mask/valid``: of n demos, ``n_valid = round(VALID_FRACTION * n)`` but at least 1 (0 when
+  n = 1) are valid, evenly spaced over the indices (``floor((k + 1/2) n / n_valid)``, k = 0 .. n_valid-1); the
+  rest train. No random draw: the split is the same on every machine and version. It covers the whole file, so
+  appending (n changes) recomputes it; other filter keys are kept.
+* ``env_args["type"] = ROBOMIMIC_ENV_TYPE = 0``: robomimic's ``EnvType`` numbers its env classes from 1
+  (ROBOSUITE_TYPE = 1, GYM_TYPE = 2, IG_MOMART_TYPE = 3); this env is none of them. Claiming one would send
+  ``env_name``/``env_kwargs`` to ``robosuite.make`` or ``gym.make``; with 0 robomimic's dataset tools
+  (`SequenceDataset`, `FileUtils.get_env_metadata_from_dataset`, training without rollouts) read the file and
+  its env factory refuses, rather than building another env. ``env_name`` names this one
+  (``sim.env.ENV_NAME``); ``env_kwargs`` is ``EnvConfig`` as keyword arguments (``EnvConfig.from_kwargs``).
+* Not written: ``next_obs/`` (robomimic loads it when ``hdf5_load_next_obs`` is on, its default, which
+  BC does not need: set ``config.train.hdf5_load_next_obs = False``, or `SequenceDataset(load_next_obs=False)`);
+  it would double the images, and ``obs[t + 1]`` is the next observation anyway.
 
 Camera identity: a stored camera name is bound to its entry in ``camera_configs``. External cameras
 store the look-at fields ``target, distance, azimuth, elevation, roll, fovy`` (as
@@ -71,7 +108,7 @@ has the file open keeps its old snapshot after a replace.
 
 from __future__ import annotations
 
-__all__ = ['HAND', 'EXTERNAL_NAME_RE', 'external_name', 'external_index', 'ACTIONS', 'ACTION_DIM', 'ATTR_CAMERA_CONFIGS', 'ATTR_COMMANDS', 'ATTR_EPISODE_CAMERAS', 'ATTR_ENV_ARGS', 'ATTR_NUM_SAMPLES', 'ATTR_OBJECT_CONFIG', 'ATTR_OBJECT_CONFIG_ID', 'ATTR_ROUND', 'ATTR_SCHEMA_VERSION', 'ATTR_STATE_SPEC', 'ATTR_SUCCESS', 'ATTR_TOTAL', 'CONFIG_ATOL', 'COMPRESSIONS', 'RESOLUTION_KEYS', 'DATA_GROUP', 'DEFAULT_STATE_SPEC', 'DEMO_PREFIX', 'DatasetError', 'EE_POS', 'EE_POS_DIM', 'EXECUTED_ACTIONS', 'Episode', 'camera_config_diff', 'camera_config_dict', 'FIELDS', 'GRIPPER', 'GRIPPER_DIM', 'IMAGE_CHANNELS', 'IMAGE_SUFFIX', 'LIFTED', 'MASK_GROUP', 'OBS_GROUP', 'SCHEMA_VERSION', 'STATES', 'SUCCESS', 'SUPPORTED_SCHEMA_VERSIONS', 'demo_name', 'image_key']
+__all__ = ['HAND', 'EXTERNAL_NAME_RE', 'external_name', 'external_index', 'ACTIONS', 'ACTION_DIM', 'ATTR_CAMERA_CONFIGS', 'ATTR_COMMANDS', 'ATTR_EPISODE_CAMERAS', 'ATTR_ENV_ARGS', 'ATTR_NUM_SAMPLES', 'ATTR_OBJECT_CONFIG', 'ATTR_OBJECT_CONFIG_ID', 'ATTR_ROUND', 'ATTR_SCHEMA_VERSION', 'ATTR_STATE_SPEC', 'ATTR_SUCCESS', 'ATTR_TOTAL', 'DONES', 'MASK_TRAIN', 'MASK_VALID', 'REWARDS', 'ROBOMIMIC_ENV_KEYS', 'ROBOMIMIC_ENV_TYPE', 'VALID_FRACTION', 'split_masks', 'step_dones', 'step_rewards', 'CONFIG_ATOL', 'COMPRESSIONS', 'RESOLUTION_KEYS', 'DATA_GROUP', 'DEFAULT_STATE_SPEC', 'DEMO_PREFIX', 'DatasetError', 'EE_POS', 'EE_POS_DIM', 'EXECUTED_ACTIONS', 'Episode', 'camera_config_diff', 'camera_config_dict', 'FIELDS', 'GRIPPER', 'GRIPPER_DIM', 'IMAGE_CHANNELS', 'IMAGE_SUFFIX', 'LIFTED', 'MASK_GROUP', 'OBS_GROUP', 'SCHEMA_VERSION', 'STATES', 'SUCCESS', 'SUPPORTED_SCHEMA_VERSIONS', 'demo_name', 'image_key']
 
 import json
 import re
@@ -90,7 +127,10 @@ SUPPORTED_SCHEMA_VERSIONS = frozenset({1})
 DATA_GROUP = "data"
 DEMO_PREFIX = "demo_"
 OBS_GROUP = "obs"
-MASK_GROUP = "mask"  # robomimic filter keys; tolerated, not written
+MASK_GROUP = "mask"  # robomimic filter keys, at the file's root (older files' `data/mask` is tolerated, ignored)
+MASK_TRAIN = "train"
+MASK_VALID = "valid"
+VALID_FRACTION = 0.1  # of the demos in mask/valid (robomimic's split_train_val default)
 IMAGE_SUFFIX = "_image"
 
 # File-level attributes of `data`.
@@ -102,6 +142,10 @@ ATTR_TOTAL = "total"
 # Optional: JSON list of the `mjxv` invocations that wrote the file, oldest first ({"command": name, "args":
 # {flag dest: value}}): what `mjxv collect --config FILE` / `mjxv rerender --config FILE` re-run.
 ATTR_COMMANDS = "mjxv_commands"
+
+# robomimic's keys in env_args, and the `type` this env records (none of robomimic's EnvType values: see above).
+ROBOMIMIC_ENV_KEYS = ("env_name", "type", "env_kwargs")
+ROBOMIMIC_ENV_TYPE = 0
 
 # Demo-level attributes of `data/demo_<i>`.
 ATTR_NUM_SAMPLES = "num_samples"
@@ -121,6 +165,9 @@ EXECUTED_ACTIONS = "executed_actions"
 STATES = "states"
 SUCCESS = "success"
 LIFTED = "lifted"
+# Per-step, robomimic's, derived from `success` (`step_rewards`, `step_dones`); not `Episode` fields.
+REWARDS = "rewards"
+DONES = "dones"
 
 EE_POS_DIM = 3
 GRIPPER_DIM = 1
@@ -158,6 +205,26 @@ def demo_name(i: int) -> str:
     return f"{DEMO_PREFIX}{i}"
 
 
+def step_rewards(success: np.ndarray) -> np.ndarray:
+    """The demo's `rewards`: 1.0 where the task is solved after step t (`success[t]`), else 0.0; float64 (T,)."""
+    return np.asarray(success, dtype=bool).astype(np.float64)
+
+
+def step_dones(T: int) -> np.ndarray:
+    """The demo's `dones`: 1 at its last step, else 0; int64 (T,)."""
+    dones = np.zeros(T, np.int64)
+    dones[-1:] = 1
+    return dones
+
+
+def split_masks(n: int) -> dict[str, list[str]]:
+    """`mask/train` and `mask/valid` of a file of n demos: demo names, valid evenly spaced (see above)."""
+    n_valid = 0 if n < 2 else max(1, int(VALID_FRACTION * n + 0.5))
+    valid = {int((k + 0.5) * n / n_valid) for k in range(n_valid)}
+    return {MASK_TRAIN: [demo_name(i) for i in range(n) if i not in valid],
+            MASK_VALID: [demo_name(i) for i in sorted(valid)]}
+
+
 @dataclass(frozen=True)
 class _FieldSpec:
     """Where a per-step array lives in a demo group and what it must look like."""
@@ -182,7 +249,9 @@ FIELDS: Mapping[str, _FieldSpec] = types.MappingProxyType(
 )
 _IMAGE_DTYPE = np.dtype(np.uint8)
 _DEMO_RE = re.compile(rf"^{DEMO_PREFIX}(0|[1-9][0-9]*)$")
-_DEMO_MEMBERS = frozenset({OBS_GROUP} | {spec.key for spec in FIELDS.values() if "/" not in spec.key})
+_DEMO_MEMBERS = frozenset({OBS_GROUP, REWARDS, DONES} | {spec.key for spec in FIELDS.values() if "/" not in spec.key})
+# The optional per-step datasets (T,) and their dtypes.
+_STEP_SIGNALS = types.MappingProxyType({REWARDS: np.dtype(np.float64), DONES: np.dtype(np.int64)})
 _OBS_LOW_DIM = frozenset(spec.key.split("/", 1)[1] for spec in FIELDS.values() if "/" in spec.key)
 
 

@@ -73,6 +73,37 @@ def _write_demo(data: h5py.Group, i: int, ep: Episode, image_kwargs: dict) -> No
         obs.create_dataset(image_key(camera), data=img, chunks=(1, *img.shape[1:]), fletcher32=True, **image_kwargs)
     for name, spec in FIELDS.items():
         g.create_dataset(spec.key, data=getattr(ep, name), fletcher32=True)
+    _write_step_signals(g, ep.success)
+
+
+def _write_step_signals(g: h5py.Group, success: np.ndarray) -> None:
+    """robomimic's per-step `rewards` and `dones` of one demo, derived from its `success` (see `schema`)."""
+    g.create_dataset(REWARDS, data=step_rewards(success), fletcher32=True)
+    g.create_dataset(DONES, data=step_dones(len(success)), fletcher32=True)
+
+
+def _write_masks(f: h5py.File, n: int) -> None:
+    """robomimic's `mask/train` and `mask/valid` for the file's n demos (replacing earlier ones; other keys kept)."""
+    masks = f.require_group(MASK_GROUP)
+    for key, names in split_masks(n).items():
+        if key in masks:
+            del masks[key]
+        masks.create_dataset(key, data=np.array(names, dtype="S" if names else "S1"), fletcher32=True)
+
+
+def _upgrade_demos(data: h5py.Group, n: int) -> int:
+    """Add `rewards` and `dones` to those of the first n demos written before they existed; return how many."""
+    upgraded = 0
+    for i in range(n):
+        g = data[demo_name(i)]
+        if REWARDS not in g or DONES not in g:
+            success = g[FIELDS[SUCCESS].key][()]
+            for key in (REWARDS, DONES):
+                if key in g:
+                    del g[key]
+            _write_step_signals(g, success)
+            upgraded += 1
+    return upgraded
 
 
 def _write_episodes(data: h5py.Group, episodes: Iterable[Episode], start: int, compat: _Compat,
@@ -130,6 +161,7 @@ def write_dataset(path: str | os.PathLike, episodes: Iterable[Episode], env_args
                     data.attrs[ATTR_COMMANDS] = commands_json
                 n, total = _write_episodes(data, episodes, 0, _Compat(camera_configs), image_kwargs, None)
                 data.attrs[ATTR_TOTAL] = total
+                _write_masks(f, n)
     return n
 
 
@@ -170,7 +202,9 @@ def append_episodes(path: str | os.PathLike, episodes: Iterable[Episode], *, rou
     configs the episodes were rendered with, must then equal the file's for every camera (height/width
     included; floats within CONFIG_ATOL), checked before anything is written. The file is
     copied to a temp next to it, appended there and renamed over the original, so a crash at any
-    point leaves the original intact. A temp left by a crashed writer is removed by the next writer.
+    point leaves the original intact. A temp left by a crashed writer is removed by the next writer. An older
+    file's demos get the `rewards` and `dones` they lack (derived from their `success`), and `mask/train` and
+    `mask/valid` are recomputed over all demos.
     """
     path = os.fspath(path)
     if round is not None and (not _is_int(round) or round < 0):
@@ -189,6 +223,8 @@ def append_episodes(path: str | os.PathLike, episodes: Iterable[Episode], *, rou
                 data = f[DATA_GROUP]
                 n, added = _write_episodes(data, episodes, info.num_episodes, compat, image_kwargs, round)
                 data.attrs[ATTR_TOTAL] = info.total + added
+                _upgrade_demos(data, info.num_episodes)
+                _write_masks(f, info.num_episodes + n)
                 if command is not None:
                     data.attrs[ATTR_COMMANDS] = _commands_json([*read_commands(path), command])
     return range(info.num_episodes, info.num_episodes + n)
