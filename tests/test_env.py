@@ -291,6 +291,7 @@ def test_chunked_vmap_equals_vmap(chunk):
 
 
 def _check_env_args(env, backend, chunk):
+    import dataclasses
     import json
 
     from mjx_visuomotor.sim import scene
@@ -304,6 +305,10 @@ def _check_env_args(env, backend, chunk):
     assert args["substeps"] == env.cfg.substeps and args["episode_length"] == env.cfg.episode_length
     assert args["scene"]["cube_half_size"] == env.cfg.scene.cube_half_size
     assert args["controller"]["max_step"] == env.cfg.controller.max_step
+    # robomimic's env metadata: env_kwargs rebuild the config that ran, through JSON
+    assert (args["env_name"], args["type"]) == (envm.ENV_NAME, 0)
+    rebuilt = envm.EnvConfig.from_kwargs(json.loads(json.dumps(args["env_kwargs"])))
+    assert rebuilt == dataclasses.replace(env.cfg, backend=backend, nthread=None, mjx_chunk=None)
 
 
 def test_env_args_record_the_backend_actually_running(c_env):

@@ -11,7 +11,8 @@ Backends (one API):
   faster on CPUs. Its `State.physics` is the flattened `mjSTATE_FULLPHYSICS` vector per environment.
 `backend="auto"` picks `mujoco` on CPU hosts and `mjx` when JAX sees an accelerator. On CPU, MJX batches
 above `CPU_MJX_CHUNK` run in chunks (a jaxlib deadlock, see `EnvConfig.mjx_chunk`); on accelerators unchunked.
-`env.env_args()` is what a dataset records about the environment that produced it.
+`env.env_args()` is what a dataset records about the environment that produced it, robomimic's `env_name`, `type`
+and `env_kwargs` included (`EnvConfig.from_kwargs(env_args["env_kwargs"])` rebuilds the config).
 
 Action (B, 4): absolute TCP target xyz (world = robot base frame, clipped to `controller.WORKSPACE_*`)
 and gripper (> 0.5 closes). Non-finite entries raise ValueError in the batched calls; inside jit (where
@@ -32,6 +33,7 @@ import mujoco
 import mujoco.rollout
 import numpy as np
 
+from mjx_visuomotor.data.schema import ROBOMIMIC_ENV_TYPE
 from mjx_visuomotor.sim import controller, objects, scene
 
 from mjx_visuomotor.sim.state import (CONTROL_SPEC, PHYSICS_SPEC, STATE_SPEC, STATE_SPEC_NAME,  # noqa: F401
@@ -41,6 +43,7 @@ LIFT_HEIGHT = 0.10  # cube bottom at least this far above the table counts as li
 SUCCESS_MAX_SPEED = 0.05  # m/s: the cube must be resting
 SUCCESS_MIN_OPENING = 0.03  # per-finger opening (m): the gripper must be open
 CPU_MJX_CHUNK = 64  # MJX chunk size on CPU (see `EnvConfig.mjx_chunk`)
+ENV_NAME = "MjxvPandaPickPlace"  # a dataset's env_args["env_name"] (robomimic's name of the env it came from)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,6 +99,26 @@ class EnvConfig:
         return {"backend": self.resolved_backend(), "control_hz": self.control_hz, "substeps": self.substeps,
                 "episode_length": self.episode_length, "init_joint_noise": self.init_joint_noise,
                 "timestep": self.scene.timestep, "scene": _plain(self.scene), "controller": _plain(self.controller)}
+
+    def kwargs(self) -> dict:
+        """The config as JSON-able keyword arguments (a dataset's env_args["env_kwargs"]), what `from_kwargs` takes
+        back; `nthread` and `mjx_chunk`, which change only the speed, are left out."""
+        return {"backend": self.backend, "control_hz": self.control_hz, "episode_length": self.episode_length,
+                "init_joint_noise": self.init_joint_noise, "scene": _plain(self.scene),
+                "controller": _plain(self.controller)}
+
+    @classmethod
+    def from_kwargs(cls, kwargs: dict) -> "EnvConfig":
+        """The EnvConfig of `kwargs()` (or of a JSON copy of it: lists become tuples again)."""
+        def config(kind, d):
+            return kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+        kw = dict(kwargs)
+        if "scene" in kw:
+            kw["scene"] = config(scene.SceneConfig, kw["scene"])
+        if "controller" in kw:
+            kw["controller"] = config(controller.ControllerConfig, kw["controller"])
+        return cls(**kw)
 
 
 def _plain(config) -> dict:
@@ -199,11 +222,14 @@ class _EnvBase:
     def env_args(self) -> dict:
         """The JSON-able settings a dataset stores: the config, the backend actually running, the JAX platform
         (MJX's physics, and the jitted controller of both backends, run on it), the MJX chunk size applied,
-        the scene's `model_hash` and the state layout name."""
+        the scene's `model_hash` and the state layout name; and robomimic's env metadata: `env_name` (ENV_NAME),
+        `type` (`data.ROBOMIMIC_ENV_TYPE`: none of robomimic's env types, see `data.schema`) and `env_kwargs` (the
+        config as `EnvConfig.kwargs`, with the backend that ran)."""
         return {**self.cfg.to_dict(), "backend": self.backend, "jax_platform": jax.default_backend(),
                 "mjx_chunk": self.mjx_chunk, "model_hash": scene.model_hash(self.model),
                 "model_hash_version": scene.MODEL_HASH_VERSION,
-                "state_spec": STATE_SPEC_NAME}
+                "state_spec": STATE_SPEC_NAME, "env_name": ENV_NAME, "type": ROBOMIMIC_ENV_TYPE,
+                "env_kwargs": {**self.cfg.kwargs(), "backend": self.backend}}
 
     def _targets(self, sensordata, qpos, actions):
         actions = jnp.asarray(actions, jnp.float32)
