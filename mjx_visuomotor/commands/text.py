@@ -57,6 +57,10 @@ def info_lines(info, summary: dict) -> list[str]:
             desc = cfg.get("type", "?") + (f" (MJCF camera {cfg['mjcf_camera']!r})" if "mjcf_camera" in cfg else "")
         lines.append(f"    {name:<12}{res:>9}  {desc}")
     lines.append(f"  state         {info.state_spec}" + (f", S={info.state_dim}" if info.state_dim else ""))
+    robomimic = summary.get("conventions", {}).get("robomimic")
+    if robomimic is not None:  # robomimic's fields (`data.conventions`): older files lack some
+        lines.append("  robomimic     " + ("yes: rewards, dones, env_args, mask/train, mask/valid" if robomimic["meets"]
+                                           else f"no (missing {', '.join(robomimic['missing'])})"))
     size = summary.get("bytes_on_disk", summary.get("bytes", os.path.getsize(info.path)))
     lines.append(f"  size          {size / 1e6:.1f} MB ({size} bytes)")
     commands = [c for c in summary.get("commands", []) if c.get("command") in flags.COMMANDS]
