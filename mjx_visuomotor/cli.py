@@ -31,6 +31,8 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
     "rerender": ("mjxv rerender data/demos.hdf5 --cameras sampled --n-cameras 6 --out data/moved.hdf5",
                  "mjxv rerender data/demos.hdf5 --camera 120,40,1.0,50 --out data/side.hdf5"),
     "info": ("mjxv info data/demos.hdf5", "mjxv info data/demos.hdf5 --json"),
+    "export": ("mjxv export data/demos.hdf5 --format lerobot --out data/demos-lerobot   # with uv run --extra lerobot",
+               "mjxv export data/demos.hdf5 --format lerobot --out /tmp/lr --repo-id me/panda-pick-place --overwrite"),
     "render-grid": ("mjxv render-grid --overwrite", "mjxv render-grid --size 128 --out /tmp/grid.png"),
     "train-baseline": ("mjxv train-baseline --preset smoke", "mjxv train-baseline --preset cpu --seed 1",
                        "mjxv train-baseline --preset cpu --bc   # plain BC on as many expert episodes",

@@ -71,8 +71,8 @@ def test_help_lists_every_command_with_an_example():
     assert rc == 0
     for name, examples in cli.EXAMPLES.items():
         assert name in out and examples[0] in out
-    assert set(cli.EXAMPLES) == {"scene", "expert", "collect", "rerender", "info", "render-grid", "train-baseline",
-                                 "evaluate", "meta-train", "adapt", "reproduce"}
+    assert set(cli.EXAMPLES) == {"scene", "expert", "collect", "rerender", "info", "export", "render-grid",
+                                 "train-baseline", "evaluate", "meta-train", "adapt", "reproduce"}
 
 
 def _subparsers():
@@ -513,6 +513,7 @@ def test_each_parser_is_generated_from_its_frozen_config(name):
     assert dests == [f.name for f in dataclasses.fields(config_class)]
     assert sub.description == flags.description(config_class)
     argv = {"rerender": ["src.hdf5", "--out", "x.hdf5"], "info": ["f.hdf5"], "evaluate": ["--checkpoint", "runs/r"],
+            "export": ["f.hdf5", "--format", "lerobot", "--out", "x"],
             "meta-train": ["--baseline", "runs/b"], "adapt": ["--camera", "1", "--meta", "runs/m"]}.get(name, [])
     config = flags.from_namespace(config_class, sub.parse_args(argv))
     with pytest.raises(dataclasses.FrozenInstanceError):

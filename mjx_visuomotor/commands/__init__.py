@@ -141,6 +141,19 @@ def info(f: flags.InfoFlags, s: Session) -> str:
     return _json(summary) if f.json else "\n".join(text.info_lines(dataset, summary))
 
 
+def export(f: flags.ExportFlags, s: Session) -> str:
+    from mjx_visuomotor.data import export as exportm
+
+    datasets.refuse_existing_folder(f.out, f.overwrite, exportm.LEROBOT_INFO)
+    info = datasets.dataset_input(f.src, " to export")
+    exportm.fps(info)  # a file without a whole-number control rate: refused before anything is written
+    if (why := exportm.lerobot_missing()) is not None:
+        raise exportm.MissingExtra(why)
+    datasets.output_folder(f.out)
+    return _json(exportm.export_lerobot(f.src, f.out, repo_id=f.repo_id or f.default_repo_id, overwrite=f.overwrite,
+                                        log=s.log))
+
+
 def render_grid(f: flags.RenderGridFlags, s: Session) -> str:
     datasets.refuse_existing(f.out, f.overwrite)
     datasets.output_folder(f.out)
@@ -378,7 +391,7 @@ def reproduce(f: flags.ReproduceFlags, s: Session) -> str:
 
 
 COMMANDS: dict[str, Callable] = {
-    "scene": scene, "expert": expert, "collect": collect, "rerender": rerender, "info": info,
+    "scene": scene, "expert": expert, "collect": collect, "rerender": rerender, "info": info, "export": export,
     "render-grid": render_grid, "train-baseline": train_baseline, "evaluate": evaluate, "meta-train": meta_train,
     "adapt": adapt, "reproduce": reproduce,
 }

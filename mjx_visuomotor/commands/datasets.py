@@ -30,6 +30,17 @@ def refuse_existing(out: pathlib.Path, overwrite: bool, *, append: bool = False,
         raise FlagError(f"{out} exists; pass --overwrite to replace it{hint}")
 
 
+def refuse_existing_folder(out: pathlib.Path, overwrite: bool, marker: pathlib.Path) -> None:
+    """A folder output (`mjxv export`): not a file; an existing one is replaced only with --overwrite, and only
+    when it holds `marker` (what an earlier output of the command has), so that no other folder is deleted."""
+    if out.exists() and not out.is_dir():
+        raise FlagError(f"--out {out} is a file; give a folder path")
+    if out.exists() and not overwrite:
+        raise FlagError(f"{out} exists; pass --overwrite to replace it")
+    if out.exists() and not (out / marker).is_file():
+        raise FlagError(f"--overwrite replaces only an earlier export, and {out} has no {marker}: give another --out")
+
+
 def output_folder(out: pathlib.Path) -> None:
     """Create the output's folder and prove we can create files in it (the atomic writers need that)."""
     from mjx_visuomotor.data import atomic

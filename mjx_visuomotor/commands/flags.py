@@ -18,6 +18,7 @@ import dataclasses
 import json
 import math
 import pathlib
+import re
 import shlex
 import types
 import typing
@@ -33,6 +34,8 @@ DEFAULT_N_SAMPLED = 6
 BACKENDS = ("auto", "mujoco", "mjx")
 ARMS = ("scratch", "finetune", "maml", "finetune_k", "randomized_finetune", "randomized_maml")  # `reproduce.ARMS`
 N_CANONICAL_OBJECTS = 20  # `objects.N_CANONICAL`
+EXPORT_FORMATS = ("lerobot",)
+REPO_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*/[A-Za-z0-9][A-Za-z0-9._-]*$")  # `data.export.REPO_ID_RE`
 
 Path = pathlib.Path
 
@@ -492,6 +495,35 @@ class InfoFlags:
 
 
 @_flags
+class ExportFlags:
+    """Export a dataset to another library's format: --format lerobot writes a LeRobot dataset (parquet + MP4 videos)
+    with LeRobot's own writer; it needs the lerobot extra (uv run --extra lerobot mjxv export ...)."""
+
+    src: Path = flag(help="dataset to export", positional=True)
+    format: str = flag(help="what to write: lerobot (a LeRobot dataset folder: hand and external cameras as videos, "
+                            "ee position + gripper opening as observation.state, the 4-D expert action; lerobot 0.4)",
+                       choices=EXPORT_FORMATS)
+    out: Path = flag(help="folder to write the exported dataset to (required); its parent folder is created",
+                     metavar="DIR", rerun=False)
+    overwrite: bool = flag(False, "replace --out if it is an earlier export (else refused)", rerun=False)
+    repo_id: str | None = flag(None, "the dataset's LeRobot repo id, NAMESPACE/NAME: what LeRobotDataset(repo_id, "
+                                     "root=DIR) loads it by (default: local/<DIR's name>)", metavar="NAMESPACE/NAME")
+
+    def check(self):
+        if self.out.suffix in (".hdf5", ".h5"):
+            raise FlagError(f"--out {self.out}: the export is a folder, not an HDF5 file; give a folder path")
+        if self.repo_id is not None and not REPO_ID_RE.match(self.repo_id):
+            raise FlagError(f"--repo-id {self.repo_id!r} must be NAMESPACE/NAME (letters, digits, '.', '_', '-')")
+        if self.repo_id is None and not REPO_ID_RE.match(self.default_repo_id):
+            raise FlagError(f"--out {self.out}: its name makes no repo id ({self.default_repo_id!r}); give --repo-id "
+                            f"NAMESPACE/NAME")
+
+    @property
+    def default_repo_id(self) -> str:
+        return f"local/{self.out.name}"
+
+
+@_flags
 class RenderGridFlags:
     """PNG of the 6 canonical external views and the hand view of one expert state (the README picture)."""
 
@@ -744,7 +776,7 @@ class ReproduceFlags:
 # The command name -> its flags; `cli.build_parser` adds them in this order.
 COMMANDS: dict[str, type] = {
     "scene": SceneFlags, "expert": ExpertFlags, "collect": CollectFlags, "rerender": RerenderFlags,
-    "info": InfoFlags, "render-grid": RenderGridFlags, "train-baseline": TrainBaselineFlags,
+    "info": InfoFlags, "export": ExportFlags, "render-grid": RenderGridFlags, "train-baseline": TrainBaselineFlags,
     "evaluate": EvaluateFlags, "meta-train": MetaTrainFlags, "adapt": AdaptFlags, "reproduce": ReproduceFlags,
 }
 

@@ -2,8 +2,9 @@
 
 Modules: `schema` (the layout, documented field by field, camera identity, the in-memory `Episode`), `atomic`
 (crash-safe file output used across the project), `write` (`write_dataset`, `append_episodes`), `read`
-(validation, reading, `find_cameras`, `dataset_summary`, `conventions`, `is_complete`), `prefetch` (background batches),
-`loader` (`DemoLoader`). This package imports nothing else of ours: it is storage only.
+(validation, reading, `find_cameras`, `dataset_summary`, `conventions`, `is_complete`), `prefetch` (background
+batches), `loader` (`DemoLoader`), `export` (`export_lerobot`, imported on its own: it needs the lerobot extra). This
+package imports nothing else of ours: it is storage only.
 """
 
 from mjx_visuomotor.data.atomic import atomic_replace, write_bytes, write_text, write_with
