@@ -72,7 +72,7 @@ def test_help_lists_every_command_with_an_example():
     for name, examples in cli.EXAMPLES.items():
         assert name in out and examples[0] in out
     assert set(cli.EXAMPLES) == {"scene", "expert", "collect", "rerender", "info", "export", "render-grid",
-                                 "train-baseline", "evaluate", "meta-train", "adapt", "reproduce"}
+                                 "train-baseline", "evaluate", "meta-train", "adapt", "reproduce", "view"}
 
 
 def _subparsers():
@@ -503,9 +503,11 @@ def test_config_files_that_cannot_be_rerun_are_named(tmp_path, dataset, no_work,
 
 # ---- one typed config per command: the parser is generated from it --------------------------------------------
 @pytest.mark.parametrize("name", list(cli.EXAMPLES))
-def test_each_parser_is_generated_from_its_frozen_config(name):
+def test_each_parser_is_generated_from_its_frozen_config(name, monkeypatch):
     """The options are exactly the config's fields, in order; parsing gives a frozen, typed config back."""
     import dataclasses
+
+    monkeypatch.setenv("DISPLAY", ":0")  # view checks for a display with its flags
 
     config_class = flags.COMMANDS[name]
     sub = _subparsers()[name]
@@ -513,7 +515,7 @@ def test_each_parser_is_generated_from_its_frozen_config(name):
     assert dests == [f.name for f in dataclasses.fields(config_class)]
     assert sub.description == flags.description(config_class)
     argv = {"rerender": ["src.hdf5", "--out", "x.hdf5"], "info": ["f.hdf5"], "evaluate": ["--checkpoint", "runs/r"],
-            "export": ["f.hdf5", "--format", "lerobot", "--out", "x"],
+            "export": ["f.hdf5", "--format", "lerobot", "--out", "x"], "view": ["f.hdf5"],
             "meta-train": ["--baseline", "runs/b"], "adapt": ["--camera", "1", "--meta", "runs/m"]}.get(name, [])
     config = flags.from_namespace(config_class, sub.parse_args(argv))
     with pytest.raises(dataclasses.FrozenInstanceError):
