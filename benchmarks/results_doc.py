@@ -28,6 +28,8 @@ README = ROOT / "README.md"
 SHOWN = "benchmarks/results"  # how source files are named in the output, wherever results_dir is
 LINK = "../benchmarks/results"  # the same folder relative to docs/
 BEGIN, END = "<!-- results-table:begin -->", "<!-- results-table:end -->"
+QUICK_BEGIN, QUICK_END = "<!-- quick-table:begin -->", "<!-- quick-table:end -->"
+QUICK_CMD = "uv run mjxv reproduce --preset quick"
 SCRIPT_CMD = "uv run python benchmarks/results_doc.py"
 STUDY_CMD = "uv run mjxv reproduce --preset cpu"
 WITHIN = 0.05  # the study's "reaches the baseline level" band (mjx_visuomotor/app/study/report.py: WITHIN)
@@ -36,6 +38,8 @@ METRIC_NAMES = {"closed_loop_success": "closed loop", "action_accuracy": "action
                 "on_policy_accuracy": "on-policy accuracy"}
 FIGURES = {  # PNG -> (what it shows, the section embedding it); any other PNG is listed by its name
     "reproduce_cpu/figure2.png": ("The cpu study: success against N per arm", "The cpu study"),
+    "reproduce_quick/figure2.png": ("The quick study (README's main job): success against N per arm",
+                                    "The quick study (README's main job)"),
     "adaptation_speed.png": ("Adaptation at a held-out camera", "Adaptation speed at one held-out camera"),
     "adaptation_sampled.png": ("Every arm at unseen sampled cameras", "Adaptation at unseen sampled cameras"),
     "adaptation_sampled_maml_adam.png": ("Adam from the meta-learned start at unseen sampled cameras",
@@ -267,6 +271,71 @@ def readme_block(results_dir=RESULTS) -> str:
                f"{machine_short(st.machine)}; every result: [docs/results.md](docs/results.md).")
     rows = [[ARM_NAMES.get(a, a)] + [_sum_cell(st, cam, a, n, "closed_loop_success") for n in st.ns] for a in st.arms]
     return "\n" + caption + "\n\n" + table(["arm"] + [f"N = {n}" for n in st.ns], rows) + "\n\n"
+
+
+# --- the quick study (reproduce_quick/): README's main job --------------------------------------------------
+def _quick_rows(results: pathlib.Path) -> tuple[list[dict], dict] | None:
+    d = results / "reproduce_quick"
+    rows = _csv(d / "results.csv")
+    return (rows, _load(d, "config.json") or {}) if rows else None
+
+
+def quick_table(results_dir=RESULTS) -> list[str] | None:
+    """The quick study's table: the baseline camera, zero shot at each held-out camera, every arm there per N, each
+    with its Wilson interval, and the share of the zero-shot drop it recovers."""
+    got = _quick_rows(pathlib.Path(results_dir))
+    if got is None:
+        return None
+    rows, config = got
+    study = config.get("reproduce", {})
+    held = study.get("heldout_cameras", [])
+    base = next((r for r in rows if r["camera"] == 0 and r["arm"] == "none"), None)
+    if base is None:
+        return None
+
+    def cl(r):
+        return f"{fx(r['closed_loop_success'])} [{fx(r['closed_loop_lo'])}, {fx(r['closed_loop_hi'])}]"
+
+    out = [["baseline camera (0), no adaptation", "-", cl(base), "-"]]
+    for cam in held:
+        zero = next((r for r in rows if r["camera"] == cam and r["arm"] == "none"), None)
+        if zero is None:
+            continue
+        drop = base["closed_loop_success"] - zero["closed_loop_success"]
+        out.append([f"held-out camera {cam}, zero shot", 0, cl(zero), "-"])
+        for arm in [a for a in study.get("arms", []) if a != "none"]:
+            for r in sorted((r for r in rows if r["camera"] == cam and r["arm"] == arm), key=lambda r: r["episodes"]):
+                share = (r["closed_loop_success"] - zero["closed_loop_success"]) / drop if drop > 0 else None
+                out.append([f"camera {cam}, {ARM_NAMES.get(arm, arm)}", r["episodes"], cl(r),
+                            "-" if share is None else f"{100 * share:.0f}%"])
+    n = base.get("closed_loop_episodes")
+    return [f"Closed-loop success, 95% Wilson interval over {n} held-out object configurations per row (seed "
+            f"{', '.join(str(s) for s in sorted({r['seed'] for r in rows}))}). Source: "
+            f"`{SHOWN}/reproduce_quick/results.csv`, from `{QUICK_CMD}` on {machine_short(config.get('machine'))}.",
+            "", table(["system", "new episodes N", "closed loop", "of the zero-shot drop recovered"], out)]
+
+
+def quick_block(results_dir=RESULTS) -> str:
+    """The text between README's quick-table markers."""
+    t = quick_table(results_dir)
+    return "\n" + ("\n".join(t) if t else "(no quick study in the result files)") + "\n\n"
+
+
+def sec_quick(results: pathlib.Path) -> list[str] | None:
+    t = quick_table(results)
+    if t is None:
+        return None
+    d = results / "reproduce_quick"
+    files = [f"reproduce_quick/{f}" for f in ("results.csv", "summary.csv", "config.json", "report.md")
+             if (d / f).is_file()]
+    config = _load(d, "config.json") or {}
+    L = ["## The quick study (README's main job)", ""]
+    L += source(files, QUICK_CMD, config.get("machine"))
+    L += ["", f"The study's own report, written by the run: [reproduce_quick/report.md]({LINK}/reproduce_quick/"
+          "report.md).", "", *t, ""]
+    if (d / "figure2.png").is_file():
+        L += [f"![The quick study: success against N per arm]({LINK}/reproduce_quick/figure2.png)", ""]
+    return L
 
 
 def _sum_cell(st: Study, cam, arm, n, metric) -> str:
@@ -990,17 +1059,17 @@ def sec_other(results: pathlib.Path) -> list[str] | None:
 def render(results_dir=RESULTS) -> str:
     """docs/results.md as the result files give it."""
     results = pathlib.Path(results_dir)
-    sections = [sec_study, sec_baseline, sec_gap, sec_adaptation, sec_adaptation_sampled, sec_meta_grad, sec_train,
+    sections = [sec_quick, sec_study, sec_baseline, sec_gap, sec_adaptation, sec_adaptation_sampled, sec_meta_grad, sec_train,
                 sec_xla, sec_expert, sec_pybullet]
     throughput = [sec_sim, sec_render, sec_collect, sec_rollout, sec_loader]
-    body: list[list[str]] = [s for s in (f(results) for f in sections[:8]) if s]
+    body: list[list[str]] = [s for s in (f(results) for f in sections[:9]) if s]
     tp = [s for s in (f(results) for f in throughput) if s]
     if tp:
         intro = ["## Simulation, rendering, collection, rollout and loader throughput", "",
                  "`uv run --extra pybullet python benchmarks/report.py` runs these scripts (and the PyBullet "
                  f"reference) in turn and writes [report.md]({LINK}/report.md), timestamped.", ""]
         body.append(intro + [line for s in tp for line in s])
-    body += [s for s in (f(results) for f in [*sections[8:], sec_other]) if s]
+    body += [s for s in (f(results) for f in [*sections[9:], sec_other]) if s]
     head = ["# Results", "",
             f"Generated by `benchmarks/results_doc.py` from the files in `{SHOWN}/`: do not edit by hand. After "
             f"changing a result file run `{SCRIPT_CMD}`; CI runs it with `--check`.", "",
@@ -1031,16 +1100,22 @@ def render(results_dir=RESULTS) -> str:
 
 
 # --- README's block, the command line -----------------------------------------------------------------------
-def readme_split(text: str) -> tuple[str, str, str] | None:
+def readme_split(text: str, begin: str = BEGIN, end: str = END) -> tuple[str, str, str] | None:
     """(before and the begin line, the block, the end line and after), or None when README has no markers."""
     lines = text.splitlines(keepends=True)
-    idx = {m: [i for i, x in enumerate(lines) if x.strip() == m] for m in (BEGIN, END)}
-    if not idx[BEGIN] and not idx[END]:
+    idx = {m: [i for i, x in enumerate(lines) if x.strip() == m] for m in (begin, end)}
+    if not idx[begin] and not idx[end]:
         return None
-    if len(idx[BEGIN]) != 1 or len(idx[END]) != 1 or idx[BEGIN][0] > idx[END][0]:
-        raise SystemExit(f"README: need exactly one {BEGIN} line before one {END} line")
-    b, e = idx[BEGIN][0], idx[END][0]
+    if len(idx[begin]) != 1 or len(idx[end]) != 1 or idx[begin][0] > idx[end][0]:
+        raise SystemExit(f"README: need exactly one {begin} line before one {end} line")
+    b, e = idx[begin][0], idx[end][0]
     return "".join(lines[:b + 1]), "".join(lines[b + 1:e]), "".join(lines[e:])
+
+
+def fill_quick(readme: str, results_dir=RESULTS) -> str:
+    """README with its quick-table block (if marked) made from the result files."""
+    parts = readme_split(readme, QUICK_BEGIN, QUICK_END)
+    return parts[0] + quick_block(results_dir) + parts[2] if parts else readme
 
 
 def _diff(old: str, new: str, name: str) -> str:
@@ -1058,14 +1133,14 @@ def main(argv=None) -> int:
     doc = render(args.results)
     readme = args.readme.read_text() if args.readme.is_file() else None
     parts = readme_split(readme) if readme is not None else None
-    new_readme = parts[0] + readme_block(args.results) + parts[2] if parts else None
+    new_readme = fill_quick(parts[0] + readme_block(args.results) + parts[2], args.results) if parts else None
     if args.check:
         stale = []
         old = args.out.read_text() if args.out.is_file() else ""
         if old != doc:
             stale.append((args.out, _diff(old, doc, str(args.out))))
         if parts and new_readme != readme:
-            stale.append((args.readme, _diff(parts[1], readme_block(args.results), f"{args.readme} results block")))
+            stale.append((args.readme, _diff(readme, new_readme, f"{args.readme} results blocks")))
         for path, diff in stale:
             sys.stdout.write(diff)
             print(f"{path} differs from the result files: run `{SCRIPT_CMD}`", file=sys.stderr)

@@ -44,6 +44,19 @@ def test_readme_block_matches_result_files():
     assert parts[1] == rd.readme_block(rd.RESULTS), f"README.md's results block is stale: {FIX}"
 
 
+def test_readme_quick_block_matches_result_files():
+    readme = (ROOT / "README.md").read_text()
+    parts = rd.readme_split(readme, rd.QUICK_BEGIN, rd.QUICK_END)
+    assert parts is not None, "README.md shows the main job's table between quick-table markers"
+    assert parts[1] == rd.quick_block(rd.RESULTS), f"README.md's quick block is stale: {FIX}"
+    # the table is read from the study's rows: every row of results.csv at a held-out camera is in it
+    rows = rd._csv(rd.RESULTS / "reproduce_quick" / "results.csv")
+    held = json.loads((rd.RESULTS / "reproduce_quick" / "config.json").read_text())["reproduce"]["heldout_cameras"]
+    for r in rows:
+        if r["camera"] in held:
+            assert f"{rd.fx(r['closed_loop_success'])} [{rd.fx(r['closed_loop_lo'])}" in parts[1], r
+
+
 def test_episodes_to_level_agrees_with_the_study_report():
     """The rule mirrored here (WITHIN) gives the study's own episodes-to-level table (reproduce_cpu/report.md)."""
     st = rd.Study(rd.RESULTS)

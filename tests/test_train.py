@@ -79,7 +79,7 @@ def test_config_refuses_bad_values(field, value, match):
 
 
 def test_configs_round_trip_through_json():
-    assert presets.names() == ("cpu", "paper", "smoke")
+    assert presets.names() == ("cpu", "paper", "quick", "smoke")
     for name in presets.names():
         cfg = presets.baseline(name)
         back = dagger.config_from_dict(json.loads(json.dumps(cfg.to_dict())))
