@@ -259,13 +259,25 @@ def _check_output(out_path, append: bool, overwrite: bool) -> None:
 _APPEND_MAY_DIFFER = frozenset({"jax_platform", "mjx_chunk"})
 
 
+def _flat_env_args(env_args: dict) -> dict:
+    """env_args with robomimic's nested `env_kwargs` spread out beside the other keys (a key at both levels keeps
+    its top-level value), so that a refusal names the setting that differs, not the whole nested dict."""
+    nested = env_args.get("env_kwargs")
+    flat = {k: v for k, v in env_args.items() if k != "env_kwargs"}
+    if isinstance(nested, dict):
+        flat.update({k: v for k, v in nested.items() if k not in flat})
+    elif nested is not None:
+        flat["env_kwargs"] = nested
+    return flat
+
+
 def _check_append_env(out_path, env_args: dict) -> None:
     """Refuse, before simulating, to append episodes from another env (backend, scene, timing) than the file's:
     the file's `env_args` describe every episode in it."""
-    have = data.validate_dataset(out_path).env_args
-    bad = sorted(k for k in set(have) & set(env_args) - _APPEND_MAY_DIFFER if have[k] != env_args[k])
+    have, now = _flat_env_args(data.validate_dataset(out_path).env_args), _flat_env_args(env_args)
+    bad = sorted(k for k in set(have) & set(now) - _APPEND_MAY_DIFFER if have[k] != now[k])
     if bad:
-        diffs = "; ".join(f"{k}: file {have[k]!r}, now {env_args[k]!r}" for k in bad)
+        diffs = "; ".join(f"{k}: file {have[k]!r}, now {now[k]!r}" for k in bad)
         raise ValueError(f"{out_path}: recorded with other env settings ({diffs}); append with the same backend "
                          f"and settings, or write a new file")
 
