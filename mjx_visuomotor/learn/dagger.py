@@ -444,7 +444,7 @@ def fit_round(cfg: TrainConfig, train_step, params, opt_state, files, r: int, k_
     loader = data.DemoLoader(files, cameras=CAMERA_KEYS, batch_size=cfg.batch_size, seed=cfg.seed,
                              drop_last=True, resolution=cfg.image_size)
     bar = progressm.bar(cfg.epochs * len(loader), f"round {r} train", enabled=progress, leave=False)
-    times, compile_s, last_metrics = [], 0.0, []
+    compile_s, last_metrics, t_warm, n_warm = 0.0, [], None, 0
     try:
         for e in range(cfg.epochs):
             g = r * cfg.epochs + e  # global epoch: the loader's permutation and the augmentation keys
@@ -457,8 +457,9 @@ def fit_round(cfg: TrainConfig, train_step, params, opt_state, files, r: int, k_
                 if i == 0 and e == 0:
                     jax.block_until_ready(m)
                     compile_s = time.perf_counter() - t0
+                    t_warm = time.perf_counter()  # steps are dispatched asynchronously: time them as a whole
                 else:
-                    times.append(time.perf_counter() - t0)
+                    n_warm += 1
                 k = e * len(loader) + i
                 if k % STEP_EVERY == 0 and (bar is not None or on_step is not None):
                     values = {name: float(m[name]) for name in ("loss", "xyz_error_m", "gripper_accuracy")}
@@ -472,6 +473,7 @@ def fit_round(cfg: TrainConfig, train_step, params, opt_state, files, r: int, k_
             _check_finite(epoch_metrics, r, e)
             last_metrics = epoch_metrics
         jax.block_until_ready(params)
+        warm_s = time.perf_counter() - t_warm if t_warm is not None else 0.0
     finally:
         if bar is not None:
             bar.close()
@@ -482,7 +484,8 @@ def fit_round(cfg: TrainConfig, train_step, params, opt_state, files, r: int, k_
     return params, opt_state, {"samples": samples, "epochs": cfg.epochs, "steps": steps,
                                "train_loss": mean["loss"], "train_xyz_error_m": mean["xyz_error_m"],
                                "train_gripper_accuracy": mean["gripper_accuracy"],
-                               "step_ms": 1000 * float(np.median(times)) if times else float("nan"),
+                               # wall time per step after the first (compile) one, loading included
+                               "step_ms": 1000 * warm_s / n_warm if n_warm else float("nan"),
                                "compile_s": compile_s}
 
 
