@@ -33,10 +33,11 @@ def baseline() -> TrainConfig:
         demos=30,  # round 0: BC on 30 expert episodes
         rounds=4,  # then 3 DAgger rounds
         episodes_per_round=15,  # of 15 rollouts each (75 expert-labelled episodes in all)
-        epochs=12,  # 12 passes over the growing aggregate per round
+        epochs=10,  # 10 passes over the growing aggregate per round (12 took the cold run past 10 minutes)
         batch_size=32,  # small batches: more steps in the same time
         heldout_episodes=5,  # action accuracy on 5 held-out expert episodes (400 steps)
         eval_episodes=50,  # closed loop on 50 held-out configurations after every round
+        rollout_batch=50,  # all 50 evaluation episodes in one batch
         beta=LinearBeta(3),  # beta 1, 0.67, 0.33, 0: the last round is all learner
         keep_checkpoints=1,  # only the final round's checkpoint
         lr_schedule="cosine",  # the cpu preset's schedule
@@ -50,8 +51,8 @@ def meta_train() -> MetaTrainConfig:
             meta_batch=4,  # the 4 training cameras (the canonical ones but the baseline's and the held-out) per step
             support=32,  # 32 support states per task
             query=32,  # 32 query states per task
-            meta_steps=150,  # about a minute on 2 cores
-            eval_every=50,  # held-out camera loss and a checkpoint every 50 meta-steps
+            meta_steps=100,  # 30 s of meta-steps on 2 cores (the compile is another minute, cold)
+            eval_every=50,  # held-out camera loss and a checkpoint at 50 and 100
         ),
         episodes=20,  # the paper's 20 canonical trajectories, re-rendered from every camera
     )
