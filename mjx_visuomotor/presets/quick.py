@@ -33,10 +33,11 @@ def baseline() -> TrainConfig:
         demos=30,  # round 0: BC on 30 expert episodes
         rounds=4,  # then 3 DAgger rounds
         episodes_per_round=15,  # of 15 rollouts each (75 expert-labelled episodes in all)
-        epochs=10,  # 10 passes over the growing aggregate per round (12 took the cold run past 10 minutes)
+        epochs=12,  # 12 passes over the growing aggregate per round (10 ended at 0.54 closed loop, seed 0)
         batch_size=32,  # small batches: more steps in the same time
         heldout_episodes=5,  # action accuracy on 5 held-out expert episodes (400 steps)
-        eval_episodes=50,  # closed loop on 50 held-out configurations after every round
+        eval_episodes=50,  # closed loop on 50 held-out configurations, after the last round only (saves 20 s)
+        eval_every_round=False,  # action accuracy is still scored after every round
         rollout_batch=50,  # all 50 evaluation episodes in one batch
         beta=LinearBeta(3),  # beta 1, 0.67, 0.33, 0: the last round is all learner
         keep_checkpoints=1,  # only the final round's checkpoint
