@@ -1,9 +1,9 @@
 """quick: README's main job, the paper's result in miniature in about ten minutes on 2 cores from a fresh clone.
 
 A small ResNet (3 stages of one BasicBlock at width 8, 64 px frames) learns pick-and-place by BC + DAgger, is
-scored at its own camera and zero shot at every canonical camera, and its external encoder is then adapted at
-held-out camera 2 (40 degrees of azimuth away) from N = 5 and 10 new episodes (fine-tuning, and from the MAML start
-meta-learned with camera 2 left out). It is sized by wall time: every field below says what it costs.
+scored at its own camera and zero shot at canonical cameras 1 and 2, and its external encoder is then adapted at
+held-out camera 2 (40 degrees of azimuth away) from N = 5 and 10 new episodes (fine-tuning, and from the
+first-order MAML start meta-learned with camera 2 left out). It is sized by wall time: every field below says what it costs.
 
 Measured (AMD EPYC, 2 cores; seed 0; docs/results.md): the baseline 0.84 [0.71, 0.92] closed loop on 50 held-out
 configurations, zero shot 0.02 at camera 2; fine-tuning from 10 episodes there 0.52. At camera 1 (the other
@@ -38,7 +38,6 @@ def baseline() -> TrainConfig:
         heldout_episodes=5,  # action accuracy on 5 held-out expert episodes (400 steps)
         eval_episodes=50,  # closed loop on 50 held-out configurations, after the last round only (saves 20 s)
         eval_every_round=False,  # action accuracy is still scored after every round
-        rollout_batch=50,  # all 50 evaluation episodes in one batch
         beta=LinearBeta(3),  # beta 1, 0.67, 0.33, 0: the last round is all learner
         keep_checkpoints=1,  # only the final round's checkpoint
         lr_schedule="cosine",  # the cpu preset's schedule
@@ -48,7 +47,8 @@ def baseline() -> TrainConfig:
 def meta_train() -> MetaTrainConfig:
     return MetaTrainConfig(
         meta=meta.MetaConfig(
-            inner_steps=1,  # K = 1: second-order MAML through one inner step
+            inner_steps=1,  # K = 1 inner step
+            first_order=True,  # first-order MAML: the second-order meta-step took 66 s to compile cold
             meta_batch=4,  # the 4 training cameras (the canonical ones but the baseline's and the held-out) per step
             support=32,  # 32 support states per task
             query=32,  # 32 query states per task
@@ -71,5 +71,6 @@ def study() -> StudyConfig:
             steps=100,  # 100 clipped-Adam steps per adaptation
             eval_episodes=50,  # 50 closed-loop episodes per cell (Wilson interval about +-0.13)
         ),
-        zero_shot_episodes=50,  # 50 closed-loop episodes per canonical camera
+        zero_shot_episodes=50,  # 50 closed-loop episodes per camera of the zero-shot stage
+        zero_shot_canonical=(1,),  # zero shot at cameras 0, 1 (the other azimuth extreme) and 2 only: 35 s saved
     )

@@ -81,7 +81,8 @@ class StudyConfig:
     shot at every camera and in the arms randomized_finetune / randomized_maml. maml_rule: how the maml arms adapt
     ("inner": the meta run's own inner loop; "adam": adapt.steps clipped-Adam steps from the meta-learned start).
     steps_grid / steps_episodes: the finetune arms at N = steps_episodes also report their success after each of
-    these Adam step counts (one run, snapshots): success against adaptation steps."""
+    these Adam step counts (one run, snapshots): success against adaptation steps. zero_shot_canonical: the
+    canonical cameras of the zero-shot stage (None: all six; the baseline camera and the held-out ones always)."""
 
     train: dagger.TrainConfig = dagger.TrainConfig()  # noqa: RUF009 - frozen
     meta: meta_train.MetaTrainConfig = meta_train.MetaTrainConfig()  # noqa: RUF009 - frozen
@@ -100,6 +101,7 @@ class StudyConfig:
     maml_rule: str = "adam"
     steps_grid: tuple[int, ...] = ()
     steps_episodes: int | None = None
+    zero_shot_canonical: tuple[int, ...] | None = None
 
     def __post_init__(self):
         if not isinstance(self.train, dagger.TrainConfig):
@@ -164,6 +166,11 @@ class StudyConfig:
                 list(grid) != sorted(set(grid)):
             raise ValueError(f"StudyConfig.steps_grid={self.steps_grid!r} must be increasing step counts in [1, "
                              f"adapt.steps={self.adapt.steps}]")
+        zc = self.zero_shot_canonical
+        if zc is not None and (isinstance(zc, (str, bytes)) or any(
+                isinstance(c, bool) or not isinstance(c, int) or not 0 <= c < len(cameras.CANONICAL) for c in zc)):
+            raise ValueError(f"StudyConfig.zero_shot_canonical={zc!r} must be None or canonical camera indices 0 to "
+                             f"{len(cameras.CANONICAL) - 1}")
         if grid and self.steps_episodes not in eps:
             raise ValueError(f"StudyConfig.steps_episodes={self.steps_episodes!r} must be one of episodes {eps}")
 
@@ -191,8 +198,11 @@ class StudyConfig:
 
     @property
     def zero_shot_cameras(self) -> dict[int, cameras.CameraConfig]:
-        """Every camera of the zero-shot stage: the canonical six, and the adapted ones."""
-        return {**dict(enumerate(cameras.CANONICAL)), **self.adapted_cameras}
+        """Every camera of the zero-shot stage: the canonical six (or those of zero_shot_canonical, with the baseline
+        camera and the held-out ones), and the adapted ones."""
+        keep = None if self.zero_shot_canonical is None else {0, *self.zero_shot_canonical, *self.adapted_cameras}
+        return {**{k: c for k, c in enumerate(cameras.CANONICAL) if keep is None or k in keep},
+                **self.adapted_cameras}
 
     @property
     def groups(self) -> dict[str, list[int]]:
@@ -238,8 +248,8 @@ def config_from_dict(d: Mapping) -> StudyConfig:
         kw["meta"] = meta_train.config_from_dict(kw["meta"])
     if "adapt" in kw:
         kw["adapt"] = adapt.AdaptConfig(**configs.json_fields(kw["adapt"], adapt.AdaptConfig, "an adapt config"))
-    for k in ("heldout_cameras", "episodes", "arms", "steps_grid"):
-        if k in kw:
+    for k in ("heldout_cameras", "episodes", "arms", "steps_grid", "zero_shot_canonical"):
+        if k in kw and kw[k] is not None:
             kw[k] = tuple(kw[k])
     return StudyConfig(**kw)
 
