@@ -52,6 +52,17 @@ def test_unknown_preset_and_field():
         presets.study("smoke", epochs=3)
 
 
+def test_the_zero_shot_stage_can_skip_canonical_cameras_but_never_the_baseline_or_held_out_ones():
+    cfg = presets.study("cpu", zero_shot_canonical=(4,))
+    assert list(cfg.zero_shot_cameras) == [0, 1, 2, 4]  # the baseline, the held-out 1 and 2, and camera 4
+    assert [w.camera for k, w in reproduce.plan(cfg) if k == "zero_shot"] == [0, 1, 2, 4]
+    assert list(presets.study("cpu").zero_shot_cameras) == list(range(6))
+    assert reproduce.config_from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    for bad in ((6,), ("1",), "12", (True,)):
+        with pytest.raises(ValueError, match="zero_shot_canonical"):
+            presets.study("cpu", zero_shot_canonical=bad)
+
+
 def test_config_round_trips_through_json():
     for name in presets.names():
         cfg = presets.study(name)

@@ -3,11 +3,13 @@
 A small ResNet (3 stages of one BasicBlock at width 8, 64 px frames) learns pick-and-place by BC + DAgger, is
 scored at its own camera and zero shot at canonical cameras 1 and 2, and its external encoder is then adapted at
 held-out camera 2 (40 degrees of azimuth away) from N = 5 and 10 new episodes (fine-tuning, and from the
-first-order MAML start meta-learned with camera 2 left out). It is sized by wall time: every field below says what it costs.
+first-order MAML start meta-learned with camera 2 left out). It is sized by wall time: every field below says what
+it costs.
 
-Measured (AMD EPYC, 2 cores; seed 0; docs/results.md): the baseline 0.84 [0.71, 0.92] closed loop on 50 held-out
-configurations, zero shot 0.02 at camera 2; fine-tuning from 10 episodes there 0.52. At camera 1 (the other
-azimuth extreme) the same fine-tuning recovered only 0.06 -> 0.26, which is why camera 2 is the one held out.
+Measured (AMD EPYC, 2 cores; seed 0; benchmarks/results/reproduce_quick): 9 min 40 s from a fresh clone with empty
+uv and XLA caches, install included. The baseline scores 0.84 [0.71, 0.92] closed loop on 50 held-out
+configurations, and 0.02 zero shot at camera 2; fine-tuning from 10 episodes there gets 0.52 back. At camera 1 (the
+other azimuth extreme) the same fine-tuning recovered only 0.06 -> 0.26, which is why camera 2 is the one held out.
 """
 
 from __future__ import annotations
