@@ -60,3 +60,19 @@ def test_replayed_states_give_the_recorded_end_effector(c_env, tmp_path):
     assert err[:20].max() > 1e-4  # the arm moved: the check above was not on a still arm
     with pytest.raises(ValueError, match="this scene's states"):
         view.check_states(model, states[:, :-1])
+
+
+def test_a_policy_episode_is_the_scored_one(smoke_run):
+    """`mjxv view --checkpoint` replays the same closed-loop episode the scoring path scores (same seed, same
+    episode id): its outcome is the evaluation's for that episode."""
+    import json
+
+    from mjx_visuomotor.app import baseline
+
+    base = baseline.load(smoke_run)
+    states, placed = view.policy_episode(base, base.camera, episode=1)
+    assert states.shape == (base.env_config.episode_length, view.check_states(view.scene_model(), states).shape[1])
+    history = json.loads((smoke_run / "metrics.json").read_text())
+    score = base.score(base.params, base.camera, episodes=2)
+    assert placed == score.closed_loop["episode_success"][1]
+    assert history[-1]["closed_loop_success"] == score.closed_loop["success_rate"]
