@@ -1,8 +1,9 @@
 """Adaptation at cameras no training run has seen: every arm, against new episodes and against adaptation steps.
 
     uv run python benchmarks/adaptation_speed.py --cameras sampled --meta runs/meta-cpu-distribution
-        [--randomized-meta runs/meta-cpu-randomized-distribution] [--n-cameras 8] [--outside 2] [--canonical 1 2]
-        [--seeds 3] [--episodes 1 5] [--steps-grid 10 50 200] [--steps-episodes 5] [--eval-episodes 50] [--out PATH]
+        [--randomized-meta runs/meta-cpu-randomized-distribution | --randomized-baseline runs/cpu-randomized]
+        [--arms ARM ...] [--n-cameras 8] [--outside 2] [--canonical 1 2] [--seeds 3] [--episodes 1 5]
+        [--steps-grid 10 50 200] [--steps-episodes 5] [--eval-episodes 50] [--out PATH]
 
 Cameras: `--n-cameras` drawn from the meta run's test stream (`MetaTrainConfig.test_distribution`: the sampling box
 around the baseline camera, a seed no training stage draws from), `--outside` from the shell just outside that box
@@ -13,7 +14,9 @@ unchanged (zero shot), and for each seed and N new episodes (shared by every arm
   finetune      clipped Adam from the baseline encoder at each --steps-grid count (one run, snapshots);
   finetune-K    the meta run's inner loop (K steps, its rates) from the baseline encoder: what MAML's start adds;
   randomized-*  with --randomized-meta: the camera-randomised baseline zero shot, fine-tuned (Adam), and MAML from
-                it (its own meta run).
+                it (its own meta run); with --randomized-baseline (a train-baseline run, no meta run): the first two.
+`--arms` keeps only the arms named (default: every arm the runs given allow), so a second file can add arms at the
+same cameras without measuring the others again; `--plot-only JSON` redraws a finished file's PNG.
 Every row gives both metrics with their intervals, the new episodes' collection + rendering time (data_s), the
 targets' time, the adaptation compute (compile apart) and the compile. Writes JSON and a PNG (success against N,
 against adaptation steps, and the zero-shot floor against how far each camera is from the baseline).
@@ -31,6 +34,8 @@ from _common import machine, print_table, write_result  # noqa: E402
 
 WITHIN = 0.05
 METRICS = ("closed_loop_success", "closed_loop_ci95", "action_accuracy", "action_accuracy_ci95", "on_policy_accuracy")
+ARMS = ("none", "maml", "finetune", "finetune-K", "maml-adam", "randomized-none", "randomized-finetune",
+        "randomized-maml")
 TIMES = ("data_s", "targets_s", "compute_s", "compile_s", "fit_s", "adaptation_s", "eval_s")
 
 
@@ -65,20 +70,30 @@ def measure(args) -> dict:
 
     m = meta_train.load(args.meta)
     rm = meta_train.load(args.randomized_meta) if args.randomized_meta else None
+    rbase = rm.baseline if rm is not None else (
+        meta_train.load_baseline(args.randomized_baseline) if args.randomized_baseline else None)
+    want = set(args.arms) if args.arms else None
+
+    def wanted(label: str) -> bool:
+        return want is None or label in want
+
     base = m.baseline
     loss = {"normalize": m.config.meta.normalize, "action_weight": m.config.meta.action_weight}
     common = dict(eval_episodes=args.eval_episodes, lr=args.lr, render_workers=args.workers, **loss)
     rows: list[dict] = []
     level = adaptation.adapt(base, base.camera, adapt.AdaptConfig(episodes=0, **common), arm="none")
+    rlevel = adaptation.adapt(rbase, base.camera, adapt.AdaptConfig(episodes=0, **common), arm="none") \
+        if rbase is not None and wanted("randomized-none") else None
     work = pathlib.Path(tempfile.mkdtemp(prefix="adaptation-sampled-"))
     top = max(args.steps_grid)
     for kind, i, cam in camera_set(m, args):
         print(f"camera {kind} {i}: {cam}", flush=True)
-        zs = adaptation.adapt(base, cam, adapt.AdaptConfig(episodes=0, **common), arm="none")
-        rows.append(row_of(kind, i, cam, "none", 0, 0, zs))
-        if rm is not None:
+        if wanted("none"):
+            zs = adaptation.adapt(base, cam, adapt.AdaptConfig(episodes=0, **common), arm="none")
+            rows.append(row_of(kind, i, cam, "none", 0, 0, zs))
+        if rbase is not None and wanted("randomized-none"):
             rows.append(row_of(kind, i, cam, "randomized-none", 0, 0,
-                               adaptation.adapt(rm.baseline, cam, adapt.AdaptConfig(episodes=0, **common), arm="none")))
+                               adaptation.adapt(rbase, cam, adapt.AdaptConfig(episodes=0, **common), arm="none")))
         for seed in range(args.seeds):
             for n in args.episodes:
                 shared = work / f"{kind}{i}-s{seed}-n{n}.hdf5"
@@ -86,15 +101,17 @@ def measure(args) -> dict:
                 inner = adapt.AdaptConfig(episodes=n, seed=seed, rule="inner", **common)
                 adam = adapt.AdaptConfig(episodes=n, seed=seed, rule="adam", steps=top, **common,
                                          snapshots=tuple(k for k in args.steps_grid if k < top) if sweep else ())
-                runs = [("maml", m, "maml", inner), ("finetune", m, "finetune", adam)]
+                runs = [("maml", base, m, "maml", inner), ("finetune", base, m, "finetune", adam)]
                 if sweep:
-                    runs.append(("finetune-K", m, "finetune", inner))
-                    if args.maml_adam:
-                        runs.append(("maml-adam", m, "maml", adam))
+                    runs.append(("finetune-K", base, m, "finetune", inner))
+                    if args.maml_adam or (want is not None and "maml-adam" in want):
+                        runs.append(("maml-adam", base, m, "maml", adam))
+                if rbase is not None:
+                    runs.append(("randomized-finetune", rbase, rm, "finetune", adam))
                 if rm is not None:
-                    runs += [("randomized-finetune", rm, "finetune", adam), ("randomized-maml", rm, "maml", inner)]
-                for label, run, arm, cfg in runs:
-                    r = adaptation.adapt(run.baseline, cam, cfg, arm=arm, meta_params=run.meta_params,
+                    runs.append(("randomized-maml", rbase, rm, "maml", inner))
+                for label, start, run, arm, cfg in [x for x in runs if wanted(x[0])]:
+                    r = adaptation.adapt(start, cam, cfg, arm=arm, meta_params=run.meta_params if run else None,
                                          data_path=shared)
                     rows.append(row_of(kind, i, cam, label, seed, n, r))
                     for snap in r.get("snapshots", []):  # compute: the snapshot's share of the run's steps
@@ -104,7 +121,11 @@ def measure(args) -> dict:
                     print(f"  {label:>20} seed {seed} N={n} steps {r.get('steps')}: closed loop "
                           f"{r['closed_loop_success']:.2f}, compute {r.get('compute_s') or 0:.2f} s, data "
                           f"{r.get('data_s') or 0:.1f} s", flush=True)
-    return {"machine": machine(), "meta_run": str(args.meta), "randomized_meta_run": args.randomized_meta,
+    rinfo = {"randomized_baseline_run": str(args.randomized_baseline or rbase.checkpoint) if rbase else None,
+             "randomized_baseline_camera": rlevel["closed_loop_success"] if rlevel else None,
+             "randomized_baseline_camera_ci95": rlevel["closed_loop_ci95"] if rlevel else None}
+    return {"machine": machine(), "meta_run": str(args.meta),
+            "randomized_meta_run": str(args.randomized_meta) if args.randomized_meta else None, **rinfo,
             "meta_config": m.config.to_dict(), "baseline_camera": level["closed_loop_success"],
             "baseline_camera_ci95": level["closed_loop_ci95"], "within": WITHIN, "rows": rows,
             "argv": sys.argv[1:], "args": {k: (str(v) if isinstance(v, pathlib.Path) else v)
@@ -143,13 +164,20 @@ def plot(payload: dict, path: pathlib.Path) -> None:
     for r in rows:
         if r["arm"] in ("maml", "randomized-maml", "finetune-K"):
             main_steps[r["arm"]] = r["steps"]
+    per_camera = len({r["episodes"] for r in rows if r["episodes"]}) < 2  # one N: success per camera instead
     for arm, color in colors.items():
         pts = {}
+        top = max((x["steps"] for x in rows if x["arm"] == arm), default=None)
         for r in rows:
-            top = max((x["steps"] for x in rows if x["arm"] == arm), default=None)
             if r["arm"] == arm and r["steps"] == top:
-                pts.setdefault(r["episodes"], []).append(r["closed_loop_success"])
-        if pts:
+                key = abs(r["d_azimuth"]) if per_camera else r["episodes"]
+                pts.setdefault(key, []).append(r["closed_loop_success"])
+        if pts and per_camera:
+            x = sorted(pts)
+            mean = np.array([np.mean(pts[k]) for k in x])
+            err = [mean - [min(pts[k]) for k in x], [max(pts[k]) for k in x] - mean]
+            ax_n.errorbar(x, mean, yerr=err, marker="o", ls="-", color=color, capsize=2, label=f"{arm}, {top} steps")
+        elif pts:
             n = sorted(pts)
             ax_n.plot(n, [np.mean(pts[k]) for k in n], marker="o", color=color, label=arm)
             ax_n.fill_between(n, [min(pts[k]) for k in n], [max(pts[k]) for k in n], color=color, alpha=0.12)
@@ -164,11 +192,18 @@ def plot(payload: dict, path: pathlib.Path) -> None:
         ax.axhspan(level - WITHIN, level, color="0.85")
         ax.axhline(level, color="k", lw=1, label="baseline camera")
         zs = [r["closed_loop_success"] for r in rows if r["arm"] == "none"]
-        if zs:
+        if zs and not (per_camera and ax is ax_n):
             ax.axhline(float(np.mean(zs)), color="0.4", ls=":", label="zero shot (mean)")
         ax.set(ylim=(0, 1.02), ylabel="closed-loop success (mean over cameras, seeds)")
         ax.grid(alpha=0.3)
-    ax_n.set(xscale="log", xlabel="new episodes N", title="against new episodes")
+    if per_camera:
+        zs = sorted((abs(r["d_azimuth"]), r["closed_loop_success"]) for r in rows if r["arm"] == "none")
+        if zs:
+            ax_n.plot(*zip(*zs), marker="x", ls="--", color="0.3", label="zero shot")
+        ax_n.set(xlabel="camera: |azimuth - baseline's| (deg)", ylabel="closed-loop success (mean [min, max] over "
+                 "seeds)", title=f"per camera (N = {payload['args']['steps_episodes']})")
+    else:
+        ax_n.set(xscale="log", xlabel="new episodes N", title="against new episodes")
     ax_k.set(xscale="log", xlabel="adaptation steps", title=f"against steps (N = {payload['args']['steps_episodes']})")
     ax_n.legend(fontsize=7)
     for arm, color, marker in (("none", "0.3", "o"), ("randomized-none", "tab:purple", "s")):
@@ -179,15 +214,22 @@ def plot(payload: dict, path: pathlib.Path) -> None:
     ax_z.set(xlabel="|azimuth - baseline's| (deg)", ylabel="closed-loop success", ylim=(0, 1.02),
              title="zero shot at every camera (sampled, outside, canonical)")
     ax_z.grid(alpha=0.3)
-    ax_z.legend(fontsize=7)
+    if ax_z.get_legend_handles_labels()[0]:
+        ax_z.legend(fontsize=7)
     curve.save_png(fig, path)
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--meta", type=pathlib.Path, required=True, help="a meta-train run (its baseline is adapted)")
+    p.add_argument("--meta", type=pathlib.Path, required="--plot-only" not in (argv or sys.argv),
+                   help="a meta-train run (its baseline is adapted)")
+    p.add_argument("--plot-only", type=pathlib.Path, default=None, metavar="JSON",
+                   help="redraw the PNG beside a finished result file; measure nothing")
     p.add_argument("--randomized-meta", type=pathlib.Path, default=None,
                    help="a meta-train run on the camera-randomised baseline (its arms and its zero shot)")
+    p.add_argument("--randomized-baseline", type=pathlib.Path, default=None,
+                   help="a camera-randomised train-baseline run (its zero shot and fine-tuning; no meta run needed)")
+    p.add_argument("--arms", nargs="+", default=None, choices=ARMS, help="only these arms (default: all allowed)")
     p.add_argument("--n-cameras", type=int, default=8, help="unseen cameras from the meta run's test stream")
     p.add_argument("--outside", type=int, default=2, help="cameras from the shell just outside the sampling box")
     p.add_argument("--canonical", type=int, nargs="*", default=[1, 2], help="canonical camera indices")
@@ -202,6 +244,24 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=pathlib.Path, default=None,
                    help="JSON path (default: results/adaptation_sampled.json; the PNG beside it)")
     args = p.parse_args(argv)
+    if args.plot_only is not None:  # the figure again from a finished file, nothing measured
+        import json
+
+        payload = json.loads(args.plot_only.read_text())
+        plot(payload, args.plot_only.with_suffix(".png"))
+        print(f"wrote {args.plot_only.with_suffix('.png')}")
+        return 0
+    if args.randomized_meta and args.randomized_baseline:
+        p.error("--randomized-meta already names its baseline: give it or --randomized-baseline, not both")
+    need = {a for a in args.arms or () if a.startswith("randomized")}
+    if need and not (args.randomized_meta or args.randomized_baseline):
+        p.error(f"--arms {' '.join(sorted(need))} needs --randomized-baseline or --randomized-meta")
+    if "randomized-maml" in need and not args.randomized_meta:
+        p.error("--arms randomized-maml needs --randomized-meta (a meta run on the camera-randomised baseline)")
+    for flag in ("meta", "randomized_meta", "randomized_baseline"):
+        path = getattr(args, flag)
+        if path is not None and not path.exists():
+            p.error(f"--{flag.replace('_', '-')} {path}: no such run folder")
     if args.workers != "auto":
         args.workers = int(args.workers)
     import mjx_visuomotor  # noqa: F401

@@ -29,6 +29,12 @@ SHOWN = "benchmarks/results"  # how source files are named in the output, wherev
 LINK = "../benchmarks/results"  # the same folder relative to docs/
 BEGIN, END = "<!-- results-table:begin -->", "<!-- results-table:end -->"
 QUICK_BEGIN, QUICK_END = "<!-- quick-table:begin -->", "<!-- quick-table:end -->"
+SAMPLED_BEGIN, SAMPLED_END = "<!-- sampled-table:begin -->", "<!-- sampled-table:end -->"
+SAMPLED_MAIN = "adaptation_sampled_protocol"  # README's table at unseen cameras: the protocol run
+SAMPLED_EXTRA = {  # more arms at the same cameras and seeds, merged into README's table (file -> arm renames)
+    "adaptation_sampled_randomized": {},
+    "adaptation_sampled_meta1000": {"maml": "maml-1000"},
+}
 QUICK_CMD = "uv run mjxv reproduce --preset quick"
 SCRIPT_CMD = "uv run python benchmarks/results_doc.py"
 STUDY_CMD = "uv run mjxv reproduce --preset cpu"
@@ -41,7 +47,16 @@ FIGURES = {  # PNG -> (what it shows, the section embedding it); any other PNG i
     "reproduce_quick/figure2.png": ("The quick study (README's main job): success against N per arm",
                                     "The quick study (README's main job)"),
     "adaptation_speed.png": ("Adaptation at a held-out camera", "Adaptation speed at one held-out camera"),
-    "adaptation_sampled.png": ("Every arm at unseen sampled cameras", "Adaptation at unseen sampled cameras"),
+    "adaptation_sampled_protocol.png": ("Every arm at 8 unseen sampled cameras x 3 seeds",
+                                        "Adaptation at unseen sampled cameras: 8 cameras x 3 seeds"),
+    "adaptation_sampled_randomized.png": ("The camera-randomised baseline at the same unseen cameras",
+                                          "The camera-randomised baseline at the same unseen cameras"),
+    "adaptation_sampled_meta1000.png": ("MAML after 1000 meta-steps at the same unseen cameras",
+                                        "Ablation: MAML after 1000 meta-steps at the same unseen cameras"),
+    "adaptation_sampled_outside.png": ("Every arm at cameras just outside the sampling box",
+                                       "Extrapolation: cameras just outside the sampling box"),
+    "adaptation_sampled.png": ("The pilot: every arm at 4 unseen sampled cameras",
+                               "A pilot at 4 unseen sampled cameras, seed 0"),
     "adaptation_sampled_maml_adam.png": ("Adam from the meta-learned start at unseen sampled cameras",
                                          "Adam from the meta-learned start at unseen sampled cameras"),
 }
@@ -666,14 +681,19 @@ def sec_adaptation(results: pathlib.Path) -> list[str] | None:
     return L
 
 
-SAMPLED_ARMS = {"none": "none (zero shot)", "maml": "MAML (its inner loop)", "finetune": "fine-tune (Adam)",
+SAMPLED_ARMS = {"none": "none (zero shot)", "maml": "MAML (its inner loop)",
+                "maml-1000": "MAML after 1000 meta-steps (ablation)", "finetune": "fine-tune (Adam)",
                 "finetune-K": "baseline encoder + MAML's inner loop", "maml-adam": "MAML start + Adam",
                 "randomized-none": "camera-randomised, zero shot", "randomized-finetune": "camera-randomised + Adam",
                 "randomized-maml": "camera-randomised + MAML"}
 
 
 SAMPLED_FILES = {  # adaptation_sampled.py's result files -> their section titles
-    "adaptation_sampled": "Adaptation at unseen sampled cameras",
+    SAMPLED_MAIN: "Adaptation at unseen sampled cameras: 8 cameras x 3 seeds",
+    "adaptation_sampled_randomized": "The camera-randomised baseline at the same unseen cameras",
+    "adaptation_sampled_meta1000": "Ablation: MAML after 1000 meta-steps at the same unseen cameras",
+    "adaptation_sampled_outside": "Extrapolation: cameras just outside the sampling box",
+    "adaptation_sampled": "A pilot at 4 unseen sampled cameras, seed 0",
     "adaptation_sampled_maml_adam": "Adam from the meta-learned start at unseen sampled cameras",
 }
 
@@ -739,6 +759,86 @@ def _sampled_section(results: pathlib.Path, name: str, title: str) -> list[str] 
                  + [fx(float(np.mean(by[(kind, i, a, k)]))) if (kind, i, a, k) in by else "-" for a, k in cols]
                  for kind, i in cams]), ""]
     return L
+
+
+def sampled_table(results_dir=RESULTS) -> list[str] | None:
+    """README's table at unseen cameras: per arm and adaptation step count at N = the steps sweep's N, closed loop
+    mean [min, max] over the protocol run's sampled cameras and seeds, how many cells come within WITHIN of the
+    baseline camera, and the time split; arms from SAMPLED_EXTRA files at the same cameras are added."""
+    results = pathlib.Path(results_dir)
+    d = _load(results, f"{SAMPLED_MAIN}.json")
+    if d is None:
+        return None
+    n = (d.get("args") or {}).get("steps_episodes")
+    cams = {json.dumps(r["camera"], sort_keys=True) for r in d["rows"] if r["kind"] == "sampled"}
+    rows = [{**r, "file": SAMPLED_MAIN} for r in d["rows"] if r["kind"] == "sampled"]
+    extra = []
+    for name, rename in SAMPLED_EXTRA.items():
+        e = _load(results, f"{name}.json")
+        if e is None:
+            continue
+        got = [{**r, "arm": rename.get(r["arm"], r["arm"]), "file": name} for r in e["rows"]
+               if r["kind"] == "sampled" and json.dumps(r["camera"], sort_keys=True) in cams]
+        have = {r["arm"] for r in rows}
+        rows += [r for r in got if r["arm"] not in have]
+        extra.append((name, e))
+    level = d["baseline_camera"]
+    # every arm of a (camera, seed, N) adapts on the same new episodes, collected and rendered once: that cost is
+    # each arm's data time
+    collect: dict[tuple, float] = {}
+    for r in rows:
+        key = (r["file"], r["kind"], r["index"], r["seed"], r["episodes"])
+        collect[key] = max(collect.get(key, 0.0), r.get("data_s") or 0.0)
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        if r["episodes"] in (0, n):
+            groups.setdefault((r["arm"], r["steps"] or 0), []).append(r)
+    order = {k: i for i, k in enumerate(SAMPLED_ARMS)}
+    out = []
+    for (arm, steps), g in sorted(groups.items(), key=lambda kv: (order.get(kv[0][0], 99), kv[0][1])):
+        v = [r["closed_loop_success"] for r in g]
+        near = sum(x >= level - WITHIN for x in v)
+        comp = [r["compute_s"] for r in g if r.get("compute_s") is not None]
+        data = [collect[(r["file"], r["kind"], r["index"], r["seed"], r["episodes"])] for r in g
+                if r.get("compute_s") is not None]
+        total = [c + x for c, x in zip(comp, data)]
+        out.append([SAMPLED_ARMS.get(arm, arm), 0 if arm.endswith("none") else n, steps,
+                    mmm(float(np.mean(v)), min(v), max(v)), f"{near}/{len(v)}",
+                    *[fn(float(np.median(x))) if x else "-" for x in (comp, data)],
+                    fn(float(max(total))) if total else "-"])
+    seeds = sorted({r["seed"] for r in rows if not r["arm"].endswith("none")})
+    cmd = "uv run python benchmarks/adaptation_speed.py " + " ".join(d.get("argv", []))
+    rl = "".join(f" The camera-randomised baseline scores "
+                 f"{ci(e['randomized_baseline_camera'], e.get('randomized_baseline_camera_ci95'))} there."
+                 for _, e in extra if e.get("randomized_baseline_camera") is not None)
+    return [f"Closed-loop success at {len(cams)} unseen cameras drawn from the sampling box (a seed no training stage "
+            f"uses), seeds {', '.join(map(str, seeds))}, {(d.get('args') or {}).get('eval_episodes')} episodes a cell; "
+            f"mean [min, max] over cameras x seeds. The baseline camera: "
+            f"{ci(level, d.get('baseline_camera_ci95'))}.{rl} {_meta_text(d.get('meta_config') or {})} Compute: the "
+            f"adaptation steps (compile apart); data: collecting and rendering the N new episodes, which every arm "
+            f"of a camera and seed shares. Source: `{SHOWN}/{SAMPLED_MAIN}.json`, from `{cmd}`"
+            + "".join(f"; `{SHOWN}/{name}.json`, from `uv run python benchmarks/adaptation_speed.py "
+                      f"{' '.join(e.get('argv', []))}`" for name, e in extra)
+            + f"; on {machine_short(d.get('machine'))}.", "",
+            table(["arm", "new episodes N", "adaptation steps", "closed loop", f"cells within {WITHIN:.2f} of the "
+                   "baseline camera", "compute s (median)", "data s (median)", "compute + data s (max)"], out)]
+
+
+def _meta_text(mc: dict) -> str:
+    """One sentence on how the meta run behind a sampled-camera file was meta-trained."""
+    m = mc.get("meta") or {}
+    if not m:
+        return ""
+    return (f"MAML meta-trained over the box ({mc.get('protocol')} protocol): {m.get('meta_steps')} meta-steps x "
+            f"{m.get('meta_batch')} fresh cameras, K = {m.get('inner_steps')} inner step"
+            f"{'s' if m.get('inner_steps') != 1 else ''}, {'first' if m.get('first_order') else 'second'} order"
+            f"{', learned inner rates' if m.get('learn_inner_lr') else ''}.")
+
+
+def sampled_block(results_dir=RESULTS) -> str:
+    """The text between README's sampled-table markers."""
+    t = sampled_table(results_dir)
+    return "\n" + ("\n".join(t) if t else "(no protocol run at sampled cameras in the result files)") + "\n\n"
 
 
 def sec_meta_grad(results: pathlib.Path) -> list[str] | None:
@@ -1113,9 +1213,11 @@ def readme_split(text: str, begin: str = BEGIN, end: str = END) -> tuple[str, st
 
 
 def fill_quick(readme: str, results_dir=RESULTS) -> str:
-    """README with its quick-table block (if marked) made from the result files."""
-    parts = readme_split(readme, QUICK_BEGIN, QUICK_END)
-    return parts[0] + quick_block(results_dir) + parts[2] if parts else readme
+    """README with its quick-table and sampled-table blocks (where marked) made from the result files."""
+    for begin, end, block in ((QUICK_BEGIN, QUICK_END, quick_block), (SAMPLED_BEGIN, SAMPLED_END, sampled_block)):
+        parts = readme_split(readme, begin, end)
+        readme = parts[0] + block(results_dir) + parts[2] if parts else readme
+    return readme
 
 
 def _diff(old: str, new: str, name: str) -> str:

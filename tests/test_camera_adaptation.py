@@ -293,6 +293,54 @@ def test_the_adaptation_benchmark_at_sampled_cameras_writes_every_arm_json_and_p
     assert out.with_suffix(".png").stat().st_size > 10_000
 
 
+def test_the_sampled_benchmark_adds_a_randomized_baseline_and_keeps_only_the_arms_asked_for(meta_run, smoke_run,
+                                                                                           tmp_path):
+    """`--randomized-baseline RUN --arms ...`: a camera-randomised train-baseline run (no meta run of its own) is
+    scored zero shot and fine-tuned at the meta run's unseen cameras, and no other arm is measured."""
+    import pathlib
+    import sys
+
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
+    import adaptation_speed
+
+    out = tmp_path / "randomized.json"
+    assert adaptation_speed.main(["--cameras", "sampled", "--meta", str(meta_run), "--randomized-baseline",
+                                  str(smoke_run), "--arms", "none", "randomized-none", "randomized-finetune",
+                                  "--n-cameras", "1", "--outside", "0", "--canonical", "--seeds", "1", "--episodes",
+                                  "1", "--steps-grid", "2", "--steps-episodes", "1", "--eval-episodes", "1",
+                                  "--workers", "1", "--out", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert sorted((r["arm"], r["steps"]) for r in d["rows"]) == [("none", 0), ("randomized-finetune", 2),
+                                                                  ("randomized-none", 0)]
+    assert d["randomized_baseline_run"] == str(smoke_run) and d["randomized_baseline_camera"] is not None
+    # the same baseline given twice scores the same zero shot: one scoring path
+    by = {r["arm"]: r for r in d["rows"]}
+    assert by["none"]["closed_loop_success"] == by["randomized-none"]["closed_loop_success"]
+    # --plot-only redraws the figure from the file alone (no --meta, nothing measured)
+    png = out.with_suffix(".png")
+    png.unlink()
+    assert adaptation_speed.main(["--cameras", "sampled", "--plot-only", str(out)]) == 0
+    assert png.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--arms", "randomized-none"], "needs --randomized-baseline or --randomized-meta"),
+    (["--randomized-baseline", "X", "--arms", "randomized-maml"], "randomized-maml needs --randomized-meta"),
+    (["--randomized-baseline", "no-such-run"], "--randomized-baseline no-such-run: no such run folder"),
+    (["--arms", "bogus"], "invalid choice: 'bogus'"),
+])
+def test_the_sampled_benchmark_refuses_bad_arm_flags_before_any_work(flags, message, capsys, tmp_path):
+    import pathlib
+    import sys
+
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
+    import adaptation_sampled
+
+    with pytest.raises(SystemExit) as e:
+        adaptation_sampled.main(["--meta", str(tmp_path), *flags])
+    assert e.value.code == 2 and message in capsys.readouterr().err
+
+
 def test_shared_adaptation_episodes_are_reused_only_for_their_own_camera_and_count(tmp_path):
     """Arms of one (camera, N, seed) share a file of new episodes; a file made for another camera or another N is
     rendered again, never silently reused."""

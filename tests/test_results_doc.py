@@ -57,6 +57,28 @@ def test_readme_quick_block_matches_result_files():
             assert f"{rd.fx(r['closed_loop_success'])} [{rd.fx(r['closed_loop_lo'])}" in parts[1], r
 
 
+def test_readme_sampled_block_matches_the_protocol_run():
+    """README's table at unseen cameras is made from the protocol run's rows: every (arm, steps) mean at N = the
+    sweep's N, over every sampled camera and seed of the JSON, is in it."""
+    import numpy as np
+
+    readme = (ROOT / "README.md").read_text()
+    parts = rd.readme_split(readme, rd.SAMPLED_BEGIN, rd.SAMPLED_END)
+    assert parts is not None, "README.md shows the protocol run's table between sampled-table markers"
+    assert parts[1] == rd.sampled_block(rd.RESULTS), f"README.md's sampled block is stale: {FIX}"
+    d = json.loads((rd.RESULTS / f"{rd.SAMPLED_MAIN}.json").read_text())
+    n = d["args"]["steps_episodes"]
+    groups: dict = {}
+    for r in d["rows"]:
+        if r["kind"] == "sampled" and r["episodes"] in (0, n):
+            groups.setdefault((r["arm"], r["steps"]), []).append(r["closed_loop_success"])
+    assert len({r["seed"] for r in d["rows"] if r["arm"] == "maml"}) >= 3
+    assert len({r["index"] for r in d["rows"] if r["kind"] == "sampled"}) >= 8
+    for (arm, steps), v in groups.items():
+        cell = f"| {rd.SAMPLED_ARMS.get(arm, arm)} | {0 if arm.endswith('none') else n} | {steps or 0} | "
+        assert cell + rd.mmm(float(np.mean(v)), min(v), max(v)) in parts[1], (arm, steps)
+
+
 def test_episodes_to_level_agrees_with_the_study_report():
     """The rule mirrored here (WITHIN) gives the study's own episodes-to-level table (reproduce_cpu/report.md)."""
     st = rd.Study(rd.RESULTS)

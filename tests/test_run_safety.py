@@ -118,3 +118,35 @@ def test_meta_train_sigkilled_midway_resumes_to_the_same_meta_parameters(smoke_r
     rows = [(d / "metrics.csv").read_text().splitlines() for d in (meta_run, killed)]
     assert len(rows[0]) == len(rows[1]) == 1 + 6
     assert [r.split(",")[:3] for r in rows[0]] == [r.split(",")[:3] for r in rows[1]]  # step, losses
+
+
+def test_meta_train_extended_by_resume_with_more_meta_steps_follows_the_longer_run(smoke_run, meta_run, tmp_path,
+                                                                                   capsys):
+    """2 meta-steps, then `--resume --meta-steps 4`: the same metrics rows as the session's 12-step meta run at
+    steps 2 and 4 (the outer rate is constant, so a longer run is the shorter one continued). Fewer steps, or
+    another field changed, is refused before any work, naming the field, and config.json is left as it was."""
+    import json
+
+    from mjx_visuomotor.app import meta_train
+
+    flags = meta_run_flags(smoke_run)
+    at = flags.index("--meta-steps") + 1
+
+    def steps(n: int) -> list[str]:
+        return [*flags[:at], str(n), *flags[at + 1:]]
+
+    out = tmp_path / "extended"
+    assert cli.main([*steps(2), "--out", str(out)]) == 0
+    assert meta_train.load(out).info["step"] == 2
+    assert cli.main([*steps(4), "--out", str(out), "--resume"]) == 0
+    assert meta_train.load(out).info["step"] == 4
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["meta_train"]["meta"]["meta_steps"] == 4 and saved["extended"] == [{"meta.meta_steps": [2, 4]}]
+    rows = [(d / "metrics.csv").read_text().splitlines() for d in (meta_run, out)]
+    assert len(rows[1]) == 1 + 2 and [r.split(",")[:3] for r in rows[0][:3]] == [r.split(",")[:3] for r in rows[1]]
+    capsys.readouterr()
+    assert cli.main([*steps(2), "--out", str(out), "--resume"]) == 2
+    assert "meta.meta_steps: 4 vs 2 (a run can be extended, never shortened)" in capsys.readouterr().err
+    assert cli.main([*steps(6), "--inner-lr", "0.5", "--out", str(out), "--resume"]) == 2
+    assert "inner_lr" in capsys.readouterr().err
+    assert json.loads((out / "config.json").read_text()) == saved

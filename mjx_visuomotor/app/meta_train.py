@@ -188,7 +188,8 @@ def meta_train(cfg: MetaTrainConfig, baseline, run_dir, *, resume: bool = False,
     cams, train_ids, test_ids = protocol_cameras(cfg, base.camera)
     layout = MetaLayout(pathlib.Path(run_dir))
     runs.prepare_folder(layout.root, "meta_train", {**cfg.to_dict(), "baseline": str(base.checkpoint)},
-                        resume=resume, overwrite=overwrite, subfolders=(layout.data, layout.checkpoints))
+                        resume=resume, overwrite=overwrite, subfolders=(layout.data, layout.checkpoints),
+                        extendable=("meta.meta_steps",))  # a constant outer rate: 300 then 700 more = 1000 at once
     t_run = time.perf_counter()
     build_views(cfg, base, cams, layout, progress=progress, say=say)
     run = _Setup.make(cfg, base, layout, say)

@@ -4,8 +4,9 @@
 
 A run folder holds config.json = {section: the run's typed config as JSON, "machine": where it ran}. Before any
 work: a process claims the folder with a lock (a second process on it is refused, naming the holder); resume
-needs an equal config (the fields that differ are named); a non-empty folder otherwise needs overwrite (deleted
-first). Metrics go to JSON and CSV, each file written atomically.
+needs an equal config (the fields that differ are named; a step count passed as `extendable` may grow); a
+non-empty folder otherwise needs overwrite (deleted first). Metrics go to JSON and CSV, each file written
+atomically.
 """
 
 from __future__ import annotations
@@ -49,10 +50,18 @@ def check_empty(root: pathlib.Path, *, resume: bool, overwrite: bool) -> None:
                              f"--overwrite to start again")
 
 
+def _leaf(d: Mapping, dotted: str):
+    for k in dotted.split("."):
+        d = d.get(k, "<missing>") if isinstance(d, Mapping) else "<missing>"
+    return d
+
+
 def prepare_folder(root: pathlib.Path, section: str, config: Mapping, *, resume: bool, overwrite: bool,
-                   subfolders: tuple = ()) -> None:
+                   subfolders: tuple = (), extendable: tuple[str, ...] = ()) -> None:
     """Claim, check and (unless resuming) create the run folder with its config.json (see the module docstring).
-    Raises RunFolderError before any work."""
+    `extendable`: dotted config fields (a step count) that a resume may raise, never lower, when nothing else
+    differs: the run continues to the new count and config.json records it. Raises RunFolderError before any
+    work."""
     root = pathlib.Path(root)
     check_empty(root, resume=resume, overwrite=overwrite)
     hold_folder(root)
@@ -66,6 +75,19 @@ def prepare_folder(root: pathlib.Path, section: str, config: Mapping, *, resume:
         except (OSError, ValueError, KeyError, TypeError) as e:
             raise RunFolderError(f"cannot resume {root}: unreadable config.json (no {section!r} config?): {e}") from None
         diff = config_diff(have, want)
+        grown = [k for k in extendable if isinstance(_leaf(have, k), int) and isinstance(_leaf(want, k), int)
+                 and _leaf(want, k) > _leaf(have, k)]
+        rest = [d for d in diff if d.split(":")[0] not in grown]
+        if grown and not rest:
+            whole = json.loads(config_path.read_text())
+            atomic.write_text(config_path, json.dumps({**whole, section: want, "extended": [
+                *whole.get("extended", []), {k: [_leaf(have, k), _leaf(want, k)] for k in grown}]}, indent=2) + "\n")
+            return
+        shrunk = [k for k in extendable if isinstance(_leaf(want, k), int) and isinstance(_leaf(have, k), int)
+                  and _leaf(want, k) < _leaf(have, k)]
+        if shrunk:
+            diff = [d + (" (a run can be extended, never shortened)" if d.split(":")[0] in shrunk else "")
+                    for d in diff]
         if diff:
             raise RunFolderError(f"cannot resume {root}: its config differs from this one: {'; '.join(diff[:8])}"
                                  + (f" (+{len(diff) - 8} more)" if len(diff) > 8 else ""))

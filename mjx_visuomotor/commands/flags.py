@@ -634,7 +634,8 @@ class MetaTrainFlags:
                                  "baseline), paper (K=5, for a GPU)")
     config: Path | None = _run_config()
     out: Path | None = flag(None, "run folder (default: runs/meta-PRESET[-camK][-sampled][-seedN])", rerun=False)
-    resume: bool = flag(False, "continue the run in --out after its last checkpoint", rerun=False)
+    resume: bool = flag(False, "continue the run in --out after its last checkpoint (a larger --meta-steps extends "
+                        "it)", rerun=False)
     overwrite: bool = flag(False, "delete --out and start again", rerun=False)
     protocol: str | None = flag(None, "leave_one_out: the 6 canonical cameras, one held out; sampled: a fixed set of "
                                       "random cameras, meta-test on unseen ones; distribution: fresh cameras from the "
