@@ -247,7 +247,11 @@ def main(argv=None) -> int:
     if args.plot_only is not None:  # the figure again from a finished file, nothing measured
         import json
 
-        payload = json.loads(args.plot_only.read_text())
+        try:
+            payload = json.loads(args.plot_only.read_text())
+            payload["rows"], payload["baseline_camera"], payload["args"]["steps_episodes"]  # noqa: B018
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            p.error(f"--plot-only {args.plot_only}: not a result file of this benchmark ({type(e).__name__}: {e})")
         plot(payload, args.plot_only.with_suffix(".png"))
         print(f"wrote {args.plot_only.with_suffix('.png')}")
         return 0

@@ -328,6 +328,7 @@ def test_the_sampled_benchmark_adds_a_randomized_baseline_and_keeps_only_the_arm
     (["--randomized-baseline", "X", "--arms", "randomized-maml"], "randomized-maml needs --randomized-meta"),
     (["--randomized-baseline", "no-such-run"], "--randomized-baseline no-such-run: no such run folder"),
     (["--arms", "bogus"], "invalid choice: 'bogus'"),
+    (["--plot-only", "no-such.json"], "--plot-only no-such.json: not a result file of this benchmark"),
 ])
 def test_the_sampled_benchmark_refuses_bad_arm_flags_before_any_work(flags, message, capsys, tmp_path):
     import pathlib
