@@ -221,8 +221,8 @@ def plot(payload: dict, path: pathlib.Path) -> None:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--meta", type=pathlib.Path, required="--plot-only" not in (argv or sys.argv),
-                   help="a meta-train run (its baseline is adapted)")
+    p.add_argument("--meta", type=pathlib.Path, default=None,
+                   help="a meta-train run (its baseline is adapted); required unless --plot-only")
     p.add_argument("--plot-only", type=pathlib.Path, default=None, metavar="JSON",
                    help="redraw the PNG beside a finished result file; measure nothing")
     p.add_argument("--randomized-meta", type=pathlib.Path, default=None,
@@ -255,6 +255,8 @@ def main(argv=None) -> int:
         plot(payload, args.plot_only.with_suffix(".png"))
         print(f"wrote {args.plot_only.with_suffix('.png')}")
         return 0
+    if args.meta is None:
+        p.error("the following arguments are required: --meta")
     if args.randomized_meta and args.randomized_baseline:
         p.error("--randomized-meta already names its baseline: give it or --randomized-baseline, not both")
     need = {a for a in args.arms or () if a.startswith("randomized")}
