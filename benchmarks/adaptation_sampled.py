@@ -33,6 +33,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from _common import machine, print_table, write_result  # noqa: E402
 
 WITHIN = 0.05
+ZERO_SHOT = {"none": "zero shot", "randomized-none": "camera-randomised, zero shot"}
 METRICS = ("closed_loop_success", "closed_loop_ci95", "action_accuracy", "action_accuracy_ci95", "on_policy_accuracy")
 ARMS = ("none", "maml", "finetune", "finetune-K", "maml-adam", "randomized-none", "randomized-finetune",
         "randomized-maml")
@@ -191,26 +192,30 @@ def plot(payload: dict, path: pathlib.Path) -> None:
     for ax in (ax_n, ax_k):
         ax.axhspan(level - WITHIN, level, color="0.85")
         ax.axhline(level, color="k", lw=1, label="baseline camera")
-        zs = [r["closed_loop_success"] for r in rows if r["arm"] == "none"]
-        if zs and not (per_camera and ax is ax_n):
-            ax.axhline(float(np.mean(zs)), color="0.4", ls=":", label="zero shot (mean)")
+        for arm, color in (("none", "0.4"), ("randomized-none", "tab:purple")):
+            zs = [r["closed_loop_success"] for r in rows if r["arm"] == arm]
+            if zs and not (per_camera and ax is ax_n):
+                ax.axhline(float(np.mean(zs)), color=color, ls=":", label=f"{ZERO_SHOT[arm]} (mean)")
         ax.set(ylim=(0, 1.02), ylabel="closed-loop success (mean over cameras, seeds)")
         ax.grid(alpha=0.3)
     if per_camera:
-        zs = sorted((abs(r["d_azimuth"]), r["closed_loop_success"]) for r in rows if r["arm"] == "none")
-        if zs:
-            ax_n.plot(*zip(*zs), marker="x", ls="--", color="0.3", label="zero shot")
+        for arm, color in (("none", "0.3"), ("randomized-none", "tab:purple")):
+            zs = sorted((abs(r["d_azimuth"]), r["closed_loop_success"]) for r in rows if r["arm"] == arm)
+            if zs:
+                ax_n.plot(*zip(*zs), marker="x", ls="--", color=color, label=ZERO_SHOT[arm])
         ax_n.set(xlabel="camera: |azimuth - baseline's| (deg)", ylabel="closed-loop success (mean [min, max] over "
                  "seeds)", title=f"per camera (N = {payload['args']['steps_episodes']})")
     else:
         ax_n.set(xscale="log", xlabel="new episodes N", title="against new episodes")
     ax_k.set(xscale="log", xlabel="adaptation steps", title=f"against steps (N = {payload['args']['steps_episodes']})")
     ax_n.legend(fontsize=7)
+    if ax_k.get_legend_handles_labels()[0]:
+        ax_k.legend(fontsize=7)
     for arm, color, marker in (("none", "0.3", "o"), ("randomized-none", "tab:purple", "s")):
         pts = [(abs(r["d_azimuth"]), r["closed_loop_success"]) for r in payload["rows"] if r["arm"] == arm]
         if pts:
             x, y = zip(*pts)
-            ax_z.scatter(x, y, color=color, marker=marker, label=arm.replace("none", "zero shot"))
+            ax_z.scatter(x, y, color=color, marker=marker, label=ZERO_SHOT[arm])
     ax_z.set(xlabel="|azimuth - baseline's| (deg)", ylabel="closed-loop success", ylim=(0, 1.02),
              title="zero shot at every camera (sampled, outside, canonical)")
     ax_z.grid(alpha=0.3)

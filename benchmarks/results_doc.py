@@ -34,6 +34,7 @@ SAMPLED_MAIN = "adaptation_sampled_protocol"  # README's table at unseen cameras
 SAMPLED_EXTRA = {  # more arms at the same cameras and seeds, merged into README's table (file -> arm renames)
     "adaptation_sampled_randomized": {},
     "adaptation_sampled_meta1000": {"maml": "maml-1000"},
+    "adaptation_sampled_rates": {"maml": "maml-rates"},
 }
 QUICK_CMD = "uv run mjxv reproduce --preset quick"
 SCRIPT_CMD = "uv run python benchmarks/results_doc.py"
@@ -53,6 +54,8 @@ FIGURES = {  # PNG -> (what it shows, the section embedding it); any other PNG i
                                           "The camera-randomised baseline at the same unseen cameras"),
     "adaptation_sampled_meta1000.png": ("MAML after 1000 meta-steps at the same unseen cameras",
                                         "Ablation: MAML after 1000 meta-steps at the same unseen cameras"),
+    "adaptation_sampled_rates.png": ("MAML with its inner rates learned at their own rate, same unseen cameras",
+                                     "Ablation: inner rates learned at their own Adam rate"),
     "adaptation_sampled_outside.png": ("Every arm at cameras just outside the sampling box",
                                        "Extrapolation: cameras just outside the sampling box"),
     "adaptation_sampled.png": ("The pilot: every arm at 4 unseen sampled cameras",
@@ -682,7 +685,8 @@ def sec_adaptation(results: pathlib.Path) -> list[str] | None:
 
 
 SAMPLED_ARMS = {"none": "none (zero shot)", "maml": "MAML (its inner loop)",
-                "maml-1000": "MAML after 1000 meta-steps (ablation)", "finetune": "fine-tune (Adam)",
+                "maml-1000": "MAML after 1000 meta-steps (ablation)",
+                "maml-rates": "MAML, inner rates at their own Adam rate (ablation)", "finetune": "fine-tune (Adam)",
                 "finetune-K": "baseline encoder + MAML's inner loop", "maml-adam": "MAML start + Adam",
                 "randomized-none": "camera-randomised, zero shot", "randomized-finetune": "camera-randomised + Adam",
                 "randomized-maml": "camera-randomised + MAML"}
@@ -692,6 +696,7 @@ SAMPLED_FILES = {  # adaptation_sampled.py's result files -> their section title
     SAMPLED_MAIN: "Adaptation at unseen sampled cameras: 8 cameras x 3 seeds",
     "adaptation_sampled_randomized": "The camera-randomised baseline at the same unseen cameras",
     "adaptation_sampled_meta1000": "Ablation: MAML after 1000 meta-steps at the same unseen cameras",
+    "adaptation_sampled_rates": "Ablation: inner rates learned at their own Adam rate",
     "adaptation_sampled_outside": "Extrapolation: cameras just outside the sampling box",
     "adaptation_sampled": "A pilot at 4 unseen sampled cameras, seed 0",
     "adaptation_sampled_maml_adam": "Adam from the meta-learned start at unseen sampled cameras",

@@ -129,6 +129,8 @@ def test_bad_flags_are_refused_without_importing_jax(argv):
 # ---- usage errors (exit 2) found before any work ----------------------------------------------------------
 CHEAP_USAGE_ERRORS = [
     (["collect", "--workers", "0"], "mjxv collect: error: --workers must be >= 1 or 'auto', got 0"),
+    (["meta-train", "--baseline", "x", "--rates-lr", "0.1"], "--rates-lr 0.1 applies only with --learn-inner-lr"),
+    (["meta-train", "--baseline", "x", "--rates-lr", "0", "--learn-inner-lr"], "--rates-lr must be > 0, got 0.0"),
     (["collect", "--workers", "many"], "--workers: must be an integer >= 1 or 'auto', got 'many'"),
     (["collect", "--round", "-1"], "--round must be >= 0, got -1"),
     (["collect", "--episodes", "0"], "--episodes must be >= 1, got 0"),

@@ -108,6 +108,27 @@ def test_learned_inner_rates_get_a_gradient_and_move_only_when_asked():
             assert np.all(lrs == np.float32(0.3))
 
 
+def test_rates_lr_gives_the_inner_rates_their_own_adam_rate_and_theta_keeps_outer_lr():
+    theta, frozen, tasks = _problem(seed=2, dtype=np.float32)
+    moved = {}
+    for rates_lr in (None, 0.05):
+        cfg = meta.MetaConfig(inner_steps=2, inner_lr=0.3, learn_inner_lr=True, outer_lr=1e-3, rates_lr=rates_lr,
+                              grad_clip=None)
+        opt = meta.make_meta_optimizer(cfg)
+        step = meta.make_meta_step(tiny_loss, opt, learn_inner_lr=True)
+        mp0 = meta.init_meta_params(theta, cfg)
+        mp, state, _ = step(jax.tree.map(jnp.array, mp0), opt.init(mp0), frozen, tasks)
+        moved[rates_lr] = {k: np.abs(_flat(mp[k]) - _flat(mp0[k])) for k in ("theta", "lrs")}
+    # Adam's first step moves every parameter by about its rate
+    np.testing.assert_allclose(moved[None]["lrs"], 1e-3, rtol=1e-2)
+    np.testing.assert_allclose(moved[0.05]["lrs"], 0.05, rtol=1e-2)
+    np.testing.assert_allclose(moved[0.05]["theta"], moved[None]["theta"], rtol=1e-5)
+    with pytest.raises(ValueError, match="rates_lr=0.1 applies only with learn_inner_lr"):
+        meta.MetaConfig(rates_lr=0.1)
+    with pytest.raises(ValueError, match="rates_lr=-1"):
+        meta.MetaConfig(rates_lr=-1, learn_inner_lr=True)
+
+
 def test_remat_gives_the_same_meta_gradient():
     with jax.enable_x64(True):
         theta, frozen, tasks = _problem(seed=3)

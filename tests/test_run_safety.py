@@ -138,10 +138,14 @@ def test_meta_train_extended_by_resume_with_more_meta_steps_follows_the_longer_r
     out = tmp_path / "extended"
     assert cli.main([*steps(2), "--out", str(out)]) == 0
     assert meta_train.load(out).info["step"] == 2
+    older = json.loads((out / "config.json").read_text())  # as written before MetaConfig had rates_lr
+    assert older["meta_train"]["meta"].pop("rates_lr") is None
+    (out / "config.json").write_text(json.dumps(older))
     assert cli.main([*steps(4), "--out", str(out), "--resume"]) == 0
     assert meta_train.load(out).info["step"] == 4
     saved = json.loads((out / "config.json").read_text())
     assert saved["meta_train"]["meta"]["meta_steps"] == 4 and saved["extended"] == [{"meta.meta_steps": [2, 4]}]
+    assert saved["meta_train"]["meta"]["rates_lr"] is None
     rows = [(d / "metrics.csv").read_text().splitlines() for d in (meta_run, out)]
     assert len(rows[1]) == 1 + 2 and [r.split(",")[:3] for r in rows[0][:3]] == [r.split(",")[:3] for r in rows[1]]
     capsys.readouterr()
@@ -150,3 +154,14 @@ def test_meta_train_extended_by_resume_with_more_meta_steps_follows_the_longer_r
     assert cli.main([*steps(6), "--inner-lr", "0.5", "--out", str(out), "--resume"]) == 2
     assert "inner_lr" in capsys.readouterr().err
     assert json.loads((out / "config.json").read_text()) == saved
+
+
+def test_config_diff_counts_a_field_added_later_as_none_as_no_difference():
+    """An option added to a config after a run was written (absent there, None by default) keeps the run
+    resumable; any other value of it, or a field that is absent on one side and set on the other, is a difference."""
+    assert runs.config_diff({"meta": {"k": 1}}, {"meta": {"k": 1, "rates_lr": None}}) == []
+    assert runs.config_diff({"meta": {"k": 1, "rates_lr": None}}, {"meta": {"k": 1}}) == []
+    assert runs.config_diff({"meta": {"k": 1}}, {"meta": {"k": 1, "rates_lr": 0.1}}) == \
+        ["meta.rates_lr: '<missing>' vs 0.1"]
+    assert runs.config_diff({"a": None}, {"a": 0}) == ["a: None vs 0"]
+    assert runs.config_diff({"a": [1, 2]}, {"a": [1, 3]}) == ["a: [1, 2] vs [1, 3]"]

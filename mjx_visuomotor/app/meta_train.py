@@ -346,11 +346,16 @@ def _checkpoint(cfg: MetaTrainConfig, run: _Setup, layout: MetaLayout, done: int
            "step_ms": 1000 * float(np.median(run.step_times)) if run.step_times else None,
            "compile_s": run.compile_s, "elapsed_s": elapsed}
     row.update(_evaluate(run.score, run.mp, run.baseline_mp, run.frozen, evaluation))
+    if cfg.meta.learn_inner_lr:  # where the learned inner rates have got to (all leaves and steps)
+        rates = np.concatenate([np.ravel(x) for x in jax.tree.leaves(jax.device_get(run.mp["lrs"]))])
+        row.update(inner_lr_min=float(rates.min()), inner_lr_median=float(np.median(rates)),
+                   inner_lr_max=float(rates.max()))
     run.history.append(row)
     say(f"meta-step {done}: meta-train query loss {row['meta_loss']:.4f}; held-out camera: "
         f"{row['test_loss_maml_init']:.4f} at the meta-init -> {row['test_loss_maml']:.4f} after "
         f"{cfg.meta.inner_steps} step(s) (baseline encoder {row['test_loss_base_init']:.4f} -> "
-        f"{row['test_loss_base']:.4f})")
+        f"{row['test_loss_base']:.4f})" + (f"; inner rates {row['inner_lr_min']:.3g}-{row['inner_lr_max']:.3g}"
+                                           if "inner_lr_min" in row else ""))
     checkpoint.save(checkpoint.round_dir(layout.checkpoints, done, CHECKPOINT_PREFIX),
                     {"meta_params": jax.device_get(run.mp), "opt_state": jax.device_get(run.opt_state)},
                     {"step": done, "history": run.history, **meta_info}, overwrite=True)
@@ -406,7 +411,8 @@ def _camera_losses(loss_fn, frozen, theta, views_, tg, action: bool, n: int = 25
 
 def _row_fields() -> list[str]:
     return ["step", "meta_loss", "support_loss_before", "grad_norm", "test_loss_maml_init", "test_loss_maml",
-            "test_loss_base_init", "test_loss_base", "step_ms", "compile_s", "elapsed_s"]
+            "test_loss_base_init", "test_loss_base", "step_ms", "compile_s", "elapsed_s", "inner_lr_min",
+            "inner_lr_median", "inner_lr_max"]
 
 
 def write_metrics(layout: MetaLayout, history: list[dict]) -> None:

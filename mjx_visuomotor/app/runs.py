@@ -26,13 +26,14 @@ class RunFolderError(ValueError):
 
 
 def config_diff(a: Mapping, b: Mapping, prefix: str = "") -> list[str]:
-    """'field: a vs b' for every leaf where two config dicts differ."""
+    """'field: a vs b' for every leaf where two config dicts differ. A field one side lacks and the other holds as
+    None is no difference: an option added later, off by default, so older runs stay resumable."""
     out = []
     for k in sorted(set(a) | set(b)):
         va, vb = a.get(k, "<missing>"), b.get(k, "<missing>")
         if isinstance(va, Mapping) and isinstance(vb, Mapping):
             out += config_diff(va, vb, f"{prefix}{k}.")
-        elif va != vb:
+        elif va != vb and not ((va is None and k not in b) or (vb is None and k not in a)):
             out.append(f"{prefix}{k}: {va!r} vs {vb!r}")
     return out
 

@@ -273,7 +273,7 @@ def meta_train(f: flags.MetaTrainFlags, s: Session) -> str:
     preset = f.preset or "smoke"
     base = presets.meta_train(preset) if saved is None else saved
     mfields = _given(f, ("inner_steps", "inner_lr", "meta_steps", "meta_batch", "support", "query", "eval_every",
-                         "outer_lr", "action_weight"))
+                         "outer_lr", "rates_lr", "action_weight"))
     mfields.update({k: True for k in ("first_order", "learn_inner_lr", "remat", "normalize") if getattr(f, k)})
     overrides = _given(f, ("protocol", "seed", "heldout_camera", "episodes"))
     if saved is None:

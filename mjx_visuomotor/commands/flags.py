@@ -654,6 +654,8 @@ class MetaTrainFlags:
     query: int | None = flag(None, "query states per task (default: the preset's)", lo=1)
     eval_every: int | None = flag(None, "meta-steps between evaluations and checkpoints (default: the preset's)", lo=1)
     outer_lr: float | None = flag(None, "outer Adam learning rate (default: the preset's)", above=0.0)
+    rates_lr: float | None = flag(None, "with --learn-inner-lr: the outer Adam rate of the inner rates (default: "
+                                        "--outer-lr, which moves rates of 10 by about 1e-3 a meta-step)", above=0.0)
     action_weight: float | None = flag(None, "weight of the action-consistency term (default: the preset's)", lo=0.0)
     first_order: bool = flag(False, "first-order MAML (no second derivatives)")
     learn_inner_lr: bool = flag(False, "meta-learn per-layer, per-step inner learning rates (Meta-SGD / MAML++)")
@@ -667,6 +669,9 @@ class MetaTrainFlags:
     def check(self):
         _resume_or_overwrite(self)
         _preset_or_config(self)
+        if self.rates_lr is not None and not self.learn_inner_lr and self.config is None:
+            raise FlagError(f"--rates-lr {self.rates_lr:g} applies only with --learn-inner-lr (the inner rates are "
+                            f"fixed otherwise)")
         if self.protocol == "sampled" and self.heldout_camera is not None:
             raise FlagError("--heldout-camera applies to --protocol leave_one_out (the canonical cameras); the sampled "
                             "protocol meta-tests on unseen sampled cameras")

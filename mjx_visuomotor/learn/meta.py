@@ -82,6 +82,8 @@ class MetaConfig:
     normalize: bool = False  # divide feature errors by the baseline features' per-dimension std
     action_weight: float = 0.0  # weight of the action-consistency term through the frozen policy head
     outer_lr: float = 1e-3
+    rates_lr: float | None = None  # outer Adam rate of the learned inner rates (None: outer_lr). Adam moves a
+    # parameter by about its rate a step, so at outer_lr 1e-3 rates of 10 stay within a few % of where they start
     grad_clip: float | None = 1.0  # global-norm clip of the meta-gradient
     meta_batch: int = 4
     support: int = 32
@@ -99,6 +101,11 @@ class MetaConfig:
         object.__setattr__(self, "inner_lr", _num("inner_lr", self.inner_lr, positive=True))
         object.__setattr__(self, "outer_lr", _num("outer_lr", self.outer_lr, positive=True))
         object.__setattr__(self, "action_weight", _num("action_weight", self.action_weight, positive=False))
+        if self.rates_lr is not None:
+            object.__setattr__(self, "rates_lr", _num("rates_lr", self.rates_lr, positive=True))
+            if not self.learn_inner_lr:
+                raise ValueError(f"MetaConfig.rates_lr={self.rates_lr!r} applies only with learn_inner_lr=True (the "
+                                 f"inner rates are fixed otherwise)")
         if self.grad_clip is not None:
             object.__setattr__(self, "grad_clip", _num("grad_clip", self.grad_clip, positive=True))
 
@@ -253,9 +260,14 @@ def meta_gradient(meta_params: dict, frozen, tasks: Mapping, loss_fn: LossFn, **
 
 def make_meta_optimizer(cfg: MetaConfig) -> optax.GradientTransformation:
     """Clipped Adam on (theta_0, inner learning rates). Without learn_inner_lr the rates get zero gradients
-    (stop_gradient), so Adam leaves them exactly where they are."""
+    (stop_gradient), so Adam leaves them exactly where they are; with `rates_lr` the rates get their own Adam rate
+    (the clip stays global)."""
     parts = [] if cfg.grad_clip is None else [optax.clip_by_global_norm(cfg.grad_clip)]
-    return optax.chain(*parts, optax.adam(cfg.outer_lr))
+    if cfg.rates_lr is None:
+        return optax.chain(*parts, optax.adam(cfg.outer_lr))
+    labels = lambda p: {k: jax.tree.map(lambda _, k=k: k, v) for k, v in p.items()}  # noqa: E731
+    return optax.chain(*parts, optax.multi_transform({"theta": optax.adam(cfg.outer_lr),
+                                                      "lrs": optax.adam(cfg.rates_lr)}, labels))
 
 
 @functools.lru_cache(maxsize=16)
