@@ -837,7 +837,16 @@ def _meta_text(mc: dict) -> str:
     return (f"MAML meta-trained over the box ({mc.get('protocol')} protocol): {m.get('meta_steps')} meta-steps x "
             f"{m.get('meta_batch')} fresh cameras, K = {m.get('inner_steps')} inner step"
             f"{'s' if m.get('inner_steps') != 1 else ''}, {'first' if m.get('first_order') else 'second'} order"
-            f"{', learned inner rates' if m.get('learn_inner_lr') else ''}.")
+            f"{_rates_text(m)}.")
+
+
+def _rates_text(m: dict) -> str:
+    """How a meta run's inner rates were set: fixed, or learned at the shared or their own outer Adam rate."""
+    if not m.get("learn_inner_lr"):
+        return ""
+    own = m.get("rates_lr")
+    return (f", inner rates learned at their own outer Adam rate {own:g}" if own is not None else
+            f", inner rates learned at the shared outer Adam rate {m.get('outer_lr', 1e-3):g}")
 
 
 def sampled_block(results_dir=RESULTS) -> str:
