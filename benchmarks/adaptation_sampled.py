@@ -13,10 +13,14 @@ unchanged (zero shot), and for each seed and N new episodes (shared by every arm
   maml-adam     clipped Adam from the meta-learned initialisation (with --maml-adam), at each --steps-grid count;
   finetune      clipped Adam from the baseline encoder at each --steps-grid count (one run, snapshots);
   finetune-K    the meta run's inner loop (K steps, its rates) from the baseline encoder: what MAML's start adds;
+  scratch       perception and policy retrained from nothing at the camera on the N episodes (BC + DAgger,
+                `adaptation.scratch`: the study's scratch arm, the paper's "without meta-learning"); minutes a
+                cell, so only when --arms names it;
   randomized-*  with --randomized-meta: the camera-randomised baseline zero shot, fine-tuned (Adam), and MAML from
                 it (its own meta run); with --randomized-baseline (a train-baseline run, no meta run): the first two.
-`--arms` keeps only the arms named (default: every arm the runs given allow), so a second file can add arms at the
-same cameras without measuring the others again; `--plot-only JSON` redraws a finished file's PNG.
+`--arms` keeps only the arms named (default: every arm the runs given allow, scratch apart), so a second file can add arms at the
+same cameras without measuring the others again; `--plot-only JSON` redraws a finished file's PNG, and with
+`--with JSON ...` draws the other files' arms at the same cameras beside it (e.g. scratch beside the adaptation arms).
 Every row gives both metrics with their intervals, the new episodes' collection + rendering time (data_s), the
 targets' time, the adaptation compute (compile apart) and the compile. Writes JSON and a PNG (success against N,
 against adaptation steps, and the zero-shot floor against how far each camera is from the baseline).
@@ -36,7 +40,7 @@ WITHIN = 0.05
 ZERO_SHOT = {"none": "zero shot", "randomized-none": "camera-randomised, zero shot"}
 METRICS = ("closed_loop_success", "closed_loop_ci95", "action_accuracy", "action_accuracy_ci95", "on_policy_accuracy")
 ARMS = ("none", "maml", "finetune", "finetune-K", "maml-adam", "randomized-none", "randomized-finetune",
-        "randomized-maml")
+        "randomized-maml", "scratch")
 TIMES = ("data_s", "targets_s", "compute_s", "compile_s", "fit_s", "adaptation_s", "eval_s")
 
 
@@ -76,7 +80,7 @@ def measure(args) -> dict:
     want = set(args.arms) if args.arms else None
 
     def wanted(label: str) -> bool:
-        return want is None or label in want
+        return label in want if want is not None else label != "scratch"
 
     base = m.baseline
     loss = {"normalize": m.config.meta.normalize, "action_weight": m.config.meta.action_weight}
@@ -111,6 +115,13 @@ def measure(args) -> dict:
                     runs.append(("randomized-finetune", rbase, rm, "finetune", adam))
                 if rm is not None:
                     runs.append(("randomized-maml", rbase, rm, "maml", inner))
+                if wanted("scratch"):
+                    with tempfile.TemporaryDirectory(prefix="scratch-") as tmp:
+                        r = adaptation.scratch(base, cam, n, seed, pathlib.Path(tmp) / "run",
+                                               eval_episodes=args.eval_episodes, render_workers=args.workers)
+                    rows.append(row_of(kind, i, cam, "scratch", seed, n, r))
+                    print(f"  {'scratch':>20} seed {seed} N={n}: closed loop {r['closed_loop_success']:.2f}, "
+                          f"fit {r['fit_s']:.1f} s", flush=True)
                 for label, start, run, arm, cfg in [x for x in runs if wanted(x[0])]:
                     r = adaptation.adapt(start, cam, cfg, arm=arm, meta_params=run.meta_params if run else None,
                                          data_path=shared)
@@ -131,6 +142,15 @@ def measure(args) -> dict:
             "baseline_camera_ci95": level["closed_loop_ci95"], "within": WITHIN, "rows": rows,
             "argv": sys.argv[1:], "args": {k: (str(v) if isinstance(v, pathlib.Path) else v)
                                            for k, v in vars(args).items()}}
+
+
+def merge_rows(rows: list[dict], more: list[dict]) -> list[dict]:
+    """The rows of `more` at cameras `rows` has, for arms `rows` does not have (for drawing files side by side)."""
+    import json
+
+    cams = {json.dumps(r["camera"], sort_keys=True) for r in rows}
+    arms = {r["arm"] for r in rows}
+    return [r for r in more if r["arm"] not in arms and json.dumps(r["camera"], sort_keys=True) in cams]
 
 
 def summarise(payload: dict) -> list[dict]:
@@ -160,7 +180,7 @@ def plot(payload: dict, path: pathlib.Path) -> None:
     ax_n, ax_k, ax_z = fig.subplots(1, 3)
     level = payload["baseline_camera"]
     colors = {"maml": "tab:green", "finetune": "tab:blue", "finetune-K": "tab:cyan", "maml-adam": "tab:olive",
-              "randomized-finetune": "tab:purple", "randomized-maml": "tab:red"}
+              "randomized-finetune": "tab:purple", "randomized-maml": "tab:red", "scratch": "tab:brown"}
     main_steps = {}
     for r in rows:
         if r["arm"] in ("maml", "randomized-maml", "finetune-K"):
@@ -168,7 +188,7 @@ def plot(payload: dict, path: pathlib.Path) -> None:
     per_camera = len({r["episodes"] for r in rows if r["episodes"]}) < 2  # one N: success per camera instead
     for arm, color in colors.items():
         pts = {}
-        top = max((x["steps"] for x in rows if x["arm"] == arm), default=None)
+        top = max((x["steps"] for x in rows if x["arm"] == arm and x["steps"] is not None), default=None)
         for r in rows:
             if r["arm"] == arm and r["steps"] == top:
                 key = abs(r["d_azimuth"]) if per_camera else r["episodes"]
@@ -206,7 +226,10 @@ def plot(payload: dict, path: pathlib.Path) -> None:
         ax_n.set(xlabel="camera: |azimuth - baseline's| (deg)", ylabel="closed-loop success (mean [min, max] over "
                  "seeds)", title=f"per camera (N = {payload['args']['steps_episodes']})")
     else:
+        ns = sorted({r["episodes"] for r in rows if r["episodes"]})
         ax_n.set(xscale="log", xlabel="new episodes N", title="against new episodes")
+        ax_n.set_xticks(ns, [str(k) for k in ns])
+        ax_n.minorticks_off()
     ax_k.set(xscale="log", xlabel="adaptation steps", title=f"against steps (N = {payload['args']['steps_episodes']})")
     ax_n.legend(fontsize=7)
     if ax_k.get_legend_handles_labels()[0]:
@@ -228,6 +251,9 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--meta", type=pathlib.Path, default=None,
                    help="a meta-train run (its baseline is adapted); required unless --plot-only")
+    p.add_argument("--with", dest="with_files", type=pathlib.Path, nargs="+", default=[], metavar="JSON",
+                   help="with --plot-only: also draw these result files' arms at the same cameras (arms the main "
+                        "file has are kept from it)")
     p.add_argument("--plot-only", type=pathlib.Path, default=None, metavar="JSON",
                    help="redraw the PNG beside a finished result file; measure nothing")
     p.add_argument("--randomized-meta", type=pathlib.Path, default=None,
@@ -257,9 +283,17 @@ def main(argv=None) -> int:
             payload["rows"], payload["baseline_camera"], payload["args"]["steps_episodes"]  # noqa: B018
         except (OSError, ValueError, KeyError, TypeError) as e:
             p.error(f"--plot-only {args.plot_only}: not a result file of this benchmark ({type(e).__name__}: {e})")
+        for other in args.with_files:
+            try:
+                more = json.loads(other.read_text())["rows"]
+            except (OSError, ValueError, KeyError, TypeError) as e:
+                p.error(f"--with {other}: not a result file of this benchmark ({type(e).__name__}: {e})")
+            payload["rows"] += merge_rows(payload["rows"], more)
         plot(payload, args.plot_only.with_suffix(".png"))
         print(f"wrote {args.plot_only.with_suffix('.png')}")
         return 0
+    if args.with_files:
+        p.error("--with applies only with --plot-only")
     if args.meta is None:
         p.error("the following arguments are required: --meta")
     if args.randomized_meta and args.randomized_baseline:

@@ -35,6 +35,10 @@ SAMPLED_EXTRA = {  # more arms at the same cameras and seeds, merged into README
     "adaptation_sampled_randomized": {},
     "adaptation_sampled_meta1000": {"maml": "maml-1000"},
     "adaptation_sampled_rates": {"maml": "maml-rates"},
+    "adaptation_sampled_scratch": {},
+}
+PLOT_WITH = {  # sampled files whose PNG also draws other files' arms (adaptation_sampled.py --plot-only --with)
+    "adaptation_sampled_scratch": ("adaptation_sampled_protocol", "adaptation_sampled_randomized"),
 }
 QUICK_CMD = "uv run mjxv reproduce --preset quick"
 SCRIPT_CMD = "uv run python benchmarks/results_doc.py"
@@ -56,6 +60,8 @@ FIGURES = {  # PNG -> (what it shows, the section embedding it); any other PNG i
                                         "Ablation: MAML after 1000 meta-steps at the same unseen cameras"),
     "adaptation_sampled_rates.png": ("MAML with its inner rates learned at their own rate, same unseen cameras",
                                      "Ablation: inner rates learned at their own Adam rate"),
+    "adaptation_sampled_scratch.png": ("Scratch (BC + DAgger on the new episodes) at the same unseen cameras",
+                                       "Scratch at the same unseen cameras: the paper's arm without meta-learning"),
     "adaptation_sampled_outside.png": ("Every arm at cameras just outside the sampling box",
                                        "Extrapolation: cameras just outside the sampling box"),
     "adaptation_sampled.png": ("The pilot: every arm at 4 unseen sampled cameras",
@@ -689,7 +695,8 @@ SAMPLED_ARMS = {"none": "none (zero shot)", "maml": "MAML (its inner loop)",
                 "maml-rates": "MAML, inner rates at their own Adam rate (ablation)", "finetune": "fine-tune (Adam)",
                 "finetune-K": "baseline encoder + MAML's inner loop", "maml-adam": "MAML start + Adam",
                 "randomized-none": "camera-randomised, zero shot", "randomized-finetune": "camera-randomised + Adam",
-                "randomized-maml": "camera-randomised + MAML"}
+                "randomized-maml": "camera-randomised + MAML",
+                "scratch": "scratch: BC + DAgger on the N episodes"}
 
 
 SAMPLED_FILES = {  # adaptation_sampled.py's result files -> their section titles
@@ -697,6 +704,7 @@ SAMPLED_FILES = {  # adaptation_sampled.py's result files -> their section title
     "adaptation_sampled_randomized": "The camera-randomised baseline at the same unseen cameras",
     "adaptation_sampled_meta1000": "Ablation: MAML after 1000 meta-steps at the same unseen cameras",
     "adaptation_sampled_rates": "Ablation: inner rates learned at their own Adam rate",
+    "adaptation_sampled_scratch": "Scratch at the same unseen cameras: the paper's arm without meta-learning",
     "adaptation_sampled_outside": "Extrapolation: cameras just outside the sampling box",
     "adaptation_sampled": "A pilot at 4 unseen sampled cameras, seed 0",
     "adaptation_sampled_maml_adam": "Adam from the meta-learned start at unseen sampled cameras",
@@ -730,6 +738,10 @@ def _sampled_section(results: pathlib.Path, name: str, title: str) -> list[str] 
           f"steps); data: collecting and rendering the new episodes (by the first arm at a camera, N and seed; the "
           f"others reuse them). Mean [min, max] over cameras and seeds.", ""]
     if (results / f"{name}.png").is_file():
+        if name in PLOT_WITH:
+            L += [f"The figure draws this file's arms beside those of {', '.join(f'`{w}.json`' for w in PLOT_WITH[name])}"
+                  f" at the same cameras: `uv run python benchmarks/adaptation_speed.py --cameras sampled --plot-only "
+                  f"{SHOWN}/{name}.json --with {' '.join(f'{SHOWN}/{w}.json' for w in PLOT_WITH[name])}`.", ""]
         L += [f"![{title}]({LINK}/{name}.png)", ""]
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
@@ -795,19 +807,21 @@ def sampled_table(results_dir=RESULTS) -> list[str] | None:
         key = (r["file"], r["kind"], r["index"], r["seed"], r["episodes"])
         collect[key] = max(collect.get(key, 0.0), r.get("data_s") or 0.0)
     groups: dict[tuple, list[dict]] = {}
-    for r in rows:
-        if r["episodes"] in (0, n):
-            groups.setdefault((r["arm"], r["steps"] or 0), []).append(r)
+    for r in rows:  # the adaptation arms at the steps sweep's N; scratch at every N it was measured at
+        if r["episodes"] in (0, n) or r["arm"] == "scratch":
+            groups.setdefault((r["arm"], r["episodes"], r["steps"] or 0), []).append(r)
     order = {k: i for i, k in enumerate(SAMPLED_ARMS)}
     out = []
-    for (arm, steps), g in sorted(groups.items(), key=lambda kv: (order.get(kv[0][0], 99), kv[0][1])):
+    for (arm, n_arm, steps), g in sorted(groups.items(), key=lambda kv: (order.get(kv[0][0], 99), kv[0][1:])):
         v = [r["closed_loop_success"] for r in g]
         near = sum(x >= level - WITHIN for x in v)
         comp = [r["compute_s"] for r in g if r.get("compute_s") is not None]
         data = [collect[(r["file"], r["kind"], r["index"], r["seed"], r["episodes"])] for r in g
                 if r.get("compute_s") is not None]
         total = [c + x for c, x in zip(comp, data)]
-        out.append([SAMPLED_ARMS.get(arm, arm), 0 if arm.endswith("none") else n, steps,
+        if arm == "scratch":  # its collection, rendering and training, in one
+            comp = total = [r["fit_s"] for r in g if r.get("fit_s") is not None]
+        out.append([SAMPLED_ARMS.get(arm, arm), n_arm, steps if arm != "scratch" else "-",
                     mmm(float(np.mean(v)), min(v), max(v)), f"{near}/{len(v)}",
                     *[fn(float(np.median(x))) if x else "-" for x in (comp, data)],
                     fn(float(max(total))) if total else "-"])
@@ -821,7 +835,7 @@ def sampled_table(results_dir=RESULTS) -> list[str] | None:
             f"mean [min, max] over cameras x seeds. The baseline camera: "
             f"{ci(level, d.get('baseline_camera_ci95'))}.{rl} {_meta_text(d.get('meta_config') or {})} Compute: the "
             f"adaptation steps (compile apart); data: collecting and rendering the N new episodes, which every arm "
-            f"of a camera and seed shares. Source: `{SHOWN}/{SAMPLED_MAIN}.json`, from `{cmd}`"
+            f"of a camera and seed shares; scratch's compute is its collection, rendering and training (the first cell compiles). Source: `{SHOWN}/{SAMPLED_MAIN}.json`, from `{cmd}`"
             + "".join(f"; `{SHOWN}/{name}.json`, from `uv run python benchmarks/adaptation_speed.py "
                       f"{' '.join(e.get('argv', []))}`" for name, e in extra)
             + f"; on {machine_short(d.get('machine'))}.", "",

@@ -42,9 +42,10 @@ from mjx_visuomotor.sim import objects
 
 SCALE = os.environ.get("QUICKSTART_SCALE", "smoke")
 study = presets.study(SCALE)
-if SCALE == "smoke":  # the smoke baseline (2 epochs a round), one cell per arm: N = 1, one seed, 2 episodes a cell
+if SCALE == "smoke":  # the smoke baseline (2 epochs a round), one cell per arm: N = 1, one seed, 2 episodes a cell,
+    # zero shot at the baseline and the held-out camera only
     study = presets.study("smoke", train=presets.baseline("smoke", eval_episodes=2), episodes=(1,), seeds=1,
-                          zero_shot_episodes=2)
+                          zero_shot_episodes=2, zero_shot_canonical=())
     study = reproduce.dataclasses.replace(study, adapt=reproduce.dataclasses.replace(study.adapt, eval_episodes=2))
 work = pathlib.Path(tempfile.mkdtemp(prefix="quickstart-"))
 print("scale:", SCALE, "| outputs in", work)

@@ -296,7 +296,8 @@ def test_the_adaptation_benchmark_at_sampled_cameras_writes_every_arm_json_and_p
 def test_the_sampled_benchmark_adds_a_randomized_baseline_and_keeps_only_the_arms_asked_for(meta_run, smoke_run,
                                                                                            tmp_path):
     """`--randomized-baseline RUN --arms ...`: a camera-randomised train-baseline run (no meta run of its own) is
-    scored zero shot and fine-tuned at the meta run's unseen cameras, and no other arm is measured."""
+    scored zero shot and fine-tuned at the meta run's unseen cameras, scratch (named, so measured) retrains a
+    policy there, and no other arm is measured."""
     import pathlib
     import sys
 
@@ -305,17 +306,22 @@ def test_the_sampled_benchmark_adds_a_randomized_baseline_and_keeps_only_the_arm
 
     out = tmp_path / "randomized.json"
     assert adaptation_speed.main(["--cameras", "sampled", "--meta", str(meta_run), "--randomized-baseline",
-                                  str(smoke_run), "--arms", "none", "randomized-none", "randomized-finetune",
+                                  str(smoke_run), "--arms", "none", "randomized-none", "randomized-finetune", "scratch",
                                   "--n-cameras", "1", "--outside", "0", "--canonical", "--seeds", "1", "--episodes",
                                   "1", "--steps-grid", "2", "--steps-episodes", "1", "--eval-episodes", "1",
                                   "--workers", "1", "--out", str(out)]) == 0
     d = json.loads(out.read_text())
-    assert sorted((r["arm"], r["steps"]) for r in d["rows"]) == [("none", 0), ("randomized-finetune", 2),
-                                                                  ("randomized-none", 0)]
+    assert sorted((r["arm"], str(r["steps"])) for r in d["rows"]) == [
+        ("none", "0"), ("randomized-finetune", "2"), ("randomized-none", "0"), ("scratch", "None")]
     assert d["randomized_baseline_run"] == str(smoke_run) and d["randomized_baseline_camera"] is not None
     # the same baseline given twice scores the same zero shot: one scoring path
     by = {r["arm"]: r for r in d["rows"]}
     assert by["none"]["closed_loop_success"] == by["randomized-none"]["closed_loop_success"]
+    # scratch: a policy trained on the one new episode, scored by the same path (both metrics, its time)
+    s = by["scratch"]
+    assert s["episodes"] == 1 and s["fit_s"] > 0 and s["closed_loop_success"] is not None
+    assert s["action_accuracy"] is not None and s["on_policy_accuracy"] is not None
+    assert s["camera"] == by["none"]["camera"] and s["seed"] == 0
     # --plot-only redraws the figure from the file alone (no --meta, nothing measured)
     png = out.with_suffix(".png")
     png.unlink()

@@ -123,11 +123,14 @@ def test_mjx_batch_equals_per_env_and_does_not_recompile(mjx_env):
     a = np.asarray(expert.expert_action(s))
     s1 = mjx_env.step(s, a)
     s2 = mjx_env.step(s1, np.asarray(expert.expert_action(s1)))
-    assert mjx_env.step_batch._cache_size() == 1, "steady-state steps must not recompile"
-    one = jax.jit(mjx_env.step_one)
+    # Each env's step is its own: env i stepped in a batch of three copies of itself (no neighbours to mix with)
+    # gives what it gave beside the others. Same batch shape, so this also checks that no step recompiles.
     for i in range(3):
-        si = jax.tree_util.tree_map(lambda x: x[i], s)
-        np.testing.assert_allclose(one(si, a[i]).qpos, s1.qpos[i], atol=1e-5)
+        alone = mjx_env.step(jax.tree_util.tree_map(lambda x: x[np.array([i, i, i])], s), a[[i, i, i]])
+        for j in range(3):
+            np.testing.assert_allclose(alone.qpos[j], s1.qpos[i], atol=1e-5)
+        assert not np.allclose(alone.qpos[0], s1.qpos[(i + 1) % 3])  # the envs differ: the check can fail
+    assert mjx_env.step_batch._cache_size() == 1, "steady-state steps must not recompile"
     assert np.asarray(s2.step).tolist() == [2, 2, 2]
     import mujoco
 

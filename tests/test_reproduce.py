@@ -258,15 +258,16 @@ def test_study_outputs_are_read_from_its_cells(study_run):
 
 def test_a_sampled_study_end_to_end_writes_one_row_per_camera_arm_n_seed(smoke_run, tmp_path):
     """The smallest sampled study with every arm, on the session's baseline (its camera-randomised twin trained
-    inside): one unseen camera, N = 1, one seed, one closed-loop episode a cell."""
+    inside): one unseen camera, N = 1, one seed, one closed-loop episode a cell; zero shot at the baseline camera
+    and the unseen one only (`study_run` covers the six canonical ones)."""
     cfg = reproduce.at_sampled_cameras(study_slice(), arms=reproduce.ARMS, randomized=True, test_cameras=1,
-                                       zero_shot_episodes=1)
+                                       zero_shot_episodes=1, zero_shot_canonical=(0,))
     cfg = dataclasses.replace(cfg, meta=dataclasses.replace(cfg.meta, meta=dataclasses.replace(
         cfg.meta.meta, meta_steps=2, eval_every=2)), adapt=dataclasses.replace(cfg.adapt, eval_episodes=1))
     out = reproduce.reproduce(cfg, tmp_path / "s", baseline=smoke_run, progress=False, log=None)
     rows = json.loads((tmp_path / "s" / "results.json").read_text())
     cells = sorted((r["camera"], r["arm"], r["episodes"], r["seed"]) for r in rows)
-    assert cells == sorted([(c, a, 0, 0) for a in ("none", "randomized_none") for c in [*range(6), 100]]
+    assert cells == sorted([(c, a, 0, 0) for a in ("none", "randomized_none") for c in (0, 100)]
                            + [(100, a, 1, 0) for a in reproduce.ARMS])
     csv = (tmp_path / "s" / "results.csv").read_text().splitlines()
     assert csv[0] == ",".join(report.RESULT_FIELDS + report.SAMPLED_FIELDS) and len(csv) == 1 + len(cells)

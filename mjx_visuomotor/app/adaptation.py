@@ -48,6 +48,25 @@ def data_seed(base: BaselineRun, seed: int) -> int:
     return seeding.stage_seed(base.seed + seed, seeding.Stage.ADAPT)
 
 
+def scratch_config(train, camera: cameras.CameraConfig, episodes: int, seed: int, *, rounds: int = 2,
+                   epochs: int | None = None):
+    """The scratch arm's `dagger.TrainConfig` (the paper's "without meta-learning": perception and policy retrained
+    from nothing at the new camera): `train` (the baseline's) at `camera`, on `episodes` expert-labelled episodes in
+    all (BC on the first ceil(N / R) expert demos, then R - 1 DAgger rounds sharing the rest), with the adaptation
+    arms' object configurations for `seed` (`data_seed`); no closed-loop evaluation inside (callers score every arm
+    alike, through `BaselineRun.score`)."""
+    from mjx_visuomotor.learn import dagger
+
+    rounds = max(1, min(rounds, episodes))
+    per = episodes // rounds if rounds > 1 else 0
+    demos = episodes - (rounds - 1) * per
+    return dataclasses.replace(
+        train, camera=camera, demos=demos, rounds=rounds, episodes_per_round=per, epochs=epochs or train.epochs,
+        batch_size=min(train.batch_size, demos * train.env.episode_length), beta=dagger.LinearBeta(max(1, rounds - 1)),
+        seed=seeding.stage_seed(train.seed + seed, seeding.Stage.ADAPT), heldout_episodes=1, eval_episodes=0,
+        keep_checkpoints=1)
+
+
 def adaptation_data(base: BaselineRun, camera: cameras.CameraConfig, cfg: adaptm.AdaptConfig, path: pathlib.Path, *,
                     progress: bool = False) -> dict:
     """N expert episodes, each rendered from the baseline camera (external_0) and the new one (external_1)."""
@@ -113,6 +132,33 @@ def adapt(base: BaselineRun, camera: cameras.CameraConfig, cfg: adaptm.AdaptConf
     if out is not None:
         _save(base, params, result, fit_info, out)
     return result
+
+
+def scratch(base: BaselineRun, camera: cameras.CameraConfig, episodes: int, seed: int, run_dir: pathlib.Path, *,
+            eval_episodes: int, heldout: pathlib.Path | None = None, render_workers: int | str = "auto",
+            rounds: int = 2, epochs: int | None = None, train=None, resume: bool = False) -> dict:
+    """The scratch arm at `camera`: BC + DAgger from nothing (`scratch_config` of `train`, default the baseline's)
+    in run_dir (resumed with `resume`), scored like every other arm, by the baseline run (`BaselineRun.score`: its
+    closed-loop configurations, its held-out episodes re-rendered at `camera`; heldout: already rendered there).
+    Returns adapt's metric fields, the final training loss and the time split (fit_s: collecting, rendering and
+    training; eval_s)."""
+    from mjx_visuomotor.app import baseline as baselinem
+
+    tcfg = scratch_config(base.train if train is None else train, camera, episodes, seed, rounds=rounds,
+                          epochs=epochs)
+    t0 = time.perf_counter()
+    summary = baselinem.train_baseline(tcfg, run_dir, resume=resume, progress=False, log=None)
+    trained = baselinem.load(run_dir)
+    t1 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="mjxv-scratch-") as tmp:
+        if heldout is None:
+            heldout = base.heldout_at(camera, pathlib.Path(tmp) / "heldout.hdf5", render_workers)
+        score = base.score(trained.params, camera, heldout=heldout, episodes=eval_episodes, policy=trained.policy,
+                           render_workers=render_workers)
+    t2 = time.perf_counter()
+    return {"arm": "scratch", "camera": camera.to_dict(), "episodes": episodes, "rounds": tcfg.rounds,
+            **_metrics(score), "final_loss": summary["history"][-1]["train_loss"], "fit_s": round(t1 - t0, 3),
+            "eval_s": round(t2 - t1, 3), "seconds": round(t2 - t0, 3)}
 
 
 def _check(arm: str, meta_params, cfg: adaptm.AdaptConfig, camera) -> None:

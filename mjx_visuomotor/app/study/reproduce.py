@@ -358,18 +358,10 @@ def _train_cost(t: dagger.TrainConfig, epochs: int) -> float:
 
 
 def scratch_config(cfg: StudyConfig, cell: Cell) -> dagger.TrainConfig:
-    """The scratch arm's TrainConfig: the baseline's, at the new camera, on N episodes in all (BC on the first
-    ceil(N / R) expert demos, then R - 1 DAgger rounds sharing the rest), with the adaptation arms' object
-    configurations for this seed; no closed-loop evaluation inside (the study scores every arm alike)."""
-    t, n = cfg.train, cell.episodes
-    rounds = max(1, min(cfg.scratch_rounds, n))
-    per = n // rounds if rounds > 1 else 0
-    demos = n - (rounds - 1) * per
-    batch = min(t.batch_size, demos * t.env.episode_length)
-    return dataclasses.replace(
-        t, camera=cfg.zero_shot_cameras[cell.camera], demos=demos, rounds=rounds, episodes_per_round=per,
-        epochs=cfg.scratch_epochs or t.epochs, batch_size=batch, beta=dagger.LinearBeta(max(1, rounds - 1)),
-        seed=adapt_seed(cfg, cell.seed), heldout_episodes=1, eval_episodes=0, keep_checkpoints=1)
+    """The scratch arm's TrainConfig for one cell (`adaptation.scratch_config`: the baseline's, at the new camera, on
+    N episodes in all, with the adaptation arms' object configurations for this seed)."""
+    return adaptation.scratch_config(cfg.train, cfg.zero_shot_cameras[cell.camera], cell.episodes, cell.seed,
+                                     rounds=cfg.scratch_rounds, epochs=cfg.scratch_epochs)
 
 
 def adapt_seed(cfg: StudyConfig, seed: int) -> int:
@@ -621,20 +613,18 @@ def _heldout(cfg: StudyConfig, layout: StudyLayout, state: dict, camera: int) ->
 
 
 def _scratch(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, acfg, heldout) -> dict:
-    """BC + DAgger from scratch at the new camera in work/ (resumed after an interruption), scored like the rest."""
-    base = state["base"]
-    tcfg = scratch_config(cfg, cell)
+    """BC + DAgger from scratch at the new camera in work/ (resumed after an interruption), scored like the rest
+    (`adaptation.scratch`)."""
     run = layout.work / f"scratch-cam{cell.camera}-n{cell.episodes}-s{cell.seed}"
     resume = (run / "config.json").is_file()
     if not resume and run.exists():
         shutil.rmtree(run)
-    summary = baselinem.train_baseline(tcfg, run, resume=resume, progress=False, log=None)
-    scratch = baselinem.load(run)
-    score = base.score(scratch.params, tcfg.camera, heldout=heldout, episodes=acfg.eval_episodes,
-                       policy=scratch.policy, render_workers=acfg.render_workers)
+    res = adaptation.scratch(state["base"], cfg.zero_shot_cameras[cell.camera], cell.episodes, cell.seed, run,
+                             eval_episodes=acfg.eval_episodes, heldout=heldout, render_workers=acfg.render_workers,
+                             rounds=cfg.scratch_rounds, epochs=cfg.scratch_epochs, train=cfg.train, resume=resume)
     shutil.rmtree(run, ignore_errors=True)
-    row = _row(cell, score.to_row())
-    row["final_loss"] = summary["history"][-1]["train_loss"]
+    row = _adapt_row(cell, res)
+    row["final_loss"] = res["final_loss"]
     return row
 
 
