@@ -36,6 +36,7 @@ SAMPLED_EXTRA = {  # more arms at the same cameras and seeds, merged into README
     "adaptation_sampled_meta1000": {"maml": "maml-1000"},
     "adaptation_sampled_rates": {"maml": "maml-rates"},
     "adaptation_sampled_scratch": {},
+    "adaptation_sampled_k3": {"maml": "maml-k3", "finetune-K": "finetune-k3"},
 }
 PLOT_WITH = {  # sampled files whose PNG also draws other files' arms (adaptation_sampled.py --plot-only --with)
     "adaptation_sampled_scratch": ("adaptation_sampled_protocol", "adaptation_sampled_randomized"),
@@ -62,6 +63,8 @@ FIGURES = {  # PNG -> (what it shows, the section embedding it); any other PNG i
                                      "Ablation: inner rates learned at their own Adam rate"),
     "adaptation_sampled_scratch.png": ("Scratch (BC + DAgger on the new episodes) at the same unseen cameras",
                                        "Scratch at the same unseen cameras: the paper's arm without meta-learning"),
+    "adaptation_sampled_k3.png": ("MAML with K = 3 inner steps at the same unseen cameras",
+                                  "Ablation: K = 3 inner steps at the same unseen cameras"),
     "adaptation_sampled_outside.png": ("Every arm at cameras just outside the sampling box",
                                        "Extrapolation: cameras just outside the sampling box"),
     "adaptation_sampled.png": ("The pilot: every arm at 4 unseen sampled cameras",
@@ -696,6 +699,8 @@ SAMPLED_ARMS = {"none": "none (zero shot)", "maml": "MAML (its inner loop)",
                 "finetune-K": "baseline encoder + MAML's inner loop", "maml-adam": "MAML start + Adam",
                 "randomized-none": "camera-randomised, zero shot", "randomized-finetune": "camera-randomised + Adam",
                 "randomized-maml": "camera-randomised + MAML",
+                "maml-k3": "MAML, K = 3 inner steps (ablation)",
+                "finetune-k3": "baseline encoder + the K = 3 run's inner loop (ablation)",
                 "scratch": "scratch: BC + DAgger on the N episodes"}
 
 
@@ -705,6 +710,7 @@ SAMPLED_FILES = {  # adaptation_sampled.py's result files -> their section title
     "adaptation_sampled_meta1000": "Ablation: MAML after 1000 meta-steps at the same unseen cameras",
     "adaptation_sampled_rates": "Ablation: inner rates learned at their own Adam rate",
     "adaptation_sampled_scratch": "Scratch at the same unseen cameras: the paper's arm without meta-learning",
+    "adaptation_sampled_k3": "Ablation: K = 3 inner steps at the same unseen cameras",
     "adaptation_sampled_outside": "Extrapolation: cameras just outside the sampling box",
     "adaptation_sampled": "A pilot at 4 unseen sampled cameras, seed 0",
     "adaptation_sampled_maml_adam": "Adam from the meta-learned start at unseen sampled cameras",
