@@ -18,9 +18,9 @@ unchanged (zero shot), and for each seed and N new episodes (shared by every arm
                 cell, so only when --arms names it;
   randomized-*  with --randomized-meta: the camera-randomised baseline zero shot, fine-tuned (Adam), and MAML from
                 it (its own meta run); with --randomized-baseline (a train-baseline run, no meta run): the first two.
-`--arms` keeps only the arms named (default: every arm the runs given allow, scratch apart), so a second file can add arms at the
-same cameras without measuring the others again; `--plot-only JSON` redraws a finished file's PNG, and with
-`--with JSON ...` draws the other files' arms at the same cameras beside it (e.g. scratch beside the adaptation arms).
+`--arms` keeps only the arms named (default: every arm the runs given allow, scratch apart), so a second file can
+add arms at the same cameras without measuring the others again; `--plot-only JSON` redraws a finished file's PNG,
+and with `--with JSON ...` draws other files' arms at the same cameras beside it (e.g. scratch beside the others).
 Every row gives both metrics with their intervals, the new episodes' collection + rendering time (data_s), the
 targets' time, the adaptation compute (compile apart) and the compile. Writes JSON and a PNG (success against N,
 against adaptation steps, and the zero-shot floor against how far each camera is from the baseline).

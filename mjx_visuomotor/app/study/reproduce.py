@@ -53,7 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from mjx_visuomotor import cameras, configs, interrupt, progress as progressm, seeding
+from mjx_visuomotor import cameras, configs, interrupt, progress as progressm
 from mjx_visuomotor.app import adaptation, baseline as baselinem, meta_train, runs
 from mjx_visuomotor.learn import adapt, dagger
 
@@ -362,11 +362,6 @@ def scratch_config(cfg: StudyConfig, cell: Cell) -> dagger.TrainConfig:
     N episodes in all, with the adaptation arms' object configurations for this seed)."""
     return adaptation.scratch_config(cfg.train, cfg.zero_shot_cameras[cell.camera], cell.episodes, cell.seed,
                                      rounds=cfg.scratch_rounds, epochs=cfg.scratch_epochs)
-
-
-def adapt_seed(cfg: StudyConfig, seed: int) -> int:
-    """The object-configuration seed of a cell's new episodes (what `adaptation.adaptation_data` uses)."""
-    return seeding.stage_seed(cfg.train.seed + seed, seeding.Stage.ADAPT)
 
 
 # --- the study ------------------------------------------------------------------------------------------------
