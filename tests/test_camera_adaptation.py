@@ -218,6 +218,11 @@ def test_protocol_cameras():
     cams, train_ids, test_ids = meta_train.protocol_cameras(
         presets.meta_train("cpu", protocol="sampled", train_cameras=3, test_cameras=2), cameras.BASELINE)
     assert len(cams) == 6 and train_ids == [0, 1, 2, 3] and test_ids == [4, 5]
+    narrow = cameras.CameraRanges(azimuth=2.0, elevation=1.0, distance=0.01, target=0.0, fovy=0.5, roll=0.0)
+    cams, _, _ = meta_train.protocol_cameras(presets.meta_train("cpu", protocol="sampled", camera_ranges=narrow),
+                                             cameras.BASELINE)  # the config's box, not the default one
+    assert all(abs(c.azimuth - cameras.BASELINE.azimuth) <= 2.0 for c in cams[1:])
+    assert any(abs(c.azimuth - cameras.BASELINE.azimuth) > 1e-3 for c in cams[1:])
     moved = cameras.CANONICAL[1]
     with pytest.raises(ValueError, match="use protocol 'sampled'"):
         meta_train.protocol_cameras(presets.meta_train("cpu"), moved)

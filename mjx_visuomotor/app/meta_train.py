@@ -135,7 +135,8 @@ def protocol_cameras(cfg: MetaTrainConfig, baseline: cameras.CameraConfig) -> tu
     if cfg.protocol == "distribution":  # tasks are drawn fresh each meta-step; the rendered views: baseline + test
         tests = cfg.test_distribution(baseline).cameras(range(cfg.test_cameras))
         return [baseline, *tests], [], list(range(1, 1 + cfg.test_cameras))
-    sampled = cameras.sample_camera_configs(cfg.seed, cfg.train_cameras + cfg.test_cameras, around=baseline)
+    sampled = cameras.sample_camera_configs(cfg.seed, cfg.train_cameras + cfg.test_cameras, around=baseline,
+                                            ranges=cfg.camera_ranges)
     cams = [baseline, *sampled]
     n = cfg.train_cameras
     return cams, [0, *range(1, n + 1)], list(range(n + 1, n + 1 + cfg.test_cameras))
