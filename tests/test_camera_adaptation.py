@@ -223,6 +223,9 @@ def test_protocol_cameras():
                                              cameras.BASELINE)  # the config's box, not the default one
     assert all(abs(c.azimuth - cameras.BASELINE.azimuth) <= 2.0 for c in cams[1:])
     assert any(abs(c.azimuth - cameras.BASELINE.azimuth) > 1e-3 for c in cams[1:])
+    cfg = presets.meta_train("cpu", protocol="sampled", camera_ranges=narrow)  # so its config.json records the box
+    assert meta_train.config_from_dict(cfg.to_dict()).camera_ranges == narrow
+    assert "camera_ranges" not in presets.meta_train("cpu", protocol="sampled").to_dict()  # older configs match
     moved = cameras.CANONICAL[1]
     with pytest.raises(ValueError, match="use protocol 'sampled'"):
         meta_train.protocol_cameras(presets.meta_train("cpu"), moved)

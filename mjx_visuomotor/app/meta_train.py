@@ -83,7 +83,9 @@ class MetaTrainConfig:
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["meta"] = self.meta.to_dict()
-        if self.protocol != "distribution":  # written only where it is used: older configs compare equal
+        # written where it is used (the sampled protocol's default box apart): older configs compare equal
+        if self.protocol == "leave_one_out" or (self.protocol == "sampled"
+                                                and self.camera_ranges == cameras.CameraRanges()):
             del d["camera_ranges"]
         return d
 
