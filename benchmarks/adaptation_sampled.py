@@ -136,7 +136,7 @@ def measure(args) -> dict:
     rinfo = {"randomized_baseline_run": str(args.randomized_baseline or rbase.checkpoint) if rbase else None,
              "randomized_baseline_camera": rlevel["closed_loop_success"] if rlevel else None,
              "randomized_baseline_camera_ci95": rlevel["closed_loop_ci95"] if rlevel else None}
-    return {"machine": machine(), "meta_run": str(args.meta),
+    return {"machine": machine(), "meta_run": str(args.meta), "meta_checkpoint": str(m.checkpoint),
             "randomized_meta_run": str(args.randomized_meta) if args.randomized_meta else None, **rinfo,
             "meta_config": m.config.to_dict(), "baseline_camera": level["closed_loop_success"],
             "baseline_camera_ci95": level["closed_loop_ci95"], "within": WITHIN, "rows": rows,

@@ -30,14 +30,13 @@ LINK = "../benchmarks/results"  # the same folder relative to docs/
 BEGIN, END = "<!-- results-table:begin -->", "<!-- results-table:end -->"
 QUICK_BEGIN, QUICK_END = "<!-- quick-table:begin -->", "<!-- quick-table:end -->"
 SAMPLED_BEGIN, SAMPLED_END = "<!-- sampled-table:begin -->", "<!-- sampled-table:end -->"
+ABLATION_BEGIN, ABLATION_END = "<!-- ablation-table:begin -->", "<!-- ablation-table:end -->"
+ABLATIONS = "maml_ablations"  # benchmarks/maml_ablations.py: every MAML ablation paired with the protocol run
 SAMPLED_MAIN = "adaptation_sampled_protocol"  # README's table at unseen cameras: the protocol run
 SAMPLED_EXTRA = {  # more arms at the same cameras and seeds, merged into README's table (file -> arm renames)
     "adaptation_sampled_randomized": {},
-    "adaptation_sampled_meta1000": {"maml": "maml-1000"},
-    "adaptation_sampled_rates": {"maml": "maml-rates"},
     "adaptation_sampled_scratch": {},
-    "adaptation_sampled_k3": {"maml": "maml-k3", "finetune-K": "finetune-k3"},
-}
+}  # the MAML ablations' files have their own table (ABLATIONS)
 PLOT_WITH = {  # sampled files whose PNG also draws other files' arms (adaptation_sampled.py --plot-only --with)
     "adaptation_sampled_scratch": ("adaptation_sampled_protocol", "adaptation_sampled_randomized"),
 }
@@ -65,6 +64,18 @@ FIGURES = {  # PNG -> (what it shows, the section embedding it); any other PNG i
                                        "Scratch at the same unseen cameras: the paper's arm without meta-learning"),
     "adaptation_sampled_k3.png": ("MAML with K = 3 inner steps at the same unseen cameras",
                                   "Ablation: K = 3 inner steps at the same unseen cameras"),
+    "maml_ablations.png": ("Every MAML ablation at the same unseen cells, paired with the protocol run",
+                           "MAML ablations at the same unseen cameras"),
+    "adaptation_sampled_k1_lr333.png": ("MAML with K = 1 at inner rate 3.33 at the same unseen cameras",
+                                        "Ablation: K = 1 at inner rate 3.33"),
+    "adaptation_sampled_k3_300.png": ("MAML with K = 3 after 300 meta-steps at the same unseen cameras",
+                                      "Ablation: K = 3 after 300 meta-steps"),
+    "adaptation_sampled_k3_fo.png": ("First-order MAML, K = 3, at the same unseen cameras",
+                                     "Ablation: first-order MAML, K = 3"),
+    "adaptation_sampled_normalize.png": ("MAML with normalised feature errors at the same unseen cameras",
+                                         "Ablation: feature errors normalised per dimension"),
+    "adaptation_sampled_cameras5.png": ("MAML meta-trained on 5 fixed sampled cameras at the same unseen cameras",
+                                        "Ablation: 5 fixed meta-training cameras instead of fresh ones"),
     "adaptation_sampled_outside.png": ("Every arm at cameras just outside the sampling box",
                                        "Extrapolation: cameras just outside the sampling box"),
     "adaptation_sampled.png": ("The pilot: every arm at 4 unseen sampled cameras",
@@ -342,10 +353,14 @@ def quick_table(results_dir=RESULTS) -> list[str] | None:
             "", table(["system", "new episodes N", "closed loop", "of the zero-shot drop recovered"], out)]
 
 
+def _block(lines: list[str] | None, missing: str) -> str:
+    """The text between a pair of README markers: the lines, or what is missing from the result files."""
+    return "\n" + ("\n".join(lines) if lines else f"(no {missing} in the result files)") + "\n\n"
+
+
 def quick_block(results_dir=RESULTS) -> str:
     """The text between README's quick-table markers."""
-    t = quick_table(results_dir)
-    return "\n" + ("\n".join(t) if t else "(no quick study in the result files)") + "\n\n"
+    return _block(quick_table(results_dir), "quick study")
 
 
 def sec_quick(results: pathlib.Path) -> list[str] | None:
@@ -693,14 +708,10 @@ def sec_adaptation(results: pathlib.Path) -> list[str] | None:
     return L
 
 
-SAMPLED_ARMS = {"none": "none (zero shot)", "maml": "MAML (its inner loop)",
-                "maml-1000": "MAML after 1000 meta-steps (ablation)",
-                "maml-rates": "MAML, inner rates at their own Adam rate (ablation)", "finetune": "fine-tune (Adam)",
+SAMPLED_ARMS = {"none": "none (zero shot)", "maml": "MAML (its inner loop)", "finetune": "fine-tune (Adam)",
                 "finetune-K": "baseline encoder + MAML's inner loop", "maml-adam": "MAML start + Adam",
                 "randomized-none": "camera-randomised, zero shot", "randomized-finetune": "camera-randomised + Adam",
                 "randomized-maml": "camera-randomised + MAML",
-                "maml-k3": "MAML, K = 3 inner steps (ablation)",
-                "finetune-k3": "baseline encoder + the K = 3 run's inner loop (ablation)",
                 "scratch": "scratch: BC + DAgger on the N episodes"}
 
 
@@ -711,6 +722,11 @@ SAMPLED_FILES = {  # adaptation_sampled.py's result files -> their section title
     "adaptation_sampled_rates": "Ablation: inner rates learned at their own Adam rate",
     "adaptation_sampled_scratch": "Scratch at the same unseen cameras: the paper's arm without meta-learning",
     "adaptation_sampled_k3": "Ablation: K = 3 inner steps at the same unseen cameras",
+    "adaptation_sampled_k1_lr333": "Ablation: K = 1 at inner rate 3.33",
+    "adaptation_sampled_k3_300": "Ablation: K = 3 after 300 meta-steps",
+    "adaptation_sampled_k3_fo": "Ablation: first-order MAML, K = 3",
+    "adaptation_sampled_normalize": "Ablation: feature errors normalised per dimension",
+    "adaptation_sampled_cameras5": "Ablation: 5 fixed meta-training cameras instead of fresh ones",
     "adaptation_sampled_outside": "Extrapolation: cameras just outside the sampling box",
     "adaptation_sampled": "A pilot at 4 unseen sampled cameras, seed 0",
     "adaptation_sampled_maml_adam": "Adam from the meta-learned start at unseen sampled cameras",
@@ -718,9 +734,78 @@ SAMPLED_FILES = {  # adaptation_sampled.py's result files -> their section title
 
 
 def sec_adaptation_sampled(results: pathlib.Path) -> list[str] | None:
-    """Every arm at unseen cameras (benchmarks/adaptation_sampled.py), one section per file of SAMPLED_FILES."""
-    out = [line for name, title in SAMPLED_FILES.items() for line in (_sampled_section(results, name, title) or [])]
+    """Every arm at unseen cameras (benchmarks/adaptation_sampled.py), one section per file of SAMPLED_FILES; the
+    MAML ablations' summary after the protocol run's and the randomised baseline's sections."""
+    out = []
+    for name, title in SAMPLED_FILES.items():
+        out += _sampled_section(results, name, title) or []
+        if name == "adaptation_sampled_randomized":
+            out += sec_ablations(results) or []
     return out or None
+
+
+ABLATION_TITLE = "MAML ablations at the same unseen cameras"
+
+
+def ablation_table(results_dir=RESULTS) -> list[str] | None:
+    """Every MAML ablation (benchmarks/maml_ablations.py's file): what changed against the protocol meta run, its
+    closed loop over the same cells, and the paired differences to the protocol run's MAML and fine-tuning."""
+    d = _load(pathlib.Path(results_dir), f"{ABLATIONS}.json")
+    if d is None:
+        return None
+
+    def pair(p):
+        return "-" if not p else f"{p['mean']:+.2f} ({p['better']}/{p['cells']})"
+
+    def near(p):  # against the run that differs least: its value of each field that differs
+        if not p:
+            return "-"
+        was = ", ".join(f"{a} meta-steps" if k == "step" else f"{k} {'default' if a is None else a}"
+                        for k, (a, _) in p["differs"].items() if not (k == "train_cameras" and a is None))
+        return f"{pair(p)} against {was}"
+
+    ref_step = next((r["meta_step"] for r in d["ablations"] if r["name"] == "reference"), None)
+
+    def what(r):
+        text = ", ".join(f"{k} {v}" for k, v in r["changes"].items()) or (
+            "none (the protocol run)" if r["meta_step"] == ref_step else "more meta-steps (the run continued)")
+        return f"baseline encoder + the inner loop of: {text}" if r["arm"] == "finetune-K" else text
+    rows = [[what(r), r["meta_step"], r["inner_steps"], mmm(r["closed_loop_mean"], r["min"], r["max"]),
+             f"{r['within']}/{r['cells']}", pair(r.get("vs_reference_maml")), near(r.get("vs_nearest")),
+             pair(r.get("vs_finetune_10")),
+             pair(r.get("vs_finetune_200")), fn(r["compute_s_median"])] for r in d["ablations"]]
+    ft = ", ".join(f"{k} steps {fx(v)}" for k, v in d["finetune"].items())
+    return [f"MAML from the fixed-camera baseline, each row a meta run that changes the protocol run's meta-train "
+            f"config as named (fields of `mjxv meta-train`), scored at the same {d['cells']} cells (unseen cameras "
+            f"x seeds, N = {d['episodes']} new episodes, 50 closed-loop episodes a cell) with its own inner loop. "
+            f"Paired: the mean difference in closed loop, same cell, and in how many cells it is higher; the nearest "
+            f"run is the row whose meta run differs from this one least (one field where there is one); fine-tune "
+            f"is clipped Adam from the baseline encoder on the same episodes ({ft}). The baseline camera: "
+            f"{fx(d['baseline_camera'])}. Source: `{SHOWN}/{ABLATIONS}.json`, from `uv run python "
+            f"benchmarks/maml_ablations.py`, which reads {', '.join(f'`{f}`' for f in [d['reference'], *d['files']])}"
+            f" (each file's command is in its section of [docs/results.md](docs/results.md)); on "
+            f"{machine_short(d.get('machine'))}.", "",
+            table(["what changed", "meta-steps", "K", "closed loop", f"cells within {WITHIN:.2f}",
+                   "vs protocol MAML", "vs the nearest run", "vs 10 Adam steps", "vs 200 Adam steps",
+                   "compute s (median)"], rows)]
+
+
+def ablation_block(results_dir=RESULTS) -> str:
+    """The text between README's ablation-table markers."""
+    return _block(ablation_table(results_dir), "MAML ablation summary")
+
+
+def sec_ablations(results: pathlib.Path) -> list[str] | None:
+    t = ablation_table(results)
+    if t is None:
+        return None
+    L = [f"## {ABLATION_TITLE}", ""]
+    L += source([f"{ABLATIONS}.json", f"{ABLATIONS}.png"], "uv run python benchmarks/maml_ablations.py",
+                _load(results, f"{ABLATIONS}.json").get("machine"))
+    L += ["", *[x.replace("[docs/results.md](docs/results.md)", "this document") for x in t], ""]
+    if (results / f"{ABLATIONS}.png").is_file():
+        L += [f"![{ABLATION_TITLE}]({LINK}/{ABLATIONS}.png)", ""]
+    return L
 
 
 def _sampled_section(results: pathlib.Path, name: str, title: str) -> list[str] | None:
@@ -871,8 +956,7 @@ def _rates_text(m: dict) -> str:
 
 def sampled_block(results_dir=RESULTS) -> str:
     """The text between README's sampled-table markers."""
-    t = sampled_table(results_dir)
-    return "\n" + ("\n".join(t) if t else "(no protocol run at sampled cameras in the result files)") + "\n\n"
+    return _block(sampled_table(results_dir), "protocol run at sampled cameras")
 
 
 def sec_meta_grad(results: pathlib.Path) -> list[str] | None:
@@ -1160,7 +1244,8 @@ def sec_pybullet(results: pathlib.Path) -> list[str] | None:
 
 def sec_other(results: pathlib.Path) -> list[str] | None:
     """Any top-level JSON no section above knows, rendered generically, so a new result is never left out."""
-    names = sorted(p.stem for p in results.glob("*.json") if p.stem not in COMMANDS)
+    known = {*COMMANDS, *SAMPLED_FILES, ABLATIONS}  # files with a section of their own
+    names = sorted(p.stem for p in results.glob("*.json") if p.stem not in known)
     if not names:
         return None
     L = ["## Other result files", "", "Files no section above knows yet, rendered as they are.", ""]
@@ -1248,7 +1333,8 @@ def readme_split(text: str, begin: str = BEGIN, end: str = END) -> tuple[str, st
 
 def fill_quick(readme: str, results_dir=RESULTS) -> str:
     """README with its quick-table and sampled-table blocks (where marked) made from the result files."""
-    for begin, end, block in ((QUICK_BEGIN, QUICK_END, quick_block), (SAMPLED_BEGIN, SAMPLED_END, sampled_block)):
+    for begin, end, block in ((QUICK_BEGIN, QUICK_END, quick_block), (SAMPLED_BEGIN, SAMPLED_END, sampled_block),
+                              (ABLATION_BEGIN, ABLATION_END, ablation_block)):
         parts = readme_split(readme, begin, end)
         readme = parts[0] + block(results_dir) + parts[2] if parts else readme
     return readme

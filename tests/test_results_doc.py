@@ -134,3 +134,26 @@ def test_generator_reads_the_files(tmp_path):
     assert out.read_text() == doc
     assert readme.read_text() == f"intro\n{rd.BEGIN}\n{block}{rd.END}\nrest\n"
     assert rd.main(["--check", *argv]) == 0
+
+
+def test_readme_ablation_block_matches_the_ablation_file():
+    """README's ablation table is maml_ablations.json's: one row per ablation, each mean and paired difference."""
+    readme = (ROOT / "README.md").read_text()
+    parts = rd.readme_split(readme, rd.ABLATION_BEGIN, rd.ABLATION_END)
+    assert parts is not None, "README.md shows the MAML ablations between ablation-table markers"
+    assert parts[1] == rd.ablation_block(rd.RESULTS), f"README.md's ablation block is stale: {FIX}"
+    d = json.loads((rd.RESULTS / f"{rd.ABLATIONS}.json").read_text())
+    assert len([x for x in parts[1].splitlines() if x.startswith("| ")]) == 1 + len(d["ablations"])
+    for r in d["ablations"]:
+        assert rd.mmm(r["closed_loop_mean"], r["min"], r["max"]) in parts[1], r["label"]
+        if r["vs_reference_maml"]:
+            p = r["vs_reference_maml"]
+            assert f"{p['mean']:+.2f} ({p['better']}/{p['cells']})" in parts[1], r["label"]
+
+
+def test_a_file_with_its_own_section_is_not_repeated_under_other_files():
+    doc = rd.render(rd.RESULTS)
+    other = doc[doc.index("## Other result files"):] if "## Other result files" in doc else ""
+    for name in [*rd.SAMPLED_FILES, rd.ABLATIONS]:
+        if (rd.RESULTS / f"{name}.json").is_file():
+            assert f"### {name}\n" not in other, name
