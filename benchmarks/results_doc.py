@@ -906,6 +906,7 @@ def sampled_table(results_dir=RESULTS) -> list[str] | None:
     for (arm, n_arm, steps), g in sorted(groups.items(), key=lambda kv: (order.get(kv[0][0], 99), kv[0][1:])):
         v = [r["closed_loop_success"] for r in g]
         near = sum(x >= level - WITHIN for x in v)
+        acc = [r["action_accuracy"] for r in g if r.get("action_accuracy") is not None]
         comp = [r["compute_s"] for r in g if r.get("compute_s") is not None]
         data = [collect[(r["file"], r["kind"], r["index"], r["seed"], r["episodes"])] for r in g
                 if r.get("compute_s") is not None]
@@ -914,6 +915,7 @@ def sampled_table(results_dir=RESULTS) -> list[str] | None:
             comp = total = [r["fit_s"] for r in g if r.get("fit_s") is not None]
         out.append([SAMPLED_ARMS.get(arm, arm), n_arm, steps if arm != "scratch" else "-",
                     mmm(float(np.mean(v)), min(v), max(v)), f"{near}/{len(v)}",
+                    fx(float(np.mean(acc)), 3) if acc else "-",
                     *[fn(float(np.median(x))) if x else "-" for x in (comp, data)],
                     fn(float(max(total))) if total else "-"])
     seeds = sorted({r["seed"] for r in rows if not r["arm"].endswith("none")})
@@ -931,7 +933,8 @@ def sampled_table(results_dir=RESULTS) -> list[str] | None:
                       f"{' '.join(e.get('argv', []))}`" for name, e in extra)
             + f"; on {machine_short(d.get('machine'))}.", "",
             table(["arm", "new episodes N", "adaptation steps", "closed loop", f"cells within {WITHIN:.2f} of the "
-                   "baseline camera", "compute s (median)", "data s (median)", "compute + data s (max)"], out)]
+                   "baseline camera", "action accuracy (paper's metric, mean)", "compute s (median)",
+                   "data s (median)", "compute + data s (max)"], out)]
 
 
 def _meta_text(mc: dict) -> str:

@@ -74,9 +74,15 @@ def test_readme_sampled_block_matches_the_protocol_run():
             groups.setdefault((r["arm"], r["steps"]), []).append(r["closed_loop_success"])
     assert len({r["seed"] for r in d["rows"] if r["arm"] == "maml"}) >= 3
     assert len({r["index"] for r in d["rows"] if r["kind"] == "sampled"}) >= 8
+    acc: dict = {}
+    for r in d["rows"]:
+        if r["kind"] == "sampled" and r["episodes"] in (0, n):
+            acc.setdefault((r["arm"], r["steps"]), []).append(r["action_accuracy"])
     for (arm, steps), v in groups.items():
         cell = f"| {rd.SAMPLED_ARMS.get(arm, arm)} | {0 if arm.endswith('none') else n} | {steps or 0} | "
         assert cell + rd.mmm(float(np.mean(v)), min(v), max(v)) in parts[1], (arm, steps)
+        line = next(x for x in parts[1].splitlines() if x.startswith(cell))
+        assert f"| {rd.fx(float(np.mean(acc[(arm, steps)])), 3)} |" in line, (arm, steps)  # both metrics
 
 
 def test_episodes_to_level_agrees_with_the_study_report():
