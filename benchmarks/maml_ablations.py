@@ -200,13 +200,9 @@ def build(reference: pathlib.Path, files: list[pathlib.Path], randomized: pathli
     MAML from the camera-randomised baseline at the same cells, for the figure."""
     ref = read(reference)
     level = ref["baseline_camera"]
-    rows = [summarise("reference", ref, arm, ref, level) for arm in ("maml", "finetune-K") if cells(ref, arm)]
-    for f in files:
-        p = read(f)
-        for arm in ("maml", "finetune-K"):
-            if cells(p, arm):
-                rows.append(summarise(f.stem, p, arm, ref, level))
-    sources = {"reference": ref, **{f.stem: read(f) for f in files}}
+    sources = {"reference": ref, **{f.stem: read(f) for f in files}}  # each file read once
+    rows = [summarise(name, p, arm, ref, level) for name, p in sources.items() for arm in ("maml", "finetune-K")
+            if cells(p, arm)]
     for r in rows:
         r["label"] = label_of(r)
         r["values"] = [x["closed_loop_success"] for x in cells(sources[r["name"]], r["arm"]).values()]
