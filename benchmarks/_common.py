@@ -1,14 +1,17 @@
-"""Helpers shared by the benchmark scripts: machine description, medians, JSON output, table printing."""
+"""Helpers shared by the benchmark scripts: machine description, medians, JSON output (with its provenance),
+table printing."""
 
 from __future__ import annotations
 
 import json
+import os
 import pathlib
 import statistics
+import sys
 import time
 
 from mjx_visuomotor.data import atomic
-from mjx_visuomotor.sysinfo import machine_info
+from mjx_visuomotor.sysinfo import machine_info, provenance, repo_relative
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 
@@ -38,16 +41,33 @@ def median_time(fn, repeats: int, warmup: int = 1) -> float:
     return statistics.median(times)
 
 
-def write_json(name: str, payload: dict) -> pathlib.Path:
-    """Write `payload` to results/<name>.json atomically (a crashed run leaves the previous file whole)."""
-    return atomic.write_text(RESULTS / f"{name}.json", json.dumps(payload, indent=2, default=float))
+def command_line(args: list[str] | None = None) -> list[str]:
+    """The command line as a result file records it (`sys.argv[1:]` by default): every absolute path in it, alone
+    or as `--flag=PATH`, through `repo_relative`; relative arguments stay as typed."""
+    out = []
+    for a in sys.argv[1:] if args is None else args:
+        flag, eq, value = a.partition("=") if a.startswith("--") else ("", "", a)
+        out.append(flag + eq + repo_relative(value) if os.path.isabs(value) else a)
+    return out
+
+
+def _encode(value):
+    """JSON for what json cannot write: a path as `repo_relative` names it, anything else as a float."""
+    return repo_relative(value) if isinstance(value, os.PathLike) else float(value)
+
+
+def write_json(name: str, payload: dict, out: pathlib.Path | None = None) -> pathlib.Path:
+    """Write `payload` to `out`, or to results/<name>.json without one, atomically (a crashed run leaves the
+    previous file whole), with "provenance" (`sysinfo.provenance()`: commit, dirty tree, machine) unless the
+    payload has that key already; a path object in it is written repo-relative."""
+    payload = payload if "provenance" in payload else {**payload, "provenance": provenance()}
+    return atomic.write_text(RESULTS / f"{name}.json" if out is None else out,
+                             json.dumps(payload, indent=2, default=_encode))
 
 
 def write_result(name: str, payload: dict, out: pathlib.Path | None) -> pathlib.Path:
-    """Write `payload` to `out`, or to results/<name>.json without one, atomically; print the path and return
-    the PNG path beside it (where the script's figure goes)."""
-    path = write_json(name, payload) if out is None else atomic.write_text(
-        out, json.dumps(payload, indent=2, default=float))
+    """`write_json`, then print the path and return the PNG path beside it (where the script's figure goes)."""
+    path = write_json(name, payload, out)
     print(f"wrote {path}")
     return path.with_suffix(".png")
 

@@ -22,7 +22,7 @@ import statistics
 import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from _common import machine, print_table, write_json  # noqa: E402
+from _common import machine, print_table, repo_relative, write_json  # noqa: E402
 
 
 def _arm(train: dict) -> str:
@@ -57,7 +57,7 @@ def load(folder: pathlib.Path) -> dict:
     history = json.loads((folder / "metrics.json").read_text())
     last = history[-1]
     acc, source = on_policy(folder, cfg, last)
-    return {"run": str(folder), "arm": _arm(cfg), "seed": cfg["seed"], "rounds": len(history),
+    return {"run": repo_relative(folder), "arm": _arm(cfg), "seed": cfg["seed"], "rounds": len(history),
             "episodes": last["episodes"], "action_accuracy": last["action_accuracy"],
             "closed_loop_success": last.get("closed_loop_success"), "closed_loop_lifted": last.get("closed_loop_lifted"),
             "closed_loop_episodes": last.get("closed_loop_episodes"), "on_policy_accuracy": acc,

@@ -26,7 +26,7 @@ import sys
 import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from _common import machine, print_table, write_json  # noqa: E402
+from _common import machine, print_table, repo_relative, write_json  # noqa: E402
 
 BUCKET = 10  # control steps per bucket of the miss histogram
 
@@ -86,7 +86,7 @@ def score(run: pathlib.Path) -> dict:
     params, cfg, meta = checkpoint.load_policy(ckpt)
     tcfg = dagger.config_from_dict(meta["train"])
     files = [layout.round_data(r) for r in range(meta["round"] + 1)]
-    out = {"run": str(run), "round": meta["round"], "seed": tcfg.seed, "lr_schedule": tcfg.lr_schedule,
+    out = {"run": repo_relative(run), "round": meta["round"], "seed": tcfg.seed, "lr_schedule": tcfg.lr_schedule,
            "arm": "BC" if tcfg.beta == dagger.ConstantBeta(1.0) else "DAgger"}
     for name, paths in (("round0", files[:1]), ("aggregate", files), ("heldout", [layout.heldout])):
         a = scoring.action_accuracy(params, cfg, [str(p) for p in paths], tolerance=tcfg.tolerance, batch_size=250)

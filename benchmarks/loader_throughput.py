@@ -32,7 +32,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine, print_table, write_json  # noqa: E402
+from _common import machine, print_table, repo_relative, write_json  # noqa: E402
 
 from mjx_visuomotor import cameras, collect, data  # noqa: E402
 from mjx_visuomotor.sim import env as envm, objects  # noqa: E402
@@ -169,7 +169,7 @@ def main(argv=None):
           f"{target:,.0f} ({default['x_consumer']:.1f}x the assumed consumer; without the RAM cache "
           f"{uncached['x_consumer']:.1f}x)")
     out = write_json("loader_throughput_quick" if args.quick else "loader_throughput", {
-        "machine": info, "args": {**vars(args), "data": str(args.data) if args.data else None,
+        "machine": info, "args": {**vars(args), "data": repo_relative(args.data) if args.data else None,
                                   "episodes": episodes, "epochs": epochs},
         "assumption": {"consumer_samples_per_s": args.consumer_samples_per_s, "target_factor": TARGET_FACTOR,
                        "target_samples_per_s": target,

@@ -24,7 +24,7 @@ import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-from _common import machine, print_table, write_json  # noqa: E402
+from _common import command_line, machine, print_table, write_json  # noqa: E402
 
 
 def time_calls(fn, min_time: float, min_repeats: int = 3, max_repeats: int = 30) -> tuple[float, float, int]:
@@ -136,15 +136,8 @@ def main(argv=None) -> int:
         verdict = "meets" if r["ratio"] <= 4 else "misses"
         print(f"{r['preset']}: second-order meta-step = {r['ratio']:.2f}x a forward+backward pass on the same "
               f"{r['images']} images ({verdict} the <= 4x target at K = {r['K']})")
-    payload = {"machine": machine(), "rows": rows, "argv": sys.argv[1:]}
-    if args.out is not None:
-        from mjx_visuomotor.data import atomic
-        import json
-
-        atomic.write_text(args.out, json.dumps(payload, indent=2, default=float))
-        print(f"wrote {args.out}")
-    else:
-        print(f"wrote {write_json('meta_grad_cost', payload)}")
+    payload = {"machine": machine(), "rows": rows, "argv": command_line()}
+    print(f"wrote {write_json('meta_grad_cost', payload, args.out)}")
     return 0
 
 

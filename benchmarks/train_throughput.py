@@ -44,7 +44,7 @@ import tempfile
 import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from _common import machine, print_table, write_json  # noqa: E402
+from _common import machine, print_table, repo_relative, write_json  # noqa: E402
 
 # The configurations mirror the baseline presets, mjx_visuomotor/presets/ (hard-coded so this script times the same
 # work whatever the presets become; tests/test_train_throughput.py says when they drift apart): encoder width /
@@ -751,22 +751,17 @@ def main(argv=None):
                                    f"{'met' if targets['no_slower_than_torch_met'] else 'NOT met'} "
                                    f"(JAX/PyTorch time {big['jax_over_torch_time']:.2f})"))
     print(f"torch: {torch_status}; wall {wall:.0f} s")
-    payload = {"machine": info, "args": {k: (str(v) if isinstance(v, pathlib.Path) else v)
+    payload = {"machine": info, "args": {k: (repo_relative(v) if isinstance(v, pathlib.Path) else v)
                                          for k, v in vars(args).items() if k != "worker"},
                "configs": configs, "xla_flag_settings": {s: results[s]["xla_flags"] for s in FLAG_SETTINGS},
                "matmul_peak": {**{s: results[s]["peak"] for s in FLAG_SETTINGS},
                                **({"torch": torch_result["peak"]} if torch_result else {})},
                "torch": torch_status, "load_avg_end": loads, "quiet": not busy, "rows": rows, "summary": summary, "targets": targets, "mjx": mjx,
                "profile": profile, "wall_s": wall}
-    if args.out:
-        from mjx_visuomotor.data import atomic
-
-        path = atomic.write_text(args.out, json.dumps(payload, indent=2, default=float))
-    elif args.quick:
+    if args.quick and not args.out:
         print("--quick: smoke run, results/train_throughput.json left as it was")
         return payload
-    else:
-        path = write_json("train_throughput", payload)
+    path = write_json("train_throughput", payload, args.out)
     print(f"wrote {path}")
     return payload
 

@@ -104,12 +104,7 @@ def main(argv=None) -> None:
         print(f"warning: the 1-minute load reached {max(busy):.2f}: another process shared the cores")
     payload = {"machine": info, "args": {"rounds": args.rounds, "min_time": args.min_time},
                "flag_settings": tt.FLAG_SETTINGS, "rows": rows, "verdict": verdict, "quiet": not busy}
-    if args.out:
-        from mjx_visuomotor.data import atomic
-
-        path = atomic.write_text(args.out, json.dumps(payload, indent=2, default=float))
-    else:
-        path = write_json("xla_flag_ab", payload)
+    path = write_json("xla_flag_ab", payload, args.out)
     print(f"wrote {path}")
 
 

@@ -20,20 +20,20 @@ from mjx_visuomotor.commands import flags
 
 # One example per subcommand, shown by `mjxv --help`, then the further examples its own --help shows.
 EXAMPLES: dict[str, tuple[str, ...]] = {
-    "scene": ("mjxv scene --out /tmp/scene/pick_place_scene.xml",
+    "scene": ("mjxv scene --out data/scene/pick_place_scene.xml",
               "mjxv scene --overwrite   # regenerate assets/pick_place_scene.xml"),
     "expert": ("mjxv expert --canonical --episodes 5", "mjxv expert --episodes 100 --seed 3 --backend mujoco",
-               "mjxv expert --episodes 50 --seed 3 --out /tmp/expert.json   # mjxv expert --config /tmp/expert.json "
+               "mjxv expert --episodes 50 --seed 3 --out data/expert.json   # mjxv expert --config data/expert.json "
                "re-runs it"),
     "collect": ("mjxv collect --canonical --episodes 20 --cameras canonical --out data/demos.hdf5",
-                "mjxv collect --episodes 2 --camera 50,30,0.9,50 --camera -2,38,0.765,55 --size 48 --out /tmp/two.hdf5",
+                "mjxv collect --episodes 2 --camera 50,30,0.9,50 --camera -2,38,0.765,55 --size 48 --out data/two.hdf5",
                 "mjxv collect --episodes 10 --seed 1 --noise 0.005 --round 1 --append --out data/demos.hdf5"),
     "rerender": ("mjxv rerender data/demos.hdf5 --cameras sampled --n-cameras 6 --out data/moved.hdf5",
                  "mjxv rerender data/demos.hdf5 --camera 120,40,1.0,50 --out data/side.hdf5"),
     "info": ("mjxv info data/demos.hdf5", "mjxv info data/demos.hdf5 --json"),
     "export": ("mjxv export data/demos.hdf5 --format lerobot --out data/demos-lerobot   # with uv run --extra lerobot",
-               "mjxv export data/demos.hdf5 --format lerobot --out /tmp/lr --repo-id me/panda-pick-place --overwrite"),
-    "render-grid": ("mjxv render-grid --overwrite", "mjxv render-grid --size 128 --out /tmp/grid.png"),
+               "mjxv export data/demos.hdf5 --format lerobot --out data/lr --repo-id me/panda-pick-place --overwrite"),
+    "render-grid": ("mjxv render-grid --overwrite", "mjxv render-grid --size 128 --out data/grid.png"),
     "train-baseline": ("mjxv train-baseline --preset smoke", "mjxv train-baseline --preset cpu --seed 1",
                        "mjxv train-baseline --preset cpu --bc   # plain BC on as many expert episodes",
                        "mjxv train-baseline --preset cpu --resume   # continue an interrupted run"),

@@ -1,4 +1,5 @@
-"""Describe the machine a measurement ran on (benchmarks and reports name it next to every figure)."""
+"""Describe the machine a measurement ran on (benchmarks and reports name it next to every figure), and the
+commit that made it (`provenance`); `repo_relative` is how a result file names a path (never an absolute one)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,10 @@ import importlib.metadata
 import os
 import pathlib
 import platform
+import subprocess
+
+OUTSIDE = "<outside>"
+"""The prefix `repo_relative` gives a path outside both the repository and the current directory."""
 
 
 def cpu_model() -> str:
@@ -41,3 +46,77 @@ def machine_info(packages=("mujoco", "mujoco-mjx", "jax", "flax", "pybullet")) -
             "load_avg": os.getloadavg() if hasattr(os, "getloadavg") else None,
             "python": platform.python_version(), "platform": platform.platform(), "versions": versions,
             "xla_flags": os.environ.get("XLA_FLAGS", "")}
+
+
+def repo_root() -> pathlib.Path | None:
+    """The repository the package lives in: the folder above the package when it holds pyproject.toml (a
+    checkout or an editable install), else None (an installed copy in site-packages)."""
+    root = pathlib.Path(__file__).resolve().parent.parent
+    return root if (root / "pyproject.toml").is_file() else None
+
+
+def _git(root: pathlib.Path, *args: str) -> str | None:
+    """`git args` in `root`: its stdout, or None on any failure (no git, not a checkout, a timeout)."""
+    env = dict(os.environ, GIT_OPTIONAL_LOCKS="0")  # `git status` must not take the index lock of a tree in use
+    try:
+        res = subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=10, env=env)
+    except (OSError, subprocess.SubprocessError, ValueError):
+        return None
+    return res.stdout if res.returncode == 0 else None
+
+
+def provenance() -> dict:
+    """What made a result: {"commit": the repository's full SHA (None when the package is not in a git checkout
+    of its own, or git is missing), "dirty": whether tracked files differ from that commit (untracked files do not
+    count; None when unknown), "machine": `machine_info()` (XLA_FLAGS included)}. Never raises."""
+    commit = dirty = None
+    root = repo_root()
+    out = _git(root, "rev-parse", "--show-toplevel", "HEAD") if root is not None else None
+    lines = (out or "").split()
+    # The checkout must be the package's own: a copy inside some other repository reports no commit.
+    if len(lines) == 2 and _same(pathlib.Path(lines[0]), root) and len(lines[1]) == 40:
+        commit = lines[1]
+        status = _git(root, "status", "--porcelain", "--untracked-files=no")
+        dirty = None if status is None else bool(status.strip())
+    return {"commit": commit, "dirty": dirty, "machine": machine_info()}
+
+
+def _same(a: pathlib.Path, b: pathlib.Path) -> bool:
+    try:
+        return a.resolve() == b.resolve()
+    except OSError:
+        return False
+
+
+def repo_relative(path) -> str:
+    """`path` as a result file writes it, never an absolute path of this machine (POSIX separators):
+    - inside the repository (`repo_root()`): relative to its root, e.g. "runs/cpu" or "benchmarks/results/x.json";
+    - else inside the current directory: relative to it;
+    - else "<outside>/" and the path's final component only, e.g. "<outside>/meta-cpu" for a run folder elsewhere
+      (a folder outside the repository names nothing on another machine; the name says which one it was).
+    A relative `path` is taken relative to the current directory, as the process that got it would open it.
+    Never raises."""
+    try:
+        given = pathlib.Path(os.path.abspath(os.fspath(path)))
+        forms = [given]
+        try:
+            forms.append(given.resolve())  # symlinks (a checkout reached through a link, /tmp on macOS)
+        except (OSError, RuntimeError):
+            pass
+        root = repo_root()
+        bases = [b for b in (root, pathlib.Path.cwd()) if b is not None]
+    except (OSError, TypeError, ValueError):
+        return f"{OUTSIDE}/{pathlib.PurePath(str(path)).name}"
+    for base in bases:
+        for b in dict.fromkeys([base, *_resolved(base)]):
+            for p in forms:
+                if p == b or b in p.parents:
+                    return p.relative_to(b).as_posix()
+    return f"{OUTSIDE}/{given.name}"
+
+
+def _resolved(base: pathlib.Path) -> list[pathlib.Path]:
+    try:
+        return [base.resolve()]
+    except (OSError, RuntimeError):
+        return []

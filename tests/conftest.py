@@ -7,10 +7,30 @@ no cache exists (`.ci/run`); xdist workers and the subprocesses a test starts sh
 """
 
 import dataclasses
+import importlib.util
 import os
+import pathlib
 import tempfile
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+
+def _choose_gl_platform() -> None:
+    """MUJOCO_GL as the package picks it (`render.platform.gl_backend`: EGL, else OSMesa), set before mujoco is
+    imported (mujoco.Renderer reads it once) and inherited by xdist's workers. The module is loaded from its file:
+    importing the package would import mujoco first. With neither platform working EGL stays, and the rendering
+    tests fail with the install hint."""
+    if os.environ.get("MUJOCO_GL"):
+        return
+    path = pathlib.Path(__file__).resolve().parents[1] / "mjx_visuomotor" / "render" / "platform.py"
+    spec = importlib.util.spec_from_file_location("_mjxv_gl_platform", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    try:
+        module.gl_backend()  # sets MUJOCO_GL to the platform that works
+    except RuntimeError:
+        os.environ["MUJOCO_GL"] = "egl"
+
+
+_choose_gl_platform()
 if "PYTEST_XDIST_WORKER" not in os.environ:  # xdist's workers inherit the controller's folder: one cache for all
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="mjxv-tests-jax-cache-")
 

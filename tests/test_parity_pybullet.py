@@ -6,7 +6,7 @@ each test prints what it measured (`pytest -s` or `-rA` shows it).
 
 import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported (conftest does the same)
+os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported (conftest has set it: EGL, else OSMesa)
 
 import subprocess
 import sys

@@ -4,7 +4,7 @@ import copy
 import dataclasses
 import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported (mujoco.Renderer reads it once)
+os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported (conftest has set it: EGL, else OSMesa)
 
 import mujoco
 import numpy as np
@@ -297,6 +297,7 @@ def test_errors(renderer, model):
 
 
 def test_gl_backend_choice_and_install_hint(monkeypatch):
+    session = os.environ["MUJOCO_GL"]  # the platform this session renders with (conftest: EGL, else OSMesa)
     render.gl_backend.cache_clear()
     try:
         monkeypatch.setenv("MUJOCO_GL", "osmesa")
@@ -314,7 +315,7 @@ def test_gl_backend_choice_and_install_hint(monkeypatch):
         assert os.environ["MUJOCO_GL"] == "osmesa"
     finally:
         render.gl_backend.cache_clear()
-        monkeypatch.setenv("MUJOCO_GL", "egl")
+        monkeypatch.setenv("MUJOCO_GL", session)
         render.gl_backend()
 
 
@@ -373,10 +374,15 @@ np.savez(sys.argv[3], **out)
 def test_osmesa_fallback_renders_the_same_pixels(tmp_path, model, renderer):
     """README: without EGL, rendering falls back to OSMesa (`libosmesa6`). A fresh process whose EGL finds no
     driver (libglvnd's vendor list pointed at nothing) must pick OSMesa, render a batch, and give the pixels
-    of this process's platform (measured: identical, both are Mesa's llvmpipe)."""
+    of this process's platform (measured: identical, both are Mesa's llvmpipe). Skipped where OSMesa itself
+    cannot create a context (probed as `render.gl_backend` probes it): README needs EGL or OSMesa, not both."""
     import subprocess
     import sys
 
+    error = render.platform._probe("osmesa")
+    if error is not None:
+        pytest.skip(f"OSMesa is not available here (install {' '.join(render.DEBIAN_PACKAGES['osmesa'])}, which "
+                    f"provides libOSMesa.so): its probe failed with {error}")
     states = _states(model, 3)
     configs = np.stack([c.as_array() for c in CANONICAL[:4]])
     np.save(tmp_path / "states.npy", states)

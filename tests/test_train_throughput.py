@@ -111,3 +111,5 @@ def test_quick_mode_writes_both_flag_settings(tmp_path):
     assert all(r["pct_of_peak"] > 0 for r in data["rows"])
     assert data["summary"][0]["ynn_off_speedup"] > 0
     assert isinstance(data["quiet"], bool) and set(data["load_avg_end"]) == set(tt.FLAG_SETTINGS)
+    assert not pathlib.PurePath(data["args"]["out"]).is_absolute() and data["args"]["out"].endswith("t.json")
+    assert {"commit", "dirty", "machine"} <= set(data["provenance"])

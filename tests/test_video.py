@@ -38,16 +38,17 @@ def test_frames_show_both_views_at_a_whole_scale_and_mark_the_outcome():
     assert odd.shape[1] % 2 == 0 and odd.shape[2] % 2 == 0
 
 
-def test_bad_frames_are_refused_by_name():
+def test_bad_frames_are_refused_by_name(tmp_path):
     with pytest.raises(ValueError, match="external_0"):
         video.episode_frames({"hand": _views()["hand"], "external_0": np.zeros((5, 48, 48, 3), np.uint8)},
                              np.zeros(6, bool))
     with pytest.raises(ValueError, match="one per frame"):
         video.episode_frames(_views(), np.zeros(5, bool))
     with pytest.raises(ValueError, match="even sides"):
-        video.write_mp4("/tmp/never.mp4", np.zeros((3, 45, 46, 3), np.uint8))
+        video.write_mp4(tmp_path / "never.mp4", np.zeros((3, 45, 46, 3), np.uint8))
     with pytest.raises(ValueError, match="fps"):
-        video.write_mp4("/tmp/never.mp4", np.zeros((3, 46, 46, 3), np.uint8), fps=0)
+        video.write_mp4(tmp_path / "never.mp4", np.zeros((3, 46, 46, 3), np.uint8), fps=0)
+    assert not any(tmp_path.iterdir()), "a refused write left a file"
 
 
 def test_mp4_decodes_to_the_frames_written_and_gif_loops(tmp_path):

@@ -139,9 +139,11 @@ def main(argv=None) -> dict:
                 "control": control((1, 4) if quick else (1, 16), 5 if quick else 20),
                 "render": render((84,) if quick else (64, 84, 128), 5 if quick else 40),
                 "collection": collection(1 if quick else args.episodes, args.size, args.cameras)}
+    from mjx_visuomotor.sysinfo import provenance
+
     result = {"machine": machine(), "pybullet_config": dataclasses.asdict(pbs.PyBulletConfig()),
               "rows": [{"section": k, **row} for k, rs in sections.items() for row in rs],
-              "wall_s": time.perf_counter() - t0}
+              "wall_s": time.perf_counter() - t0, "provenance": provenance()}
     out = atomic.write_text(args.out, json.dumps(result, indent=2, default=float))
     for row in result["rows"]:
         rate = {k: v for k, v in row.items() if k.endswith("_per_s") and v is not None}
