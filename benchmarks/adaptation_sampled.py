@@ -1,18 +1,22 @@
 """Adaptation at cameras no training run has seen: every arm, against new episodes and against adaptation steps.
 
-    uv run python benchmarks/adaptation_speed.py --cameras sampled --meta runs/meta-cpu-distribution
+    uv run python benchmarks/adaptation_sampled.py --meta runs/meta-cpu-distribution
         [--randomized-meta runs/meta-cpu-randomized-distribution | --randomized-baseline runs/cpu-randomized]
         [--arms ARM ...] [--n-cameras 8] [--outside 2] [--canonical 1 2] [--seeds 3] [--episodes 1 5]
         [--steps-grid 10 50 200] [--steps-episodes 5] [--eval-episodes 50] [--out PATH]
+
+The same arms on finished runs that `mjxv reproduce --preset unseen` measures in one study run folder (its plan,
+its row schema); this script scores arms of runs made apart, and wrote the files behind README's table at unseen
+cameras and the MAML ablations.
 
 Cameras: `--n-cameras` drawn from the meta run's test stream (`MetaTrainConfig.test_distribution`: the sampling box
 around the baseline camera, a seed no training stage draws from), `--outside` from the shell just outside that box
 (`CameraDistribution(outside=1.25)`: extrapolation), and the `--canonical` views. At each camera: the baseline
 unchanged (zero shot), and for each seed and N new episodes (shared by every arm of that seed and N):
   maml          the meta run's own inner loop from its meta-learned initialisation (its K steps and rates);
-  maml-adam     clipped Adam from the meta-learned initialisation (with --maml-adam), at each --steps-grid count;
+  maml_adam     clipped Adam from the meta-learned initialisation (with --maml-adam), at each --steps-grid count;
   finetune      clipped Adam from the baseline encoder at each --steps-grid count (one run, snapshots);
-  finetune-K    the meta run's inner loop (K steps, its rates) from the baseline encoder: what MAML's start adds;
+  finetune_k    the meta run's inner loop (K steps, its rates) from the baseline encoder: what MAML's start adds;
   scratch       perception and policy retrained from nothing at the camera on the N episodes (BC + DAgger,
                 `adaptation.scratch`: the study's scratch arm, the paper's "without meta-learning"); minutes a
                 cell, so only when --arms names it;
@@ -34,13 +38,14 @@ import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-from _common import machine, print_table, write_result  # noqa: E402
+from _common import command_line, machine, print_table, write_result  # noqa: E402
 
-WITHIN = 0.05
-ZERO_SHOT = {"none": "zero shot", "randomized-none": "camera-randomised, zero shot"}
+from mjx_visuomotor.app.study.arms import WITHIN  # noqa: E402
+from mjx_visuomotor.sysinfo import repo_relative  # noqa: E402
+ZERO_SHOT = {"none": "zero shot", "randomized_none": "camera-randomised, zero shot"}
 METRICS = ("closed_loop_success", "closed_loop_ci95", "action_accuracy", "action_accuracy_ci95", "on_policy_accuracy")
-ARMS = ("none", "maml", "finetune", "finetune-K", "maml-adam", "randomized-none", "randomized-finetune",
-        "randomized-maml", "scratch")
+ARMS = ("none", "maml", "finetune", "finetune_k", "maml_adam", "randomized_none", "randomized_finetune",
+        "randomized_maml", "scratch")
 TIMES = ("data_s", "targets_s", "compute_s", "compile_s", "fit_s", "adaptation_s", "eval_s")
 
 
@@ -88,7 +93,7 @@ def measure(args) -> dict:
     rows: list[dict] = []
     level = adaptation.adapt(base, base.camera, adapt.AdaptConfig(episodes=0, **common), arm="none")
     rlevel = adaptation.adapt(rbase, base.camera, adapt.AdaptConfig(episodes=0, **common), arm="none") \
-        if rbase is not None and wanted("randomized-none") else None
+        if rbase is not None and wanted("randomized_none") else None
     work = pathlib.Path(tempfile.mkdtemp(prefix="adaptation-sampled-"))
     top = max(args.steps_grid)
     for kind, i, cam in camera_set(m, args):
@@ -96,8 +101,8 @@ def measure(args) -> dict:
         if wanted("none"):
             zs = adaptation.adapt(base, cam, adapt.AdaptConfig(episodes=0, **common), arm="none")
             rows.append(row_of(kind, i, cam, "none", 0, 0, zs))
-        if rbase is not None and wanted("randomized-none"):
-            rows.append(row_of(kind, i, cam, "randomized-none", 0, 0,
+        if rbase is not None and wanted("randomized_none"):
+            rows.append(row_of(kind, i, cam, "randomized_none", 0, 0,
                                adaptation.adapt(rbase, cam, adapt.AdaptConfig(episodes=0, **common), arm="none")))
         for seed in range(args.seeds):
             for n in args.episodes:
@@ -108,13 +113,13 @@ def measure(args) -> dict:
                                          snapshots=tuple(k for k in args.steps_grid if k < top) if sweep else ())
                 runs = [("maml", base, m, "maml", inner), ("finetune", base, m, "finetune", adam)]
                 if sweep:
-                    runs.append(("finetune-K", base, m, "finetune", inner))
-                    if args.maml_adam or (want is not None and "maml-adam" in want):
-                        runs.append(("maml-adam", base, m, "maml", adam))
+                    runs.append(("finetune_k", base, m, "finetune", inner))
+                    if args.maml_adam or (want is not None and "maml_adam" in want):
+                        runs.append(("maml_adam", base, m, "maml", adam))
                 if rbase is not None:
-                    runs.append(("randomized-finetune", rbase, rm, "finetune", adam))
+                    runs.append(("randomized_finetune", rbase, rm, "finetune", adam))
                 if rm is not None:
-                    runs.append(("randomized-maml", rbase, rm, "maml", inner))
+                    runs.append(("randomized_maml", rbase, rm, "maml", inner))
                 if wanted("scratch"):
                     with tempfile.TemporaryDirectory(prefix="scratch-") as tmp:
                         r = adaptation.scratch(base, cam, n, seed, pathlib.Path(tmp) / "run",
@@ -133,14 +138,14 @@ def measure(args) -> dict:
                     print(f"  {label:>20} seed {seed} N={n} steps {r.get('steps')}: closed loop "
                           f"{r['closed_loop_success']:.2f}, compute {r.get('compute_s') or 0:.2f} s, data "
                           f"{r.get('data_s') or 0:.1f} s", flush=True)
-    rinfo = {"randomized_baseline_run": str(args.randomized_baseline or rbase.checkpoint) if rbase else None,
+    rinfo = {"randomized_baseline_run": repo_relative(args.randomized_baseline or rbase.checkpoint) if rbase else None,
              "randomized_baseline_camera": rlevel["closed_loop_success"] if rlevel else None,
              "randomized_baseline_camera_ci95": rlevel["closed_loop_ci95"] if rlevel else None}
-    return {"machine": machine(), "meta_run": str(args.meta), "meta_checkpoint": str(m.checkpoint),
-            "randomized_meta_run": str(args.randomized_meta) if args.randomized_meta else None, **rinfo,
+    return {"machine": machine(), "meta_run": repo_relative(args.meta), "meta_checkpoint": repo_relative(m.checkpoint),
+            "randomized_meta_run": repo_relative(args.randomized_meta) if args.randomized_meta else None, **rinfo,
             "meta_config": m.config.to_dict(), "baseline_camera": level["closed_loop_success"],
             "baseline_camera_ci95": level["closed_loop_ci95"], "within": WITHIN, "rows": rows,
-            "argv": sys.argv[1:], "args": {k: (str(v) if isinstance(v, pathlib.Path) else v)
+            "argv": command_line(), "args": {k: (repo_relative(v) if isinstance(v, pathlib.Path) else v)
                                            for k, v in vars(args).items()}}
 
 
@@ -179,11 +184,11 @@ def plot(payload: dict, path: pathlib.Path) -> None:
     fig = Figure(figsize=(15, 4.2))
     ax_n, ax_k, ax_z = fig.subplots(1, 3)
     level = payload["baseline_camera"]
-    colors = {"maml": "tab:green", "finetune": "tab:blue", "finetune-K": "tab:cyan", "maml-adam": "tab:olive",
-              "randomized-finetune": "tab:purple", "randomized-maml": "tab:red", "scratch": "tab:brown"}
+    colors = {"maml": "tab:green", "finetune": "tab:blue", "finetune_k": "tab:cyan", "maml_adam": "tab:olive",
+              "randomized_finetune": "tab:purple", "randomized_maml": "tab:red", "scratch": "tab:brown"}
     main_steps = {}
     for r in rows:
-        if r["arm"] in ("maml", "randomized-maml", "finetune-K"):
+        if r["arm"] in ("maml", "randomized_maml", "finetune_k"):
             main_steps[r["arm"]] = r["steps"]
     per_camera = len({r["episodes"] for r in rows if r["episodes"]}) < 2  # one N: success per camera instead
     for arm, color in colors.items():
@@ -212,14 +217,14 @@ def plot(payload: dict, path: pathlib.Path) -> None:
     for ax in (ax_n, ax_k):
         ax.axhspan(level - WITHIN, level, color="0.85")
         ax.axhline(level, color="k", lw=1, label="baseline camera")
-        for arm, color in (("none", "0.4"), ("randomized-none", "tab:purple")):
+        for arm, color in (("none", "0.4"), ("randomized_none", "tab:purple")):
             zs = [r["closed_loop_success"] for r in rows if r["arm"] == arm]
             if zs and not (per_camera and ax is ax_n):
                 ax.axhline(float(np.mean(zs)), color=color, ls=":", label=f"{ZERO_SHOT[arm]} (mean)")
         ax.set(ylim=(0, 1.02), ylabel="closed-loop success (mean over cameras, seeds)")
         ax.grid(alpha=0.3)
     if per_camera:
-        for arm, color in (("none", "0.3"), ("randomized-none", "tab:purple")):
+        for arm, color in (("none", "0.3"), ("randomized_none", "tab:purple")):
             zs = sorted((abs(r["d_azimuth"]), r["closed_loop_success"]) for r in rows if r["arm"] == arm)
             if zs:
                 ax_n.plot(*zip(*zs), marker="x", ls="--", color=color, label=ZERO_SHOT[arm])
@@ -234,7 +239,7 @@ def plot(payload: dict, path: pathlib.Path) -> None:
     ax_n.legend(fontsize=7)
     if ax_k.get_legend_handles_labels()[0]:
         ax_k.legend(fontsize=7)
-    for arm, color, marker in (("none", "0.3", "o"), ("randomized-none", "tab:purple", "s")):
+    for arm, color, marker in (("none", "0.3", "o"), ("randomized_none", "tab:purple", "s")):
         pts = [(abs(r["d_azimuth"]), r["closed_loop_success"]) for r in payload["rows"] if r["arm"] == arm]
         if pts:
             x, y = zip(*pts)
@@ -301,8 +306,8 @@ def main(argv=None) -> int:
     need = {a for a in args.arms or () if a.startswith("randomized")}
     if need and not (args.randomized_meta or args.randomized_baseline):
         p.error(f"--arms {' '.join(sorted(need))} needs --randomized-baseline or --randomized-meta")
-    if "randomized-maml" in need and not args.randomized_meta:
-        p.error("--arms randomized-maml needs --randomized-meta (a meta run on the camera-randomised baseline)")
+    if "randomized_maml" in need and not args.randomized_meta:
+        p.error("--arms randomized_maml needs --randomized-meta (a meta run on the camera-randomised baseline)")
     for flag in ("meta", "randomized_meta", "randomized_baseline"):
         path = getattr(args, flag)
         if path is not None and not path.exists():

@@ -3,8 +3,8 @@ baseline camera's closed-loop success (within 5 points).
 
     uv run python benchmarks/adaptation_speed.py --meta runs/meta-cpu [--camera 1] [--episodes 1 2 5 10 20 40]
         [--arms maml finetune] [--steps 200] [--eval-episodes 100] [--floors] [--loss-options 10] [--out PATH]
-    uv run python benchmarks/adaptation_speed.py --cameras sampled --meta RUN ...   # adaptation_sampled.py: every
-                                                                                   # arm at unseen cameras
+
+(Every arm at unseen cameras is the study's: `mjxv reproduce --preset unseen`.)
 
 For every arm and N: `adaptation.adapt` end to end (N expert episodes rendered from the baseline and the held-out
 camera, baseline features, `--steps` Adam steps, then both metrics at the held-out camera on the baseline run's
@@ -24,9 +24,10 @@ import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-from _common import machine, print_table, write_result  # noqa: E402
+from _common import command_line, machine, print_table, write_result  # noqa: E402
 
-WITHIN = 0.05  # success within this of the baseline camera's counts as recovered
+from mjx_visuomotor.app.study.arms import WITHIN  # noqa: E402 - success within this of the baseline camera's
+from mjx_visuomotor.sysinfo import repo_relative  # noqa: E402
 
 
 def plot(rows: list[dict], floor: dict, baseline: float | None, camera: dict, path: pathlib.Path) -> None:
@@ -62,13 +63,6 @@ def plot(rows: list[dict], floor: dict, baseline: float | None, camera: dict, pa
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    if "--cameras" in argv:  # --cameras sampled: every arm at unseen cameras (adaptation_sampled.py)
-        i = argv.index("--cameras")
-        if argv[i + 1:i + 2] != ["sampled"]:
-            raise SystemExit("--cameras takes one value: sampled (unseen cameras of the meta run's test stream)")
-        import adaptation_sampled
-
-        return adaptation_sampled.main(argv[:i] + argv[i + 2:])
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--meta", type=pathlib.Path, required=True, help="a meta-train run folder")
     p.add_argument("--camera", type=int, default=None, help="canonical camera index (default: the run's test camera)")
@@ -132,10 +126,10 @@ def main(argv=None) -> int:
     print_table([floor, *rows], ["arm", "episodes", "steps", "closed_loop_success", "action_accuracy",
                                  "adaptation_s", "data_s", "fit_s", "eval_s"])
     print(f"baseline camera closed-loop success {baseline}; recovered (>= baseline - {WITHIN}): {needed}")
-    payload = {"machine": machine(), "meta_run": str(args.meta), "camera_index": cam_idx, "camera": camera.to_dict(),
+    payload = {"machine": machine(), "meta_run": repo_relative(args.meta), "camera_index": cam_idx, "camera": camera.to_dict(),
                "baseline_camera_success": baseline, "within": WITHIN, "floor": floor, "floors": floors, "loss_options": options,
                "rows": rows,
-               "episodes_needed": needed, "argv": sys.argv[1:]}
+               "episodes_needed": needed, "argv": command_line()}
     png = write_result("adaptation_speed", payload, args.out)
     plot(rows, floor, baseline, camera.to_dict(), png)
     print(f"wrote {png}")

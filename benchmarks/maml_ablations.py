@@ -3,13 +3,13 @@
     uv run python benchmarks/maml_ablations.py [--reference benchmarks/results/adaptation_sampled_protocol.json]
         [--files JSON ...] [--out benchmarks/results/maml_ablations.json]
 
-Reads result files of `benchmarks/adaptation_speed.py --cameras sampled` measured at the same cameras, seeds and
+Reads result files of `benchmarks/adaptation_sampled.py` measured at the same cameras, seeds and
 new episodes as the reference (the protocol meta run; a file at other cameras is refused, naming the cell). For
 each file's `maml` arm (the meta run's own inner loop from its meta-learned start) it reports what the meta run
 changed against the reference's meta-train config (read from the files, never typed here), the meta-steps of the
 checkpoint scored, closed-loop success over the cells, the cells within 0.05 of the baseline camera, and the paired
 difference to the reference's MAML and to its fine-tuning (10 and 200 clipped-Adam steps from the baseline encoder)
-cell by cell. A `finetune-K` arm in a file (that run's inner loop from the baseline encoder) is reported beside it.
+cell by cell. A `finetune_k` arm in a file (that run's inner loop from the baseline encoder) is reported beside it.
 Measures nothing: it only reads finished files. Writes JSON and a PNG (success per cell, paired differences).
 """
 
@@ -24,7 +24,7 @@ import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-from _common import RESULTS, print_table, write_result  # noqa: E402
+from _common import RESULTS, command_line, print_table, repo_relative, write_result  # noqa: E402
 
 REFERENCE = RESULTS / "adaptation_sampled_protocol.json"
 RANDOMIZED = RESULTS / "adaptation_sampled_randomized.json"  # MAML from the camera-randomised baseline, same cells
@@ -178,7 +178,7 @@ def plot(payload: dict, path: pathlib.Path) -> None:
 
 def label_of(r: dict) -> str:
     what = ", ".join(f"{k} {v}" for k, v in r["changes"].items()) or "reference"
-    pre = "baseline encoder + inner loop" if r["arm"] == "finetune-K" else "MAML"
+    pre = "baseline encoder + inner loop" if r["arm"] == "finetune_k" else "MAML"
     return f"{pre}: {what}; {r['meta_step']} meta-steps"
 
 
@@ -191,7 +191,7 @@ def read(path: pathlib.Path) -> dict:
     need = ("rows", "meta_config", "meta_run", "baseline_camera")
     missing = [k for k in need if not isinstance(d, dict) or k not in d]
     if missing:
-        raise ValueError(f"{path}: not an adaptation_speed.py --cameras sampled result (no {', '.join(missing)})")
+        raise ValueError(f"{path}: not an adaptation_sampled.py result (no {', '.join(missing)})")
     return d
 
 
@@ -201,7 +201,7 @@ def build(reference: pathlib.Path, files: list[pathlib.Path], randomized: pathli
     ref = read(reference)
     level = ref["baseline_camera"]
     sources = {"reference": ref, **{f.stem: read(f) for f in files}}  # each file read once
-    rows = [summarise(name, p, arm, ref, level) for name, p in sources.items() for arm in ("maml", "finetune-K")
+    rows = [summarise(name, p, arm, ref, level) for name, p in sources.items() for arm in ("maml", "finetune_k")
             if cells(p, arm)]
     for r in rows:
         r["label"] = label_of(r)
@@ -211,19 +211,15 @@ def build(reference: pathlib.Path, files: list[pathlib.Path], randomized: pathli
     ft = {str(s): round(statistics.fmean(x["closed_loop_success"] for x in cells(ref, "finetune", s).values()), 4)
           for s in FINETUNE_STEPS}
     n = sorted({k[3] for k in cells(ref, "maml")})
-    root = RESULTS.parent.parent
-
-    def name(f: pathlib.Path) -> str:
-        return str(f.resolve().relative_to(root)) if f.resolve().is_relative_to(root) else str(f)
     rand = None
     if randomized is not None:
-        got = cells(read(randomized), "randomized-maml")
+        got = cells(read(randomized), "randomized_maml")
         check_same_cells(randomized.stem, got, cells(ref, "maml"))
         rand = round(statistics.fmean(x["closed_loop_success"] for x in got.values()), 4) if got else None
-    return {"reference": name(reference), "files": [name(f) for f in files], "baseline_camera": level,
+    return {"reference": repo_relative(reference), "files": [repo_relative(f) for f in files], "baseline_camera": level,
             "within": WITHIN, "finetune": ft, "randomized_maml": rand,
             "cells": len(cells(ref, "maml")), "episodes": n[0] if len(n) == 1 else n, "machine": ref.get("machine"),
-            "ablations": rows, "argv": sys.argv[1:]}
+            "ablations": rows, "argv": command_line()}
 
 
 def main(argv=None) -> int:
@@ -233,7 +229,7 @@ def main(argv=None) -> int:
     p.add_argument("--files", type=pathlib.Path, nargs="+", default=None,
                    help="ablation files (default: the ones in FILES that exist)")
     p.add_argument("--randomized", type=pathlib.Path, default=RANDOMIZED,
-                   help="a file with the randomized-maml arm at the same cells, drawn as a line ('' for none)")
+                   help="a file with the randomized_maml arm at the same cells, drawn as a line ('' for none)")
     p.add_argument("--out", type=pathlib.Path, default=None, help="JSON path (default: results/maml_ablations.json)")
     args = p.parse_args(argv)
     files = args.files if args.files is not None else [f for f in FILES if f.exists()]

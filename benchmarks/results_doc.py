@@ -88,8 +88,8 @@ COMMANDS = {  # what regenerates each file (the benchmark scripts' docstrings; a
     "baseline_runs": "uv run python benchmarks/baseline_runs.py RUN [RUN ...]",
     "dagger_vs_bc_gap": "uv run python benchmarks/dagger_vs_bc_gap.py DAGGER_RUN:BC_RUN [...]",
     "adaptation_speed": "uv run python benchmarks/adaptation_speed.py --meta runs/meta-cpu --floors",
-    "adaptation_sampled": "uv run python benchmarks/adaptation_speed.py --cameras sampled --meta RUN",
-    "adaptation_sampled_maml_adam": "uv run python benchmarks/adaptation_speed.py --cameras sampled --maml-adam "
+    "adaptation_sampled": "uv run python benchmarks/adaptation_sampled.py --meta RUN",
+    "adaptation_sampled_maml_adam": "uv run python benchmarks/adaptation_sampled.py --maml-adam "
                                     "--meta RUN --out benchmarks/results/adaptation_sampled_maml_adam.json",
     "meta_grad_cost": "uv run python benchmarks/meta_grad_cost.py --vmap",
     "train_throughput": "uv run --extra bench-torch python benchmarks/train_throughput.py",
@@ -355,7 +355,24 @@ def quick_table(results_dir=RESULTS) -> list[str] | None:
 
 def _block(lines: list[str] | None, missing: str) -> str:
     """The text between a pair of README markers: the lines, or what is missing from the result files."""
-    return "\n" + ("\n".join(lines) if lines else f"(no {missing} in the result files)") + "\n\n"
+    return "\n" + ("\n".join(wrap(lines)) if lines else f"(no {missing} in the result files)") + "\n\n"
+
+
+WIDTH = 120  # prose lines are wrapped to this; table rows, headings, figures and lists stay whole
+
+
+def wrap(lines: list[str]) -> list[str]:
+    """Markdown lines with every long prose line wrapped at WIDTH (the same paragraph once rendered)."""
+    import textwrap
+
+    out = []
+    for text in lines:
+        for line in text.split("\n"):
+            item = line.startswith("- ")  # a list item: its continuation lines indented under it
+            plain = line and (item or not line.startswith(("|", "#", "!", "-", "*", " ", "<", "```")))
+            out += textwrap.wrap(line, WIDTH, subsequent_indent="  " if item else "", break_long_words=False,
+                                 break_on_hyphens=False) if plain and len(line) > WIDTH else [line]
+    return out
 
 
 def quick_block(results_dir=RESULTS) -> str:
@@ -709,9 +726,9 @@ def sec_adaptation(results: pathlib.Path) -> list[str] | None:
 
 
 SAMPLED_ARMS = {"none": "none (zero shot)", "maml": "MAML (its inner loop)", "finetune": "fine-tune (Adam)",
-                "finetune-K": "baseline encoder + MAML's inner loop", "maml-adam": "MAML start + Adam",
-                "randomized-none": "camera-randomised, zero shot", "randomized-finetune": "camera-randomised + Adam",
-                "randomized-maml": "camera-randomised + MAML",
+                "finetune_k": "baseline encoder + MAML's inner loop", "maml_adam": "MAML start + Adam",
+                "randomized_none": "camera-randomised, zero shot", "randomized_finetune": "camera-randomised + Adam",
+                "randomized_maml": "camera-randomised + MAML",
                 "scratch": "scratch: BC + DAgger on the N episodes"}
 
 
@@ -736,7 +753,7 @@ SAMPLED_FILES = {  # adaptation_sampled.py's result files -> their section title
 def sec_adaptation_sampled(results: pathlib.Path) -> list[str] | None:
     """Every arm at unseen cameras (benchmarks/adaptation_sampled.py), one section per file of SAMPLED_FILES; the
     MAML ablations' summary after the protocol run's and the randomised baseline's sections."""
-    out = []
+    out = sec_sampled_headline(results) or []
     for name, title in SAMPLED_FILES.items():
         out += _sampled_section(results, name, title) or []
         if name == "adaptation_sampled_randomized":
@@ -769,7 +786,7 @@ def ablation_table(results_dir=RESULTS) -> list[str] | None:
     def what(r):
         text = ", ".join(f"{k} {v}" for k, v in r["changes"].items()) or (
             "none (the protocol run)" if r["meta_step"] == ref_step else "more meta-steps (the run continued)")
-        return f"baseline encoder + the inner loop of: {text}" if r["arm"] == "finetune-K" else text
+        return f"baseline encoder + the inner loop of: {text}" if r["arm"] == "finetune_k" else text
     rows = [[what(r), r["meta_step"], r["inner_steps"], mmm(r["closed_loop_mean"], r["min"], r["max"]),
              f"{r['within']}/{r['cells']}", pair(r.get("vs_reference_maml")), near(r.get("vs_nearest")),
              pair(r.get("vs_finetune_10")),
@@ -816,8 +833,7 @@ def _sampled_section(results: pathlib.Path, name: str, title: str) -> list[str] 
         return None
     rows = d.get("rows", [])
     args = d.get("args") or {}
-    cmd = "uv run python benchmarks/adaptation_speed.py --cameras sampled " + " ".join(
-        a for a in d.get("argv", []) if a != "--cameras" and a != "sampled")
+    cmd = "uv run python benchmarks/adaptation_sampled.py " + " ".join(_sampled_argv(d))
     L = [f"## {title}", ""]
     L += source([f"{name}.json", f"{name}.png"], cmd.strip(), d.get("machine"))
     seeds = sorted({r["seed"] for r in rows if r["arm"] != "none"})
@@ -831,7 +847,7 @@ def _sampled_section(results: pathlib.Path, name: str, title: str) -> list[str] 
     if (results / f"{name}.png").is_file():
         if name in PLOT_WITH:
             L += [f"The figure draws this file's arms beside those of {', '.join(f'`{w}.json`' for w in PLOT_WITH[name])}"
-                  f" at the same cameras: `uv run python benchmarks/adaptation_speed.py --cameras sampled --plot-only "
+                  f" at the same cameras: `uv run python benchmarks/adaptation_sampled.py --plot-only "
                   f"{SHOWN}/{name}.json --with {' '.join(f'{SHOWN}/{w}.json' for w in PLOT_WITH[name])}`.", ""]
         L += [f"![{title}]({LINK}/{name}.png)", ""]
     groups: dict[tuple, list[dict]] = {}
@@ -869,10 +885,11 @@ def _sampled_section(results: pathlib.Path, name: str, title: str) -> list[str] 
     return L
 
 
-def sampled_table(results_dir=RESULTS) -> list[str] | None:
-    """README's table at unseen cameras: per arm and adaptation step count at N = the steps sweep's N, closed loop
+def sampled_table(results_dir=RESULTS, short: bool = False) -> list[str] | None:
+    """The table at unseen cameras: per arm and adaptation step count at N = the steps sweep's N, closed loop
     mean [min, max] over the protocol run's sampled cameras and seeds, how many cells come within WITHIN of the
-    baseline camera, and the time split; arms from SAMPLED_EXTRA files at the same cameras are added."""
+    baseline camera, and the time split; arms from SAMPLED_EXTRA files at the same cameras are added. short:
+    README's caption (three lines; the sources and commands are in docs/results.md's section)."""
     results = pathlib.Path(results_dir)
     d = _load(results, f"{SAMPLED_MAIN}.json")
     if d is None:
@@ -919,7 +936,16 @@ def sampled_table(results_dir=RESULTS) -> list[str] | None:
                     *[fn(float(np.median(x))) if x else "-" for x in (comp, data)],
                     fn(float(max(total))) if total else "-"])
     seeds = sorted({r["seed"] for r in rows if not r["arm"].endswith("none")})
-    cmd = "uv run python benchmarks/adaptation_speed.py " + " ".join(d.get("argv", []))
+    cmd = "uv run python benchmarks/adaptation_sampled.py " + " ".join(_sampled_argv(d))
+    head = table(["arm", "new episodes N", "adaptation steps", "closed loop", f"cells within {WITHIN:.2f} of the "
+                  "baseline camera", "action accuracy (paper's metric, mean)", "compute s (median)",
+                  "data s (median)", "compute + data s (max)"], out)
+    if short:
+        return [f"Closed-loop success at {len(cams)} unseen cameras of the sampling box x seeds "
+                f"{', '.join(map(str, seeds))}, N = {n} new episodes, {(d.get('args') or {}).get('eval_episodes')} "
+                f"episodes a cell: mean [min, max] over cells; the baseline camera scores {fx(level)}. Measured in "
+                f"pieces on {machine_short(d.get('machine'))}; sources, commands and the meta-training: "
+                f"[docs/results.md]({SAMPLED_ANCHOR}).", "", head]
     rl = "".join(f" The camera-randomised baseline scores "
                  f"{ci(e['randomized_baseline_camera'], e.get('randomized_baseline_camera_ci95'))} there."
                  for _, e in extra if e.get("randomized_baseline_camera") is not None)
@@ -929,12 +955,26 @@ def sampled_table(results_dir=RESULTS) -> list[str] | None:
             f"{ci(level, d.get('baseline_camera_ci95'))}.{rl} {_meta_text(d.get('meta_config') or {})} Compute: the "
             f"adaptation steps (compile apart); data: collecting and rendering the N new episodes, which every arm "
             f"of a camera and seed shares; scratch's compute is its collection, rendering and training (the first cell compiles). Source: `{SHOWN}/{SAMPLED_MAIN}.json`, from `{cmd}`"
-            + "".join(f"; `{SHOWN}/{name}.json`, from `uv run python benchmarks/adaptation_speed.py "
-                      f"{' '.join(e.get('argv', []))}`" for name, e in extra)
-            + f"; on {machine_short(d.get('machine'))}.", "",
-            table(["arm", "new episodes N", "adaptation steps", "closed loop", f"cells within {WITHIN:.2f} of the "
-                   "baseline camera", "action accuracy (paper's metric, mean)", "compute s (median)",
-                   "data s (median)", "compute + data s (max)"], out)]
+            + "".join(f"; `{SHOWN}/{name}.json`, from `uv run python benchmarks/adaptation_sampled.py "
+                      f"{' '.join(_sampled_argv(e))}`" for name, e in extra)
+            + f"; on {machine_short(d.get('machine'))}.", "", head]
+
+
+def _sampled_argv(d: dict) -> list[str]:
+    """A sampled-camera file's command-line flags, for benchmarks/adaptation_sampled.py (files written before
+    it was its own script recorded the old `--cameras sampled` switch of adaptation_speed.py first)."""
+    argv = list(d.get("argv", []))
+    return argv[2:] if argv[:2] == ["--cameras", "sampled"] else argv
+
+
+SAMPLED_TITLE = "Every arm at unseen cameras (README's headline table)"
+SAMPLED_ANCHOR = "docs/results.md#every-arm-at-unseen-cameras-readmes-headline-table"
+
+
+def sec_sampled_headline(results: pathlib.Path) -> list[str] | None:
+    """README's headline table with its whole caption (sources, commands, the meta-training, the time split)."""
+    t = sampled_table(results)
+    return None if t is None else [f"## {SAMPLED_TITLE}", "", *t, ""]
 
 
 def _meta_text(mc: dict) -> str:
@@ -958,8 +998,8 @@ def _rates_text(m: dict) -> str:
 
 
 def sampled_block(results_dir=RESULTS) -> str:
-    """The text between README's sampled-table markers."""
-    return _block(sampled_table(results_dir), "protocol run at sampled cameras")
+    """The text between README's sampled-table markers (the short caption)."""
+    return _block(sampled_table(results_dir, short=True), "protocol run at sampled cameras")
 
 
 def sec_meta_grad(results: pathlib.Path) -> list[str] | None:
@@ -1288,8 +1328,7 @@ def render(results_dir=RESULTS) -> str:
     tp = [s for s in (f(results) for f in throughput) if s]
     if tp:
         intro = ["## Simulation, rendering, collection, rollout and loader throughput", "",
-                 "`uv run --extra pybullet python benchmarks/report.py` runs these scripts (and the PyBullet "
-                 f"reference) in turn and writes [report.md]({LINK}/report.md), timestamped.", ""]
+                 "Each script writes its own file; the Regenerate line under each heading is its command.", ""]
         body.append(intro + [line for s in tp for line in s])
     body += [s for s in (f(results) for f in [*sections[9:], sec_other]) if s]
     head = ["# Results", "",
@@ -1318,7 +1357,7 @@ def render(results_dir=RESULTS) -> str:
     lines = head + [""]
     for s in body:
         lines += s
-    return "\n".join(lines).rstrip("\n") + "\n"
+    return "\n".join(wrap(lines)).rstrip("\n") + "\n"
 
 
 # --- README's block, the command line -----------------------------------------------------------------------
@@ -1357,14 +1396,16 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     doc = render(args.results)
     readme = args.readme.read_text() if args.readme.is_file() else None
-    parts = readme_split(readme) if readme is not None else None
-    new_readme = fill_quick(parts[0] + readme_block(args.results) + parts[2], args.results) if parts else None
+    new_readme = None
+    if readme is not None:  # each marked block filled; the cpu study's only where README still marks it
+        parts = readme_split(readme)
+        new_readme = fill_quick(parts[0] + readme_block(args.results) + parts[2] if parts else readme, args.results)
     if args.check:
         stale = []
         old = args.out.read_text() if args.out.is_file() else ""
         if old != doc:
             stale.append((args.out, _diff(old, doc, str(args.out))))
-        if parts and new_readme != readme:
+        if new_readme is not None and new_readme != readme:
             stale.append((args.readme, _diff(readme, new_readme, f"{args.readme} results blocks")))
         for path, diff in stale:
             sys.stdout.write(diff)
@@ -1379,8 +1420,6 @@ def main(argv=None) -> int:
         print(f"updated the results block of {args.readme}")
     elif readme is None:
         print(f"{args.readme} not found; only {args.out} written")
-    elif parts is None:
-        print(f"{args.readme}: no {BEGIN} / {END} markers; README left alone")
     return 0
 
 

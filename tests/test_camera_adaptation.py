@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from conftest import assert_wilson
 
-from mjx_visuomotor import cameras, cli, presets
+from mjx_visuomotor import cameras, cli, presets, sysinfo
 from mjx_visuomotor.app import meta_train
 from mjx_visuomotor.learn import adapt, checkpoint, meta, views
 
@@ -273,16 +273,16 @@ def test_meta_training_over_a_camera_distribution_never_sees_its_test_cameras(sm
 
 
 def test_the_adaptation_benchmark_at_sampled_cameras_writes_every_arm_json_and_png(meta_run, tmp_path):
-    """`benchmarks/adaptation_speed.py --cameras sampled` on the session's meta run, at its smallest: one camera
+    """`benchmarks/adaptation_sampled.py` on the session's meta run, at its smallest: one camera
     from the test stream, N = 1, the Adam steps sweep 2, 4."""
     import pathlib
     import sys
 
     sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-    import adaptation_speed
+    import adaptation_sampled
 
     out = tmp_path / "sampled.json"
-    assert adaptation_speed.main(["--cameras", "sampled", "--meta", str(meta_run), "--n-cameras", "1", "--outside",
+    assert adaptation_sampled.main(["--meta", str(meta_run), "--n-cameras", "1", "--outside",
                                   "0", "--canonical", "--seeds", "1", "--episodes", "1", "--steps-grid", "2", "4",
                                   "--steps-episodes", "1", "--eval-episodes", "1", "--workers", "1",
                                   "--out", str(out)]) == 0
@@ -290,7 +290,7 @@ def test_the_adaptation_benchmark_at_sampled_cameras_writes_every_arm_json_and_p
     k = meta_train.load(meta_run).config.meta.inner_steps
     cells = sorted((r["kind"], r["arm"], r["steps"]) for r in d["rows"])
     assert cells == sorted(("sampled", arm, steps) for arm, steps in
-                           (("none", 0), ("maml", k), ("finetune", 2), ("finetune", 4), ("finetune-K", k)))
+                           (("none", 0), ("maml", k), ("finetune", 2), ("finetune", 4), ("finetune_k", k)))
     by = {(r["arm"], r["steps"]): r for r in d["rows"]}
     full, snap = by[("finetune", 4)], by[("finetune", 2)]
     assert snap["compute_s"] == round(full["compute_s"] * 2 / 4, 3) and full["compute_s"] > 0
@@ -310,21 +310,21 @@ def test_the_sampled_benchmark_adds_a_randomized_baseline_and_keeps_only_the_arm
     import sys
 
     sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-    import adaptation_speed
+    import adaptation_sampled
 
     out = tmp_path / "randomized.json"
-    assert adaptation_speed.main(["--cameras", "sampled", "--meta", str(meta_run), "--randomized-baseline",
-                                  str(smoke_run), "--arms", "none", "randomized-none", "randomized-finetune", "scratch",
+    assert adaptation_sampled.main(["--meta", str(meta_run), "--randomized-baseline",
+                                  str(smoke_run), "--arms", "none", "randomized_none", "randomized_finetune", "scratch",
                                   "--n-cameras", "1", "--outside", "0", "--canonical", "--seeds", "1", "--episodes",
                                   "1", "--steps-grid", "2", "--steps-episodes", "1", "--eval-episodes", "1",
                                   "--workers", "1", "--out", str(out)]) == 0
     d = json.loads(out.read_text())
     assert sorted((r["arm"], str(r["steps"])) for r in d["rows"]) == [
-        ("none", "0"), ("randomized-finetune", "2"), ("randomized-none", "0"), ("scratch", "None")]
-    assert d["randomized_baseline_run"] == str(smoke_run) and d["randomized_baseline_camera"] is not None
+        ("none", "0"), ("randomized_finetune", "2"), ("randomized_none", "0"), ("scratch", "None")]
+    assert d["randomized_baseline_run"] == sysinfo.repo_relative(smoke_run) and d["randomized_baseline_camera"] is not None
     # the same baseline given twice scores the same zero shot: one scoring path
     by = {r["arm"]: r for r in d["rows"]}
-    assert by["none"]["closed_loop_success"] == by["randomized-none"]["closed_loop_success"]
+    assert by["none"]["closed_loop_success"] == by["randomized_none"]["closed_loop_success"]
     # scratch: a policy trained on the one new episode, scored by the same path (both metrics, its time)
     s = by["scratch"]
     assert s["episodes"] == 1 and s["fit_s"] > 0 and s["closed_loop_success"] is not None
@@ -333,13 +333,13 @@ def test_the_sampled_benchmark_adds_a_randomized_baseline_and_keeps_only_the_arm
     # --plot-only redraws the figure from the file alone (no --meta, nothing measured)
     png = out.with_suffix(".png")
     png.unlink()
-    assert adaptation_speed.main(["--cameras", "sampled", "--plot-only", str(out)]) == 0
+    assert adaptation_sampled.main(["--plot-only", str(out)]) == 0
     assert png.stat().st_size > 10_000
 
 
 @pytest.mark.parametrize("flags, message", [
-    (["--arms", "randomized-none"], "needs --randomized-baseline or --randomized-meta"),
-    (["--randomized-baseline", "X", "--arms", "randomized-maml"], "randomized-maml needs --randomized-meta"),
+    (["--arms", "randomized_none"], "needs --randomized-baseline or --randomized-meta"),
+    (["--randomized-baseline", "X", "--arms", "randomized_maml"], "randomized_maml needs --randomized-meta"),
     (["--randomized-baseline", "no-such-run"], "--randomized-baseline no-such-run: no such run folder"),
     (["--arms", "bogus"], "invalid choice: 'bogus'"),
     (["--plot-only", "no-such.json"], "--plot-only no-such.json: not a result file of this benchmark"),
@@ -374,3 +374,17 @@ def test_shared_adaptation_episodes_are_reused_only_for_their_own_camera_and_cou
     assert not adaptation._reusable(path, base, cameras.CANONICAL[2], 1)
     assert not adaptation._reusable(path, base, cameras.CANONICAL[1], 2)
     assert not adaptation._reusable(tmp_path / "none.hdf5", base, cameras.CANONICAL[1], 1)
+
+
+def test_the_one_camera_benchmark_no_longer_forwards_to_the_sampled_one(capsys):
+    """Every arm at unseen cameras is the study's plan (`mjxv reproduce --preset unseen`) or
+    benchmarks/adaptation_sampled.py called by name: adaptation_speed.py does not scan its argv for it."""
+    import pathlib
+    import sys
+
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
+    import adaptation_speed
+
+    with pytest.raises(SystemExit) as e:
+        adaptation_speed.main(["--cameras", "sampled", "--meta", "no-such-run"])
+    assert e.value.code == 2 and "unrecognized arguments: --cameras sampled" in capsys.readouterr().err

@@ -25,7 +25,7 @@ def _reference():
     rows = []
     for cam in range(2):
         for seed in range(2):
-            rows += [_row("maml", cam, seed, 0.4), _row("finetune-K", cam, seed, 0.1),
+            rows += [_row("maml", cam, seed, 0.4), _row("finetune_k", cam, seed, 0.1),
                      _row("finetune", cam, seed, 0.5, 10), _row("finetune", cam, seed, 0.7, 200)]
     return {"meta_run": "runs/meta", "meta_config": META, "baseline_camera": 0.9, "rows": rows}
 
@@ -49,7 +49,7 @@ def test_pairs_cells_and_reads_the_changes_from_the_files(tmp_path):
     k3 = _write(tmp_path, "k3", _ablation([0.9, 0.3, 0.6, 0.4], inner_steps=3, inner_lr=3.33, rates_lr=0.05))
     out = ab.build(ref, [k3])
     rows = {(r["name"], r["arm"]): r for r in out["ablations"]}
-    assert set(rows) == {("reference", "maml"), ("reference", "finetune-K"), ("k3", "maml")}
+    assert set(rows) == {("reference", "maml"), ("reference", "finetune_k"), ("k3", "maml")}
     r = rows[("k3", "maml")]
     assert r["changes"] == {"inner_steps": 3, "inner_lr": 3.33, "rates_lr": 0.05}
     assert r["meta_step"] == 200 and r["inner_steps"] == 3
@@ -74,7 +74,7 @@ def test_the_nearest_run_is_the_one_a_single_field_apart(tmp_path):
     assert near["name"] == "k1" and near["differs"] == {"inner_steps": [1, 3]}  # not the reference: 4 fields apart
     assert near["mean"] == pytest.approx(0.05) and (near["better"], near["worse"]) == (2, 2)
     assert rows[("k1", "maml")]["vs_nearest"]["name"] == "k3"  # one field apart; the reference is three
-    assert rows[("reference", "maml")]["vs_nearest"] is None and rows[("reference", "finetune-K")]["vs_nearest"] is None
+    assert rows[("reference", "maml")]["vs_nearest"] is None and rows[("reference", "finetune_k")]["vs_nearest"] is None
 
 
 def test_rates_lr_is_no_change_where_rates_are_not_learned():
@@ -104,13 +104,15 @@ def test_the_script_writes_json_and_png_and_refuses_a_missing_file(tmp_path, cap
     out = tmp_path / "abl.json"
     rand = _reference()
     for r in rand["rows"]:
-        r["arm"] = "randomized-" + r["arm"]
+        r["arm"] = "randomized_" + r["arm"]
     rand = _write(tmp_path, "rand", rand)
     assert ab.main(["--reference", str(ref), "--files", str(k3), "--randomized", str(rand), "--out", str(out)]) == 0
     d = json.loads(out.read_text())
-    assert d["randomized_maml"] == pytest.approx(0.4)  # the randomized-maml rows' mean, same cells
+    assert d["randomized_maml"] == pytest.approx(0.4)  # the randomized_maml rows' mean, same cells
     assert [r["name"] for r in d["ablations"]] == ["reference", "reference", "k3"]
     assert out.with_suffix(".png").stat().st_size > 10_000
+    assert not any(pathlib.PurePath(f).is_absolute() for f in [d["reference"], *d["files"]])  # repo_relative
+    assert {"commit", "dirty", "machine"} <= set(d["provenance"])
     with pytest.raises(SystemExit):
         ab.main(["--reference", str(ref), "--files", str(tmp_path / "nope.json"), "--randomized", "", "--out",
                  str(out)])
@@ -120,7 +122,7 @@ def test_the_script_writes_json_and_png_and_refuses_a_missing_file(tmp_path, cap
         ab.main(["--reference", str(ref), "--files", str(tmp_path / "other.json"), "--randomized", "", "--out",
                  str(out)])
     err = capsys.readouterr().err
-    assert "other.json: not an adaptation_speed.py --cameras sampled result (no meta_config, meta_run, " in err
+    assert "other.json: not an adaptation_sampled.py result (no meta_config, meta_run, " in err
     (tmp_path / "cut.json").write_text('{"rows": [')
     with pytest.raises(SystemExit):
         ab.main(["--reference", str(tmp_path / "cut.json"), "--files", str(k3), "--randomized", "", "--out", str(out)])

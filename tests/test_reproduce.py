@@ -224,6 +224,36 @@ def test_a_sampled_studys_report_answers_from_known_numbers():
     assert "camera-randomised baseline zero shot (0.60) does not beat the best adaptation arm (maml, 0.80)" in text
     assert "median 0.50 s of compute" in text and "rendering the 5 episode(s) (once per camera and seed, shared by the arms): median 9.0 s" in text
     assert "| sampled 1 |" in text and "| outside 0 |" in text
+    # what the command prints: per group, each arm at each N (and each Adam step count), mean [min, max] over cells
+    lines = report.findings(cfg, rows, level, reproduce.StudyLayout(pathlib.Path("runs/x")))
+    assert lines[1] == "  baseline camera: 0.90"
+    assert lines.index("  mean over unseen sampled cameras (2 cameras):") < lines.index(
+        "  mean over cameras outside the box (1 camera):")
+    maml5 = next(x for x in lines if x.strip().startswith(report.LABELS["maml"]) and "N = 5 " in x)
+    assert maml5.split()[-5:] == ["0.80", "[0.80,", "0.80]", "(4", "cells)"]  # 2 cameras x 2 seeds
+    ft10 = [x for x in lines if x.strip().startswith(report.LABELS["finetune"]) and "N = 5, 10 steps" in x]
+    assert len(ft10) == 2 and "0.30 [0.30, 0.30]" in ft10[0]  # the snapshot's own row, per group
+    assert lines[-1].startswith("Files: runs/x/results.csv")
+
+
+def test_the_unseen_preset_plans_every_arm_of_the_headline_table():
+    """`mjxv reproduce --preset unseen`: both baselines, both meta runs over the box (K = 3, learned rates), then
+    8 unseen cameras x 3 seeds of every arm at N = 5, scratch at 5 and 10, the Adam arms scored at 10, 50, 200."""
+    cfg = presets.study("unseen")
+    tasks = reproduce.plan(cfg)
+    assert [k for k, _ in tasks[:2]] == ["baseline", "randomized_baseline"]
+    assert [w for k, w in tasks if k == "meta"] == ["baseline", "randomized"]
+    assert cfg.meta.meta.inner_steps == 3 and cfg.meta.meta.learn_inner_lr and cfg.meta.protocol == "distribution"
+    assert cfg.train.lr_schedule == "cosine" and cfg.steps_grid == (10, 50, 200) and cfg.maml_rule == "inner"
+    cells = [(w.camera, w.arm, w.episodes, w.seed) for k, w in tasks if k == "cell"]
+    want = {(100 + c, a, n, s) for c in range(8) for s in range(3) for a in reproduce.ARMS
+            for n in ((5, 10) if a == "scratch" else (5,))}
+    assert len(cells) == len(want) == cfg.planned_cells == 8 * 3 * 7 and set(cells) == want
+    assert reproduce.config_from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    with pytest.raises(ValueError, match=r"scratch_episodes=\(10, 5\)"):
+        presets.study("unseen", scratch_episodes=(10, 5))
+    with pytest.raises(ValueError, match="randomized_maml meta-trains over the camera box"):
+        presets.study("cpu", randomized=True, arms=("maml", "randomized_maml"))
 
 
 # --- end to end ---------------------------------------------------------------------------------------------
@@ -256,25 +286,33 @@ def test_study_outputs_are_read_from_its_cells(study_run):
     assert (study_run / "figure2.png").stat().st_size > 10_000 and not (study_run / "work").exists()
 
 
-def test_a_sampled_study_end_to_end_writes_one_row_per_camera_arm_n_seed(smoke_run, tmp_path):
+def test_a_sampled_study_end_to_end_writes_one_row_per_camera_arm_n_steps_seed(smoke_run, tmp_path):
     """The smallest sampled study with every arm, on the session's baseline (its camera-randomised twin trained
     inside): one unseen camera, N = 1, one seed, one closed-loop episode a cell; zero shot at the baseline camera
     and the unseen one only (`study_run` covers the six canonical ones)."""
     cfg = reproduce.at_sampled_cameras(study_slice(), arms=reproduce.ARMS, randomized=True, test_cameras=1,
-                                       zero_shot_episodes=1, zero_shot_canonical=(0,))
+                                       zero_shot_episodes=1, zero_shot_canonical=(0,), scratch_episodes=(1, 2))
     cfg = dataclasses.replace(cfg, meta=dataclasses.replace(cfg.meta, meta=dataclasses.replace(
         cfg.meta.meta, meta_steps=2, eval_every=2)), adapt=dataclasses.replace(cfg.adapt, eval_episodes=1))
     out = reproduce.reproduce(cfg, tmp_path / "s", baseline=smoke_run, progress=False, log=None)
     rows = json.loads((tmp_path / "s" / "results.json").read_text())
-    cells = sorted((r["camera"], r["arm"], r["episodes"], r["seed"]) for r in rows)
-    assert cells == sorted([(c, a, 0, 0) for a in ("none", "randomized_none") for c in (0, 100)]
-                           + [(100, a, 1, 0) for a in reproduce.ARMS])
+    keys = [(r["camera"], r["arm"], r["episodes"], r.get("steps"), r["seed"]) for r in rows]
+    assert len(set(keys)) == len(keys)  # one row per (camera, arm, N, steps, seed)
+    snaps = [k for k in cfg.steps_grid if k < cfg.adapt.steps]
+    k = cfg.meta.meta.inner_steps
+    want = {(c, a, 0, 0, 0) for a in ("none", "randomized_none") for c in (0, 100)}
+    want |= {(100, a, n, s, 0) for a, n, s in [("scratch", 1, None), ("scratch", 2, None), ("maml", 1, k),
+                                                ("finetune_k", 1, k), ("randomized_maml", 1, k)]}
+    want |= {(100, a, 1, s, 0) for a in ("finetune", "randomized_finetune") for s in (*snaps, cfg.adapt.steps)}
+    assert set(keys) == want
     csv = (tmp_path / "s" / "results.csv").read_text().splitlines()
-    assert csv[0] == ",".join(report.RESULT_FIELDS + report.SAMPLED_FIELDS) and len(csv) == 1 + len(cells)
-    by = {r["arm"]: r for r in rows if r["episodes"] == 1}
+    assert csv[0] == ",".join(report.RESULT_FIELDS + report.SAMPLED_FIELDS) and len(csv) == 1 + len(keys)
+    by = {r["arm"]: r for r in rows if r["episodes"] == 1 and not r.get("snapshot")}
     assert by["maml"]["rule"] == "inner" and by["maml"]["steps"] == cfg.meta.meta.inner_steps
     assert by["finetune_k"]["rule"] == "inner" and by["finetune"]["steps"] == cfg.adapt.steps
-    assert [s["steps"] for s in by["finetune"]["snapshots"]] == [k for k in cfg.steps_grid if k < cfg.adapt.steps]
+    snap_rows = [r for r in rows if r["arm"] == "finetune" and r.get("snapshot")]
+    assert [r["steps"] for r in snap_rows] == snaps and all(r["closed_loop_lo"] is not None for r in snap_rows)
+    assert all(r["compute_s"] <= by["finetune"]["compute_s"] for r in snap_rows)
     # the first adaptation arm renders the (camera, N, seed)'s episodes, the rest reuse them
     assert [r["data_reused"] for r in by.values() if r["arm"] != "scratch"] == [False] + [True] * 4
     rcfg = json.loads((tmp_path / "s" / "baseline-randomized" / "config.json").read_text())["train"]

@@ -142,19 +142,31 @@ def test_generator_reads_the_files(tmp_path):
     assert rd.main(["--check", *argv]) == 0
 
 
-def test_readme_ablation_block_matches_the_ablation_file():
-    """README's ablation table is maml_ablations.json's: one row per ablation, each mean and paired difference."""
-    readme = (ROOT / "README.md").read_text()
-    parts = rd.readme_split(readme, rd.ABLATION_BEGIN, rd.ABLATION_END)
-    assert parts is not None, "README.md shows the MAML ablations between ablation-table markers"
-    assert parts[1] == rd.ablation_block(rd.RESULTS), f"README.md's ablation block is stale: {FIX}"
+def test_the_docs_ablation_table_is_the_ablation_files():
+    """docs/results.md's ablation table is maml_ablations.json's: one row per ablation, each mean and paired
+    difference (README keeps one headline table; the ablations live in the docs)."""
+    doc = (ROOT / "docs" / "results.md").read_text()
+    section = doc[doc.index(f"## {rd.ABLATION_TITLE}\n"):]
+    section = section[:section.index("\n## ", 1)]
     d = json.loads((rd.RESULTS / f"{rd.ABLATIONS}.json").read_text())
-    assert len([x for x in parts[1].splitlines() if x.startswith("| ")]) == 1 + len(d["ablations"])
+    assert len([x for x in section.splitlines() if x.startswith("| ")]) == 1 + len(d["ablations"])
     for r in d["ablations"]:
-        assert rd.mmm(r["closed_loop_mean"], r["min"], r["max"]) in parts[1], r["label"]
+        assert rd.mmm(r["closed_loop_mean"], r["min"], r["max"]) in section, r["label"]
         if r["vs_reference_maml"]:
             p = r["vs_reference_maml"]
-            assert f"{p['mean']:+.2f} ({p['better']}/{p['cells']})" in parts[1], r["label"]
+            assert f"{p['mean']:+.2f} ({p['better']}/{p['cells']})" in section, r["label"]
+
+
+def test_readme_is_a_front_page():
+    """README: at most 120 lines, one generated results table besides the main job's, no prose line over 200
+    characters (tables apart); docs/results.md: no prose line over 200 characters either."""
+    readme = (ROOT / "README.md").read_text().splitlines()
+    assert len(readme) <= 120, len(readme)
+    assert sum(x.strip() in (rd.BEGIN, rd.SAMPLED_BEGIN, rd.ABLATION_BEGIN) for x in readme) == 1
+    for name, lines in (("README.md", readme), ("docs/results.md", (ROOT / "docs" / "results.md").read_text()
+                                                                   .splitlines())):
+        long = [i + 1 for i, x in enumerate(lines) if len(x) > 200 and not x.startswith("|")]
+        assert not long, f"{name}: prose lines over 200 characters at {long[:10]}"
 
 
 def test_a_file_with_its_own_section_is_not_repeated_under_other_files():

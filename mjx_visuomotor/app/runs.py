@@ -2,9 +2,9 @@
 
     runs.prepare_folder(root, "train", cfg.to_dict(), resume=False, overwrite=False, subfolders=(root / "data",))
 
-A run folder holds config.json = {section: the run's typed config as JSON, "machine": where it ran}. Before any
-work: a process claims the folder with a lock (a second process on it is refused, naming the holder); resume
-needs an equal config (the fields that differ are named; a step count passed as `extendable` may grow); a
+A run folder holds config.json = {section: the run's typed config as JSON, "machine": where it ran, "commit" and
+"dirty": the code that made it}. Before any work: a process claims the folder with a lock (a second process on it
+is refused, naming the holder); resume needs an equal config (the fields that differ are named; a step count passed as `extendable` may grow); a
 non-empty folder otherwise needs overwrite (deleted first). Metrics go to JSON and CSV, each file written
 atomically.
 """
@@ -102,9 +102,12 @@ def prepare_folder(root: pathlib.Path, section: str, config: Mapping, *, resume:
         pathlib.Path(sub).mkdir(parents=True, exist_ok=True)
     from mjx_visuomotor import sysinfo
 
-    atomic.write_text(config_path, json.dumps({section: want, "machine": sysinfo.machine_info()}, indent=2) + "\n")
+    made = sysinfo.provenance()  # the commit (and whether the tree was dirty) and the machine, XLA_FLAGS included
+    atomic.write_text(config_path, json.dumps({section: want, "machine": made["machine"], "commit": made["commit"],
+                                               "dirty": made["dirty"]}, indent=2) + "\n")
 
 
+NOT_SECTIONS = ("machine", "commit", "dirty", "extended")  # config.json's keys that are not a command's config
 _HELD: dict[str, int] = {}  # run folder -> fd of its lock, held by this process until it exits
 
 
@@ -139,7 +142,7 @@ def saved_config(root: pathlib.Path, section: str) -> dict:
     except (OSError, ValueError) as e:
         raise ValueError(f"{root}: no readable config.json ({e})") from None
     if not isinstance(saved, dict) or not isinstance(saved.get(section), dict):
-        sections = sorted(k for k in saved if k != "machine") if isinstance(saved, dict) else []
+        sections = sorted(k for k in saved if k not in NOT_SECTIONS) if isinstance(saved, dict) else []
         raise ValueError(f"{root}: its config.json holds {sections}, not {section!r}")
     return saved[section]
 

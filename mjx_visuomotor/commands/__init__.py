@@ -20,7 +20,7 @@ from collections.abc import Callable
 
 from mjx_visuomotor.app import runs
 from mjx_visuomotor.commands import datasets, flags, text
-from mjx_visuomotor.commands.flags import FlagError
+from mjx_visuomotor.commands.flags import RANDOMIZED_ARMS, FlagError
 
 
 @dataclasses.dataclass
@@ -337,12 +337,10 @@ def reproduce(f: flags.ReproduceFlags, s: Session) -> str:
     from mjx_visuomotor.app.study import reproduce as study
 
     out = f.resume if isinstance(f.resume, pathlib.Path) else f.out
-    overrides = _given(f, ("heldout_cameras", "episodes", "seeds", "cameras", "test_cameras", "outside_cameras",
-                           "maml_rule", "steps_grid", "steps_episodes"))
-    if f.randomized:
-        overrides["randomized"] = True
-    if f.arms is not None:
-        overrides["arms"] = tuple(a.strip() for a in f.arms.split(","))
+    overrides = _given(f, ("heldout_cameras", "episodes", "scratch_episodes", "seeds", "cameras", "test_cameras",
+                           "outside_cameras", "maml_rule", "steps_grid", "steps_episodes"))
+    overrides.update({"randomized": True} if f.randomized else {},
+                     **({"arms": tuple(a.strip() for a in f.arms.split(","))} if f.arms is not None else {}))
     if f.resume is not None and f.config is None and f.preset is None and out is not None \
             and (out / "config.json").is_file():
         f = dataclasses.replace(f, config=out / "config.json")  # --resume RUN alone continues RUN's own config
@@ -353,12 +351,13 @@ def reproduce(f: flags.ReproduceFlags, s: Session) -> str:
         cfg = presets.study(preset) if saved is None else saved
         kw = {k: v for k, v in overrides.items() if k != "cameras"}
         if overrides.get("cameras") == "sampled" and cfg.cameras != "sampled":
-            return study.at_sampled_cameras(cfg, **kw)
+            cfg, kw = study.at_sampled_cameras(cfg, **kw), {}
         if overrides.get("cameras") == "canonical" and cfg.cameras != "canonical":
             kw.update(cameras="canonical", meta=dataclasses.replace(cfg.meta, protocol="leave_one_out"))
         if "steps_grid" in kw and "steps_episodes" not in kw and cfg.steps_episodes is None:
             kw["steps_episodes"] = min(kw.get("episodes", cfg.episodes))
-        return dataclasses.replace(cfg, **kw) if kw else cfg
+        cfg = dataclasses.replace(cfg, **kw) if kw else cfg
+        return _with_randomized_arms(cfg) if f.randomized and f.arms is None else cfg
 
     def make_all():
         cfg = make()
@@ -389,7 +388,16 @@ def reproduce(f: flags.ReproduceFlags, s: Session) -> str:
           f"-> {out}")
     result = study.reproduce(cfg, out, baseline=f.baseline, resume=f.resume is not None, overwrite=f.overwrite,
                              progress=not f.no_progress, log=s.log)
-    return _json({k: v for k, v in result.items() if k != "rows"})
+    if f.json:
+        return _json({k: v for k, v in result.items() if k != "rows"})
+    return "\n".join(result["findings"])
+
+
+def _with_randomized_arms(cfg):
+    """--randomized without --arms: the camera-randomised baseline's arms join the preset's (randomized_maml only
+    at sampled cameras, where it has its own meta run over the box)."""
+    extra = [a for a in RANDOMIZED_ARMS if a not in cfg.arms and (a != "randomized_maml" or cfg.cameras == "sampled")]
+    return dataclasses.replace(cfg, arms=(*cfg.arms, *extra))
 
 
 def view(f: flags.ViewFlags, s: Session) -> str:

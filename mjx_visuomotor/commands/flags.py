@@ -26,13 +26,13 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 from mjx_visuomotor import cameras, presets, seeding
+from mjx_visuomotor.app.study.arms import ARMS, RANDOMIZED_ARMS
 
 SEED_MAX = seeding.SEED_MAX  # collection seeds are uint32
 RUN_SEED_MAX = seeding.STAGE_SEED_MAX  # a run's seed leaves room for its stage seeds (`seeding.Stage`)
 CAMERA_SETS = ("canonical", "baseline", "sampled")
 DEFAULT_N_SAMPLED = 6
 BACKENDS = ("auto", "mujoco", "mjx")
-ARMS = ("scratch", "finetune", "maml", "finetune_k", "randomized_finetune", "randomized_maml")  # `reproduce.ARMS`
 N_CANONICAL_OBJECTS = 20  # `objects.N_CANONICAL`
 EXPORT_FORMATS = ("lerobot",)
 REPO_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*/[A-Za-z0-9][A-Za-z0-9._-]*$")  # `data.export.REPO_ID_RE`
@@ -543,7 +543,7 @@ class TrainBaselineFlags:
     """Train the baseline policy: expert demos, BC, DAgger rounds, both metrics per round, into a run folder."""
 
     preset: str | None = _preset("smoke (CI-sized, ~30 s), quick (a small ResNet, ~5 min on 2 cores, ~0.8 closed loop), "
-                                 "cpu (ResNet-18 topology at width 16, <= 30 min on 2 cores), "
+                                 "cpu and unseen (ResNet-18 topology at width 16, <= 35 min on 2 cores), "
                                  "paper (width 64, 6 x 15 epochs, batch 250; for a GPU)")
     config: Path | None = _run_config()
     out: Path | None = flag(None, "run folder (default: runs/PRESET[-bc][-HEAD][-seedN])", rerun=False)
@@ -631,7 +631,7 @@ class MetaTrainFlags:
 
     baseline: Path = flag(help="a train-baseline run folder (its newest checkpoint) or a round checkpoint")
     preset: str | None = _preset("smoke (CI-sized), quick (about a minute, the quick baseline), cpu (2 cores, the cpu "
-                                 "baseline), paper (K=5, for a GPU)")
+                                 "baseline), unseen (over the camera box, K = 3, learned rates), paper (K=5, for a GPU)")
     config: Path | None = _run_config()
     out: Path | None = flag(None, "run folder (default: runs/meta-PRESET[-camK][-sampled][-seedN])", rerun=False)
     resume: bool = flag(False, "continue the run in --out after its last checkpoint (a larger --meta-steps extends "
@@ -730,7 +730,9 @@ class ReproduceFlags:
     """The paper's study end to end: baseline, meta-training, then the scratch / fine-tune / MAML arms at held-out
     cameras over an episode grid and seeds; results CSV, Figure 2 and report.md in one run folder."""
 
-    preset: str | None = _preset("smoke (toy sizes, minutes), cpu (2 cores, hours), paper (the paper's settings, a "
+    preset: str | None = _preset("smoke (toy sizes, minutes), quick (README's main job), unseen (the headline: every "
+                                 "arm at 8 unseen cameras x 3 seeds, both baselines, hours), cpu (the paper's canonical "
+                                 "protocol, 2 cores, hours), paper (the paper's settings, a "
                                  "GPU)")
     config: Path | None = _run_config()
     out: Path | None = flag(None, "run folder (default: runs/reproduce-PRESET)", rerun=False)
@@ -744,6 +746,9 @@ class ReproduceFlags:
                                                          "preset's)", parse=int_list, metavar="K[,K...]", append=False)
     episodes: tuple[int, ...] | None = flag(None, "the grid of new episodes N (default: the preset's)", parse=int_list,
                                             metavar="N[,N...]", append=False)
+    scratch_episodes: tuple[int, ...] | None = flag(None, "the scratch arm's own grid of N (default: the preset's, "
+                                                          "else --episodes)", parse=int_list, metavar="N[,N...]",
+                                                    append=False)
     seeds: int | None = flag(None, "seeds per cell, 1 to 100 (default: the preset's)", lo=1, hi=100)
     arms: str | None = flag(None, "a subset of scratch,finetune,maml,finetune_k (the meta run's inner loop from the "
                                   "baseline encoder),randomized_finetune,randomized_maml (from the camera-randomised "
@@ -759,7 +764,8 @@ class ReproduceFlags:
     outside_cameras: int | None = flag(None, "--cameras sampled: cameras just outside the box (extrapolation), 0 to "
                                              "99 (default: the preset's)", lo=0, hi=99)
     randomized: bool = flag(False, "also train the camera-randomised baseline: scored zero shot everywhere, and its "
-                                   "arms randomized_finetune, randomized_maml (default: the preset's)")
+                                   "arms randomized_finetune and (--cameras sampled) randomized_maml join the "
+                                   "preset's unless --arms says which (default: the preset's)")
     maml_rule: str | None = flag(None, "how the maml arms adapt: inner (the meta run's own inner loop) or adam (the "
                                        "study's Adam fine-tuning from the meta-learned start) (default: the preset's)",
                                  choices=("inner", "adam"))
@@ -772,6 +778,7 @@ class ReproduceFlags:
     eval_episodes: int | None = flag(None, "closed-loop episodes per cell (default: the preset's)", lo=1)
     workers: int | str = _workers()
     no_progress: bool = flag(False, "no progress bar", rerun=False)
+    json: bool = flag(False, "print the result as JSON instead of the table of what the study found", rerun=False)
 
     def check(self):
         if self.resume is not None and self.overwrite:
@@ -785,10 +792,11 @@ class ReproduceFlags:
         if cams is not None and (not cams or any(not 1 <= c < n for c in cams) or len(set(cams)) != len(cams)):
             raise FlagError(f"--heldout-cameras {','.join(map(str, cams))}: must be distinct canonical camera indices "
                             f"1 to {n - 1} (0 is the baseline camera)")
-        eps = self.episodes
-        if eps is not None and (not eps or any(e < 1 for e in eps) or list(eps) != sorted(set(eps))):
-            raise FlagError(f"--episodes {','.join(map(str, eps))}: must be increasing distinct ints >= 1 (the grid "
-                            f"of new episodes N; N = 0 is the zero-shot stage)")
+        for name in ("episodes", "scratch_episodes"):
+            eps = getattr(self, name)
+            if eps is not None and (not eps or any(e < 1 for e in eps) or list(eps) != sorted(set(eps))):
+                raise FlagError(f"--{name.replace('_', '-')} {','.join(map(str, eps))}: must be increasing distinct "
+                                f"ints >= 1 (the grid of new episodes N; N = 0 is the zero-shot stage)")
         if self.arms is not None:
             arms = [a.strip() for a in self.arms.split(",")]
             bad = [a for a in arms if a not in ARMS]

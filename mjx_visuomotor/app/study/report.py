@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from mjx_visuomotor.app.study.arms import ARMS, COLORS, LABELS, SPECS, WITHIN, ZERO_SHOT_ARMS, camera_label, order
+
 METRICS = (("closed_loop_success", "closed-loop task success"),
            ("action_accuracy", "action accuracy (the paper's success rate)"))
 RESULT_FIELDS = ["camera", "arm", "episodes", "seed", "closed_loop_success", "closed_loop_lo", "closed_loop_hi",
@@ -28,18 +30,7 @@ RESULT_FIELDS = ["camera", "arm", "episodes", "seed", "closed_loop_success", "cl
 SAMPLED_FIELDS = ["steps", "rule", "data_s", "compute_s", "compile_s"]  # a sampled study's rows also carry these
 SUMMARY_FIELDS = ["camera", "arm", "episodes", "seeds", *[f"{m}_{s}" for m, _ in METRICS
                                                          for s in ("mean", "std", "min", "max")]]
-WITHIN = 0.05  # "reaches the baseline level": within 5 points
 PAPER = {"meta_episodes": 40, "meta_success": 0.82, "without_episodes": 80}
-ARMS = ("scratch", "finetune", "maml", "finetune_k", "randomized_finetune", "randomized_maml")
-ZERO_SHOT_ARMS = ("none", "randomized_none")
-COLORS = {"scratch": "tab:red", "finetune": "tab:blue", "maml": "tab:green", "finetune_k": "tab:cyan",
-          "randomized_finetune": "tab:pink", "randomized_maml": "tab:olive", "none": "tab:purple",
-          "randomized_none": "tab:brown"}
-LABELS = {"scratch": "scratch (perception + policy, BC + DAgger)", "finetune": "fine-tune (baseline encoder)",
-          "maml": "MAML init (meta-learned encoder)", "finetune_k": "the meta run's inner loop from the baseline encoder",
-          "randomized_finetune": "camera-randomised baseline, fine-tuned",
-          "randomized_maml": "MAML from the camera-randomised baseline", "none": "zero shot (no adaptation)",
-          "randomized_none": "camera-randomised baseline, zero shot"}
 
 
 # --- numbers ------------------------------------------------------------------------------------------------
@@ -159,7 +150,7 @@ def write_all(cfg, layout, rows: list[dict], base) -> dict:
     from mjx_visuomotor.app import runs
 
     fields = RESULT_FIELDS + (SAMPLED_FIELDS if cfg.extended_rows else [])
-    runs.write_rows(layout.results_json, layout.results_csv, rows, fields)
+    runs.write_rows(layout.results_json, layout.results_csv, result_rows(rows), fields)
     summary = aggregate(rows, report_groups(cfg))
     runs.write_csv(layout.summary_csv, summary, SUMMARY_FIELDS)
     level = baseline_level(rows, base)
@@ -174,6 +165,7 @@ def write_all(cfg, layout, rows: list[dict], base) -> dict:
     from mjx_visuomotor.data import atomic
 
     atomic.write_text(layout.report, text)
+    atomic.write_text(layout.root / "provenance.json", json.dumps(provenance(cfg, layout, base), indent=2) + "\n")
     out = {"results_csv": str(layout.results_csv), "summary_csv": str(layout.summary_csv),
            "figure": str(layout.figure), "report": str(layout.report), "reach": reach, "level": level}
     if cfg.steps_grid:
@@ -181,7 +173,35 @@ def write_all(cfg, layout, rows: list[dict], base) -> dict:
     return out
 
 
+def provenance(cfg, layout, base) -> dict:
+    """What made the study's files (provenance.json beside them): the commit of this call and of the call that
+    started the run (config.json), whether the tree was dirty, the machine with its XLA_FLAGS, the seeds, and the
+    run folders, relative to the repository (never an absolute path)."""
+    from mjx_visuomotor import sysinfo
+
+    try:
+        started = json.loads((layout.root / "config.json").read_text()).get("commit")
+    except (OSError, ValueError, AttributeError):
+        started = None
+    return {**sysinfo.provenance(), "started_at_commit": started, "seeds": list(range(cfg.seeds)),
+            "run_dir": sysinfo.repo_relative(layout.root),
+            "baseline": None if base is None or base.run is None else sysinfo.repo_relative(base.run)}
+
+
 STEPS_FIELDS = ["camera", "arm", "episodes", "seed", "steps", "closed_loop_success", "action_accuracy"]
+
+
+def result_rows(cells: Sequence[dict]) -> list[dict]:
+    """The rows of results.csv / results.json: one per (camera, arm, N, steps, seed). A cell that scored snapshots
+    on its way (the Adam arms' steps grid) gives a row per snapshot, then its own row at its full step count; a
+    snapshot row is the cell's row with the snapshot's steps, metrics and compute share (no final loss)."""
+    out = []
+    for cell in cells:
+        own = {k: v for k, v in cell.items() if k != "snapshots"}
+        for sn in cell.get("snapshots") or []:
+            out.append({**own, "final_loss": None, **sn, "snapshot": True})
+        out.append(own)
+    return out
 
 
 def steps_rows(cfg, rows: Sequence[dict]) -> list[dict]:
@@ -243,7 +263,6 @@ def _baseline_history(base) -> list[dict]:
 def reach_table(cfg, summary, level) -> dict:
     """{camera or "mean": {metric: {arm: N or None}}, plus "verdict"}: episodes each arm needs."""
     cams: list = list(report_groups(cfg))
-    max_n = max(cfg.episodes)
     out: dict[str, Any] = {}
     for cam in cams:
         out[str(cam)] = {}
@@ -252,8 +271,9 @@ def reach_table(cfg, summary, level) -> dict:
             upto = {a: measured_up_to(summary, cam, a) for a in cfg.arms}
             entry: dict[str, Any] = {"level": level.get(m), "episodes": arms, "measured_up_to": upto}
             if "maml" in arms and "scratch" in arms:
-                complete = upto["maml"] == max_n and upto["scratch"] == max_n
-                ok, why = verdict(arms["maml"], arms["scratch"], max_n, complete)
+                top = {a: max(cfg.arm_episodes(a)) for a in ("maml", "scratch")}
+                complete = upto["maml"] == top["maml"] and upto["scratch"] == top["scratch"]
+                ok, why = verdict(arms["maml"], arms["scratch"], top["scratch"], complete)
                 entry.update(maml_half_of_scratch=ok, why=why)
             out[str(cam)][m] = entry
     return out
@@ -281,7 +301,7 @@ def plot(cfg, rows, summary, level, history, path) -> None:
     cams: list = list(groups)
     fig = Figure(figsize=(11, 3.4 * len(cams) + 1.0), layout="constrained")
     axes = fig.subplots(len(cams), 2, squeeze=False)
-    grid = list(cfg.episodes)
+    grid = list(cfg.all_episodes)
     xs = grid + [PAPER["without_episodes"]] + [h["episodes"] for h in history]
     xlim = (min(xs) / 1.4, max(xs) * 1.4)
     for i, cam in enumerate(cams):
@@ -339,6 +359,30 @@ def zero_shot_value(rows: Sequence[dict], cams: Sequence[int], m: str, arm: str 
     return float(np.mean(vals)) if vals and len(vals) == len(cams) else None
 
 
+def findings(cfg, rows: Sequence[dict], level: dict, layout) -> list[str]:
+    """What the study found, as the command prints it: the baseline camera's closed loop, then per camera group
+    each arm's closed loop at each N (and step count, for the Adam arms' snapshots), mean [min, max] over the
+    group's cameras and seeds, with the files to read next."""
+    flat = result_rows(rows)
+    width = max(len(LABELS[a]) for a in {r["arm"] for r in flat} | {"none"})
+    L = [f"What the study found: closed-loop success, mean [min, max] over cameras and seeds "
+         f"({cfg.eval_episodes} episodes a cell).",
+         f"  baseline camera: {_fmt(level.get('closed_loop_success'))}"]
+    for key, cams in report_groups(cfg).items():
+        by: dict[tuple, list[float]] = {}
+        for r in flat:
+            if r["camera"] in cams and r.get("closed_loop_success") is not None:
+                by.setdefault((r["arm"], r["episodes"], r.get("steps")), []).append(r["closed_loop_success"])
+        if not by:
+            continue
+        L.append(f"  {group_title(key)} ({len(cams)} camera{'s' if len(cams) != 1 else ''}):")
+        for (arm, n, steps), v in sorted(by.items(), key=lambda kv: (order(kv[0][0]), kv[0][1], kv[0][2] or 0)):
+            what = f"N = {n}" + (f", {steps} steps" if steps and SPECS[arm].rule == "adam" else "")
+            L.append(f"    {LABELS[arm]:<{width}}  {what:<18} {np.mean(v):.2f} [{min(v):.2f}, {max(v):.2f}]"
+                     f"  ({len(v)} cell{'s' if len(v) != 1 else ''})")
+    return L + [f"Files: {layout.results_csv}, {layout.report}, {layout.figure}"]
+
+
 # --- report.md ----------------------------------------------------------------------------------------------
 def _fmt(v, digits=2) -> str:
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
@@ -349,7 +393,7 @@ def markdown(cfg, rows, summary, level, reach, history, base, steps=()) -> str:
     from mjx_visuomotor import cameras
 
     n_cells = len([r for r in rows if r["arm"] not in ZERO_SHOT_ARMS])
-    planned = len(cfg.adapted_cameras) * len(cfg.episodes) * cfg.seeds * len(cfg.arms)
+    planned = cfg.planned_cells
     where = (f"Held-out cameras {list(cfg.heldout_cameras)}" if cfg.cameras == "canonical" else
              f"{cfg.test_cameras} unseen cameras sampled from the box around the baseline camera (its test stream: a "
              f"seed no training stage draws from)" + (f" and {cfg.outside_cameras} just outside the box"
@@ -396,7 +440,7 @@ def markdown(cfg, rows, summary, level, reach, history, base, steps=()) -> str:
     for cam, per in reach.items():
         for m, label in METRICS:
             e = per[m]
-            cells = [_needed(e["episodes"][a], e["measured_up_to"][a], max(cfg.episodes)) for a in cfg.arms]
+            cells = [_needed(e["episodes"][a], e["measured_up_to"][a], max(cfg.arm_episodes(a))) for a in cfg.arms]
             ok = e.get("maml_half_of_scratch")
             L.append(f"| {cam} | {label.split(' (')[0]} | {_fmt(e['level'], 3)} | " + " | ".join(cells) + " | "
                      + ({True: "yes", False: "no", None: "undecided"}[ok] if "why" in e else "-")
@@ -448,7 +492,7 @@ def _comparison(cfg, rows, summary, reach, history) -> list[str]:
     summary_key = int(key) if key.isdigit() else key
     acc = reach[key]["action_accuracy"]["episodes"]
     cl = reach[key]["closed_loop_success"]["episodes"]
-    max_n = max(cfg.episodes)
+    max_n = {a: max(cfg.arm_episodes(a)) for a in cfg.arms}
     upto_acc = reach[key]["action_accuracy"]["measured_up_to"]
     upto_cl = reach[key]["closed_loop_success"]["measured_up_to"]
 
@@ -457,8 +501,8 @@ def _comparison(cfg, rows, summary, reach, history) -> list[str]:
          f"{PAPER['meta_episodes']} new episodes, about {PAPER['without_episodes']} without; training from scratch "
          f"slightly ahead beyond 100.", "",
          f"Here ({group_title(summary_key)}), episodes to the baseline "
-         f"level: action accuracy " + ", ".join(f"{a} {_needed(acc.get(a), upto_acc[a], max_n)}" for a in cfg.arms)
-         + "; closed loop " + ", ".join(f"{a} {_needed(cl.get(a), upto_cl[a], max_n)}" for a in cfg.arms) + ".", ""]
+         f"level: action accuracy " + ", ".join(f"{a} {_needed(acc.get(a), upto_acc[a], max_n[a])}" for a in cfg.arms)
+         + "; closed loop " + ", ".join(f"{a} {_needed(cl.get(a), upto_cl[a], max_n[a])}" for a in cfg.arms) + ".", ""]
     why = []
     at = PAPER["meta_episodes"]
     accs = {a: next((s["action_accuracy_mean"] for s in summary if s["camera"] == summary_key
@@ -476,8 +520,8 @@ def _comparison(cfg, rows, summary, reach, history) -> list[str]:
         why.append("fine-tuning the baseline encoder with the same latent-matching loss already needs no more "
                    "episodes than the meta-learned start: the paper's 'without meta-learning' arm retrains the whole "
                    "system (our `scratch`); the meta-learned initialisation earns its keep only against that arm")
-    if "scratch" in cl and cl.get("scratch") is None and upto_cl.get("scratch") == max_n:
-        why.append(f"scratch does not reach the baseline level within N <= {max_n}: retraining both encoders and the "
+    if "scratch" in cl and cl.get("scratch") is None and upto_cl.get("scratch") == max_n.get("scratch"):
+        why.append(f"scratch does not reach the baseline level within N <= {max_n['scratch']}: retraining both encoders and the "
                    f"policy from nothing needs more data than the grid holds")
     if history:
         lv = reach[key]["closed_loop_success"]["level"]
@@ -509,7 +553,6 @@ def _sampled_cameras(cfg, rows) -> list[str]:
     """The adapted cameras of a sampled study: how far each is from the baseline camera, and both baselines'
     zero-shot closed loop there."""
     from mjx_visuomotor import cameras
-    from mjx_visuomotor.app.study import reproduce
 
     zs, rz = zero_shot(rows), zero_shot(rows, "randomized_none")
     L = ["The adapted cameras (differences from the baseline camera):", "",
@@ -518,7 +561,7 @@ def _sampled_cameras(cfg, rows) -> list[str]:
     b = cameras.CANONICAL[0]
     for code, cam in cfg.adapted_cameras.items():
         z, r = zs.get(code), rz.get(code)
-        L.append(f"| {reproduce.camera_label(code)} | {cam.azimuth - b.azimuth:+.1f} | {cam.elevation - b.elevation:+.1f}"
+        L.append(f"| {camera_label(code)} | {cam.azimuth - b.azimuth:+.1f} | {cam.elevation - b.elevation:+.1f}"
                  f" | {cam.distance - b.distance:+.3f} | {cam.fovy - b.fovy:+.1f} | "
                  f"{_fmt(z and z['closed_loop_success'])} | {_fmt(r and r['closed_loop_success'])} |")
     return L + [""]

@@ -35,8 +35,9 @@ rendered from the baseline camera, whose frozen features are the targets). The s
 configurations to every arm.
 
 Run folder: config.json, baseline/ (and baseline-randomized/), meta-cam<K>/ (or meta/, meta-randomized/),
-cells/cam<camera>-<arm>-n<N>-s<seed>.json, work/ (a cell in progress, shared episodes), results.csv, results.json,
-summary.csv, figure2.png, report.md (and steps.csv, steps.png), videos/ (one closed-loop episode as MP4 + GIF: the
+cells/cam<camera>-<arm>-n<N>-s<seed>.json, work/ (a cell in progress, shared episodes), results.csv, results.json
+(one row per camera, arm, N, steps, seed), provenance.json (commit, machine, XLA_FLAGS, seeds), summary.csv,
+figure2.png, report.md (and steps.csv, steps.png), videos/ (one closed-loop episode as MP4 + GIF: the
 baseline camera, zero shot at each adapted camera, each arm there at the largest N, seed 0).
 """
 
@@ -55,14 +56,11 @@ import numpy as np
 
 from mjx_visuomotor import cameras, configs, interrupt, progress as progressm
 from mjx_visuomotor.app import adaptation, baseline as baselinem, meta_train, runs
+from mjx_visuomotor.app.study import report
+from mjx_visuomotor.app.study.arms import (  # the vocabulary (re-exported: callers say reproduce.ARMS)
+    ARMS, CAMERA_SETS, DEFAULT_ARMS, OUTSIDE, RANDOMIZED_ARMS, RANDOMIZED_ZERO_SHOT, SAMPLED, SPECS, ZERO_SHOT,
+    camera_label)
 from mjx_visuomotor.learn import adapt, dagger
-
-ARMS = ("scratch", "finetune", "maml", "finetune_k", "randomized_finetune", "randomized_maml")
-DEFAULT_ARMS = ("scratch", "finetune", "maml")  # the paper's
-ZERO_SHOT = "none"
-RANDOMIZED_ZERO_SHOT = "randomized_none"  # the camera-randomised baseline, unchanged
-CAMERA_SETS = ("canonical", "sampled")
-SAMPLED, OUTSIDE = 100, 200  # camera codes: canonical k -> k, unseen sampled i -> 100 + i, outside the box -> 200 + i
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,7 +80,9 @@ class StudyConfig:
     ("inner": the meta run's own inner loop; "adam": adapt.steps clipped-Adam steps from the meta-learned start).
     steps_grid / steps_episodes: the finetune arms at N = steps_episodes also report their success after each of
     these Adam step counts (one run, snapshots): success against adaptation steps. zero_shot_canonical: the
-    canonical cameras of the zero-shot stage (None: all six; the baseline camera and the held-out ones always)."""
+    canonical cameras of the zero-shot stage (None: all six; the baseline camera and the held-out ones always).
+    scratch_episodes: the scratch arm's own grid of N (None: episodes); it costs a training run a cell and needs
+    more episodes to say anything, so a study can give it a longer grid than the adaptation arms'."""
 
     train: dagger.TrainConfig = dagger.TrainConfig()  # noqa: RUF009 - frozen
     meta: meta_train.MetaTrainConfig = meta_train.MetaTrainConfig()  # noqa: RUF009 - frozen
@@ -102,6 +102,7 @@ class StudyConfig:
     steps_grid: tuple[int, ...] = ()
     steps_episodes: int | None = None
     zero_shot_canonical: tuple[int, ...] | None = None
+    scratch_episodes: tuple[int, ...] | None = None
 
     def __post_init__(self):
         if not isinstance(self.train, dagger.TrainConfig):
@@ -117,10 +118,15 @@ class StudyConfig:
             raise ValueError(f"StudyConfig.heldout_cameras={self.heldout_cameras!r} must be distinct canonical "
                              f"camera indices 1 to {n - 1} (0 is the baseline camera)")
         eps = tuple(self.episodes)
-        if not eps or any(isinstance(e, bool) or not isinstance(e, int) or e < 1 for e in eps) \
-                or list(eps) != sorted(set(eps)):
-            raise ValueError(f"StudyConfig.episodes={self.episodes!r} must be increasing distinct ints >= 1 (the "
-                             f"grid of new episodes N; N = 0 is the zero-shot stage)")
+        for name in ("episodes", "scratch_episodes"):
+            grid = getattr(self, name)
+            if grid is None and name == "scratch_episodes":
+                continue
+            if isinstance(grid, (str, bytes)) or not grid or any(
+                    isinstance(e, bool) or not isinstance(e, int) or e < 1 for e in grid) \
+                    or list(grid) != sorted(set(grid)):
+                raise ValueError(f"StudyConfig.{name}={grid!r} must be increasing distinct ints >= 1 (the grid of "
+                                 f"new episodes N; N = 0 is the zero-shot stage)")
         if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or not 1 <= self.seeds <= 100:
             raise ValueError(f"StudyConfig.seeds={self.seeds!r} must be an int in [1, 100]")
         arms = tuple(self.arms)
@@ -154,8 +160,11 @@ class StudyConfig:
                 raise ValueError(f"StudyConfig.{name}={v!r} must be an int in [{lo}, {hi}]")
         if not isinstance(self.randomized, bool):
             raise ValueError(f"StudyConfig.randomized={self.randomized!r} must be a bool")
-        if any(a.startswith("randomized") for a in arms) and not self.randomized:
+        if any(a in RANDOMIZED_ARMS for a in arms) and not self.randomized:
             raise ValueError(f"StudyConfig.arms={self.arms!r}: the randomized arms need randomized=True")
+        if "randomized_maml" in arms and self.cameras != "sampled":
+            raise ValueError(f"StudyConfig.arms={self.arms!r}: randomized_maml meta-trains over the camera box from "
+                             f"the camera-randomised baseline, which only cameras='sampled' does")
         if self.adapt.rule != "adam":
             raise ValueError(f"StudyConfig.adapt.rule={self.adapt.rule!r}: the arms choose the rule (maml_rule for the "
                              f"maml arms, the inner loop for finetune_k); adapt is the Adam fine-tuning")
@@ -185,6 +194,20 @@ class StudyConfig:
             if v != f.default:
                 d[f.name] = list(v) if isinstance(v, tuple) else v
         return d
+
+    def arm_episodes(self, arm: str) -> tuple[int, ...]:
+        """The grid of N of one arm (scratch: scratch_episodes when set)."""
+        return tuple(self.scratch_episodes) if arm == "scratch" and self.scratch_episodes else tuple(self.episodes)
+
+    @property
+    def all_episodes(self) -> tuple[int, ...]:
+        """Every N some arm runs at, increasing."""
+        return tuple(sorted({n for a in self.arms for n in self.arm_episodes(a)}))
+
+    @property
+    def planned_cells(self) -> int:
+        """How many adaptation cells the study has: cameras x seeds x every arm's grid."""
+        return len(self.adapted_cameras) * self.seeds * sum(len(self.arm_episodes(a)) for a in self.arms)
 
     @property
     def adapted_cameras(self) -> dict[int, cameras.CameraConfig]:
@@ -248,7 +271,7 @@ def config_from_dict(d: Mapping) -> StudyConfig:
         kw["meta"] = meta_train.config_from_dict(kw["meta"])
     if "adapt" in kw:
         kw["adapt"] = adapt.AdaptConfig(**configs.json_fields(kw["adapt"], adapt.AdaptConfig, "an adapt config"))
-    for k in ("heldout_cameras", "episodes", "arms", "steps_grid", "zero_shot_canonical"):
+    for k in ("heldout_cameras", "episodes", "arms", "steps_grid", "zero_shot_canonical", "scratch_episodes"):
         if k in kw and kw[k] is not None:
             kw[k] = tuple(kw[k])
     return StudyConfig(**kw)
@@ -263,12 +286,6 @@ def _adapt_dict(cfg: adapt.AdaptConfig) -> dict:
     if "snapshots" in d:
         d["snapshots"] = list(d["snapshots"])
     return d
-
-
-def camera_label(code: int) -> str:
-    """A camera code as the report names it."""
-    return f"sampled {code - SAMPLED}" if SAMPLED <= code < OUTSIDE else f"outside {code - OUTSIDE}" \
-        if code >= OUTSIDE else f"canonical {code}"
 
 
 # --- the run folder -------------------------------------------------------------------------------------------
@@ -324,8 +341,8 @@ def plan(cfg: StudyConfig) -> list[tuple[str, Any]]:
         if cfg.cameras == "canonical" and ("maml" in cfg.arms or "finetune_k" in cfg.arms):
             tasks.append(("meta", cam))
         for s in range(cfg.seeds):
-            for n in cfg.episodes:
-                tasks += [("cell", Cell(cam, arm, n, s)) for arm in cfg.arms]
+            for n in cfg.all_episodes:
+                tasks += [("cell", Cell(cam, arm, n, s)) for arm in cfg.arms if n in cfg.arm_episodes(arm)]
     return tasks
 
 
@@ -371,8 +388,6 @@ def reproduce(cfg: StudyConfig, run_dir, *, baseline=None, resume: bool = False,
 
     baseline: an existing train-baseline run folder to use instead of training one (its config must equal
     cfg.train); otherwise run_dir/baseline is trained (resumed when it exists)."""
-    from mjx_visuomotor.app.study import report
-
     say = log or (lambda _: None)
     layout = StudyLayout(pathlib.Path(run_dir))
     if resume and baseline is None:
@@ -414,14 +429,13 @@ def reproduce(cfg: StudyConfig, run_dir, *, baseline=None, resume: bool = False,
         shutil.rmtree(layout.work, ignore_errors=True)
     say(f"reproduce: done in {time.perf_counter() - t_run:.0f} s this call; {layout.report}, {layout.figure}")
     return {"run_dir": str(layout.root), "rows": rows, **out,
+            "findings": report.findings(cfg, rows, out["level"], layout),
             "seconds_this_call": round(time.perf_counter() - t_run, 1)}
 
 
 def _run_task(cfg: StudyConfig, layout: StudyLayout, state: dict, kind: str, what, base_dir: pathlib.Path,
               own_baseline: bool, say, advance) -> bool:
     """Run one task of the plan unless it is done already; True if it ran now."""
-    from mjx_visuomotor.app.study import report
-
     if kind == "baseline":
         ran = _run_baseline(cfg, base_dir, own_baseline, say, advance)
         state["base"] = meta_train.load_baseline(base_dir)
@@ -544,6 +558,8 @@ def run_cell(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, say
         base = state["rbase" if cell.arm == RANDOMIZED_ZERO_SHOT else "base"]
         acfg = dataclasses.replace(acfg, eval_episodes=cfg.zero_shot_eval_episodes)
         row = _adapt_row(cell, adaptation.adapt(base, camera, acfg, arm="none", heldout=heldout, videos=videos))
+        if cfg.extended_rows:
+            row["steps"] = 0  # no adaptation step (scratch's steps stay empty: it trains by epochs)
     elif cell.arm == "scratch":
         row = _scratch(cfg, layout, state, cell, acfg, heldout)
     else:
@@ -570,14 +586,15 @@ def _adapt_cell(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, 
                 videos=None) -> dict:
     """A fine-tune / MAML cell: which baseline, which start and which rule the arm means (ARMS), on the new
     episodes every arm of this (camera, N, seed) shares (rendered once into work/)."""
-    randomized = cell.arm.startswith("randomized")
+    spec = SPECS[cell.arm]
+    randomized = spec.baseline == "randomized"
     base = state["rbase" if randomized else "base"]
     meta_key = ("randomized" if randomized else "baseline") if cfg.cameras == "sampled" else cell.camera
     m = state["meta"].get(meta_key)
     loss = m.config.meta if m is not None else cfg.meta.meta
     acfg = dataclasses.replace(acfg, normalize=loss.normalize, action_weight=loss.action_weight)
-    arm = "maml" if cell.arm.endswith("maml") else "finetune"
-    if cell.arm == "finetune_k" or (arm == "maml" and cfg.maml_rule == "inner"):
+    arm = "maml" if spec.start == "meta" else "finetune"
+    if spec.rule == "inner" and (spec.start != "meta" or cfg.maml_rule == "inner"):
         acfg = dataclasses.replace(acfg, rule="inner")
     elif cfg.steps_grid and cell.episodes == cfg.steps_episodes:  # success against adaptation steps, one run
         acfg = dataclasses.replace(acfg, snapshots=tuple(k for k in cfg.steps_grid if k < acfg.steps))
@@ -590,8 +607,8 @@ def _adapt_cell(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, 
         row.update(steps=res["steps"], rule=res["rule"], data_s=res.get("data_s"), data_reused=res["data_reused"],
                    compute_s=res.get("compute_s"),
                    compile_s=res.get("compile_s"),
-                   snapshots=[{"steps": sn["steps"], "closed_loop_success": sn["closed_loop_success"],
-                               "action_accuracy": sn["action_accuracy"]} for sn in res["snapshots"]])
+                   snapshots=[{"steps": sn["steps"], **_metric_fields(sn), **_compute_share(res, sn["steps"])}
+                              for sn in res["snapshots"]])
     return row
 
 
@@ -625,13 +642,25 @@ def _scratch(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, acf
 
 def _adapt_row(cell: Cell, res: dict) -> dict:
     """The result row of an `adaptation.adapt` result."""
-    return _row(cell, {"closed_loop_success": res["closed_loop_success"],
-                       "closed_loop_lo": res["closed_loop_ci95"][0], "closed_loop_hi": res["closed_loop_ci95"][1],
-                       "closed_loop_episodes": res["closed_loop_episodes"], "action_accuracy": res["action_accuracy"],
-                       "action_accuracy_lo": _at(res["action_accuracy_ci95"], 0),
-                       "action_accuracy_hi": _at(res["action_accuracy_ci95"], 1),
-                       "on_policy_accuracy": res["on_policy_accuracy"],
-                       "on_policy_lo": _at(res["on_policy_ci95"], 0), "on_policy_hi": _at(res["on_policy_ci95"], 1)})
+    return _row(cell, _metric_fields(res))
+
+
+def _metric_fields(res: dict) -> dict:
+    """A scoring result's metrics (an arm's, or one of its snapshots') under the row's names."""
+    return {"closed_loop_success": res["closed_loop_success"],
+            "closed_loop_lo": res["closed_loop_ci95"][0], "closed_loop_hi": res["closed_loop_ci95"][1],
+            "closed_loop_episodes": res["closed_loop_episodes"], "action_accuracy": res["action_accuracy"],
+            "action_accuracy_lo": _at(res["action_accuracy_ci95"], 0),
+            "action_accuracy_hi": _at(res["action_accuracy_ci95"], 1),
+            "on_policy_accuracy": res["on_policy_accuracy"],
+            "on_policy_lo": _at(res["on_policy_ci95"], 0), "on_policy_hi": _at(res["on_policy_ci95"], 1)}
+
+
+def _compute_share(res: dict, steps: int) -> dict:
+    """A snapshot's compute: its share of the run's steps (the steps are equal in cost; compile apart)."""
+    if res.get("compute_s") is None or not res.get("steps"):
+        return {}
+    return {"compute_s": round(res["compute_s"] * steps / res["steps"], 3)}
 
 
 def _at(pair, i):
