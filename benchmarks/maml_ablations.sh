@@ -13,7 +13,7 @@
 # the protocol run's scoring with every arm about 50 min.
 #
 # Sizes can shrink for a plumbing check (numbers then mean nothing): PRESET=smoke CAMERAS=1 SEEDS=1 EVAL=1
-# STEPS=1 OUT_DIR=runs/ablations-smoke RESULTS=runs/ablations-smoke/results.
+# STEPS=2 K3_STEPS=2 K3_LONG=4 LONG=4 OUT_DIR=runs/ablations-smoke RESULTS=runs/ablations-smoke/results.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -22,7 +22,10 @@ PRESET=${PRESET:-cpu}           # the meta-train preset of the protocol run (K =
 CAMERAS=${CAMERAS:-8}           # unseen cameras of the box's test stream
 SEEDS=${SEEDS:-3}               # seeds of the N = 5 new episodes
 EVAL=${EVAL:-50}                # closed-loop episodes a cell
-STEPS=${STEPS:-}                # meta-steps of the protocol run (default: the preset's)
+STEPS=${STEPS:-}                # meta-steps of the protocol run (default: the preset's, 300)
+K3_STEPS=${K3_STEPS:-200}       # meta-steps of the K = 3 run (300 scored the same)
+K3_LONG=${K3_LONG:-300}         # the K = 3 run continued, and the first-order K = 3 run
+LONG=${LONG:-1000}              # the protocol run continued
 OUT_DIR=${OUT_DIR:-runs/ablations}
 RESULTS=${RESULTS:-benchmarks/results}
 
@@ -60,12 +63,12 @@ meta normalize --normalize
 score normalize "$OUT_DIR/normalize" --arms maml --steps-grid 200
 meta k1_lr333 --inner-lr 3.33 --rates-lr 0.05
 score k1_lr333 "$OUT_DIR/k1_lr333" --arms maml --steps-grid 200
-meta k3 --inner-steps 3 --inner-lr 3.33 --rates-lr 0.05 --meta-steps 200
+meta k3 --inner-steps 3 --inner-lr 3.33 --rates-lr 0.05 --meta-steps "$K3_STEPS"
 score k3 "$OUT_DIR/k3" --arms maml finetune_k --steps-grid 200
-meta k3_fo --inner-steps 3 --inner-lr 3.33 --rates-lr 0.05 --meta-steps 300 --first-order
+meta k3_fo --inner-steps 3 --inner-lr 3.33 --rates-lr 0.05 --meta-steps "$K3_LONG" --first-order
 score k3_fo "$OUT_DIR/k3_fo" --arms maml --steps-grid 200
 # runs continued: the protocol run to 1000 meta-steps, K = 3 to 300 (copies, so the shorter ones stay scored)
-for pair in "protocol meta1000 1000" "k3 k3_300 300"; do
+for pair in "protocol meta1000 $LONG" "k3 k3_300 $K3_LONG"; do
   set -- $pair
   if [ ! -f "$OUT_DIR/$2/summary.json" ]; then
     [ -d "$OUT_DIR/$2" ] || cp -r "$OUT_DIR/$1" "$OUT_DIR/$2"
