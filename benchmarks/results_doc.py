@@ -6,8 +6,11 @@ either document differs from what the files give.
 
     uv run python benchmarks/results_doc.py            # write docs/results.md, fill README's block if marked
     uv run python benchmarks/results_doc.py --check    # exit 1 (and a diff) if either is stale
+    uv run python benchmarks/results_doc.py --publish runs/reproduce-unseen   # the headline study's files -> here
 
-Stdlib + numpy only (no JAX), so the check runs in well under a second.
+Stdlib, numpy and the study's JAX-free report module, so the check runs in well under a second. README's headline
+table comes from benchmarks/results/reproduce_unseen/ once a finished `mjxv reproduce --preset unseen` run folder
+is published there, and from the benchmark files before.
 """
 
 from __future__ import annotations
@@ -753,7 +756,9 @@ SAMPLED_FILES = {  # adaptation_sampled.py's result files -> their section title
 def sec_adaptation_sampled(results: pathlib.Path) -> list[str] | None:
     """Every arm at unseen cameras (benchmarks/adaptation_sampled.py), one section per file of SAMPLED_FILES; the
     MAML ablations' summary after the protocol run's and the randomised baseline's sections."""
-    out = sec_sampled_headline(results) or []
+    study = study_headline(results, link=LINK)
+    out = [f"## {STUDY_TITLE}", "", *study, ""] if study is not None else []
+    out += sec_sampled_headline(results) or []
     for name, title in SAMPLED_FILES.items():
         out += _sampled_section(results, name, title) or []
         if name == "adaptation_sampled_randomized":
@@ -968,6 +973,7 @@ def _sampled_argv(d: dict) -> list[str]:
 
 
 SAMPLED_TITLE = "Every arm at unseen cameras (README's headline table)"
+STUDY_TITLE = "The unseen-camera study, from its one run folder"
 SAMPLED_ANCHOR = "docs/results.md#every-arm-at-unseen-cameras-readmes-headline-table"
 
 
@@ -998,8 +1004,65 @@ def _rates_text(m: dict) -> str:
 
 
 def sampled_block(results_dir=RESULTS) -> str:
-    """The text between README's sampled-table markers (the short caption)."""
-    return _block(sampled_table(results_dir, short=True), "protocol run at sampled cameras")
+    """The text between README's sampled-table markers (the short caption): the published headline study's table
+    where benchmarks/results/reproduce_unseen/ holds one, else the table the benchmark files give."""
+    study = study_headline(results_dir)
+    return _block(study if study is not None else sampled_table(results_dir, short=True),
+                  "protocol run at sampled cameras")
+
+
+# --- the headline study, published from its run folder --------------------------------------------------------
+PUBLISHED = "reproduce_unseen"  # `mjxv reproduce --preset unseen`'s run folder, copied by --publish
+PUBLISH_FILES = ("config.json", "provenance.json", "results.csv", "results.json", "summary.csv", "steps.csv",
+                 "report.md", "figure2.png", "steps.png")
+
+
+def publish(run: pathlib.Path, results_dir=RESULTS, name: str = PUBLISHED) -> pathlib.Path:
+    """Copy a finished study run folder's result files into results_dir/name (the docs are made from there), the
+    run paths in its config.json made repo-relative. Raises ValueError naming what the folder lacks."""
+    from mjx_visuomotor.data import atomic
+    from mjx_visuomotor.sysinfo import repo_relative
+
+    run = pathlib.Path(run)
+    missing = [f for f in ("config.json", "provenance.json", "results.json", "results.csv") if not (run / f).is_file()]
+    if missing:
+        raise ValueError(f"--publish {run}: not a finished study run folder (no {', '.join(missing)})")
+    cfg = json.loads((run / "config.json").read_text())
+    if not isinstance(cfg.get("reproduce"), dict):
+        raise ValueError(f"--publish {run}: its config.json is not a reproduce run's")
+    if cfg["reproduce"].get("baseline"):
+        cfg["reproduce"]["baseline"] = repo_relative(cfg["reproduce"]["baseline"])
+    dest = pathlib.Path(results_dir) / name
+    dest.mkdir(parents=True, exist_ok=True)
+    for f in PUBLISH_FILES:
+        if f == "config.json":
+            atomic.write_text(dest / f, json.dumps(cfg, indent=2) + "\n")
+        elif (run / f).is_file():
+            atomic.write_bytes(dest / f, (run / f).read_bytes())
+    return dest
+
+
+def study_headline(results_dir=RESULTS, name: str = PUBLISHED, link: str = SHOWN) -> list[str] | None:
+    """README's headline table from the published study (None when there is none): every arm at its unseen
+    sampled cameras (`report.headline`, the table its own report.md shows), with a three-line caption."""
+    from mjx_visuomotor.app.study import arms, report
+
+    d = pathlib.Path(results_dir) / name
+    rows = _load(d, "results.json")
+    if rows is None:
+        return None
+    prov = _load(d, "provenance.json") or {}
+    cfg = (_load(d, "config.json") or {}).get("reproduce", {})
+    level = next((r["closed_loop_success"] for r in rows if r["arm"] == "none" and r["camera"] == 0), None)
+    cams = sorted({r["camera"] for r in rows if arms.SAMPLED <= r["camera"] < arms.OUTSIDE})
+    seeds = sorted({r["seed"] for r in rows if r["episodes"]})
+    commit = (prov.get("commit") or "unknown")[:10] + (" (dirty)" if prov.get("dirty") else "")
+    return [f"Closed-loop success at {len(cams)} unseen cameras of the sampling box x seeds "
+            f"{', '.join(map(str, seeds))}, {(cfg.get('adapt') or {}).get('eval_episodes')} episodes a cell: mean "
+            f"[min, max] over cells; the baseline camera scores {fx(level)}. From one `mjxv reproduce` run (its config: "
+            f"`{SHOWN}/{name}/config.json`) at commit {commit} on {machine_short(prov.get('machine'))}; its report: "
+            f"[{SHOWN}/{name}/report.md]({link}/{name}/report.md).", "",
+            table(report.HEADLINE_COLUMNS, report.headline(rows, level, cams))]
 
 
 def sec_meta_grad(results: pathlib.Path) -> list[str] | None:
@@ -1393,7 +1456,17 @@ def main(argv=None) -> int:
     ap.add_argument("--results", type=pathlib.Path, default=RESULTS)
     ap.add_argument("--out", type=pathlib.Path, default=DOC)
     ap.add_argument("--readme", type=pathlib.Path, default=README)
+    ap.add_argument("--publish", type=pathlib.Path, default=None, metavar="RUN",
+                    help=f"first copy a finished `mjxv reproduce --preset unseen` run folder's result files into "
+                         f"{SHOWN}/{PUBLISHED}/ (README's headline table is then made from them)")
     args = ap.parse_args(argv)
+    if args.publish is not None:
+        if args.check:
+            ap.error("--publish writes files; --check writes nothing: give one of them")
+        try:
+            print(f"published {args.publish} -> {publish(args.publish, args.results)}")
+        except (OSError, ValueError) as e:
+            ap.error(str(e))
     doc = render(args.results)
     readme = args.readme.read_text() if args.readme.is_file() else None
     new_readme = None

@@ -318,7 +318,19 @@ def test_a_sampled_study_end_to_end_writes_one_row_per_camera_arm_n_steps_seed(s
     rcfg = json.loads((tmp_path / "s" / "baseline-randomized" / "config.json").read_text())["train"]
     assert rcfg["camera_distribution"] is not None
     assert (tmp_path / "s" / "steps.png").is_file() and out["steps_csv"].endswith("steps.csv")
-    assert "## At unseen cameras: which arm wins where" in (tmp_path / "s" / "report.md").read_text()
+    text = (tmp_path / "s" / "report.md").read_text()
+    assert "## At unseen cameras: which arm wins where" in text
+    # published, the run folder gives README's headline table: its report's own table, row for row
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
+    import results_doc
+
+    dest = results_doc.publish(tmp_path / "s", tmp_path / "results")
+    assert json.loads((dest / "config.json").read_text())["reproduce"]["baseline"].startswith("<outside>/")
+    block = results_doc.study_headline(tmp_path / "results")
+    table = [x for line in block for x in line.split("\n") if x.startswith("| ")]
+    assert table and all(x in text for x in table) and len(table) == 1 + len(
+        {(r["arm"], r["episodes"], r.get("steps")) for r in rows if r["camera"] == 100})
+    assert "commit " in block[0] and results_doc.sampled_block(tmp_path / "results").count("| ") > 0
 
 
 def test_the_zero_shot_row_at_the_baseline_camera_is_the_baseline_runs_own_score(study_run, smoke_run):

@@ -383,6 +383,62 @@ def findings(cfg, rows: Sequence[dict], level: dict, layout) -> list[str]:
     return L + [f"Files: {layout.results_csv}, {layout.report}, {layout.figure}"]
 
 
+HEADLINE_COLUMNS = ["arm", "new episodes N", "adaptation steps", "closed loop", "cells within 0.05 of the baseline "
+                    "camera", "action accuracy (paper's metric, mean)", "compute s (median)", "data s (median)",
+                    "compute + data s (max)"]
+
+
+def headline(rows: Sequence[dict], level: float | None, cams: Sequence[int]) -> list[list[str]]:
+    """README's table at unseen cameras, from a study's result rows (`result_rows`: one per camera, arm, N, steps,
+    seed) at cameras `cams`: per (arm, N, steps), closed loop mean [min, max] over cells, how many cells come within
+    WITHIN of the baseline camera's level, mean action accuracy, and the time split. Data: collecting and rendering
+    a (camera, N, seed)'s new episodes, done once by the first arm there and shared by the rest; scratch's compute
+    is its whole cell (collection, rendering, training)."""
+    rows = [r for r in rows if r["camera"] in set(cams) and r.get("closed_loop_success") is not None]
+    data: dict[tuple, float] = {}
+    for r in rows:
+        key = (r["camera"], r["episodes"], r["seed"])
+        data[key] = max(data.get(key, 0.0), r.get("data_s") or 0.0)
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["arm"], r["episodes"], r.get("steps")), []).append(r)
+    out = []
+    for (arm, n, steps), g in sorted(groups.items(), key=lambda kv: (order(kv[0][0]), kv[0][1], kv[0][2] or 0)):
+        v = [r["closed_loop_success"] for r in g]
+        acc = [r["action_accuracy"] for r in g if r.get("action_accuracy") is not None]
+        if arm == "scratch":
+            comp = [r["seconds"] for r in g if r.get("seconds") is not None]
+            dat, total = [], comp
+        else:
+            comp = [r["compute_s"] for r in g if r.get("compute_s") is not None]
+            dat = [data[(r["camera"], r["episodes"], r["seed"])] for r in g if r.get("compute_s") is not None]
+            total = [c + d for c, d in zip(comp, dat)]
+        near = sum(x >= level - WITHIN - 1e-9 for x in v) if level is not None else None
+        out.append([LABELS[arm], str(n), "-" if steps is None else str(steps),
+                    f"{np.mean(v):.2f} [{min(v):.2f}, {max(v):.2f}]", f"{'-' if near is None else near}/{len(v)}",
+                    f"{np.mean(acc):.3f}" if acc else "-", _secs(np.median(comp)) if comp else "-",
+                    _secs(np.median(dat)) if dat else "-", _secs(max(total)) if total else "-"])
+    return out
+
+
+def _secs(x) -> str:
+    x = float(x)
+    return f"{x:.0f}" if x >= 100 else f"{x:.1f}" if x >= 10 else f"{x:.2f}" if x >= 1 else f"{x:.3f}"
+
+
+def headline_markdown(cfg, rows: Sequence[dict], level: dict) -> list[str]:
+    """The headline table's section of report.md (a sampled study): every arm at the unseen sampled cameras."""
+    cams = report_groups(cfg).get("sampled")
+    if not cams:
+        return []
+    body = headline(result_rows(rows), level.get("closed_loop_success"), cams)
+    return ["## Every arm at the unseen cameras", "",
+            f"Closed loop at {len(cams)} unseen cameras x seeds 0..{cfg.seeds - 1}, {cfg.eval_episodes} episodes a "
+            f"cell: mean [min, max] over cells; the baseline camera scores {_fmt(level.get('closed_loop_success'))}.",
+            "", "| " + " | ".join(HEADLINE_COLUMNS) + " |", "|" + "---|" * len(HEADLINE_COLUMNS),
+            *["| " + " | ".join(r) + " |" for r in body], ""]
+
+
 # --- report.md ----------------------------------------------------------------------------------------------
 def _fmt(v, digits=2) -> str:
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
@@ -430,7 +486,8 @@ def markdown(cfg, rows, summary, level, reach, history, base, steps=()) -> str:
                   "where the zero-shot closed loop falls furthest below the baseline's, so that adaptation has "
                   "something to recover.", ""]
     else:
-        L += [""] + _sampled_cameras(cfg, rows) + _targets(cfg, rows, summary, level)
+        L += [""] + headline_markdown(cfg, rows, level) + _sampled_cameras(cfg, rows) + _targets(cfg, rows, summary,
+                                                                                                   level)
     if steps:
         L += _steps_section(cfg, steps)
     # episodes needed
