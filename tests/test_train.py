@@ -79,7 +79,7 @@ def test_config_refuses_bad_values(field, value, match):
 
 
 def test_configs_round_trip_through_json():
-    assert presets.names() == ("cpu", "paper", "quick", "smoke")
+    assert presets.names() == ("cpu", "paper", "quick", "smoke", "unseen")
     for name in presets.names():
         cfg = presets.baseline(name)
         back = dagger.config_from_dict(json.loads(json.dumps(cfg.to_dict())))
@@ -91,6 +91,7 @@ def test_configs_round_trip_through_json():
     with pytest.raises(ValueError, match=r"unknown TrainConfig field\(s\) \['epoch'\]"):
         presets.baseline("cpu", epoch=3)
     assert presets.baseline("cpu", seed=3).seed == 3
+    assert presets.baseline("unseen") == presets.baseline("cpu")  # the headline study trains the cpu recipe
 
 
 def test_paper_preset_is_the_papers_numbers():

@@ -191,6 +191,9 @@ def provenance(cfg, layout, base) -> dict:
 STEPS_FIELDS = ["camera", "arm", "episodes", "seed", "steps", "closed_loop_success", "action_accuracy"]
 
 
+SNAPSHOT_BLANK = {k: None for k in RESULT_FIELDS[5:] + ["compute_s"]}  # what a snapshot row does not inherit
+
+
 def result_rows(cells: Sequence[dict]) -> list[dict]:
     """The rows of results.csv / results.json: one per (camera, arm, N, steps, seed). A cell that scored snapshots
     on its way (the Adam arms' steps grid) gives a row per snapshot, then its own row at its full step count; a
@@ -199,7 +202,7 @@ def result_rows(cells: Sequence[dict]) -> list[dict]:
     for cell in cells:
         own = {k: v for k, v in cell.items() if k != "snapshots"}
         for sn in cell.get("snapshots") or []:
-            out.append({**own, "final_loss": None, **sn, "snapshot": True})
+            out.append({**own, **SNAPSHOT_BLANK, **sn, "snapshot": True})
         out.append(own)
     return out
 
