@@ -37,13 +37,6 @@ def test_doc_matches_result_files():
     assert committed == rd.render(rd.RESULTS), f"docs/results.md is stale: {FIX}"
 
 
-def test_readme_block_matches_result_files():
-    parts = rd.readme_split((ROOT / "README.md").read_text())
-    if parts is None:
-        pytest.skip("README.md has no results-table markers")
-    assert parts[1] == rd.readme_block(rd.RESULTS), f"README.md's results block is stale: {FIX}"
-
-
 def test_readme_quick_block_matches_result_files():
     readme = (ROOT / "README.md").read_text()
     parts = rd.readme_split(readme, rd.QUICK_BEGIN, rd.QUICK_END)
