@@ -384,7 +384,8 @@ def reproduce(f: flags.ReproduceFlags, s: Session) -> str:
     where = (f"held-out cameras {list(cfg.heldout_cameras)}" if cfg.cameras == "canonical" else
              f"{cfg.test_cameras} unseen sampled camera(s) + {cfg.outside_cameras} outside the box"
              + (", camera-randomised baseline too" if cfg.randomized else ""))
-    s.log(f"mjxv reproduce: preset {preset if saved is None else f'from {f.config}'}, {where}, N in {list(cfg.episodes)}, {cfg.seeds} seed(s), arms {list(cfg.arms)} "
+    grid = f"N in {list(cfg.episodes)}" + (f" (scratch {list(cfg.scratch_episodes)})" if cfg.scratch_episodes else "")
+    s.log(f"mjxv reproduce: preset {preset if saved is None else f'from {f.config}'}, {where}, {grid}, {cfg.seeds} seed(s), arms {list(cfg.arms)} "
           f"-> {out}")
     result = study.reproduce(cfg, out, baseline=f.baseline, resume=f.resume is not None, overwrite=f.overwrite,
                              progress=not f.no_progress, log=s.log)

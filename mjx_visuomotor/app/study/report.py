@@ -283,14 +283,14 @@ def reach_table(cfg, summary, level) -> dict:
 
 
 def table_header() -> str:
-    return f"{'camera':>6} {'arm':>9} {'N':>4} {'seed':>4}  {'closed loop':>18}  {'action acc':>10}  {'on-policy':>9}"
+    return f"{'camera':>6} {'arm':>19} {'N':>4} {'seed':>4}  {'closed loop':>18}  {'action acc':>10}  {'on-policy':>9}"
 
 
 def table_line(r: dict) -> str:
     cl = r.get("closed_loop_success")
     acc, onp = r.get("action_accuracy"), r.get("on_policy_accuracy")
     cls = "-" if cl is None else f"{cl:.2f} [{r['closed_loop_lo']:.2f}, {r['closed_loop_hi']:.2f}]"
-    return (f"{r['camera']:>6} {r['arm']:>9} {r['episodes']:>4} {r['seed']:>4}  {cls:>18}  "
+    return (f"{r['camera']:>6} {r['arm']:>19} {r['episodes']:>4} {r['seed']:>4}  {cls:>18}  "
             f"{'-' if acc is None else f'{acc:.3f}':>10}  {'-' if onp is None else f'{onp:.3f}':>9}")
 
 
