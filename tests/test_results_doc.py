@@ -33,8 +33,16 @@ def _section(doc: str, heading: str) -> str:
 
 
 def test_doc_matches_result_files():
-    committed = (ROOT / "docs" / "results.md").read_text()
-    assert committed == rd.render(rd.RESULTS), f"docs/results.md is stale: {FIX}"
+    """docs/results.md (the index) and every page under docs/results/ are what the files give, and no page is
+    left that no section makes."""
+    want = rd.pages(rd.RESULTS)
+    for name, text in want.items():
+        path = ROOT / "docs" / name
+        assert path.is_file() and path.read_text() == text, f"docs/{name} is stale: {FIX}"
+    have = {f"results/{p.name}" for p in (ROOT / "docs" / "results").glob("*.md")}
+    assert have == set(want) - {"results.md"}, f"pages no section makes: {sorted(have - set(want))}"
+    index = want["results.md"]
+    assert all(f"(results/{page}.md)" in index for page in rd.PAGES if f"results/{page}.md" in want)
 
 
 def test_readme_quick_block_matches_result_files():
@@ -130,7 +138,8 @@ def test_generator_reads_the_files(tmp_path):
     argv = ["--results", str(res), "--out", str(out), "--readme", str(readme)]
     assert rd.main(["--check", *argv]) == 1 and not out.exists()
     assert rd.main(argv) == 0
-    assert out.read_text() == doc
+    assert out.read_text() == rd.pages(res)["results.md"]
+    assert (tmp_path / "results" / "cpu-study.md").read_text() == rd.pages(res)["results/cpu-study.md"]
     assert readme.read_text() == f"intro\n{rd.BEGIN}\n{block}{rd.END}\nrest\n"
     assert rd.main(["--check", *argv]) == 0
 
@@ -138,7 +147,7 @@ def test_generator_reads_the_files(tmp_path):
 def test_the_docs_ablation_table_is_the_ablation_files():
     """docs/results.md's ablation table is maml_ablations.json's: one row per ablation, each mean and paired
     difference (README keeps one headline table; the ablations live in the docs)."""
-    doc = (ROOT / "docs" / "results.md").read_text()
+    doc = (ROOT / "docs" / "results" / "unseen-cameras.md").read_text()
     section = doc[doc.index(f"## {rd.ABLATION_TITLE}\n"):]
     section = section[:section.index("\n## ", 1)]
     d = json.loads((rd.RESULTS / f"{rd.ABLATIONS}.json").read_text())
@@ -152,12 +161,13 @@ def test_the_docs_ablation_table_is_the_ablation_files():
 
 def test_readme_is_a_front_page():
     """README: at most 120 lines, one generated results table besides the main job's, no prose line over 200
-    characters (tables apart); docs/results.md: no prose line over 200 characters either."""
+    characters (tables apart); no docs page has one either."""
     readme = (ROOT / "README.md").read_text().splitlines()
     assert len(readme) <= 120, len(readme)
     assert sum(x.strip() in (rd.BEGIN, rd.SAMPLED_BEGIN, rd.ABLATION_BEGIN) for x in readme) == 1
-    for name, lines in (("README.md", readme), ("docs/results.md", (ROOT / "docs" / "results.md").read_text()
-                                                                   .splitlines())):
+    docs = [("README.md", readme)] + [(f"docs/{p.relative_to(ROOT / 'docs')}", p.read_text().splitlines())
+                                      for p in sorted((ROOT / "docs").rglob("*.md"))]
+    for name, lines in docs:
         long = [i + 1 for i, x in enumerate(lines) if len(x) > 200 and not x.startswith("|")]
         assert not long, f"{name}: prose lines over 200 characters at {long[:10]}"
 

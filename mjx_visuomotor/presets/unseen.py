@@ -10,7 +10,7 @@ MAML with its own inner loop, fine-tuning (clipped Adam, scored after 10, 50 and
 with MAML's inner loop, scratch (BC + DAgger from nothing on 5 and 10 episodes), and from the randomised baseline
 zero shot, fine-tuning and MAML. 50 closed-loop episodes a cell.
 
-The meta-training protocol is the best of the measured ablations (docs/results.md, "MAML ablations"): K = 3 inner
+The meta-training protocol is the best of the measured ablations (docs/results/unseen-cameras.md): K = 3 inner
 steps at rate 3.33 with learned per-layer rates (their own outer Adam rate 0.05), second order, 200 meta-steps. It
 was 0.61 closed loop at these cameras where the K = 1 protocol run was 0.42 (paired: higher in 18 of 24 cells); 300
 meta-steps scored the same as 200, so the run stops at 200. K = 1 at the same rate was level with K = 1 at rate 10:
