@@ -381,8 +381,8 @@ def findings(cfg, rows: Sequence[dict], level: dict, layout) -> list[str]:
         L.append(f"  {group_title(key)} ({len(cams)} camera{'s' if len(cams) != 1 else ''}):")
         for (arm, n, steps), v in sorted(by.items(), key=lambda kv: (order(kv[0][0]), kv[0][1], kv[0][2] or 0)):
             what = f"N = {n}" + (f", {steps} steps" if steps and SPECS[arm].rule == "adam" else "")
-            L.append(f"    {LABELS[arm]:<{width}}  {what:<18} {np.mean(v):.2f} [{min(v):.2f}, {max(v):.2f}]"
-                     f"  ({len(v)} cell{'s' if len(v) != 1 else ''})")
+            spread = f" [{min(v):.2f}, {max(v):.2f}]  ({len(v)} cells)" if len(v) > 1 else "  (1 cell)"
+            L.append(f"    {LABELS[arm]:<{width}}  {what:<18} {np.mean(v):.2f}{spread}")
     return L + [f"Files: {layout.results_csv}, {layout.report}, {layout.figure}"]
 
 
