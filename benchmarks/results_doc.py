@@ -1031,6 +1031,13 @@ def publish(run: pathlib.Path, results_dir=RESULTS, name: str = PUBLISHED) -> pa
     cfg = json.loads((run / "config.json").read_text())
     if not isinstance(cfg.get("reproduce"), dict):
         raise ValueError(f"--publish {run}: its config.json is not a reproduce run's")
+    from mjx_visuomotor.app.study import arms, reproduce  # the plan: is every cell of it in?
+
+    plan = reproduce.config_from_dict({k: v for k, v in cfg["reproduce"].items() if k != "baseline"})
+    done = sum(1 for f in (run / "cells").glob("*.json") if json.loads(f.read_text())["arm"] not in arms.ZERO_SHOT_ARMS)
+    if done < plan.planned_cells:
+        raise ValueError(f"--publish {run}: the study is not finished ({done} of {plan.planned_cells} cells): "
+                         f"finish it with `uv run mjxv reproduce --resume {run}` first")
     if cfg["reproduce"].get("baseline"):
         cfg["reproduce"]["baseline"] = repo_relative(cfg["reproduce"]["baseline"])
     dest = pathlib.Path(results_dir) / name
