@@ -3,6 +3,7 @@ from the files' meta configs, and refuses files measured elsewhere. Synthetic re
 
 import copy
 import json
+import os
 import pathlib
 import sys
 
@@ -127,3 +128,14 @@ def test_the_script_writes_json_and_png_and_refuses_a_missing_file(tmp_path, cap
     with pytest.raises(SystemExit):
         ab.main(["--reference", str(tmp_path / "cut.json"), "--files", str(k3), "--randomized", "", "--out", str(out)])
     assert "cut.json: not a readable JSON result file" in capsys.readouterr().err
+
+
+def test_the_ablations_script_refuses_a_folder_that_is_no_baseline_run(tmp_path):
+    """benchmarks/maml_ablations.sh checks its baseline before any meta run starts (exit 2, naming it)."""
+    import subprocess
+
+    script = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "maml_ablations.sh"
+    res = subprocess.run(["bash", str(script), str(tmp_path / "no-run")], capture_output=True, text=True, timeout=60,
+                         env={**os.environ, "OUT_DIR": str(tmp_path / "out"), "RESULTS": str(tmp_path / "res")})
+    assert res.returncode == 2 and f"{tmp_path / 'no-run'} is not a train-baseline run folder" in res.stderr
+    assert not (tmp_path / "out").exists()
