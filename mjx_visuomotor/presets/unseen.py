@@ -16,10 +16,11 @@ was 0.61 closed loop at these cameras where the K = 1 protocol run was 0.42 (pai
 meta-steps scored the same as 200, so the run stops at 200. K = 1 at the same rate was level with K = 1 at rate 10:
 the extra steps, not the smaller step, are what it buys.
 
-Cost (measured per part on AMD EPYC, 2 cores; the whole run has not been timed in one piece yet): each baseline
-28-35 min; each meta run about 17 min (5.2 s a meta-step); the cells about 6 min per (camera, seed), of which the
-scoring (9 closed-loop evaluations of 50 episodes) is about 3 min, scratch 2.5 min and 200 Adam steps twice 1 min.
-About 3.8 h in all: twice the 2 h target; the closed-loop evaluation and the two baselines bound it.
+Cost (AMD EPYC, 2 cores; the whole run not yet timed in one piece): measured in this preset's own run, the fixed
+baseline 26.9 min (0.93 closed loop), the randomised one about as long, the zero-shot stage 7 min, a meta run's cold
+compile 5.4 min then 4.48 s a meta-step (about 20 min for 200); from the committed per-cell times, the 168 cells
+about 2.8 h (scratch 73 min, the two Adam arms with their snapshot evaluations 65 min). About 4.4 h in all: over
+twice the 2 h target, bounded by closed-loop evaluation, the two baselines and scratch's training.
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ def meta_train() -> MetaTrainConfig:
             meta_batch=4,  # 4 fresh cameras of the box per meta-step
             support=32,  # 32 support states per task
             query=32,  # 32 query states per task
-            meta_steps=200,  # 300 scored the same at these cameras; 5.2 s a meta-step on 2 cores
+            meta_steps=200,  # 300 scored the same at these cameras; 4.5 s a meta-step on 2 cores
             eval_every=50,  # held-out camera loss and a checkpoint every 50 meta-steps
         ),
         protocol="distribution",  # fresh cameras of the box every meta-step (5 fixed ones scored 0.07 lower)
