@@ -210,14 +210,8 @@ def result_rows(cells: Sequence[dict]) -> list[dict]:
 def steps_rows(cfg, rows: Sequence[dict]) -> list[dict]:
     """Success against adaptation steps at N = steps_episodes: every adaptation cell's own step count (K for the
     inner-loop arms, adapt.steps for Adam) and each of its snapshots, one row per (camera, arm, seed, steps)."""
-    out = []
-    for r in rows:
-        if r["episodes"] != cfg.steps_episodes or r.get("steps") is None or r["arm"] == "scratch":
-            continue
-        for sn in [*r.get("snapshots", []), r]:
-            out.append({"camera": r["camera"], "arm": r["arm"], "episodes": r["episodes"], "seed": r["seed"],
-                        "steps": sn["steps"], "closed_loop_success": sn["closed_loop_success"],
-                        "action_accuracy": sn["action_accuracy"]})
+    out = [{k: r[k] for k in STEPS_FIELDS} for r in result_rows(rows)
+           if r["episodes"] == cfg.steps_episodes and r.get("steps") is not None and r["arm"] != "scratch"]
     return sorted(out, key=lambda r: (r["camera"], r["arm"], r["seed"], r["steps"]))
 
 
@@ -386,8 +380,8 @@ def findings(cfg, rows: Sequence[dict], level: dict, layout) -> list[str]:
     return L + [f"Files: {layout.results_csv}, {layout.report}, {layout.figure}"]
 
 
-HEADLINE_COLUMNS = ["arm", "new episodes N", "adaptation steps", "closed loop", "cells within 0.05 of the baseline "
-                    "camera", "action accuracy (paper's metric, mean)", "compute s (median)", "data s (median)",
+HEADLINE_COLUMNS = ["arm", "new episodes N", "adaptation steps", "closed loop", f"cells within {WITHIN:.2f} of the "
+                    "baseline camera", "action accuracy (paper's metric, mean)", "compute s (median)", "data s (median)",
                     "compute + data s (max)"]
 
 
