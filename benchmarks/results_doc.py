@@ -1064,13 +1064,14 @@ def study_headline(results_dir=RESULTS, name: str = PUBLISHED, link: str = SHOWN
     level = next((r["closed_loop_success"] for r in rows if r["arm"] == "none" and r["camera"] == 0), None)
     cams = sorted({r["camera"] for r in rows if arms.SAMPLED <= r["camera"] < arms.OUTSIDE})
     seeds = sorted({r["seed"] for r in rows if r["episodes"]})
+    controls = [c.replace(":", "_") for c in cfg.get("controls") or ()]  # "external_0:shuffled" -> its row prefix
     commit = (prov.get("commit") or "unknown")[:10] + (" (dirty)" if prov.get("dirty") else "")
     return [f"Closed-loop success at {len(cams)} unseen cameras of the sampling box x seeds "
             f"{', '.join(map(str, seeds))}, {(cfg.get('adapt') or {}).get('eval_episodes')} episodes a cell: mean "
             f"[min, max] over cells; the baseline camera scores {fx(level)}. From one `mjxv reproduce` run (its config: "
             f"`{SHOWN}/{name}/config.json`) at commit {commit} on {machine_short(prov.get('machine'))}; its report: "
             f"[{SHOWN}/{name}/report.md]({link}/{name}/report.md).", "",
-            table(report.HEADLINE_COLUMNS, report.headline(rows, level, cams))]
+            table(report.headline_columns(controls), report.headline(rows, level, cams, controls))]
 
 
 def sec_meta_grad(results: pathlib.Path) -> list[str] | None:

@@ -4,10 +4,16 @@
 keys, camera names, shapes and dtypes; numpy arrays instead of JAX arrays, which a jitted policy takes alike),
 so a policy trained on loader batches runs on live observations unchanged. Camera names, here and in datasets:
 `hand` and `external_<k>` for the k-th external camera configuration.
+
+`ViewControl` is the control that says what a policy looks at: the policy is given one camera's images of
+*another* episode of the batch at the same step ("shuffled": natural pictures that carry no information about
+this episode) or a black image ("blank"), and everything else unchanged. A policy whose success does not drop
+under `ViewControl("external_0", "shuffled")` does its task without reading the external view.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 
 import numpy as np
@@ -68,3 +74,61 @@ def observe(states, renderer, camera_configs: Sequence[cameras.CameraConfig]) ->
     configs = check_camera_configs(camera_configs)
     vectors = statem.state_vectors(renderer.model, states)
     return observe_vectors(vectors, states.ee_pos, states.gripper, renderer, configs)
+
+
+CONTROL_MODES = ("shuffled", "blank")
+
+
+def control_label(name: str) -> str:
+    """A view control's name as tables label it: 'external_0_shuffled' -> 'external shuffled'."""
+    camera, _, mode = name.rpartition("_")
+    return f"{'external' if camera == external_name(0) else camera} {mode}"
+
+
+@dataclasses.dataclass(frozen=True)
+class ViewControl:
+    """Replace one camera's images before the policy reads them (see the module docstring).
+
+    camera: an observation image key ("hand" or "external_<k>"); mode: "shuffled" (each episode gets the image of
+    the episode before it in the batch, rolled by one, so every episode needs a batch of at least 2) or "blank"
+    (all zeros). `name` ("external_0_shuffled") is the metric's name in results; `parse("external_0:shuffled")`
+    reads the command-line form (the camera may be given as "external" for "external_0")."""
+
+    camera: str
+    mode: str = "shuffled"
+
+    def __post_init__(self):
+        if not isinstance(self.camera, str) or (self.camera != HAND and external_index(self.camera) is None):
+            raise ValueError(f"ViewControl camera {self.camera!r} must be 'hand' or 'external_<k>' (e.g. 'external_0')")
+        if self.mode not in CONTROL_MODES:
+            raise ValueError(f"ViewControl mode {self.mode!r} must be one of {', '.join(CONTROL_MODES)}")
+
+    @property
+    def name(self) -> str:
+        return f"{self.camera}_{self.mode}"
+
+    @classmethod
+    def parse(cls, text: str) -> ViewControl:
+        """"CAMERA:MODE" ("external_0:shuffled", "hand:blank"; "external" means "external_0") -> a ViewControl."""
+        camera, sep, mode = str(text).partition(":")
+        if not sep or not camera or not mode:
+            raise ValueError(f"view control {text!r} must be CAMERA:MODE, e.g. external_0:shuffled or hand:blank "
+                             f"(modes: {', '.join(CONTROL_MODES)})")
+        return cls(external_name(0) if camera == "external" else camera, mode)
+
+    def check_batch(self, batch: int) -> None:
+        """Refuse a batch this control cannot run on: shuffling needs another episode to take images from."""
+        if self.mode == "shuffled" and batch < 2:
+            raise ValueError(f"view control {self.name}: shuffling needs at least 2 episodes in a batch (another "
+                             f"episode's images), got a batch of {batch}")
+
+    def apply(self, obs: dict) -> dict:
+        """A copy of observation `obs` with this camera's (B, H, W, 3) images replaced; other entries are shared."""
+        images = obs["images"]
+        if self.camera not in images:
+            raise ValueError(f"view control {self.name}: the observation has no {self.camera!r} images (it has "
+                             f"{sorted(images)})")
+        img = np.asarray(images[self.camera])
+        self.check_batch(len(img))
+        new = np.roll(img, 1, axis=0) if self.mode == "shuffled" else np.zeros_like(img)
+        return {**obs, "images": {**images, self.camera: new}}

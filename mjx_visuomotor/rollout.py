@@ -146,7 +146,7 @@ def rollout(env, renderer, camera_configs: Sequence[cameras.CameraConfig], objec
             action_noise: float = 0.0, gripper_flip_prob: float = 0.0, seed: int = 0, round: int = 0,
             episode_ids: Sequence[int] | None = None, n_steps: int | None = None, record_images: bool = True,
             progress: bool = False, on_step: Callable[[int], None] | None = None,
-            random_steps: int = 0) -> Rollout:
+            random_steps: int = 0, view_control: observation.ViewControl | None = None) -> Rollout:
     """Roll out `policy` (None: the expert) on object_configs (B, 5) for n_steps (default: episode length).
 
     beta: probability, per environment and step, of executing the expert's action instead of the learner's
@@ -160,7 +160,9 @@ def rollout(env, renderer, camera_configs: Sequence[cameras.CameraConfig], objec
     policy None and record_images False) rolls the expert out without rendering anything, e.g. to measure its
     success (`mjxv expert`); `images` is then empty. Calls
     `interrupt.check()` every control step; `on_step(t)`, if given, after each (e.g. to drive a caller's progress
-    bar). Returns a `Rollout` of (B, T, ...) arrays.
+    bar). view_control (an `observation.ViewControl`): the learner is given that camera's images shuffled across
+    the batch's episodes (or blanked) at every step; the expert's labels and the recorded images stay the true ones.
+    Returns a `Rollout` of (B, T, ...) arrays.
     """
     oc = objects.validate_object_configs(object_configs)
     b = len(oc)
@@ -183,6 +185,12 @@ def rollout(env, renderer, camera_configs: Sequence[cameras.CameraConfig], objec
         raise ValueError(f"random_steps={random_steps!r} must be an int in [0, n_steps={t_max}]")
     action_noise = _check_rate("action_noise", action_noise, 0.1)
     gripper_flip_prob = _check_rate("gripper_flip_prob", gripper_flip_prob, 1.0)
+    if view_control is not None:
+        if not isinstance(view_control, observation.ViewControl):
+            raise ValueError(f"view_control must be an observation.ViewControl, got {type(view_control).__name__}")
+        if policy is None:
+            raise ValueError("view_control changes what the learner sees, but policy is None (pure expert)")
+        view_control.check_batch(b)
     if renderer is None and (policy is not None or record_images):
         raise ValueError("renderer=None renders nothing: only for the expert alone (policy None) with "
                          "record_images=False")
@@ -221,7 +229,8 @@ def rollout(env, renderer, camera_configs: Sequence[cameras.CameraConfig], objec
             label = np.asarray(_expert_label(state.ee_pos, state.cube_pos, state.target_pos, state.gripper,
                                              expert_cfg), np.float32)
             t3 = clock()
-            learner = None if act is None else _check_policy_output(act(params, obs), b)
+            seen = obs if view_control is None else view_control.apply(obs)
+            learner = None if act is None else _check_policy_output(act(params, seen), b)
             t4 = clock()
             executed = label if learner is None else np.where(coin[:, t, None], label, learner)
             if t < random_steps:

@@ -46,8 +46,10 @@ SMOKE = presets.baseline("smoke", eval_episodes=2, render_workers=1)
 
 
 def study_slice():
-    """A slice of the smoke study on the session's baseline: camera 1, N = 1, one seed, 2 closed-loop episodes."""
-    cfg = presets.study("smoke", train=SMOKE, episodes=(1,), seeds=1, zero_shot_episodes=2)
+    """A slice of the smoke study on the session's baseline: camera 1, N = 1, one seed, 2 closed-loop episodes, and
+    beside each the same 2 with the external images shuffled between them (the view control)."""
+    cfg = presets.study("smoke", train=SMOKE, episodes=(1,), seeds=1, zero_shot_episodes=2,
+                        controls=("external_0:shuffled",))
     return dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, eval_episodes=2))
 
 

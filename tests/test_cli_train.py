@@ -176,3 +176,55 @@ def test_a_run_records_the_xla_flags_it_trained_with(smoke_run):
     machine = json.loads((smoke_run / "config.json").read_text())["machine"]
     assert machine["xla_flags"] == os.environ.get("XLA_FLAGS", "") and "--xla_cpu_use_fusion_emitters" in machine[
         "xla_flags"]
+
+
+def test_evaluate_control_scores_the_same_episodes_with_one_view_replaced(smoke_run, tmp_path, capsys):
+    rc, out, _ = _run(capsys, "evaluate", "--checkpoint", str(smoke_run), "--episodes", "2", "--workers", "1",
+                      "--no-progress", "--control", "external:shuffled", "--control", "hand:blank", "--out",
+                      str(tmp_path / "e.json"))
+    assert rc == 0 and "external shuffled" in out and "hand blank" in out
+    r = json.loads((tmp_path / "e.json").read_text())["result"]
+    assert json.loads((tmp_path / "e.json").read_text())["evaluate"]["control"] == ["external_0:shuffled", "hand:blank"]
+    assert set(r["controls"]) == {"external_0_shuffled", "hand_blank"}
+    for c in r["controls"].values():
+        assert c["episodes"] == 2 and c["seed"] == r["closed_loop"]["seed"]
+        assert_wilson(c["success_rate"], *c["success_ci"], n=2)
+    rc, _, err = _run(capsys, "evaluate", "--checkpoint", str(smoke_run), "--control", "external")
+    assert rc == 2 and "must be CAMERA:MODE" in err
+    rc, _, err = _run(capsys, "evaluate", "--checkpoint", str(smoke_run), "--control", "hand:noise")
+    assert rc == 2 and "mode 'noise' must be one of shuffled, blank" in err
+    rc, _, err = _run(capsys, "evaluate", "--checkpoint", str(smoke_run), "--control", "hand:blank", "--episodes", "0")
+    assert rc == 2 and "--episodes is 0" in err
+    rc, _, err = _run(capsys, "evaluate", "--checkpoint", str(smoke_run), "--control", "hand:shuffled", "--episodes",
+                      "5")  # the smoke run's rollout batches of 4 leave one episode alone
+    assert rc == 1 and "leave a batch of one episode" in err
+
+
+def test_a_single_camera_policy_trains_scores_and_loads_and_refuses_adaptation(tmp_path, capsys):
+    """`--views hand`: the smoke recipe reading the hand camera only, end to end through the command line."""
+    run = tmp_path / "hand"
+    rc, _, err = _run(capsys, "train-baseline", *SMOKE_RUN_FLAGS, "--views", "hand", "--rounds", "1", "--out",
+                      str(run))
+    assert rc == 0, err
+    assert json.loads((run / "config.json").read_text())["train"]["policy"]["cameras"] == [["hand", "hand"]]
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["closed_loop_episodes"] == 2 and summary["action_accuracy"] is not None
+    from mjx_visuomotor.app import baseline
+
+    base = baseline.load(run)
+    assert list(base.params["encoders"]) == ["hand"] and [k for k, _ in base.policy.cameras] == ["hand"]
+    rc, out, _ = _run(capsys, "evaluate", "--checkpoint", str(run), "--episodes", "2", "--camera", "90,30,0.9,50",
+                      "--control", "hand:shuffled", "--no-progress", "--workers", "1", "--json")
+    assert rc == 0 and json.loads(out)["controls"]["hand_shuffled"]["episodes"] == 2
+    rc, _, err = _run(capsys, "evaluate", "--checkpoint", str(run), "--control", "external_0:shuffled")
+    assert rc == 1 and "does not read 'external_0'" in err
+    rc, _, err = _run(capsys, "adapt", "--baseline", str(run), "--camera", "90,30,0.9,50", "--arm", "finetune",
+                      "--episodes", "1", "--out", str(tmp_path / "a"))
+    assert rc == 1 and "no 'external' encoder to adapt: it reads only ['hand']" in err
+    assert not (tmp_path / "a").exists()
+    rc, _, err = _run(capsys, "meta-train", "--baseline", str(run), "--preset", "smoke", "--out", str(tmp_path / "m"))
+    assert rc == 1 and "no 'external' encoder to adapt" in err
+    rc, _, err = _run(capsys, "train-baseline", "--preset", "smoke", "--views", "hand", "--randomize-camera")
+    assert rc == 2 and "--views hand reads only the hand camera" in err
+    _, default, _ = commands.train_baseline_config(flags.TrainBaselineFlags(preset="quick", views="external"))
+    assert str(default) == "runs/quick-external"

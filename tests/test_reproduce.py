@@ -19,12 +19,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import assert_wilson, study_slice
+from conftest import SMOKE, assert_wilson, study_slice
 
 from mjx_visuomotor import cli, presets, seeding
 from mjx_visuomotor.app import baseline, runs
 from mjx_visuomotor.app.study import report, reproduce
-from mjx_visuomotor.learn import dagger
+from mjx_visuomotor.learn import dagger, policy
 from mjx_visuomotor.sim import objects
 
 
@@ -279,9 +279,14 @@ def test_study_outputs_are_read_from_its_cells(study_run):
     for v in videos:  # episode 0 of 2: "placed" only where the cell's success counts it (0.0 rules it out)
         cam, arm = int(v.split("-")[0][3:]), v.split("-")[1]
         assert v.endswith("_failed.mp4") or success[(cam, arm)] > 0, v
+    # beside every closed loop, the view control on the same 2 episodes: its rate and Wilson interval
+    for r in rows:
+        assert_wilson(r["external_0_shuffled_success"], r["external_0_shuffled_lo"], r["external_0_shuffled_hi"], n=2)
     csv = (study_run / "results.csv").read_text().splitlines()
-    assert csv[0] == ",".join(report.RESULT_FIELDS) and len(csv) == 1 + 6 + 3
+    assert csv[0] == ",".join(report.RESULT_FIELDS + ["external_0_shuffled_success", "external_0_shuffled_lo",
+                                                      "external_0_shuffled_hi"]) and len(csv) == 1 + 6 + 3
     text = (study_run / "report.md").read_text()
+    assert "## What each policy looks at (view controls)" in text and "| closed loop | external shuffled |" in text
     assert "Episodes needed to reach the baseline level" in text and "Cells finished: 3 of 3" in text
     assert (study_run / "figure2.png").stat().st_size > 10_000 and not (study_run / "work").exists()
 
@@ -291,7 +296,8 @@ def test_a_sampled_study_end_to_end_writes_one_row_per_camera_arm_n_steps_seed(s
     inside): one unseen camera, N = 1, one seed, one closed-loop episode a cell; zero shot at the baseline camera
     and the unseen one only (`study_run` covers the six canonical ones)."""
     cfg = reproduce.at_sampled_cameras(study_slice(), arms=reproduce.ARMS, randomized=True, test_cameras=1,
-                                       zero_shot_episodes=1, zero_shot_canonical=(0,), scratch_episodes=(1, 2))
+                                       zero_shot_episodes=1, zero_shot_canonical=(0,), scratch_episodes=(1, 2),
+                                       controls=("hand:blank",))  # one episode a cell: nothing to shuffle with
     cfg = dataclasses.replace(cfg, meta=dataclasses.replace(cfg.meta, meta=dataclasses.replace(
         cfg.meta.meta, meta_steps=2, eval_every=2)), adapt=dataclasses.replace(cfg.adapt, eval_episodes=1))
     out = reproduce.reproduce(cfg, tmp_path / "s", baseline=smoke_run, progress=False, log=None)
@@ -306,7 +312,9 @@ def test_a_sampled_study_end_to_end_writes_one_row_per_camera_arm_n_steps_seed(s
     want |= {(100, a, 1, s, 0) for a in ("finetune", "randomized_finetune") for s in (*snaps, cfg.adapt.steps)}
     assert set(keys) == want
     csv = (tmp_path / "s" / "results.csv").read_text().splitlines()
-    assert csv[0] == ",".join(report.RESULT_FIELDS + report.SAMPLED_FIELDS) and len(csv) == 1 + len(keys)
+    assert csv[0] == ",".join(report.RESULT_FIELDS + ["hand_blank_success", "hand_blank_lo", "hand_blank_hi"]
+                              + report.SAMPLED_FIELDS) and len(csv) == 1 + len(keys)
+    assert all(r["hand_blank_success"] is not None for r in rows)  # snapshots too: each is a policy scored
     by = {r["arm"]: r for r in rows if r["episodes"] == 1 and not r.get("snapshot")}
     assert by["maml"]["rule"] == "inner" and by["maml"]["steps"] == cfg.meta.meta.inner_steps
     assert by["finetune_k"]["rule"] == "inner" and by["finetune"]["steps"] == cfg.adapt.steps
@@ -328,6 +336,7 @@ def test_a_sampled_study_end_to_end_writes_one_row_per_camera_arm_n_steps_seed(s
     assert json.loads((dest / "config.json").read_text())["reproduce"]["baseline"].startswith("<outside>/")
     block = results_doc.study_headline(tmp_path / "results")
     table = [x for line in block for x in line.split("\n") if x.startswith("| ")]
+    assert "| closed loop | hand blank (mean) |" in table[0]
     assert table and all(x in text for x in table) and len(table) == 1 + len(
         {(r["arm"], r["episodes"], r.get("steps")) for r in rows if r["camera"] == 100})
     assert "commit " in block[0] and results_doc.sampled_block(tmp_path / "results").count("| ") > 0
@@ -495,3 +504,18 @@ def test_the_cpu_study_preset_is_the_config_its_committed_results_were_measured_
     cfg = presets.study("cpu")
     assert runs.config_diff(saved, json.loads(json.dumps(cfg.to_dict()))) == []
     assert cfg.train.lr_schedule == "constant" and presets.baseline("cpu").lr_schedule == "cosine"
+
+
+def test_a_study_refuses_view_controls_it_cannot_score_before_any_work():
+    with pytest.raises(ValueError, match="StudyConfig.controls.*must be CAMERA:MODE"):
+        presets.study("smoke", controls=("external_0",))
+    with pytest.raises(ValueError, match="names one control twice"):
+        presets.study("smoke", controls=("external:blank", "external_0:blank"))
+    hand = dataclasses.replace(SMOKE, policy=policy.with_views(SMOKE.policy, ("hand",)))
+    with pytest.raises(ValueError, match="does not read 'external_0'"):
+        presets.study("smoke", train=hand, controls=("external_0:shuffled",))
+    with pytest.raises(ValueError, match="leave a batch of one episode"):
+        presets.study("smoke", controls=("hand:shuffled",), zero_shot_episodes=5)  # rollout batches of 4
+    cfg = presets.study("smoke", controls=["external:shuffled"])
+    assert cfg.controls == ("external_0:shuffled",) and cfg.control_names == ("external_0_shuffled",)
+    assert reproduce.config_from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg

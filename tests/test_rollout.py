@@ -253,3 +253,51 @@ def test_expert_labels_use_the_envs_cube_size():
     assert rollout.expert_config_for(c_env_default := types.SimpleNamespace(
         cfg=types.SimpleNamespace(scene=scene.SceneConfig()))) == expert.ExpertConfig()
     del c_env_default
+
+
+def brightness_policy(params, obs):
+    """Reports what it saw: xyz = (mean external pixel, mean hand pixel, 0) / 255, gripper 0."""
+    m = [obs["images"][c].astype(jnp.float32).mean((1, 2, 3)) / 255 for c in ("external_0", "hand")]
+    return jnp.stack([m[0], m[1], 0 * m[0], 0 * m[0]], 1)
+
+
+def _seen_and_recorded(c_env, renderer, control):
+    res = rollout.rollout(c_env, renderer, CAMS, OC, policy=brightness_policy, params={}, n_steps=2,
+                          view_control=control)
+    rec = {c: res.images[c].astype(np.float32).mean((2, 3, 4)) / 255 for c in ("external_0", "hand")}  # (B, T)
+    return res.learner_actions, rec
+
+
+def test_a_view_control_changes_what_the_learner_sees_and_nothing_else(c_env, renderer):
+    """Shuffled: episode b is shown episode b-1's image of the same step (the batch rolled by one); blank: black.
+    The recorded images, the expert's labels and the other camera stay the true ones."""
+    plain, rec = _seen_and_recorded(c_env, renderer, None)
+    np.testing.assert_allclose(plain[..., 0], rec["external_0"], atol=1e-5)
+    np.testing.assert_allclose(plain[..., 1], rec["hand"], atol=1e-5)
+    assert len(set(np.round(rec["external_0"][:, 0], 4))) == 3  # three episodes, three different pictures
+    shuffled, rec_s = _seen_and_recorded(c_env, renderer, observation.ViewControl("external_0", "shuffled"))
+    np.testing.assert_allclose(shuffled[..., 0], np.roll(rec_s["external_0"], 1, axis=0), atol=1e-5)
+    np.testing.assert_allclose(shuffled[..., 1], rec_s["hand"], atol=1e-5)
+    np.testing.assert_allclose(rec_s["external_0"][:, 0], rec["external_0"][:, 0], atol=1e-6)  # recorded: the truth
+    blank, rec_b = _seen_and_recorded(c_env, renderer, observation.ViewControl("hand", "blank"))
+    assert not blank[..., 1].any() and rec_b["hand"].min() > 0
+    np.testing.assert_allclose(blank[..., 0], rec_b["external_0"], atol=1e-5)
+
+
+def test_view_controls_refuse_what_they_cannot_do(c_env, renderer):
+    with pytest.raises(ValueError, match="'top' must be 'hand' or 'external_<k>'"):
+        observation.ViewControl("top")
+    with pytest.raises(ValueError, match="mode 'noise' must be one of shuffled, blank"):
+        observation.ViewControl("hand", "noise")
+    with pytest.raises(ValueError, match="must be CAMERA:MODE"):
+        observation.ViewControl.parse("external_0")
+    assert observation.ViewControl.parse("external:blank") == observation.ViewControl("external_0", "blank")
+    assert observation.ViewControl.parse("hand:shuffled").name == "hand_shuffled"
+    shuffle = observation.ViewControl("external_0")
+    with pytest.raises(ValueError, match="at least 2 episodes in a batch"):
+        rollout.rollout(c_env, renderer, CAMS, OC[:1], policy=brightness_policy, params={}, n_steps=1,
+                        view_control=shuffle)
+    with pytest.raises(ValueError, match="policy is None"):
+        rollout.rollout(c_env, renderer, CAMS, OC, n_steps=1, view_control=shuffle)
+    with pytest.raises(ValueError, match="no 'external_1' images"):
+        observation.ViewControl("external_1").apply({"images": {"hand": np.zeros((2, 4, 4, 3), np.uint8)}})

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import wilson_reference
 
-from mjx_visuomotor import cameras, collect, render, rollout
+from mjx_visuomotor import cameras, collect, observation, render, rollout
 from mjx_visuomotor.data import schema
 from mjx_visuomotor.learn import nets, policy, scoring
 from mjx_visuomotor.sim import objects
@@ -160,8 +160,8 @@ def test_action_accuracy_refuses_bad_input(heldout, params, tmp_path):
     with pytest.raises(ValueError, match="params must be"):
         scoring.action_accuracy({"head": {}}, CFG, heldout)
     hand_only = policy.PolicyConfig(encoder=CFG.encoder, hidden=(16,), cameras={"hand": "hand"})
-    with pytest.raises(ValueError, match="does not read"):
-        scoring.camera_selection(hand_only, cameras.BASELINE)
+    # A hand-only policy does not look at the external view: the camera it is scored at changes nothing it reads.
+    assert scoring.camera_selection(hand_only, cameras.BASELINE) == {"hand": "hand"}
     assert scoring.camera_selection(hand_only) == {"hand": "hand"}
 
 
@@ -307,3 +307,39 @@ def test_score_checks_every_argument_before_any_work(heldout, params, monkeypatc
         scoring.score(params, CFG, cameras.BASELINE, heldout=heldout.parent / "nope.hdf5")
     with pytest.raises(ValueError, match="accuracy_batch=0"):
         scoring.score(params, CFG, cameras.BASELINE, heldout=heldout, accuracy_batch=0)
+
+
+def test_score_runs_each_view_control_on_the_same_episodes(c_env, params):
+    """A control is one more closed loop of the same configurations; its row fields sit beside the plain one's."""
+    oc = objects.sample_object_configs(4, 3)
+    res = scoring.score(params, CFG, cameras.BASELINE, object_configs=oc, image_size=SIZE, env=c_env,
+                        render_workers=1, rollout_batch=3, controls=("external_0:shuffled", "hand:blank"))
+    assert set(res.controls) == {"external_0_shuffled", "hand_blank"}
+    ref = scoring.closed_loop_success(params, CFG, cameras.BASELINE, oc, image_size=SIZE, env=c_env, batch_size=3,
+                                      render_workers=1, view_control=observation.ViewControl("hand", "blank"))
+    got = res.controls["hand_blank"]
+    assert got["view_control"] == "hand_blank" and res.closed_loop["view_control"] is None
+    assert _drop_seconds(got) == _drop_seconds(ref)
+    row = res.to_row()
+    assert list(row)[:len(scoring.ROW_FIELDS)] == list(scoring.ROW_FIELDS)
+    assert (row["hand_blank_success"], row["hand_blank_lo"], row["hand_blank_hi"]) == (
+        got["success_rate"], *got["success_ci"])
+    assert json.loads(json.dumps(res.to_dict()))["controls"]["external_0_shuffled"]["episodes"] == 3
+
+
+def test_view_controls_are_checked_before_any_work(params, monkeypatch):
+    def boom(*a, **k):
+        raise AssertionError("work started before the controls were checked")
+
+    monkeypatch.setattr(scoring, "closed_loop_success", boom)
+    hand_only = policy.PolicyConfig(encoder=CFG.encoder, hidden=(16,), cameras={"hand": "hand"})
+    with pytest.raises(ValueError, match="does not read 'external_0'.*measures nothing"):
+        scoring.score(params, hand_only, cameras.BASELINE, object_configs=4, controls=["external_0:shuffled"])
+    with pytest.raises(ValueError, match="5 episodes in rollout batches of 2 leave a batch of one"):
+        scoring.score(params, CFG, cameras.BASELINE, object_configs=5, rollout_batch=2,
+                      controls=["external_0:shuffled"])
+    with pytest.raises(ValueError, match="name one control twice"):
+        scoring.score(params, CFG, cameras.BASELINE, object_configs=4, controls=["hand:blank", "hand:blank"])
+    with pytest.raises(ValueError, match="object_configs is None"):
+        scoring.score(params, CFG, cameras.BASELINE, controls=["hand:blank"])
+    scoring.check_control(CFG, "external_0:blank", 5, 2)  # blanking needs no second episode

@@ -83,19 +83,25 @@ def adaptation_data(base: BaselineRun, camera: cameras.CameraConfig, cfg: adaptm
 def adapt(base: BaselineRun, camera: cameras.CameraConfig, cfg: adaptm.AdaptConfig, *, arm: str,
           meta_params: Any = None, out_dir: str | None = None, heldout: pathlib.Path | None = None,
           data_path: pathlib.Path | None = None, progress: bool = False,
-          log: Callable[[str], None] | None = None, videos=None) -> dict:
+          log: Callable[[str], None] | None = None, videos=None, controls=()) -> dict:
     """Run one arm at `camera` (see the module docstring); meta_params: the meta run's {"theta", "lrs"} (arm "maml",
     and rule "inner" with any arm); heldout: the baseline's held-out episodes already rendered at `camera`
     (`BaselineRun.heldout_at`), so that a study scoring many cells at one camera renders them once (default:
     rendered here); data_path: where the new episodes are (or go): a complete file there is reused, so that arms
     of one (camera, seed, N) share their episodes (data_s is then 0). Writes out_dir/{data/adapt.hdf5,
     checkpoint/, summary.json} when given; videos: an `on_rollout` callback (`video.EpisodeVideos`) that sees the
-    adapted system's closed-loop episodes. Returns the result: both metrics (and per snapshot), the time split."""
+    adapted system's closed-loop episodes; controls: view controls scored on the same closed-loop episodes (each
+    snapshot too). Returns the result: both metrics (and per snapshot), the time split."""
     say = log or (lambda _: None)
     _check(arm, meta_params, cfg, camera)
+    if arm != "none":
+        try:
+            meta.external_key(base.policy)
+        except ValueError as e:
+            raise ValueError(f"arm {arm!r} at {base.checkpoint}: {e}") from None
     out = pathlib.Path(out_dir) if out_dir is not None else None
     t_all = time.perf_counter()
-    theta, frozen = meta.split_encoder(base.params)
+    theta, frozen = meta.split_encoder(base.params) if arm != "none" else (None, None)
     timing: dict[str, Any] = {}
     fit_info: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix="mjxv-adapt-") as tmpdir:
@@ -108,16 +114,17 @@ def adapt(base: BaselineRun, camera: cameras.CameraConfig, cfg: adaptm.AdaptConf
             theta, fit_info = _fit(base, camera, cfg, arm, start, frozen, data_path, timing, progress, say)
         reused = timing.pop("data_reused", False)
         timing["adaptation_s"] = sum(timing.values())
-        params = meta.join_encoder(theta, frozen)
+        params = meta.join_encoder(theta, frozen) if arm != "none" else base.params
         t0 = time.perf_counter()
         say(f"{arm}: evaluating at the new camera")
         if heldout is None:
             heldout = base.heldout_at(camera, tmp / "heldout.hdf5", cfg.render_workers, progress=progress)
         score = base.score(params, camera, heldout=heldout, episodes=cfg.eval_episodes, tolerance=cfg.tolerance,
-                           render_workers=cfg.render_workers, progress=progress, on_rollout=videos)
+                           render_workers=cfg.render_workers, progress=progress, on_rollout=videos,
+                           controls=controls)
         snapshots = [{"steps": k, **_metrics(base.score(meta.join_encoder(t, frozen), camera, heldout=heldout,
                                                         episodes=cfg.eval_episodes, tolerance=cfg.tolerance,
-                                                        render_workers=cfg.render_workers))}
+                                                        render_workers=cfg.render_workers, controls=controls))}
                      for k, t in fit_info.get("snapshots", {}).items()]
         timing["eval_s"] = time.perf_counter() - t0
     result = {"arm": arm, "camera": camera.to_dict(), "episodes": cfg.episodes if arm != "none" else 0,
@@ -136,7 +143,7 @@ def adapt(base: BaselineRun, camera: cameras.CameraConfig, cfg: adaptm.AdaptConf
 
 def scratch(base: BaselineRun, camera: cameras.CameraConfig, episodes: int, seed: int, run_dir: pathlib.Path, *,
             eval_episodes: int, heldout: pathlib.Path | None = None, render_workers: int | str = "auto",
-            rounds: int = 2, epochs: int | None = None, train=None, resume: bool = False) -> dict:
+            rounds: int = 2, epochs: int | None = None, train=None, resume: bool = False, controls=()) -> dict:
     """The scratch arm at `camera`: BC + DAgger from nothing (`scratch_config` of `train`, default the baseline's)
     in run_dir (resumed with `resume`), scored like every other arm, by the baseline run (`BaselineRun.score`: its
     closed-loop configurations, its held-out episodes re-rendered at `camera`; heldout: already rendered there).
@@ -154,7 +161,7 @@ def scratch(base: BaselineRun, camera: cameras.CameraConfig, episodes: int, seed
         if heldout is None:
             heldout = base.heldout_at(camera, pathlib.Path(tmp) / "heldout.hdf5", render_workers)
         score = base.score(trained.params, camera, heldout=heldout, episodes=eval_episodes, policy=trained.policy,
-                           render_workers=render_workers)
+                           render_workers=render_workers, controls=controls)
     t2 = time.perf_counter()
     return {"arm": "scratch", "camera": camera.to_dict(), "episodes": episodes, "rounds": tcfg.rounds,
             **_metrics(score), "final_loss": summary["history"][-1]["train_loss"], "fit_s": round(t1 - t0, 3),
@@ -236,7 +243,9 @@ def _metrics(score) -> dict:
             "closed_loop_ci95": None if cl is None else list(cl["success_ci"]),
             "closed_loop_episodes": None if cl is None else cl["episodes"],
             "on_policy_accuracy": None if cl is None else cl["on_policy"]["accuracy"],
-            "on_policy_ci95": None if cl is None else list(cl["on_policy"]["accuracy_ci"])}
+            "on_policy_ci95": None if cl is None else list(cl["on_policy"]["accuracy_ci"]),
+            "controls": {name: {"success": c["success_rate"], "ci95": list(c["success_ci"])}
+                         for name, c in score.controls.items()}}
 
 
 def _save(base: BaselineRun, params, result: dict, fit_info: dict, out: pathlib.Path) -> None:

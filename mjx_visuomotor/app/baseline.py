@@ -230,12 +230,13 @@ class BaselineRun:
 
     def score(self, params, camera: cameras.CameraConfig, *, heldout: pathlib.Path | None = None,
               episodes: int = 0, seed: int | None = None, policy=None, tolerance: float | None = None,
-              render_workers: int | str = "auto", progress: bool = False, on_rollout=None):
+              render_workers: int | str = "auto", progress: bool = False, on_rollout=None, controls=()):
         """Both metrics of `params` (a policy of this run's kind; `policy`: its config, default this run's) at
         `camera`: action accuracy on `heldout` (None: skip), closed loop on `episodes` configurations of `seed`
         (default the run's evaluation seed; 0 episodes: skip), in the run's own batch sizes, so every stage
         that scores a policy of this run agrees with training (tolerance: default the run's); on_rollout: called
-        with every closed-loop batch, images recorded (`video.EpisodeVideos`). A `scoring.Score`."""
+        with every closed-loop batch, images recorded (`video.EpisodeVideos`); controls: view controls run on the
+        same closed-loop episodes (`scoring.score`). A `scoring.Score`."""
         from mjx_visuomotor.learn import scoring
         from mjx_visuomotor.sim import env as envm
 
@@ -248,7 +249,7 @@ class BaselineRun:
             return scoring.score(params, pcfg, camera, heldout=heldout, object_configs=episodes or None, seed=seed,
                                  env=env, accuracy_batch=self.accuracy_batch, rollout_batch=self.rollout_batch,
                                  image_size=self.image_size, tolerance=tolerance, render_workers=render_workers,
-                                 progress=progress, on_rollout=on_rollout)
+                                 progress=progress, on_rollout=on_rollout, controls=controls)
         finally:
             if env is not None and hasattr(env, "close"):
                 env.close()

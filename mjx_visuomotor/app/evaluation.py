@@ -25,19 +25,25 @@ COLLECTED_HELDOUT_EPISODES = 10  # expert episodes collected at the camera when 
 def evaluate(base: BaselineRun, camera: cameras.CameraConfig, *, episodes: int = 100, seed: int | None = None,
              heldout: pathlib.Path | None = None, tolerance: float = 0.02, render_workers: int | str = "auto",
              progress: bool = False, log: Callable[[str], None] | None = None, video: pathlib.Path | None = None,
-             video_episodes: int = 10) -> dict:
+             video_episodes: int = 10, controls=()) -> dict:
     """{"checkpoint", "round", "camera", "seed", "action_accuracy", "closed_loop"} of `base`'s policy at `camera`:
     closed loop on `episodes` configurations of `seed` (default the run's evaluation seed; 0: skip), action
     accuracy on `heldout` (default the run's held-out episodes) seen from `camera`. video: a folder the first
     `video_episodes` closed-loop episodes are written to as MP4s (and preview.gif); the result then lists them
-    under "videos"."""
+    under "videos"; controls: view controls ("external_0:shuffled", ...) run on the same closed-loop episodes, under
+    "controls" (the policy's cameras and the batches are checked before any work)."""
     from mjx_visuomotor import collect
     from mjx_visuomotor.figures import video as videom
     from mjx_visuomotor.learn import checkpoint
     from mjx_visuomotor.sim import objects
 
+    from mjx_visuomotor.learn import scoring
+
     say = log or (lambda _: None)
     seed = base.eval_seed if seed is None else seed
+    controls = tuple(scoring.check_control(base.policy, c, episodes or None, base.rollout_batch) for c in controls)
+    if controls and not episodes:
+        raise ValueError(f"view controls {[c.name for c in controls]} are closed loops, but episodes is 0")
     given = heldout if heldout is not None else base.heldout
     with tempfile.TemporaryDirectory(prefix="mjxv-evaluate-") as tmp:
         path = pathlib.Path(tmp) / "heldout.hdf5"
@@ -55,7 +61,8 @@ def evaluate(base: BaselineRun, camera: cameras.CameraConfig, *, episodes: int =
             src = path
         videos = None if video is None else videom.EpisodeVideos(video, video_episodes)
         result = base.score(base.params, camera, heldout=src, episodes=episodes, seed=seed, tolerance=tolerance,
-                            render_workers=render_workers, progress=progress, on_rollout=videos).to_dict()
+                            render_workers=render_workers, progress=progress, on_rollout=videos,
+                            controls=controls).to_dict()
     if videos is not None:
         result["videos"] = [str(p) for p in videos.paths]
         say(f"wrote {sum(p.suffix == '.mp4' for p in videos.paths)} episode videos and preview.gif to {video}")

@@ -376,7 +376,10 @@ def _model(base: baselinem.BaselineRun):
 def load_baseline(path) -> baselinem.BaselineRun:
     """The frozen baseline of camera adaptation: `baseline.load`, checked to have an external encoder to adapt."""
     base = baselinem.load(path)
-    meta.external_key(base.policy)
+    try:
+        meta.external_key(base.policy)
+    except ValueError as e:
+        raise ValueError(f"{base.checkpoint}: {e}") from None
     return base
 
 

@@ -212,9 +212,15 @@ def train_baseline_config(f: flags.TrainBaselineFlags):
         overrides["policy"] = dataclasses.replace(
             base, encoder=dataclasses.replace(base.encoder, head=f.head),
             encoder_overrides=tuple((n, dataclasses.replace(c, head=f.head)) for n, c in base.encoder_overrides))
+    if f.views is not None:
+        from mjx_visuomotor.learn import policy
+
+        base = overrides.get("policy") or (saved or presets.baseline(preset)).policy
+        overrides["policy"] = _typed(f"--views {f.views}", lambda: policy.with_views(base, f.views.split(",")))
     cfg = _typed(f"--preset {preset} with {overrides}", lambda: presets.baseline(preset, **overrides)
                  if saved is None else dataclasses.replace(saved, **overrides))
-    out = f.out or (pathlib.Path("runs") / (preset + ("-bc" if f.bc else "") + (f"-{f.head}" if f.head else "")
+    only = f"-{f.views}" if f.views in ("hand", "external") else ""
+    out = f.out or (pathlib.Path("runs") / (preset + ("-bc" if f.bc else "") + (f"-{f.head}" if f.head else "") + only
                                             + ("-randomized" if f.randomize_camera else "")
                                             + (f"-seed{f.seed}" if f.seed else ""))
                     if saved is None else pathlib.Path("runs") / f"{name}-rerun")
@@ -260,7 +266,7 @@ def evaluate(f: flags.EvaluateFlags, s: Session) -> str:
         datasets.output_folder(f.video / "probe")  # can we write videos there? (exit 1 before any work)
     result = evaluation.evaluate(base, camera or base.camera, episodes=f.episodes, seed=f.seed, heldout=f.heldout,
                                  tolerance=f.tolerance, render_workers=f.workers, progress=not f.no_progress,
-                                 log=s.log, video=f.video, video_episodes=f.video_episodes)
+                                 log=s.log, video=f.video, video_episodes=f.video_episodes, controls=f.control or ())
     _write_report("evaluate", f, result, s)
     return _json(result) if f.json else "\n".join(text.evaluate_lines(result, f.tolerance))
 
@@ -339,7 +345,7 @@ def reproduce(f: flags.ReproduceFlags, s: Session) -> str:
     out = f.resume if isinstance(f.resume, pathlib.Path) else f.out
     overrides = _given(f, ("heldout_cameras", "episodes", "scratch_episodes", "seeds", "cameras", "test_cameras",
                            "outside_cameras", "maml_rule", "steps_grid", "steps_episodes"))
-    overrides.update({"randomized": True} if f.randomized else {},
+    overrides.update({"randomized": True} if f.randomized else {}, **({"controls": f.control} if f.control else {}),
                      **({"arms": tuple(a.strip() for a in f.arms.split(","))} if f.arms is not None else {}))
     if f.resume is not None and f.config is None and f.preset is None and out is not None \
             and (out / "config.json").is_file():

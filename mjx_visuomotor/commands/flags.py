@@ -80,6 +80,17 @@ def adapt_camera(text: str) -> int | CameraArg:
     return camera_arg(text)
 
 
+def view_control(text: str) -> str:
+    """A --control value, CAMERA:MODE (`observation.ViewControl.parse`), checked here and kept as its text."""
+    from mjx_visuomotor import observation
+
+    try:
+        control = observation.ViewControl.parse(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return f"{control.camera}:{control.mode}"
+
+
 def workers(text: str) -> int | str:
     """argparse type of --workers: 'auto' or an int (range checked by the command)."""
     if text == "auto":
@@ -558,6 +569,9 @@ class TrainBaselineFlags:
                                    f"--config's)", RUN_SEED_MAX)
     head: str | None = flag(None, "encoder feature head for both cameras: avgpool (the paper's) or spatial_softmax "
                                   "(default: the preset's)", choices=("avgpool", "spatial_softmax"))
+    views: str | None = flag(None, "the cameras the policy reads: hand, external, or hand,external (the same recipe "
+                                   "with one camera: the single-camera controls) (default: the preset's, both)",
+                             choices=("hand", "external", "hand,external"))
     rounds: int | None = flag(None, "training rounds, round 0 (BC) included (default: the preset's)", lo=1)
     epochs: int | None = flag(None, "epochs per round (default: the preset's)", lo=1)
     demos: int | None = flag(None, "expert episodes of round 0 (default: the preset's)", lo=1)
@@ -575,6 +589,9 @@ class TrainBaselineFlags:
     def check(self):
         _resume_or_overwrite(self)
         _preset_or_config(self)
+        if self.randomize_camera and self.views == "hand":
+            raise FlagError("--randomize-camera varies the external camera, but --views hand reads only the hand "
+                            "camera")
 
 
 @_flags
@@ -595,6 +612,10 @@ class EvaluateFlags:
     seed: int | None = _seed(None, "seed of the closed-loop object configurations (default: the run's evaluation "
                                    "seed)")
     tolerance: float = flag(0.02, "action accuracy: xyz tolerance, m", above=0.0)
+    control: tuple[str, ...] | None = flag(None, "also run the closed loop with one camera's images taken from another "
+                                                 "episode of the batch (CAMERA:shuffled) or black (CAMERA:blank), "
+                                                 "CAMERA hand or external_0: what the policy looks at; repeatable "
+                                                 "(default: none)", parse=view_control, metavar="CAMERA:MODE")
     workers: int | str = _workers()
     json: bool = _json()
     no_progress: bool = _no_progress()
@@ -614,6 +635,10 @@ class EvaluateFlags:
             raise FlagError("give --checkpoint RUN|CHECKPOINT (or --config with an earlier evaluate --out report)")
         if self.camera and len(self.camera) > 1:
             raise FlagError("evaluate takes one external camera: give --camera once")
+        if self.control and self.episodes == 0:
+            raise FlagError(f"--control {self.control[0]} runs closed loops, but --episodes is 0")
+        if self.control and len(set(self.control)) != len(self.control):
+            raise FlagError(f"--control {' '.join(self.control)}: a control is given twice")
         _report_out(self)
         if self.video is not None:
             if self.episodes == 0:
@@ -776,6 +801,10 @@ class ReproduceFlags:
                                               parse=int_list, metavar="K[,K...]", append=False)
     steps_episodes: int | None = flag(None, "the N of --steps-grid (default: the smallest N)", lo=1)
     eval_episodes: int | None = flag(None, "closed-loop episodes per cell (default: the preset's)", lo=1)
+    control: tuple[str, ...] | None = flag(None, "view controls scored beside every cell's closed loop, on the same "
+                                                 "episodes: CAMERA:shuffled (another episode's images) or CAMERA:blank, "
+                                                 "CAMERA hand or external_0; repeatable (default: the preset's)",
+                                           parse=view_control, metavar="CAMERA:MODE")
     workers: int | str = _workers()
     no_progress: bool = flag(False, "no progress bar", rerun=False)
     json: bool = flag(False, "print the result as JSON instead of the table of what the study found", rerun=False)

@@ -8,6 +8,7 @@ import pathlib
 from mjx_visuomotor.commands import flags
 from mjx_visuomotor.commands.datasets import is_external, plural
 from mjx_visuomotor.data.schema import external_index
+from mjx_visuomotor.observation import control_label
 
 _CAMERA_FIELDS = (("az", "azimuth"), ("el", "elevation"), ("dist", "distance"), ("fovy", "fovy"), ("roll", "roll"),
                   ("target", "target"))
@@ -87,6 +88,10 @@ def evaluate_lines(r: dict, tolerance: float) -> list[str]:
         lo, hi = op["accuracy_ci"]
         lines.append(f"on-policy acc.    {op['accuracy']:.3f} [{lo:.3f}, {hi:.3f}]  ({op['correct']}/{op['n']} steps the "
                      f"policy visited, scored against the expert's labels there)")
+        for name, c in r.get("controls", {}).items():
+            lo, hi = c["success_ci"]
+            lines.append(f"  {control_label(name):<18}{c['success_rate']:.3f} [{lo:.3f}, {hi:.3f}]  ({c['successes']}/"
+                         f"{c['episodes']} episodes, same configurations)")
     if r.get("videos"):
         mp4 = [v for v in r["videos"] if v.endswith(".mp4")]
         lines.append(f"videos            {len(mp4)} MP4s in {pathlib.Path(mp4[0]).parent}")

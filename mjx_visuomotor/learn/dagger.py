@@ -181,6 +181,9 @@ class TrainConfig:
         if any(k not in CAMERA_KEYS for k in names):
             raise ValueError(f"TrainConfig: the policy reads cameras {names}; training records 'hand' and "
                                  f"'external_0' (the one external camera)")
+        if self.camera_distribution is not None and CAMERA_KEYS["external_0"] not in names:
+            raise ValueError(f"TrainConfig: camera randomisation varies the external camera, but the policy reads only "
+                             f"{names}")
 
     @property
     def total_steps(self) -> int:
@@ -441,7 +444,9 @@ def fit_round(cfg: TrainConfig, train_step, params, opt_state, files, r: int, k_
     """`cfg.epochs` epochs over the aggregate: returns (params, opt_state, row fields)."""
     import jax
 
-    loader = data.DemoLoader(files, cameras=CAMERA_KEYS, batch_size=cfg.batch_size, seed=cfg.seed,
+    read = {k for k, _ in cfg.policy.cameras}  # load only the views the policy reads (a hand-only one: no external)
+    loader = data.DemoLoader(files, cameras={k: v for k, v in CAMERA_KEYS.items() if k in read},
+                             batch_size=cfg.batch_size, seed=cfg.seed,
                              drop_last=True, resolution=cfg.image_size)
     bar = progressm.bar(cfg.epochs * len(loader), f"round {r} train", enabled=progress, leave=False)
     compile_s, last_metrics, t_warm, n_warm = 0.0, [], None, 0

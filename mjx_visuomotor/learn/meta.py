@@ -331,7 +331,10 @@ def external_key(cfg: policym.PolicyConfig) -> str:
     """The observation key the adapted encoder reads (observation.external_name(0) in every preset)."""
     keys = dict((n, k) for k, n in cfg.cameras)
     if ADAPTED not in keys:
-        raise ValueError(f"the policy has no {ADAPTED!r} encoder to adapt (encoders: {list(cfg.encoder_names)})")
+        raise ValueError(f"the policy has no {ADAPTED!r} encoder to adapt: it reads only "
+                         f"{[k for k, _ in cfg.cameras]} (encoders {list(cfg.encoder_names)}), so a moved external "
+                         f"camera changes nothing it sees; camera adaptation needs a policy that reads "
+                         f"{observation.external_name(0)!r}")
     if keys[ADAPTED] != observation.external_name(0):
         raise ValueError(f"the {ADAPTED!r} encoder reads {keys[ADAPTED]!r}; camera adaptation expects "
                          f"{observation.external_name(0)!r}")

@@ -149,6 +149,29 @@ class Head(nn.Module):
         return nn.Dense(4, name="out")(x)
 
 
+VIEWS = {"hand": observation.HAND, "external": observation.external_name(0)}  # view name -> observation key
+
+
+def views(cfg: PolicyConfig) -> tuple[str, ...]:
+    """The views a policy reads, by name ("hand", "external"; another key as itself), in its feature order."""
+    names = {k: v for v, k in VIEWS.items()}
+    return tuple(names.get(k, k) for k, _ in cfg.cameras)
+
+
+def with_views(cfg: PolicyConfig, keep: Sequence[str]) -> PolicyConfig:
+    """`cfg` reading only the views `keep` ("hand", "external", or both), each through the encoder it had: the
+    single-camera controls of a two-camera recipe (same encoders, head and loss; the MLP input shrinks)."""
+    keep = (keep,) if isinstance(keep, str) else tuple(keep)
+    have = views(cfg)
+    bad = [v for v in keep if v not in have]
+    if not keep or bad or len(set(keep)) != len(keep):
+        raise ValueError(f"views {list(keep)} must be distinct views this policy reads: {list(have)}")
+    cams = tuple(pair for pair, v in zip(cfg.cameras, have, strict=True) if v in keep)
+    names = {n for _, n in cams}
+    return dataclasses.replace(cfg, cameras=cams,
+                               encoder_overrides=tuple((n, c) for n, c in cfg.encoder_overrides if n in names))
+
+
 def _check_cfg(cfg) -> PolicyConfig:
     if not isinstance(cfg, PolicyConfig):
         raise ValueError(f"cfg must be a policy.PolicyConfig, got a {type(cfg).__name__}")

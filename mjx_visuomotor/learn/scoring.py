@@ -127,14 +127,13 @@ def _check_camera_config(camera_config) -> None:
 def camera_selection(cfg: policym.PolicyConfig, camera_config=None) -> dict[str, Any]:
     """The `DemoLoader` camera selection for cfg's observation keys: "hand" -> the stored "hand",
     "external_0" -> `camera_config` (a cameras.CameraConfig, resolved to the stored camera equal to it, or a
-    stored name; None: the stored "external_0"), any other key -> the stored camera of that name."""
+    stored name; None: the stored "external_0"), any other key -> the stored camera of that name. A policy that
+    does not read "external_0" (hand only) ignores `camera_config`: the scene still has that view, it just does not
+    look at it."""
     policym._check_cfg(cfg)
     _check_camera_config(camera_config)
     keys = [k for k, _ in cfg.cameras]
     ext0 = observation.external_name(0)
-    if camera_config is not None and ext0 not in keys:
-        raise ValueError(f"camera_config={camera_config!r} is for {ext0!r}, which this policy does not read "
-                         f"(its cameras: {keys})")
     return {k: camera_config if k == ext0 and camera_config is not None else k for k in keys}
 
 
@@ -239,6 +238,27 @@ def _check_trained_size(cfg, image_size: int) -> None:
                          f"frames (its checkpoint's image_size): evaluate it at that size")
 
 
+def check_control(cfg: policym.PolicyConfig, control, episodes: int | None = None,
+                  batch_size: int | None = None) -> observation.ViewControl:
+    """A view control (an `observation.ViewControl` or its "CAMERA:MODE" text) validated against the policy (it
+    must read that camera) and, for shuffling, against the rollout batches (each needs a second episode)."""
+    if isinstance(control, str):
+        control = observation.ViewControl.parse(control)
+    if not isinstance(control, observation.ViewControl):
+        raise ValueError(f"a view control must be an observation.ViewControl or 'CAMERA:MODE', got "
+                         f"{type(control).__name__} {control!r}")
+    keys = [k for k, _ in cfg.cameras]
+    if control.camera not in keys:
+        raise ValueError(f"view control {control.name}: this policy does not read {control.camera!r} (its cameras: "
+                         f"{keys}), so controlling it measures nothing")
+    if control.mode == "shuffled" and episodes is not None and batch_size is not None:
+        last = episodes % batch_size
+        if episodes < 2 or last == 1:
+            raise ValueError(f"view control {control.name}: {episodes} episodes in rollout batches of {batch_size} "
+                             f"leave a batch of one episode, which has no other episode to take images from")
+    return control
+
+
 def _check_closed_loop(cfg, camera_config, object_configs, seed, batch_size, image_size, n_steps, renderer):
     """Validated (object configs (N, 5), seed, batch_size, image_size, n_steps) of a closed-loop evaluation."""
     policym._check_cfg(cfg)
@@ -266,7 +286,8 @@ def closed_loop_success(params: dict, cfg: policym.PolicyConfig, camera_config: 
                         object_configs=50, *, seed: int = EVAL_SEED, batch_size: int = 50, image_size: int = 84,
                         n_steps: int | None = None, env=None, renderer=None, render_workers: int | str = "auto",
                         tolerance: float = TOLERANCE, progress: bool = False,
-                        on_rollout: Callable[[rollout.Rollout], None] | None = None) -> dict:
+                        on_rollout: Callable[[rollout.Rollout], None] | None = None,
+                        view_control: observation.ViewControl | str | None = None) -> dict:
     """Closed-loop task success of the policy alone (beta 0) seen through `camera_config` (the external view).
 
     object_configs: (N, 5) held-out configurations, or an int N: the first N of
@@ -279,13 +300,17 @@ def closed_loop_success(params: dict, cfg: policym.PolicyConfig, camera_config: 
     lifted_ci, episode_success (list of bool), on_policy (the learner's action against the expert's label at every
     visited step, within `tolerance` m and the same gripper command: {n, correct, accuracy, accuracy_ci,
     xyz_within_rate, gripper_agreement, xyz_error_mean_m, tolerance_m}), seed, n_steps, image_size,
-    camera_config, seconds}.
+    camera_config, view_control (its name, or None), seconds}. view_control (`observation.ViewControl` or
+    "CAMERA:MODE"): the policy acts on that camera's images shuffled across each batch's episodes, or blanked
+    (`check_control`).
     """
     t0 = time.perf_counter()
     _check_params(params)
     tolerance = _check_tolerance(tolerance)
     oc, seed, batch_size, image_size, n_steps = _check_closed_loop(cfg, camera_config, object_configs, seed,
                                                                    batch_size, image_size, n_steps, renderer)
+    if view_control is not None:
+        view_control = check_control(cfg, view_control, len(oc), batch_size)
     own_env, own_renderer = env is None, renderer is None
     act = policym.make_act(cfg)
     success, lifted, within, agree, err = [], [], [], [], []
@@ -303,7 +328,7 @@ def closed_loop_success(params: dict, cfg: policym.PolicyConfig, camera_config: 
             b1 = min(len(oc), b0 + batch_size)
             res = rollout.rollout(env, renderer, [camera_config], oc[b0:b1], policy=act, params=params, beta=0.0,
                                   seed=seed, episode_ids=range(b0, b1), n_steps=t_max,
-                                  record_images=on_rollout is not None,
+                                  record_images=on_rollout is not None, view_control=view_control,
                                   on_step=None if bar is None else lambda t, nb=b1 - b0: bar.update(nb))
             if on_rollout is not None:
                 on_rollout(res)
@@ -331,6 +356,7 @@ def closed_loop_success(params: dict, cfg: policym.PolicyConfig, camera_config: 
             **_rate(int(lifted.sum()), n, "lifted", "lifted_rate"), "episode_success": [bool(s) for s in success],
             "on_policy": on_policy,
             "seed": seed, "n_steps": int(t_max), "image_size": image_size, "camera_config": camera_config.to_dict(),
+            "view_control": None if view_control is None else view_control.name,
             "seconds": round(time.perf_counter() - t0, 3)}
 
 
@@ -339,17 +365,24 @@ ROW_FIELDS = ("action_accuracy", "action_accuracy_lo", "action_accuracy_hi", "cl
               "on_policy_hi")
 
 
+def control_fields(name: str) -> tuple[str, str, str]:
+    """The row fields of view control `name` (`ViewControl.name`): its closed-loop success and Wilson interval."""
+    return f"{name}_success", f"{name}_lo", f"{name}_hi"
+
+
 @dataclasses.dataclass(frozen=True)
 class Score:
     """Both metrics of one policy at one camera. action_accuracy: `action_accuracy`'s counts (None without held-out
-    data); closed_loop: `closed_loop_success`'s (None without closed-loop episodes). Plain JSON values."""
+    data); closed_loop: `closed_loop_success`'s (None without closed-loop episodes); controls: {view control name:
+    `closed_loop_success` of the same episodes under that control}. Plain JSON values."""
 
     action_accuracy: dict | None
     closed_loop: dict | None
+    controls: dict = dataclasses.field(default_factory=dict)
 
     def to_row(self) -> dict:
-        """The flat metric fields (`ROW_FIELDS`) that every metrics row and results table carries; None where a
-        metric was not measured."""
+        """The flat metric fields (`ROW_FIELDS`) that every metrics row and results table carries, then each view
+        control's (`control_fields`); None where a metric was not measured."""
         acc, cl = self.action_accuracy, self.closed_loop
         row = dict.fromkeys(ROW_FIELDS)
         if acc is not None:
@@ -361,22 +394,28 @@ class Score:
                        closed_loop_hi=cl["success_ci"][1], closed_loop_episodes=cl["episodes"],
                        closed_loop_lifted=cl["lifted_rate"], on_policy_accuracy=op["accuracy"],
                        on_policy_lo=op["accuracy_ci"][0], on_policy_hi=op["accuracy_ci"][1])
+        for name, c in self.controls.items():
+            row.update(zip(control_fields(name), (c["success_rate"], *c["success_ci"]), strict=True))
         return row
 
     def to_dict(self) -> dict:
-        return {"action_accuracy": self.action_accuracy, "closed_loop": self.closed_loop}
+        out = {"action_accuracy": self.action_accuracy, "closed_loop": self.closed_loop}
+        if self.controls:
+            out["controls"] = self.controls
+        return out
 
 
 def score(params: dict, cfg: policym.PolicyConfig, camera_config: cameras.CameraConfig, *, heldout=None,
           object_configs=None, seed: int = EVAL_SEED, env=None, renderer=None, accuracy_batch: int = 128,
           rollout_batch: int = 50, image_size: int = 84, tolerance: float = TOLERANCE,
           render_workers: int | str = "auto", progress: bool = False,
-          on_rollout: Callable[[rollout.Rollout], None] | None = None) -> Score:
+          on_rollout: Callable[[rollout.Rollout], None] | None = None, controls=()) -> Score:
     """Both metrics of `params` seen through `camera_config`: action accuracy on `heldout` (a path or paths; None:
     skip) in batches of `accuracy_batch`, closed loop on `object_configs` ((N, 5) or a count N drawn from `seed`;
-    None: skip) in rollout batches of `rollout_batch`. env: the env to roll out in (made, and closed, here when
-    None); renderer: one of env's scene at image_size (made here when None). Every argument is checked before
-    any work."""
+    None: skip) in rollout batches of `rollout_batch`, then the same closed loop once per view control in
+    `controls` (`observation.ViewControl`s or "CAMERA:MODE"; `Score.controls`). env: the env to roll out in (made,
+    and closed, here when None); renderer: one of env's scene at image_size (made here when None). Every argument
+    is checked before any work."""
     policym._check_cfg(cfg)
     _check_params(params)
     tolerance = _check_tolerance(tolerance)
@@ -385,13 +424,37 @@ def score(params: dict, cfg: policym.PolicyConfig, camera_config: cameras.Camera
         camera_selection(cfg, camera_config)
         _check_int("accuracy_batch", accuracy_batch, 1)
         _check_int("image_size", image_size, 1)
+    if isinstance(controls, (str, observation.ViewControl)):
+        controls = (controls,)
+    controls = list(controls)
+    if controls and object_configs is None:
+        raise ValueError(f"view controls {[str(c) for c in controls]} are closed loops, but object_configs is None")
     if object_configs is not None:
-        _check_closed_loop(cfg, camera_config, object_configs, seed, rollout_batch, image_size, None, renderer)
+        oc, *_ = _check_closed_loop(cfg, camera_config, object_configs, seed, rollout_batch, image_size, None,
+                                    renderer)
+        controls = [check_control(cfg, c, len(oc), rollout_batch) for c in controls]
+        if len({c.name for c in controls}) != len(controls):
+            raise ValueError(f"view controls {[c.name for c in controls]} name one control twice")
     accuracy = None if heldout is None else action_accuracy(
         params, cfg, heldout, camera_config=camera_config, tolerance=tolerance, batch_size=accuracy_batch,
         image_size=image_size, progress=progress)
-    closed = None if object_configs is None else closed_loop_success(
-        params, cfg, camera_config, object_configs, seed=seed, batch_size=rollout_batch, image_size=image_size,
-        env=env, renderer=renderer, render_workers=render_workers, tolerance=tolerance, progress=progress,
-        on_rollout=on_rollout)
-    return Score(accuracy, closed)
+    if object_configs is None:
+        return Score(accuracy, None)
+    own_env, own_renderer = env is None, renderer is None and bool(controls)
+    try:
+        env = envm.make_env(envm.EnvConfig()) if own_env else env
+        if own_renderer:  # one renderer for every closed loop of this score
+            from mjx_visuomotor.render import Renderer
+
+            renderer = Renderer(env.model, image_size, image_size, workers=render_workers,
+                                max_batch=min(rollout_batch, len(oc)), max_cameras=1)
+        run = functools.partial(closed_loop_success, params, cfg, camera_config, oc, seed=seed,
+                                batch_size=rollout_batch, image_size=image_size, env=env, renderer=renderer,
+                                render_workers=render_workers, tolerance=tolerance, progress=progress)
+        closed = run(on_rollout=on_rollout)
+        return Score(accuracy, closed, {c.name: run(view_control=c) for c in controls})
+    finally:
+        if own_renderer and renderer is not None:
+            renderer.close()
+        if own_env and env is not None and hasattr(env, "close"):
+            env.close()

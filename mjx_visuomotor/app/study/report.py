@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from mjx_visuomotor.app.study.arms import ARMS, COLORS, LABELS, SPECS, WITHIN, ZERO_SHOT_ARMS, camera_label, order
+from mjx_visuomotor.observation import control_label
 
 METRICS = (("closed_loop_success", "closed-loop task success"),
            ("action_accuracy", "action accuracy (the paper's success rate)"))
@@ -149,7 +150,7 @@ def write_all(cfg, layout, rows: list[dict], base) -> dict:
     the episodes-to-level table."""
     from mjx_visuomotor.app import runs
 
-    fields = RESULT_FIELDS + (SAMPLED_FIELDS if cfg.extended_rows else [])
+    fields = RESULT_FIELDS + control_columns(cfg) + (SAMPLED_FIELDS if cfg.extended_rows else [])
     runs.write_rows(layout.results_json, layout.results_csv, result_rows(rows), fields)
     summary = aggregate(rows, report_groups(cfg))
     runs.write_csv(layout.summary_csv, summary, SUMMARY_FIELDS)
@@ -191,7 +192,15 @@ def provenance(cfg, layout, base) -> dict:
 STEPS_FIELDS = ["camera", "arm", "episodes", "seed", "steps", "closed_loop_success", "action_accuracy"]
 
 
+def control_columns(cfg) -> list[str]:
+    """The results columns of the study's view controls: success and Wilson interval of each."""
+    from mjx_visuomotor.learn import scoring
+
+    return [f for name in cfg.control_names for f in scoring.control_fields(name)]
+
+
 SNAPSHOT_BLANK = {k: None for k in RESULT_FIELDS[5:] + ["compute_s"]}  # what a snapshot row does not inherit
+# (a snapshot's view controls are its own: `_metric_fields` gives them to every snapshot the cell scored)
 
 
 def result_rows(cells: Sequence[dict]) -> list[dict]:
@@ -365,18 +374,23 @@ def findings(cfg, rows: Sequence[dict], level: dict, layout) -> list[str]:
     L = [f"What the study found: closed-loop success, mean [min, max] over cameras and seeds "
          f"({cfg.eval_episodes} episodes a cell).",
          f"  baseline camera: {_fmt(level.get('closed_loop_success'))}"]
+    names = cfg.control_names
+    if names:
+        L[0] += f" Beside it: the same episodes with {' / '.join(control_label(n) for n in names)} images."
     for key, cams in report_groups(cfg).items():
-        by: dict[tuple, list[float]] = {}
+        by: dict[tuple, list[dict]] = {}
         for r in flat:
             if r["camera"] in cams and r.get("closed_loop_success") is not None:
-                by.setdefault((r["arm"], r["episodes"], r.get("steps")), []).append(r["closed_loop_success"])
+                by.setdefault((r["arm"], r["episodes"], r.get("steps")), []).append(r)
         if not by:
             continue
         L.append(f"  {group_title(key)} ({len(cams)} camera{'s' if len(cams) != 1 else ''}):")
-        for (arm, n, steps), v in sorted(by.items(), key=lambda kv: (order(kv[0][0]), kv[0][1], kv[0][2] or 0)):
+        for (arm, n, steps), g in sorted(by.items(), key=lambda kv: (order(kv[0][0]), kv[0][1], kv[0][2] or 0)):
+            v = [r["closed_loop_success"] for r in g]
             what = f"N = {n}" + (f", {steps} steps" if steps and SPECS[arm].rule == "adam" else "")
             spread = f" [{min(v):.2f}, {max(v):.2f}]  ({len(v)} cells)" if len(v) > 1 else "  (1 cell)"
-            L.append(f"    {LABELS[arm]:<{width}}  {what:<18} {np.mean(v):.2f}{spread}")
+            beside = "".join(f"; {control_label(c)} {_fmt(_mean_of(g, c + '_success'))}" for c in names)
+            L.append(f"    {LABELS[arm]:<{width}}  {what:<18} {np.mean(v):.2f}{spread}{beside}")
     return L + [f"Files: {layout.results_csv}, {layout.report}, {layout.figure}"]
 
 
@@ -385,12 +399,19 @@ HEADLINE_COLUMNS = ["arm", "new episodes N", "adaptation steps", "closed loop", 
                     "compute + data s (max)"]
 
 
-def headline(rows: Sequence[dict], level: float | None, cams: Sequence[int]) -> list[list[str]]:
+def headline_columns(controls: Sequence[str] = ()) -> list[str]:
+    """HEADLINE_COLUMNS with a column per view control (its name, `ViewControl.name`) after the closed loop."""
+    return HEADLINE_COLUMNS[:4] + [f"{control_label(c)} (mean)" for c in controls] + HEADLINE_COLUMNS[4:]
+
+
+def headline(rows: Sequence[dict], level: float | None, cams: Sequence[int],
+             controls: Sequence[str] = ()) -> list[list[str]]:
     """README's table at unseen cameras, from a study's result rows (`result_rows`: one per camera, arm, N, steps,
     seed) at cameras `cams`: per (arm, N, steps), closed loop mean [min, max] over cells, how many cells come within
     WITHIN of the baseline camera's level, mean action accuracy, and the time split. Data: collecting and rendering
     a (camera, N, seed)'s new episodes, done once by the first arm there and shared by the rest; scratch's compute
-    is its whole cell (collection, rendering, training)."""
+    is its whole cell (collection, rendering, training). controls: view control names, each a column of its mean
+    closed loop on the same episodes (`headline_columns`)."""
     rows = [r for r in rows if r["camera"] in set(cams) and r.get("closed_loop_success") is not None]
     data: dict[tuple, float] = {}
     for r in rows:
@@ -412,10 +433,17 @@ def headline(rows: Sequence[dict], level: float | None, cams: Sequence[int]) -> 
             total = [c + d for c, d in zip(comp, dat)]
         near = sum(x >= level - WITHIN - 1e-9 for x in v) if level is not None else None
         out.append([LABELS[arm], str(n), "-" if steps is None else str(steps),
-                    f"{np.mean(v):.2f} [{min(v):.2f}, {max(v):.2f}]", f"{'-' if near is None else near}/{len(v)}",
+                    f"{np.mean(v):.2f} [{min(v):.2f}, {max(v):.2f}]",
+                    *[_fmt(_mean_of(g, c + "_success")) for c in controls], f"{'-' if near is None else near}/{len(v)}",
                     f"{np.mean(acc):.3f}" if acc else "-", _secs(np.median(comp)) if comp else "-",
                     _secs(np.median(dat)) if dat else "-", _secs(max(total)) if total else "-"])
     return out
+
+
+def _mean_of(rows: Sequence[dict], key: str) -> float | None:
+    """The mean of `key` over the rows that have it (None when none does)."""
+    v = [r[key] for r in rows if r.get(key) is not None]
+    return float(np.mean(v)) if v else None
 
 
 def _secs(x) -> str:
@@ -428,11 +456,12 @@ def headline_markdown(cfg, rows: Sequence[dict], level: dict) -> list[str]:
     cams = report_groups(cfg).get("sampled")
     if not cams:
         return []
-    body = headline(result_rows(rows), level.get("closed_loop_success"), cams)
+    body = headline(result_rows(rows), level.get("closed_loop_success"), cams, cfg.control_names)
     return ["## Every arm at the unseen cameras", "",
             f"Closed loop at {len(cams)} unseen cameras x seeds 0..{cfg.seeds - 1}, {cfg.eval_episodes} episodes a "
             f"cell: mean [min, max] over cells; the baseline camera scores {_fmt(level.get('closed_loop_success'))}.",
-            "", "| " + " | ".join(HEADLINE_COLUMNS) + " |", "|" + "---|" * len(HEADLINE_COLUMNS),
+            "", "| " + " | ".join(headline_columns(cfg.control_names)) + " |",
+            "|" + "---|" * len(headline_columns(cfg.control_names)),
             *["| " + " | ".join(r) + " |" for r in body], ""]
 
 
@@ -485,6 +514,7 @@ def markdown(cfg, rows, summary, level, reach, history, base, steps=()) -> str:
     else:
         L += [""] + headline_markdown(cfg, rows, level) + _sampled_cameras(cfg, rows) + _targets(cfg, rows, summary,
                                                                                                    level)
+    L += _controls_section(cfg, rows)
     if steps:
         L += _steps_section(cfg, steps)
     # episodes needed
@@ -522,6 +552,31 @@ def markdown(cfg, rows, summary, level, reach, history, base, steps=()) -> str:
         L.append("")
     L += ["![Figure 2](figure2.png)", ""]
     return "\n".join(L)
+
+
+def _controls_section(cfg, rows: Sequence[dict]) -> list[str]:
+    """What each policy looks at: every (camera, arm, N, steps)'s closed loop beside the same episodes under each
+    view control (mean over seeds). A control that scores like the plain closed loop means that camera's content
+    changes nothing the policy does."""
+    names = cfg.control_names
+    if not names:
+        return []
+    groups: dict[tuple, list[dict]] = {}
+    for r in result_rows(rows):
+        if r.get("closed_loop_success") is not None:
+            groups.setdefault((r["camera"], r["arm"], r["episodes"], r.get("steps")), []).append(r)
+    L = ["## What each policy looks at (view controls)", "",
+         "The same closed-loop episodes with one camera's images replaced before the policy reads them: "
+         "*shuffled*, another episode's image of the same step (natural pictures, no information about this "
+         "episode); *blank*, black. Mean over seeds.", "",
+         "| camera | arm | N | steps | closed loop | " + " | ".join(control_label(n) for n in names) + " |",
+         "|---|---|---|---|---|" + "---|" * len(names)]
+    for (cam, arm, n, steps), g in sorted(groups.items(), key=lambda kv: (kv[0][0], order(kv[0][1]), kv[0][2],
+                                                                            kv[0][3] or 0)):
+        L.append(f"| {camera_label(cam)} | {LABELS[arm]} | {n} | {'-' if steps is None else steps} | "
+                 f"{_fmt(_mean_of(g, 'closed_loop_success'))} | "
+                 + " | ".join(_fmt(_mean_of(g, c + "_success")) for c in names) + " |")
+    return L + [""]
 
 
 def _needed(n: int | None, upto: int | None, max_n: int) -> str:

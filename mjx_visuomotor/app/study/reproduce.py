@@ -60,7 +60,7 @@ from mjx_visuomotor.app.study import report
 from mjx_visuomotor.app.study.arms import (  # the vocabulary (re-exported: callers say reproduce.ARMS)
     ARMS, CAMERA_SETS, DEFAULT_ARMS, OUTSIDE, RANDOMIZED_ARMS, RANDOMIZED_ZERO_SHOT, SAMPLED, SPECS, ZERO_SHOT,
     camera_label)
-from mjx_visuomotor.learn import adapt, dagger
+from mjx_visuomotor.learn import adapt, dagger, scoring
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,7 +82,9 @@ class StudyConfig:
     these Adam step counts (one run, snapshots): success against adaptation steps. zero_shot_canonical: the
     canonical cameras of the zero-shot stage (None: all six; the baseline camera and the held-out ones always).
     scratch_episodes: the scratch arm's own grid of N (None: episodes); it costs a training run a cell and needs
-    more episodes to say anything, so a study can give it a longer grid than the adaptation arms'."""
+    more episodes to say anything, so a study can give it a longer grid than the adaptation arms'.
+    controls: view controls ("external_0:shuffled", `observation.ViewControl`) scored beside every cell's closed
+    loop, on the same episodes: what each policy looks at (a column `<name>_success` per control)."""
 
     train: dagger.TrainConfig = dagger.TrainConfig()  # noqa: RUF009 - frozen
     meta: meta_train.MetaTrainConfig = meta_train.MetaTrainConfig()  # noqa: RUF009 - frozen
@@ -103,6 +105,7 @@ class StudyConfig:
     steps_episodes: int | None = None
     zero_shot_canonical: tuple[int, ...] | None = None
     scratch_episodes: tuple[int, ...] | None = None
+    controls: tuple[str, ...] = ()
 
     def __post_init__(self):
         if not isinstance(self.train, dagger.TrainConfig):
@@ -142,9 +145,36 @@ class StudyConfig:
         if self.adapt.eval_episodes < 1:
             raise ValueError("StudyConfig.adapt.eval_episodes must be >= 1: every cell is scored closed loop")
         self._check_cameras_and_rules(arms, eps)
+        self._check_controls()
         if not np.allclose(self.train.camera.as_array(), cameras.CANONICAL[0].as_array(), atol=1e-6):
             raise ValueError("StudyConfig.train.camera must be the baseline camera cameras.CANONICAL[0] (the "
                              "held-out cameras are the other canonical views)")
+
+    def _check_controls(self) -> None:
+        from mjx_visuomotor import observation
+
+        if isinstance(self.controls, (str, bytes)):
+            raise ValueError(f"StudyConfig.controls={self.controls!r} must be a sequence of 'CAMERA:MODE' strings")
+        try:
+            parsed = [observation.ViewControl.parse(c) for c in self.controls]
+        except ValueError as e:
+            raise ValueError(f"StudyConfig.controls: {e}") from None
+        if len({c.name for c in parsed}) != len(parsed):
+            raise ValueError(f"StudyConfig.controls={self.controls!r} names one control twice")
+        for c in parsed:  # the policy reads that camera; no rollout batch is left with a single episode
+            for n in {self.eval_episodes, self.zero_shot_eval_episodes}:
+                try:
+                    scoring.check_control(self.train.policy, c, n, self.train.rollout_batch)
+                except ValueError as e:
+                    raise ValueError(f"StudyConfig.controls: {e}") from None
+        object.__setattr__(self, "controls", tuple(f"{c.camera}:{c.mode}" for c in parsed))
+
+    @property
+    def control_names(self) -> tuple[str, ...]:
+        """The result-row prefix of each control ("external_0_shuffled")."""
+        from mjx_visuomotor import observation
+
+        return tuple(observation.ViewControl.parse(c).name for c in self.controls)
 
     def _check_cameras_and_rules(self, arms: tuple, eps: tuple) -> None:
         """The camera set, its meta-training protocol, the randomised arms, the maml rule and the steps grid."""
@@ -271,7 +301,8 @@ def config_from_dict(d: Mapping) -> StudyConfig:
         kw["meta"] = meta_train.config_from_dict(kw["meta"])
     if "adapt" in kw:
         kw["adapt"] = adapt.AdaptConfig(**configs.json_fields(kw["adapt"], adapt.AdaptConfig, "an adapt config"))
-    for k in ("heldout_cameras", "episodes", "arms", "steps_grid", "zero_shot_canonical", "scratch_episodes"):
+    for k in ("heldout_cameras", "episodes", "arms", "steps_grid", "zero_shot_canonical", "scratch_episodes",
+              "controls"):
         if k in kw and kw[k] is not None:
             kw[k] = tuple(kw[k])
     return StudyConfig(**kw)
@@ -557,7 +588,8 @@ def run_cell(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, say
     if cell.arm in (ZERO_SHOT, RANDOMIZED_ZERO_SHOT):
         base = state["rbase" if cell.arm == RANDOMIZED_ZERO_SHOT else "base"]
         acfg = dataclasses.replace(acfg, eval_episodes=cfg.zero_shot_eval_episodes)
-        row = _adapt_row(cell, adaptation.adapt(base, camera, acfg, arm="none", heldout=heldout, videos=videos))
+        row = _adapt_row(cell, adaptation.adapt(base, camera, acfg, arm="none", heldout=heldout, videos=videos,
+                                                controls=cfg.controls))
         if cfg.extended_rows:
             row["steps"] = 0  # no adaptation step (scratch's steps stay empty: it trains by epochs)
     elif cell.arm == "scratch":
@@ -600,7 +632,7 @@ def _adapt_cell(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, 
         acfg = dataclasses.replace(acfg, snapshots=tuple(k for k in cfg.steps_grid if k < acfg.steps))
     data_path = layout.work / f"adapt-cam{cell.camera}-n{cell.episodes}-s{cell.seed}.hdf5"
     res = adaptation.adapt(base, camera, acfg, arm=arm, meta_params=None if m is None else m.meta_params,
-                           heldout=heldout, data_path=data_path, videos=videos)
+                           heldout=heldout, data_path=data_path, videos=videos, controls=cfg.controls)
     row = _adapt_row(cell, res)
     row.update(final_loss=res["loss_last"], loss_first=res["loss_first"])
     if cfg.extended_rows:  # fields a canonical study without a steps grid does not write (its CSV stays as it was)
@@ -633,7 +665,8 @@ def _scratch(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, acf
         shutil.rmtree(run)
     res = adaptation.scratch(state["base"], cfg.zero_shot_cameras[cell.camera], cell.episodes, cell.seed, run,
                              eval_episodes=acfg.eval_episodes, heldout=heldout, render_workers=acfg.render_workers,
-                             rounds=cfg.scratch_rounds, epochs=cfg.scratch_epochs, train=cfg.train, resume=resume)
+                             rounds=cfg.scratch_rounds, epochs=cfg.scratch_epochs, train=cfg.train, resume=resume,
+                             controls=cfg.controls)
     shutil.rmtree(run, ignore_errors=True)
     row = _adapt_row(cell, res)
     row["final_loss"] = res["final_loss"]
@@ -653,7 +686,9 @@ def _metric_fields(res: dict) -> dict:
             "action_accuracy_lo": _at(res["action_accuracy_ci95"], 0),
             "action_accuracy_hi": _at(res["action_accuracy_ci95"], 1),
             "on_policy_accuracy": res["on_policy_accuracy"],
-            "on_policy_lo": _at(res["on_policy_ci95"], 0), "on_policy_hi": _at(res["on_policy_ci95"], 1)}
+            "on_policy_lo": _at(res["on_policy_ci95"], 0), "on_policy_hi": _at(res["on_policy_ci95"], 1),
+            **{k: v for name, c in res.get("controls", {}).items()
+               for k, v in zip(scoring.control_fields(name), (c["success"], *c["ci95"]), strict=True)}}
 
 
 def _compute_share(res: dict, steps: int) -> dict:
@@ -674,7 +709,7 @@ ROW_METRICS = ("closed_loop_success", "closed_loop_lo", "closed_loop_hi", "close
 def _row(cell: Cell, metrics: dict) -> dict:
     """A result row: the cell, then its metrics in the results table's order."""
     return {"camera": cell.camera, "arm": cell.arm, "episodes": cell.episodes, "seed": cell.seed,
-            **{k: metrics.get(k) for k in ROW_METRICS}}
+            **{k: metrics.get(k) for k in ROW_METRICS}, **{k: v for k, v in metrics.items() if k not in ROW_METRICS}}
 
 
 def _write_cell(path: pathlib.Path, row: dict) -> None:
