@@ -8,6 +8,7 @@ either document differs from what the files give.
     uv run python benchmarks/results_doc.py            # write docs/results.md, fill README's block if marked
     uv run python benchmarks/results_doc.py --check    # exit 1 (and a diff) if either is stale
     uv run python benchmarks/results_doc.py --publish runs/reproduce-unseen   # the headline study's files -> here
+    uv run python benchmarks/results_doc.py --publish runs/reproduce-quick --as reproduce_quick   # the main job's
 
 Stdlib, numpy and the study's JAX-free report module, so the check runs in well under a second. README's headline
 table comes from benchmarks/results/reproduce_unseen/ once a finished `mjxv reproduce --preset unseen` run folder
@@ -104,6 +105,8 @@ COMMANDS = {  # what regenerates each file (the benchmark scripts' docstrings; a
     "rollout_throughput": "uv run python benchmarks/rollout_throughput.py",
     "loader_throughput": "uv run python benchmarks/loader_throughput.py",
     "expert_robustness": "uv run python benchmarks/expert_robustness.py",
+    "view_controls": "uv run python benchmarks/view_controls.py RUN [RUN ...]",
+    "hand_view": "uv run python benchmarks/hand_view.py",
     "pybullet_reference": "uv run --extra pybullet python -m mjx_visuomotor.reference.benchmark",
 }
 
@@ -325,6 +328,8 @@ def _quick_rows(results: pathlib.Path) -> tuple[list[dict], dict] | None:
 def quick_table(results_dir=RESULTS) -> list[str] | None:
     """The quick study's table: the baseline camera, zero shot at each held-out camera, every arm there per N, each
     with its Wilson interval, and the share of the zero-shot drop it recovers."""
+    from mjx_visuomotor import observation
+
     got = _quick_rows(pathlib.Path(results_dir))
     if got is None:
         return None
@@ -335,26 +340,33 @@ def quick_table(results_dir=RESULTS) -> list[str] | None:
     if base is None:
         return None
 
-    def cl(r):
-        return f"{fx(r['closed_loop_success'])} [{fx(r['closed_loop_lo'])}, {fx(r['closed_loop_hi'])}]"
+    controls = [k.removesuffix("_success") for k in base if k.endswith(("_shuffled_success", "_blank_success"))]
 
-    out = [["baseline camera (0), no adaptation", "-", cl(base), "-"]]
+    def cl(r):
+        return (f"{fx(r['closed_loop_success'])} [{fx(r['closed_loop_lo'])}, {fx(r['closed_loop_hi'])}]",
+                *[fx(r.get(f"{c}_success")) for c in controls])
+
+    out = [["baseline camera (0), no adaptation", "-", *cl(base), "-"]]
     for cam in held:
         zero = next((r for r in rows if r["camera"] == cam and r["arm"] == "none"), None)
         if zero is None:
             continue
         drop = base["closed_loop_success"] - zero["closed_loop_success"]
-        out.append([f"held-out camera {cam}, zero shot", 0, cl(zero), "-"])
+        out.append([f"held-out camera {cam}, zero shot", 0, *cl(zero), "-"])
         for arm in [a for a in study.get("arms", []) if a != "none"]:
             for r in sorted((r for r in rows if r["camera"] == cam and r["arm"] == arm), key=lambda r: r["episodes"]):
                 share = (r["closed_loop_success"] - zero["closed_loop_success"]) / drop if drop > 0 else None
-                out.append([f"camera {cam}, {ARM_NAMES.get(arm, arm)}", r["episodes"], cl(r),
+                out.append([f"camera {cam}, {ARM_NAMES.get(arm, arm)}", r["episodes"], *cl(r),
                             "-" if share is None else f"{100 * share:.0f}%"])
     n = base.get("closed_loop_episodes")
     return [f"Closed-loop success, 95% Wilson interval over {n} held-out object configurations per row (seed "
             f"{', '.join(str(s) for s in sorted({r['seed'] for r in rows}))}). Source: "
-            f"`{SHOWN}/reproduce_quick/results.csv`, from `{QUICK_CMD}` on {machine_short(config.get('machine'))}.",
-            "", table(["system", "new episodes N", "closed loop", "of the zero-shot drop recovered"], out)]
+            f"`{SHOWN}/reproduce_quick/results.csv`, from `{QUICK_CMD}` on {machine_short(config.get('machine'))}."
+            + "".join(f" {observation.control_label(c).capitalize()}: the same episodes, "
+                      + (f"another episode's {c.split('_')[0]} images." if c.endswith("shuffled") else
+                         f"{c.split('_')[0]} images black.") for c in controls),
+            "", table(["system", "new episodes N", "closed loop", *[observation.control_label(c) for c in controls],
+                       "of the zero-shot drop recovered"], out)]
 
 
 def _block(lines: list[str] | None, missing: str) -> str:
@@ -1014,6 +1026,7 @@ def sampled_block(results_dir=RESULTS) -> str:
 
 # --- the headline study, published from its run folder --------------------------------------------------------
 PUBLISHED = "reproduce_unseen"  # `mjxv reproduce --preset unseen`'s run folder, copied by --publish
+QUICK = "reproduce_quick"  # the main job's, copied by --publish RUN --as reproduce_quick
 PUBLISH_FILES = ("config.json", "provenance.json", "results.csv", "results.json", "summary.csv", "steps.csv",
                  "report.md", "figure2.png", "steps.png")
 
@@ -1329,6 +1342,41 @@ def sec_expert(results: pathlib.Path) -> list[str] | None:
     return L
 
 
+def sec_view_controls(results: pathlib.Path) -> list[str] | None:
+    d = _load(results, "view_controls.json")
+    if d is None:
+        return None
+    rows = d.get("rows", [])
+    labels = [c for c in ("external shuffled", "hand shuffled", "external blank") if any(c in r for r in rows)]
+    L = ["## What each policy looks at: view controls and single-camera policies", ""]
+    L += source(["view_controls.json"], "uv run python benchmarks/view_controls.py " + " ".join(d.get("argv", [])),
+                (d.get("provenance") or {}).get("machine"))
+    L += ["", f"Closed-loop success on {d.get('episodes')} of each run's evaluation configurations, beside the same "
+          "episodes with one camera's images taken from another episode of the batch at the same step (shuffled) or "
+          "black (blank); a control runs only where the policy reads that camera. The runs are "
+          "`mjxv train-baseline` runs, their commands in `benchmarks/view_controls.py`.", ""]
+    L += [table(["run", "policy", "seed", "camera", "closed loop", *labels],
+                [[r["run"], r["policy"], r["seed"], r["camera"] + (" (its own)" if r.get("own camera") else ""),
+                  fx(r["closed_loop"]), *[fx(r.get(c)) for c in labels]] for r in rows]), ""]
+    return L
+
+
+def sec_hand_view(results: pathlib.Path) -> list[str] | None:
+    d = _load(results, "hand_view.json")
+    if d is None:
+        return None
+    L = ["## What the hand camera sees of the task, per lens", ""]
+    L += source(["hand_view.json"], "uv run python benchmarks/hand_view.py " + " ".join(d.get("argv", [])),
+                (d.get("provenance") or {}).get("machine"))
+    L += ["", f"Share of {d.get('episodes')} expert episodes (object seed {d.get('seed')}) whose cube / target centre "
+          f"is inside the hand camera's image at the start pose, and over every step (`sim.tasks`: wide_hand is 75 "
+          f"deg, narrow_hand 15).", ""]
+    L += [table(["hand fovy (deg)", "cube at start", "target at start", "cube, steps in view", "target, steps in view"],
+                [[fn(r["fovy"]), fx(r["cube_at_start"]), fx(r["target_at_start"]), fx(r["cube_steps_in_view"]),
+                  fx(r["target_steps_in_view"])] for r in d.get("rows", [])]), ""]
+    return L
+
+
 def sec_pybullet(results: pathlib.Path) -> list[str] | None:
     d = _load(results, "pybullet_reference.json")
     if d is None:
@@ -1404,6 +1452,8 @@ PAGES = {  # docs/results/<page>.md: (its title, what it holds, the section make
                    "rendering, collection, rollouts, loading", ("sec_meta_grad", "sec_train", "sec_xla", "throughput")),
     "expert-and-parity": ("The expert and PyBullet parity", "the scripted expert's robustness, the PyBullet "
                           "reference", ("sec_expert", "sec_pybullet")),
+    "views": ("What each policy looks at, and the tasks", "view controls, single-camera policies, what the hand "
+              "camera sees per task", ("sec_view_controls", "sec_hand_view")),
     "other": ("Other result files", "files no section above reads", ("sec_other",)),
 }
 PAGE_LINK = "../../benchmarks/results"  # the results folder relative to docs/results/
@@ -1518,12 +1568,15 @@ def main(argv=None) -> int:
     ap.add_argument("--publish", type=pathlib.Path, default=None, metavar="RUN",
                     help=f"first copy a finished `mjxv reproduce --preset unseen` run folder's result files into "
                          f"{SHOWN}/{PUBLISHED}/ (README's headline table is then made from them)")
+    ap.add_argument("--as", dest="name", default=PUBLISHED, choices=(PUBLISHED, QUICK),
+                    help=f"with --publish: the folder it goes to, {PUBLISHED} (the headline study) or {QUICK} (the "
+                         f"main job, `mjxv reproduce --preset quick`) (default: {PUBLISHED})")
     args = ap.parse_args(argv)
     if args.publish is not None:
         if args.check:
             ap.error("--publish writes files; --check writes nothing: give one of them")
         try:
-            print(f"published {args.publish} -> {publish(args.publish, args.results)}")
+            print(f"published {args.publish} -> {publish(args.publish, args.results, args.name)}")
         except (OSError, ValueError) as e:
             ap.error(str(e))
     docs = {args.out.parent / name if name != "results.md" else args.out: text

@@ -519,3 +519,28 @@ def test_a_study_refuses_view_controls_it_cannot_score_before_any_work():
     cfg = presets.study("smoke", controls=["external:shuffled"])
     assert cfg.controls == ("external_0:shuffled",) and cfg.control_names == ("external_0_shuffled",)
     assert reproduce.config_from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+
+
+def test_the_single_camera_baselines_are_trained_and_scored_zero_shot_beside_the_two_camera_one(smoke_run, tmp_path):
+    """single_camera: the hand-only and external-only twins of the study's recipe, zero shot at every camera; a
+    hand-only policy reads no external view, so its closed loop is the same at every camera, and the external view
+    control is not run on it (it does not read that camera)."""
+    cfg = dataclasses.replace(study_slice(), arms=("finetune",), zero_shot_canonical=(0,), single_camera=True)
+    assert [k for k, _ in reproduce.plan(cfg)][:3] == ["baseline", "single_camera_baseline", "single_camera_baseline"]
+    reproduce.reproduce(cfg, tmp_path / "s", baseline=smoke_run, progress=False, log=None)
+    rows = json.loads((tmp_path / "s" / "results.json").read_text())
+    by = {(r["camera"], r["arm"]): r for r in rows}
+    assert {a for _, a in by} == {"none", "hand_only", "external_only", "finetune"} and {c for c, _ in by} == {0, 1}
+    hand = [by[(c, "hand_only")] for c in (0, 1)]
+    assert hand[0]["closed_loop_success"] == hand[1]["closed_loop_success"]
+    assert hand[0]["on_policy_accuracy"] == hand[1]["on_policy_accuracy"]  # the same episodes, step for step
+    assert all(r.get("external_0_shuffled_success") is None for r in hand)
+    assert all(by[(c, a)]["external_0_shuffled_success"] is not None for c in (0, 1) for a in ("none", "external_only"))
+    for view in ("hand", "external"):
+        saved = json.loads((tmp_path / "s" / f"baseline-{view}" / "config.json").read_text())["train"]
+        assert saved["policy"]["cameras"] == [[k, n] for k, n in SMOKE.policy.cameras if n == view]
+        assert {k: v for k, v in saved.items() if k != "policy"} == {
+            k: v for k, v in json.loads(json.dumps(SMOKE.to_dict())).items() if k != "policy"}
+    with pytest.raises(ValueError, match="single-camera controls are of a two-camera recipe"):
+        dataclasses.replace(cfg, train=reproduce.single_camera_config(cfg, "hand"))
+    assert "hand camera only (same recipe), zero shot" in (tmp_path / "s" / "report.md").read_text()

@@ -216,13 +216,18 @@ class BaselineRun:
                    src: pathlib.Path | None = None, progress: bool = False) -> pathlib.Path | None:
         """Held-out episodes (`src`, default the run's own) with an external view at `camera`: the file itself when
         it has one, else a re-rendered copy written (atomically) to `path`; None when there are none. The one
-        re-render of held-out data every stage uses."""
+        re-render of held-out data every stage uses. A dataset of another task than the run's is refused (its hand
+        images come from another lens)."""
         from mjx_visuomotor import collect, data
+        from mjx_visuomotor.sim import tasks
 
         src = self.heldout if src is None else src
         if src is None:
             return None
-        if data.find_cameras(src, camera):
+        info = data.validate_dataset(src)
+        tasks.check_same(tasks.of_env_args(info.env_args), self.env_config.task, f"the held-out dataset {src}",
+                         f"the run {self.checkpoint}")
+        if data.find_cameras(info, camera):
             return src
         return pathlib.Path(collect.rerender(src, path, [camera], image_size=self.image_size,
                                              render_workers=render_workers, overwrite=True,

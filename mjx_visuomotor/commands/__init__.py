@@ -110,7 +110,8 @@ def collect(f: flags.CollectFlags, s: Session) -> str:
     datasets.output_folder(f.out)
     command = flags.invocation("collect", f)
     command["args"]["append"] = f.append  # recorded so that --config re-runs the collect that made the file
-    summary = collectm.collect(f.out, oc, external, envm.EnvConfig(backend=f.backend), cfg, object_config_ids=ids,
+    summary = collectm.collect(f.out, oc, external, envm.EnvConfig(backend=f.backend, task=f.task), cfg,
+                               object_config_ids=ids,
                                dagger_round=f.round, append=f.append, overwrite=f.overwrite, command=command)
     return _json(summary)
 
@@ -212,14 +213,17 @@ def train_baseline_config(f: flags.TrainBaselineFlags):
         overrides["policy"] = dataclasses.replace(
             base, encoder=dataclasses.replace(base.encoder, head=f.head),
             encoder_overrides=tuple((n, dataclasses.replace(c, head=f.head)) for n, c in base.encoder_overrides))
+    if f.task is not None:
+        overrides["env"] = (saved or presets.baseline(preset)).env.with_task(f.task)
     if f.views is not None:
         from mjx_visuomotor.learn import policy
 
         base = overrides.get("policy") or (saved or presets.baseline(preset)).policy
-        overrides["policy"] = _typed(f"--views {f.views}", lambda: policy.with_views(base, f.views.split(",")))
+        keep = ("hand", "external") if f.views == "both" else (f.views,)
+        overrides["policy"] = _typed(f"--views {f.views}", lambda: policy.with_views(base, keep))
     cfg = _typed(f"--preset {preset} with {overrides}", lambda: presets.baseline(preset, **overrides)
                  if saved is None else dataclasses.replace(saved, **overrides))
-    only = f"-{f.views}" if f.views in ("hand", "external") else ""
+    only = (f"-{f.task}" if f.task else "") + (f"-{f.views}" if f.views in ("hand", "external") else "")
     out = f.out or (pathlib.Path("runs") / (preset + ("-bc" if f.bc else "") + (f"-{f.head}" if f.head else "") + only
                                             + ("-randomized" if f.randomize_camera else "")
                                             + (f"-seed{f.seed}" if f.seed else ""))
@@ -338,15 +342,22 @@ def adapt(f: flags.AdaptFlags, s: Session) -> str:
     return _json(r) if f.json else "\n".join(text.adapt_lines(r))
 
 
+def _study_overrides(f: flags.ReproduceFlags) -> dict:
+    """The StudyConfig fields `mjxv reproduce`'s flags set (the flags given, by field name)."""
+    overrides = _given(f, ("heldout_cameras", "episodes", "scratch_episodes", "seeds", "cameras", "test_cameras",
+                           "outside_cameras", "maml_rule", "steps_grid", "steps_episodes"))
+    overrides.update({"randomized": True} if f.randomized else {}, **({"controls": f.control} if f.control else {}),
+                     **({"single_camera": True} if f.single_camera else {}),
+                     **({"arms": tuple(a.strip() for a in f.arms.split(","))} if f.arms is not None else {}))
+    return overrides
+
+
 def reproduce(f: flags.ReproduceFlags, s: Session) -> str:
     from mjx_visuomotor import presets
     from mjx_visuomotor.app.study import reproduce as study
 
     out = f.resume if isinstance(f.resume, pathlib.Path) else f.out
-    overrides = _given(f, ("heldout_cameras", "episodes", "scratch_episodes", "seeds", "cameras", "test_cameras",
-                           "outside_cameras", "maml_rule", "steps_grid", "steps_episodes"))
-    overrides.update({"randomized": True} if f.randomized else {}, **({"controls": f.control} if f.control else {}),
-                     **({"arms": tuple(a.strip() for a in f.arms.split(","))} if f.arms is not None else {}))
+    overrides = _study_overrides(f)
     if f.resume is not None and f.config is None and f.preset is None and out is not None \
             and (out / "config.json").is_file():
         f = dataclasses.replace(f, config=out / "config.json")  # --resume RUN alone continues RUN's own config
@@ -369,6 +380,8 @@ def reproduce(f: flags.ReproduceFlags, s: Session) -> str:
         cfg = make()
         if f.eval_episodes is not None:
             cfg = dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, eval_episodes=f.eval_episodes))
+        if f.task is not None:
+            cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, env=cfg.train.env.with_task(f.task)))
         if f.workers != "auto":
             cfg = dataclasses.replace(
                 cfg, train=dataclasses.replace(cfg.train, render_workers=f.workers),
@@ -378,7 +391,8 @@ def reproduce(f: flags.ReproduceFlags, s: Session) -> str:
 
     flagged = {k.replace("_", "-"): v for k, v in overrides.items()}
     cfg = _typed(f"--preset {preset}{f' with {flagged}' if flagged else ''}", make_all)
-    out = out or pathlib.Path("runs") / (f"reproduce-{preset}" if saved is None else f"{name}-rerun")
+    out = out or pathlib.Path("runs") / (f"reproduce-{preset}{f'-{f.task}' if f.task else ''}" if saved is None
+                                         else f"{name}-rerun")
     runs.check_empty(out, resume=f.resume is not None, overwrite=f.overwrite)
     if f.baseline is not None:
         if not f.baseline.is_dir():

@@ -323,6 +323,13 @@ def _objects_file():
                       "them from --seed)", metavar="FILE", group="objects")
 
 
+def _task():
+    from mjx_visuomotor.sim import tasks
+
+    return flag(None, "the task: " + "; ".join(f"{t.name}, {t.summary}" for t in tasks.TASKS.values())
+                + " (default: the preset's)", choices=tuple(tasks.TASKS))
+
+
 def _cameras(default: str):
     return flag(None, f"external camera set: canonical (6 fixed views), baseline (1), sampled (--n-cameras drawn from "
                       f"--seed) (default: {default})", choices=CAMERA_SETS, group="cameras")
@@ -462,6 +469,9 @@ class CollectFlags:
     size: int = _size(84, "image height = width, px, 32 to 512")
     noise: float = flag(0.0, "std of the executed-action noise, m, 0 to 0.1 (labels stay clean)", lo=0.0, hi=0.1)
     backend: str = flag("auto", BACKEND_HELP, choices=BACKENDS)
+    task: str = flag("wide_hand", "the task the scene is built for: narrow_hand (a 15 deg wrist lens) or wide_hand "
+                                  "(a 75 deg hand lens, the scene of every dataset recorded before tasks)",
+                     choices=("narrow_hand", "wide_hand"))
     workers: int | str = _workers()
     round: int = flag(0, "DAgger round recorded with the episodes", lo=0)
     seed: int = _seed()
@@ -569,9 +579,10 @@ class TrainBaselineFlags:
                                    f"--config's)", RUN_SEED_MAX)
     head: str | None = flag(None, "encoder feature head for both cameras: avgpool (the paper's) or spatial_softmax "
                                   "(default: the preset's)", choices=("avgpool", "spatial_softmax"))
-    views: str | None = flag(None, "the cameras the policy reads: hand, external, or hand,external (the same recipe "
-                                   "with one camera: the single-camera controls) (default: the preset's, both)",
-                             choices=("hand", "external", "hand,external"))
+    task: str | None = _task()
+    views: str | None = flag(None, "the cameras the policy reads: hand, external (the same recipe with one camera: the "
+                                   "single-camera controls) or both (default: the preset's, both)",
+                             choices=("hand", "external", "both"))
     rounds: int | None = flag(None, "training rounds, round 0 (BC) included (default: the preset's)", lo=1)
     epochs: int | None = flag(None, "epochs per round (default: the preset's)", lo=1)
     demos: int | None = flag(None, "expert episodes of round 0 (default: the preset's)", lo=1)
@@ -801,6 +812,10 @@ class ReproduceFlags:
                                               parse=int_list, metavar="K[,K...]", append=False)
     steps_episodes: int | None = flag(None, "the N of --steps-grid (default: the smallest N)", lo=1)
     eval_episodes: int | None = flag(None, "closed-loop episodes per cell (default: the preset's)", lo=1)
+    task: str | None = _task()
+    single_camera: bool = flag(False, "also train the hand-only and the external-only baseline (the same recipe "
+                                      "reading one camera) and score them zero shot at every camera (default: the "
+                                      "preset's)")
     control: tuple[str, ...] | None = flag(None, "view controls scored beside every cell's closed loop, on the same "
                                                  "episodes: CAMERA:shuffled (another episode's images) or CAMERA:blank, "
                                                  "CAMERA hand or external_0; repeatable (default: the preset's)",

@@ -38,7 +38,7 @@ import numpy as np
 
 from mjx_visuomotor import cameras, configs, data, interrupt, progress as progressm, seeding
 from mjx_visuomotor.learn import policy as policym
-from mjx_visuomotor.sim import env as envm
+from mjx_visuomotor.sim import env as envm, tasks
 
 SEED_MAX = seeding.STAGE_SEED_MAX
 CAMERA_KEYS = {"hand": "hand", "external_0": "external_0"}  # batch key -> stored camera name in round files
@@ -202,7 +202,7 @@ class TrainConfig:
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         d["policy"] = policym.config_to_dict(self.policy)
         d["camera"] = self.camera.to_dict()
-        d["env"] = _plain(self.env)
+        d["env"] = {k: v for k, v in _plain(self.env).items() if k != "task" or v != tasks.LEGACY}  # (EnvConfig)
         d["beta"] = {"schedule": next(k for k, c in BETA_SCHEDULES.items() if isinstance(self.beta, c)),
                      **dataclasses.asdict(self.beta)}
         if self.lr_schedule == "constant":  # written only when set, so configs saved before the field still match

@@ -1,15 +1,19 @@
 """quick: README's main job, the paper's result in miniature in about ten minutes on 2 cores from a fresh clone.
+A small ResNet (3 stages of one BasicBlock at width 8, 64 px frames) learns pick-and-place by BC + DAgger on task
+narrow_hand (`sim.tasks`: a 15 deg wrist lens that cannot see the cube or the target from the start pose, so the
+external view is needed), is scored at its own camera and zero shot at canonical cameras 1 and 2, and its external
+encoder is then adapted at held-out camera 2 (40 degrees of azimuth away) from N = 5 and 10 new episodes
+(fine-tuning, and from the first-order MAML start meta-learned with camera 2 left out). Beside every closed loop:
+the same episodes with another episode's external images (the view control). It is sized by wall time: every
+field below says what it costs.
 
-A small ResNet (3 stages of one BasicBlock at width 8, 64 px frames) learns pick-and-place by BC + DAgger, is
-scored at its own camera and zero shot at canonical cameras 1 and 2, and its external encoder is then adapted at
-held-out camera 2 (40 degrees of azimuth away) from N = 5 and 10 new episodes (fine-tuning, and from the
-first-order MAML start meta-learned with camera 2 left out). It is sized by wall time: every field below says what
-it costs.
-
-Measured (AMD EPYC, 2 cores; seed 0; benchmarks/results/reproduce_quick): 9 min 40 s from a fresh clone with empty
-uv and XLA caches, install included. The baseline scores 0.84 [0.71, 0.92] closed loop on 50 held-out
-configurations, and 0.02 zero shot at camera 2; fine-tuning from 10 episodes there gets 0.52 back. At camera 1 (the
-other azimuth extreme) the same fine-tuning recovered only 0.06 -> 0.26, which is why camera 2 is the one held out.
+Measured on narrow_hand (AMD EPYC, 2 cores; seed 0; benchmarks/results/reproduce_quick): 352 s with warm uv and
+XLA caches. The baseline scores 0.82 [0.69, 0.90] closed loop on 50 held-out configurations and 0.00 with the
+external images shuffled; the same recipe reading the hand camera alone 0.02, the external camera alone 0.32. Zero
+shot at camera 2: 0.12; fine-tuning from 5 episodes there 0.46, MAML 0.32; every policy 0.00 under the control.
+On wide_hand (`--task wide_hand`, the scene before tasks; 9 min 40 s from a fresh clone) the same recipe scored
+0.84, and 0.02 zero shot at camera 2, fine-tuning from 10 episodes 0.52 back; at camera 1 (the other azimuth
+extreme) the same fine-tuning recovered only 0.06 -> 0.26, which is why camera 2 is the one held out.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from mjx_visuomotor.app.meta_train import MetaTrainConfig
 from mjx_visuomotor.app.study.reproduce import StudyConfig
 from mjx_visuomotor.learn import adapt, meta, nets, policy
 from mjx_visuomotor.learn.dagger import LinearBeta, TrainConfig
+from mjx_visuomotor.sim import env, tasks
 
 
 def baseline() -> TrainConfig:
@@ -43,6 +48,7 @@ def baseline() -> TrainConfig:
         beta=LinearBeta(3),  # beta 1, 0.67, 0.33, 0: the last round is all learner
         keep_checkpoints=1,  # only the final round's checkpoint
         lr_schedule="cosine",  # the cpu preset's schedule
+        env=env.EnvConfig(task=tasks.DEFAULT),  # narrow_hand: the hand camera cannot find the cube; the external can
     )
 
 
@@ -75,4 +81,5 @@ def study() -> StudyConfig:
         ),
         zero_shot_episodes=50,  # 50 closed-loop episodes per camera of the zero-shot stage
         zero_shot_canonical=(1,),  # zero shot at cameras 0, 1 (the other azimuth extreme) and 2 only: 35 s saved
+        controls=("external_0:shuffled",),  # beside every cell: the same episodes, another episode's external images
     )

@@ -8,13 +8,21 @@ distribution protocol: fresh cameras every meta-step). Then, at 8 cameras drawn 
 no training stage draws from) x 3 seeds, N = 5 new episodes shared by every arm of a (camera, seed): zero shot,
 MAML with its own inner loop, fine-tuning (clipped Adam, scored after 10, 50 and 200 steps), the baseline encoder
 with MAML's inner loop, scratch (BC + DAgger from nothing on 5 and 10 episodes), and from the randomised baseline
-zero shot, fine-tuning and MAML. 50 closed-loop episodes a cell.
+zero shot, fine-tuning and MAML. 50 closed-loop episodes a cell, each beside the same episodes with another
+episode's external images (the view control), and the hand-only and external-only baselines (the same recipe
+reading one camera) zero shot at every camera. The task is narrow_hand (`sim.tasks`): the hand camera cannot see
+the cube or the target from the start pose, so the external view is needed (quick preset, seed 0: two cameras
+0.82, hand only 0.02, external only 0.32).
 
 The meta-training protocol is the best of the measured ablations (docs/results/unseen-cameras.md): K = 3 inner
 steps at rate 3.33 with learned per-layer rates (their own outer Adam rate 0.05), second order, 200 meta-steps. It
 was 0.61 closed loop at these cameras where the K = 1 protocol run was 0.42 (paired: higher in 18 of 24 cells); 300
 meta-steps scored the same as 200, so the run stops at 200. K = 1 at the same rate was level with K = 1 at rate 10:
 the extra steps, not the smaller step, are what it buys.
+
+The protocol and the cost below were measured on task wide_hand, before the task, the view control and the
+single-camera baselines joined the preset; on narrow_hand neither is measured yet. The controls add one closed loop
+to every cell (about 20 s each) and the two single-camera baselines about 27 min each.
 
 Cost (AMD EPYC, 2 cores; the whole run not yet timed in one piece): measured in this preset's own run, the fixed
 baseline 26.9 min (0.93 closed loop), the randomised one about as long, the zero-shot stage 7 min, a meta run's cold
@@ -25,16 +33,20 @@ twice the 2 h target, bounded by closed-loop evaluation, the two baselines and s
 
 from __future__ import annotations
 
+import dataclasses
+
 from mjx_visuomotor.app.meta_train import MetaTrainConfig
 from mjx_visuomotor.app.study.arms import ARMS
 from mjx_visuomotor.app.study.reproduce import StudyConfig
 from mjx_visuomotor.learn import adapt, meta
 from mjx_visuomotor.learn.dagger import TrainConfig
 from mjx_visuomotor.presets import cpu
+from mjx_visuomotor.sim import tasks
 
 
 def baseline() -> TrainConfig:
-    return cpu.baseline()  # the cpu recipe, cosine rate (the randomised twin is the same with a camera box)
+    b = cpu.baseline()  # the cpu recipe, cosine rate (the randomised twin is the same with a camera box)
+    return dataclasses.replace(b, env=b.env.with_task(tasks.DEFAULT))  # narrow_hand: the external view is needed
 
 
 def meta_train() -> MetaTrainConfig:
@@ -74,4 +86,6 @@ def study() -> StudyConfig:
         steps_grid=(10, 50, 200),  # fine-tune scored after 10, 50 and 200 Adam steps (one run, snapshots)
         steps_episodes=5,  # at N = 5
         zero_shot_episodes=50,  # zero shot: 50 episodes at each camera, canonical six included
+        controls=("external_0:shuffled",),  # beside every closed loop: another episode's external images
+        single_camera=True,  # the hand-only and external-only baselines, zero shot at every camera
     )

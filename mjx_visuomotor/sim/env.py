@@ -34,7 +34,7 @@ import mujoco.rollout
 import numpy as np
 
 from mjx_visuomotor.data.schema import ROBOMIMIC_ENV_TYPE
-from mjx_visuomotor.sim import controller, objects, scene
+from mjx_visuomotor.sim import controller, objects, scene, tasks
 
 from mjx_visuomotor.sim.state import (CONTROL_SPEC, PHYSICS_SPEC, STATE_SPEC, STATE_SPEC_NAME,  # noqa: F401
                                        mjx_state_vector, state_layout, state_vector_from_physics)
@@ -61,10 +61,20 @@ class EnvConfig:
     # and run as fast. On an accelerator chunks would only serialise the batch (4096 = 64 sequential steps).
     # None (default): `CPU_MJX_CHUNK` when JAX runs on the CPU, unchunked on accelerators; an int is always used.
     mjx_chunk: int | None = None
+    # The task (`tasks.TASKS`): it sets the scene's hand camera. The library's default is the scene every result
+    # before tasks was measured on (tasks.LEGACY); the presets choose tasks.DEFAULT.
+    task: str = tasks.LEGACY
 
     def __post_init__(self):
         if self.backend not in ("mujoco", "mjx", "auto"):
             raise ValueError(f"backend={self.backend!r} must be 'mujoco', 'mjx' or 'auto'")
+        task = tasks.get(self.task)
+        fovy, default = self.scene.hand_camera_fovy, scene.SceneConfig.hand_camera_fovy
+        if fovy != task.hand_camera_fovy:
+            if fovy != default:
+                raise ValueError(f"scene.hand_camera_fovy={fovy:g} but task {task.name!r} has a "
+                                 f"{task.hand_camera_fovy:g} deg hand camera: the task sets it (choose the task)")
+            object.__setattr__(self, "scene", dataclasses.replace(self.scene, hand_camera_fovy=task.hand_camera_fovy))
         if not 5 <= self.control_hz <= 100:
             raise ValueError(f"control_hz={self.control_hz} must be in [5, 100]")
         ratio = 1.0 / (self.control_hz * self.scene.timestep)
@@ -96,14 +106,26 @@ class EnvConfig:
 
     def to_dict(self) -> dict:
         """The settings as JSON-able values (see `env_args` on the env objects for what a dataset stores)."""
-        return {"backend": self.resolved_backend(), "control_hz": self.control_hz, "substeps": self.substeps,
+        return {"backend": self.resolved_backend(), **self._task_field(), "control_hz": self.control_hz,
+                "substeps": self.substeps,
                 "episode_length": self.episode_length, "init_joint_noise": self.init_joint_noise,
                 "timestep": self.scene.timestep, "scene": _plain(self.scene), "controller": _plain(self.controller)}
+
+    def with_task(self, name: str) -> EnvConfig:
+        """This config on task `name` (its hand camera with it; everything else kept)."""
+        return dataclasses.replace(self, task=tasks.get(name).name, scene=dataclasses.replace(
+            self.scene, hand_camera_fovy=scene.SceneConfig.hand_camera_fovy))
+
+    def _task_field(self) -> dict:
+        """{"task": name}, or {} for tasks.LEGACY: a config or dataset without a task name is of that task, so what
+        was written before tasks existed reads back, and resumes, unchanged."""
+        return {} if self.task == tasks.LEGACY else {"task": self.task}
 
     def kwargs(self) -> dict:
         """The config as JSON-able keyword arguments (a dataset's env_args["env_kwargs"]), what `from_kwargs` takes
         back; `nthread` and `mjx_chunk`, which change only the speed, are left out."""
-        return {"backend": self.backend, "control_hz": self.control_hz, "episode_length": self.episode_length,
+        return {"backend": self.backend, **self._task_field(), "control_hz": self.control_hz,
+                "episode_length": self.episode_length,
                 "init_joint_noise": self.init_joint_noise, "scene": _plain(self.scene),
                 "controller": _plain(self.controller)}
 

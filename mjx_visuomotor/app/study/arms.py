@@ -14,7 +14,8 @@ import dataclasses
 @dataclasses.dataclass(frozen=True)
 class Arm:
     """One arm of the study. baseline: which baseline system it adapts ("fixed": trained at the baseline camera;
-    "randomized": every training episode from its own camera of the box); start: the external encoder it starts
+    "randomized": every training episode from its own camera of the box; "hand" / "external": the fixed recipe
+    reading that camera alone, the single-camera controls); start: the external encoder it starts
     from ("baseline": the baseline's own, "meta": the meta run's learned initialisation, "scratch": nothing, both
     encoders and the policy retrained, "none": not adapted); rule: "adam" (clipped Adam, adapt.steps, with the
     steps grid), "inner" (the meta run's own inner loop: its K steps and learned rates), "dagger" (BC + DAgger),
@@ -39,9 +40,12 @@ class Arm:
 
 ZERO_SHOT = "none"  # the fixed-camera baseline, unchanged
 RANDOMIZED_ZERO_SHOT = "randomized_none"  # the camera-randomised baseline, unchanged
+HAND_ONLY, EXTERNAL_ONLY = "hand_only", "external_only"  # the single-camera controls, unchanged
 SPECS: dict[str, Arm] = {a.name: a for a in (
     Arm(ZERO_SHOT, "fixed", "none", None, "zero shot (no adaptation)", "tab:purple"),
     Arm(RANDOMIZED_ZERO_SHOT, "randomized", "none", None, "camera-randomised baseline, zero shot", "tab:brown"),
+    Arm(HAND_ONLY, "hand", "none", None, "hand camera only (same recipe), zero shot", "tab:gray"),
+    Arm(EXTERNAL_ONLY, "external", "none", None, "external camera only (same recipe), zero shot", "black"),
     Arm("scratch", "fixed", "scratch", "dagger", "scratch (perception + policy, BC + DAgger)", "tab:red"),
     Arm("finetune", "fixed", "baseline", "adam", "fine-tune (baseline encoder)", "tab:blue"),
     Arm("maml", "fixed", "meta", "inner", "MAML init (meta-learned encoder)", "tab:green"),
@@ -54,6 +58,7 @@ ZERO_SHOT_ARMS = tuple(n for n, a in SPECS.items() if a.zero_shot)
 ARMS = tuple(n for n, a in SPECS.items() if not a.zero_shot)  # the adaptation arms a study's `arms` chooses from
 DEFAULT_ARMS = ("scratch", "finetune", "maml")  # the paper's
 RANDOMIZED_ARMS = tuple(n for n in ARMS if SPECS[n].baseline == "randomized")
+SINGLE_CAMERA = {"hand": HAND_ONLY, "external": EXTERNAL_ONLY}  # view -> its zero-shot arm
 LABELS = {n: a.label for n, a in SPECS.items()}
 COLORS = {n: a.color for n, a in SPECS.items()}
 

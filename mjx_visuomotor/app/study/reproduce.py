@@ -58,7 +58,8 @@ from mjx_visuomotor import cameras, configs, interrupt, progress as progressm
 from mjx_visuomotor.app import adaptation, baseline as baselinem, meta_train, runs
 from mjx_visuomotor.app.study import report
 from mjx_visuomotor.app.study.arms import (  # the vocabulary (re-exported: callers say reproduce.ARMS)
-    ARMS, CAMERA_SETS, DEFAULT_ARMS, OUTSIDE, RANDOMIZED_ARMS, RANDOMIZED_ZERO_SHOT, SAMPLED, SPECS, ZERO_SHOT,
+    ARMS, CAMERA_SETS, DEFAULT_ARMS, OUTSIDE, RANDOMIZED_ARMS, RANDOMIZED_ZERO_SHOT, SAMPLED, SINGLE_CAMERA, SPECS,
+    ZERO_SHOT, ZERO_SHOT_ARMS,
     camera_label)
 from mjx_visuomotor.learn import adapt, dagger, scoring
 
@@ -84,7 +85,10 @@ class StudyConfig:
     scratch_episodes: the scratch arm's own grid of N (None: episodes); it costs a training run a cell and needs
     more episodes to say anything, so a study can give it a longer grid than the adaptation arms'.
     controls: view controls ("external_0:shuffled", `observation.ViewControl`) scored beside every cell's closed
-    loop, on the same episodes: what each policy looks at (a column `<name>_success` per control)."""
+    loop, on the same episodes: what each policy looks at (a column `<name>_success` per control). single_camera:
+    also train the hand-only and the external-only baseline (the train recipe reading one camera, same budget)
+    and score them zero shot at every camera (arms hand_only, external_only; a control applies where the policy
+    reads its camera)."""
 
     train: dagger.TrainConfig = dagger.TrainConfig()  # noqa: RUF009 - frozen
     meta: meta_train.MetaTrainConfig = meta_train.MetaTrainConfig()  # noqa: RUF009 - frozen
@@ -106,6 +110,7 @@ class StudyConfig:
     zero_shot_canonical: tuple[int, ...] | None = None
     scratch_episodes: tuple[int, ...] | None = None
     controls: tuple[str, ...] = ()
+    single_camera: bool = False
 
     def __post_init__(self):
         if not isinstance(self.train, dagger.TrainConfig):
@@ -146,6 +151,11 @@ class StudyConfig:
             raise ValueError("StudyConfig.adapt.eval_episodes must be >= 1: every cell is scored closed loop")
         self._check_cameras_and_rules(arms, eps)
         self._check_controls()
+        if not isinstance(self.single_camera, bool):
+            raise ValueError(f"StudyConfig.single_camera={self.single_camera!r} must be a bool")
+        if self.single_camera and len(self.train.policy.cameras) < 2:
+            raise ValueError(f"StudyConfig.single_camera: the study's policy reads {self.train.policy.cameras} "
+                             f"already; the single-camera controls are of a two-camera recipe")
         if not np.allclose(self.train.camera.as_array(), cameras.CANONICAL[0].as_array(), atol=1e-6):
             raise ValueError("StudyConfig.train.camera must be the baseline camera cameras.CANONICAL[0] (the "
                              "held-out cameras are the other canonical views)")
@@ -327,6 +337,10 @@ class StudyLayout:
     config = property(lambda self: self.root / "config.json")
     baseline = property(lambda self: self.root / "baseline")
     randomized_baseline = property(lambda self: self.root / "baseline-randomized")
+
+    def single_camera_baseline(self, view: str) -> pathlib.Path:
+        """A single-camera control's run folder: baseline-hand, baseline-external."""
+        return self.root / f"baseline-{view}"
     cameras = property(lambda self: self.root / "cameras.json")
     steps_csv = property(lambda self: self.root / "steps.csv")
     steps_figure = property(lambda self: self.root / "steps.png")
@@ -363,7 +377,9 @@ def plan(cfg: StudyConfig) -> list[tuple[str, Any]]:
     study every adapted one, for each baseline), then the meta run(s) and the cells (seed-major, so an interrupted
     study has whole seeds). A canonical study meta-trains once per held-out camera, before its cells."""
     tasks: list[tuple[str, Any]] = [("baseline", None)] + ([("randomized_baseline", None)] if cfg.randomized else [])
-    zero = [ZERO_SHOT] + ([RANDOMIZED_ZERO_SHOT] if cfg.randomized else [])
+    tasks += [("single_camera_baseline", view) for view in SINGLE_CAMERA] if cfg.single_camera else []
+    zero = [ZERO_SHOT] + ([RANDOMIZED_ZERO_SHOT] if cfg.randomized else []) + (
+        list(SINGLE_CAMERA.values()) if cfg.single_camera else [])
     tasks += [("zero_shot", Cell(c, arm, 0, 0)) for arm in zero for c in cfg.zero_shot_cameras]
     if cfg.cameras == "sampled":
         tasks += [("meta", key) for key, arm in (("baseline", "maml"), ("randomized", "randomized_maml"))
@@ -382,7 +398,7 @@ def task_cost(cfg: StudyConfig, kind: str, what: Any) -> float:
     t = cfg.train
     steps_per_ep = t.env.episode_length
     eval_cost = cfg.eval_episodes * steps_per_ep / 64
-    if kind in ("baseline", "randomized_baseline"):
+    if kind in ("baseline", "randomized_baseline", "single_camera_baseline"):
         return _train_cost(t, t.epochs) + t.rounds * t.eval_episodes * steps_per_ep / 64
     if kind == "zero_shot":
         return cfg.zero_shot_eval_episodes * steps_per_ep / 64
@@ -468,13 +484,18 @@ def _run_task(cfg: StudyConfig, layout: StudyLayout, state: dict, kind: str, wha
               own_baseline: bool, say, advance) -> bool:
     """Run one task of the plan unless it is done already; True if it ran now."""
     if kind == "baseline":
-        ran = _run_baseline(cfg, base_dir, own_baseline, say, advance)
+        ran = _run_baseline(cfg.train, base_dir, own_baseline, say, advance)
         state["base"] = meta_train.load_baseline(base_dir)
         return ran
     if kind == "randomized_baseline":
-        rcfg = dataclasses.replace(cfg, train=randomized_config(cfg))
-        ran = _run_baseline(rcfg, layout.randomized_baseline.absolute(), True, say, advance, "randomised baseline")
+        ran = _run_baseline(randomized_config(cfg), layout.randomized_baseline.absolute(), True, say, advance,
+                            "randomised baseline")
         state["rbase"] = meta_train.load_baseline(layout.randomized_baseline.absolute())
+        return ran
+    if kind == "single_camera_baseline":
+        run = layout.single_camera_baseline(what).absolute()
+        ran = _run_baseline(single_camera_config(cfg, what), run, True, say, advance, f"{what}-only baseline")
+        state[f"{what}_base"] = baselinem.load(run)
         return ran
     if kind == "meta":
         source = layout.randomized_baseline.absolute() if what == "randomized" else base_dir
@@ -507,6 +528,9 @@ def check_baseline(cfg: StudyConfig, run: pathlib.Path) -> None:
         have = runs.saved_config(run, "train")
     except ValueError as e:
         raise ValueError(f"--baseline {run}: not a train-baseline run folder: {e}") from None
+    from mjx_visuomotor.sim import tasks
+
+    tasks.check_same(tasks.of_env_args((have or {}).get("env")), cfg.train.env.task, f"--baseline {run}", "the study")
     diff = runs.config_diff(have, json.loads(json.dumps(cfg.train.to_dict())))
     if diff:
         raise ValueError(f"--baseline {run}: its TrainConfig differs from the study's: {'; '.join(diff[:6])}"
@@ -531,17 +555,27 @@ def randomized_config(cfg: StudyConfig) -> dagger.TrainConfig:
     return dataclasses.replace(cfg.train, camera_distribution=dagger.randomisation(cfg.train))
 
 
-def _run_baseline(cfg: StudyConfig, run: pathlib.Path, own: bool, say, advance=None, what: str = "baseline") -> bool:
+def single_camera_config(cfg: StudyConfig, view: str) -> dagger.TrainConfig:
+    """A single-camera control: the study's TrainConfig reading `view` ("hand" / "external") alone (same encoder,
+    data, rounds, epochs and seed; the MLP input shrinks)."""
+    from mjx_visuomotor.learn import policy
+
+    return dataclasses.replace(cfg.train, policy=policy.with_views(cfg.train.policy, (view,)))
+
+
+def _run_baseline(train: dagger.TrainConfig, run: pathlib.Path, own: bool, say, advance=None,
+                  what: str = "baseline") -> bool:
+    """Train (or resume) a baseline of the study in `run` with `train`; False when it was finished already."""
     from mjx_visuomotor.learn import checkpoint
 
     done = checkpoint.rounds(run / "checkpoints")
-    if done and max(done) == cfg.train.rounds - 1 and (run / "summary.json").is_file():
+    if done and max(done) == train.rounds - 1 and (run / "summary.json").is_file():
         return False
     if not own:
-        raise ValueError(f"baseline {run} is not finished ({len(done)} of {cfg.train.rounds} rounds): finish it "
+        raise ValueError(f"baseline {run} is not finished ({len(done)} of {train.rounds} rounds): finish it "
                          f"with mjxv train-baseline --resume first")
-    say(f"{what}: BC + DAgger ({cfg.train.total_episodes} expert-labelled episodes) -> {run}")
-    baselinem.train_baseline(cfg.train, run, resume=run.is_dir() and (run / "config.json").is_file(), progress=False,
+    say(f"{what}: BC + DAgger ({train.total_episodes} expert-labelled episodes) -> {run}")
+    baselinem.train_baseline(train, run, resume=run.is_dir() and (run / "config.json").is_file(), progress=False,
                              log=lambda m: say(f"  {what} {m}"), on_progress=advance)
     return True
 
@@ -585,11 +619,14 @@ def run_cell(cfg: StudyConfig, layout: StudyLayout, state: dict, cell: Cell, say
     acfg = dataclasses.replace(cfg.adapt, episodes=cell.episodes, seed=cell.seed)
     heldout = _heldout(cfg, layout, state, cell.camera)
     videos = _videos(cfg, layout, cell)
-    if cell.arm in (ZERO_SHOT, RANDOMIZED_ZERO_SHOT):
-        base = state["rbase" if cell.arm == RANDOMIZED_ZERO_SHOT else "base"]
+    if cell.arm in ZERO_SHOT_ARMS:
+        base = state[{"fixed": "base", "randomized": "rbase"}.get(SPECS[cell.arm].baseline,
+                                                                 f"{SPECS[cell.arm].baseline}_base")]
         acfg = dataclasses.replace(acfg, eval_episodes=cfg.zero_shot_eval_episodes)
+        read = [k for k, _ in base.policy.cameras]
+        controls = tuple(c for c in cfg.controls if c.split(":")[0] in read)  # a control of a camera it reads
         row = _adapt_row(cell, adaptation.adapt(base, camera, acfg, arm="none", heldout=heldout, videos=videos,
-                                                controls=cfg.controls))
+                                                controls=controls))
         if cfg.extended_rows:
             row["steps"] = 0  # no adaptation step (scratch's steps stay empty: it trains by epochs)
     elif cell.arm == "scratch":
@@ -728,5 +765,5 @@ def _done_rows(layout: StudyLayout) -> list[dict]:
                 rows.append(json.loads(p.read_text()))
             except ValueError as e:
                 raise ValueError(f"{p}: unreadable cell result ({e}); delete it to run the cell again") from None
-    order = {a: i for i, a in enumerate((ZERO_SHOT, RANDOMIZED_ZERO_SHOT, *ARMS))}
+    order = {a: i for i, a in enumerate(SPECS)}
     return sorted(rows, key=lambda r: (r["camera"], order.get(r["arm"], 99), r["episodes"], r["seed"]))
