@@ -92,8 +92,13 @@ def adapt(base: BaselineRun, camera: cameras.CameraConfig, cfg: adaptm.AdaptConf
     checkpoint/, summary.json} when given; videos: an `on_rollout` callback (`video.EpisodeVideos`) that sees the
     adapted system's closed-loop episodes; controls: view controls scored on the same closed-loop episodes (each
     snapshot too). Returns the result: both metrics (and per snapshot), the time split."""
+    from mjx_visuomotor.learn import scoring
+
     say = log or (lambda _: None)
     _check(arm, meta_params, cfg, camera)
+    if controls and not cfg.eval_episodes:
+        raise ValueError(f"view controls {list(controls)} are closed loops, but eval_episodes is 0")
+    controls = tuple(scoring.check_control(base.policy, c, cfg.eval_episodes, base.rollout_batch) for c in controls)
     if arm != "none":
         try:
             meta.external_key(base.policy)

@@ -337,7 +337,7 @@ def adapt(f: flags.AdaptFlags, s: Session) -> str:
                              eval_episodes=f.eval_episodes, seed=f.seed, render_workers=f.workers, **loss)
     runs.prepare_folder(out, "adapt", flags.invocation("adapt", f)["args"], resume=False, overwrite=True)
     r = adaptation.adapt(base, camera, cfg, arm=f.arm, meta_params=meta_params, out_dir=out,
-                         progress=not f.no_progress, log=s.log)
+                         progress=not f.no_progress, log=s.log, controls=f.control or ())
     r["config_file"] = str(out / "config.json")
     return _json(r) if f.json else "\n".join(text.adapt_lines(r))
 

@@ -735,6 +735,10 @@ class AdaptFlags:
     lr: float = flag(1e-3, "adaptation learning rate", above=0.0)
     batch_size: int = flag(64, "adaptation minibatch", lo=1)
     eval_episodes: int = flag(100, "closed-loop episodes at the camera (0: skip)", lo=0)
+    control: tuple[str, ...] | None = flag(None, "also score the adapted policy with one camera's images from another "
+                                                 "episode (CAMERA:shuffled) or black (CAMERA:blank) on the same "
+                                                 "episodes; repeatable (default: none)", parse=view_control,
+                                           metavar="CAMERA:MODE")
     seed: int = _seed(0, f"seed of the new episodes and minibatches, 0 to {RUN_SEED_MAX}", RUN_SEED_MAX)
     out: Path | None = flag(None, "output folder (default: runs/adapt-ARM-CAMERA-nN): data, adapted checkpoint, "
                                   "summary.json", rerun=False)

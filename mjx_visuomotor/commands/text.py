@@ -122,5 +122,8 @@ def adapt_lines(r: dict) -> list[str]:
         lo, hi = r["on_policy_ci95"]
         lines.append(f"on-policy acc.    {r['on_policy_accuracy']:.3f} [{lo:.3f}, {hi:.3f}] (learner vs expert label at "
                      f"the states it reached){beside('on_policy_accuracy')}")
+    for name, c in r.get("controls", {}).items():
+        lo, hi = c["ci95"]
+        lines.append(f"  {control_label(name):<16}{c['success']:.3f} [{lo:.3f}, {hi:.3f}] (the same episodes)")
     lines.append(f"adapted policy    {r['checkpoint']}")
     return lines
