@@ -1349,7 +1349,7 @@ def sec_view_controls(results: pathlib.Path) -> list[str] | None:
     rows = d.get("rows", [])
     labels = [c for c in ("external shuffled", "hand shuffled", "external blank") if any(c in r for r in rows)]
     L = ["## What each policy looks at: view controls and single-camera policies", ""]
-    L += source(["view_controls.json"], "uv run python benchmarks/view_controls.py " + " ".join(d.get("argv", [])),
+    L += source(["view_controls.json"], f"uv run python benchmarks/view_controls.py {' '.join(d.get('argv', []))}".strip(),
                 (d.get("provenance") or {}).get("machine"))
     L += ["", f"Closed-loop success on {d.get('episodes')} of each run's evaluation configurations, beside the same "
           "episodes with one camera's images taken from another episode of the batch at the same step (shuffled) or "
@@ -1366,7 +1366,7 @@ def sec_hand_view(results: pathlib.Path) -> list[str] | None:
     if d is None:
         return None
     L = ["## What the hand camera sees of the task, per lens", ""]
-    L += source(["hand_view.json"], "uv run python benchmarks/hand_view.py " + " ".join(d.get("argv", [])),
+    L += source(["hand_view.json"], f"uv run python benchmarks/hand_view.py {' '.join(d.get('argv', []))}".strip(),
                 (d.get("provenance") or {}).get("machine"))
     L += ["", f"Share of {d.get('episodes')} expert episodes (object seed {d.get('seed')}) whose cube / target centre "
           f"is inside the hand camera's image at the start pose, and over every step (`sim.tasks`: wide_hand is 75 "

@@ -74,7 +74,7 @@ def test_adapt_arms_through_the_cli(meta_run, tmp_path, capsys):
         out = tmp_path / arm
         rc = cli.main(["adapt", "--meta", str(meta_run), "--camera", "1", "--episodes", "0" if arm == "none" else "2",
                        "--arm", arm, "--steps", "3", "--eval-episodes", "2", "--out", str(out), "--no-progress",
-                       "--workers", "1", *(["--control", "external:shuffled"] if arm == "maml" else [])])
+                       "--workers", "1", *(["--control", "external:shuffled"] if arm == "finetune" else [])])
         text = capsys.readouterr().out
         assert rc == 0
         assert "closed-loop" in text and "action accuracy" in text and "baseline camera" in text
@@ -96,11 +96,14 @@ def test_adapt_arms_through_the_cli(meta_run, tmp_path, capsys):
     # ... and scores it at the adapted camera (canonical 1 = az 90) exactly as adapt did: one scoring path
     capsys.readouterr()
     rc = cli.main(["evaluate", "--checkpoint", str(tmp_path / "maml" / "checkpoint"), "--camera", "90,30,0.9,50",
-                   "--episodes", "2", "--json", "--no-progress", "--workers", "1", "--control", "external_0:shuffled"])
+                   "--episodes", "2", "--json", "--no-progress", "--workers", "1"])
     ev = json.loads(capsys.readouterr().out)
     assert rc == 0 and ev["camera"] == cameras.CANONICAL[1].to_dict()
-    assert ev["controls"]["external_0_shuffled"]["success_rate"] == outs["maml"]["controls"]["external_0_shuffled"][
-        "success"] and outs["none"]["controls"] == {}  # the view control, scored alike by adapt and evaluate
+    rc = cli.main(["evaluate", "--checkpoint", str(tmp_path / "finetune" / "checkpoint"), "--camera", "90,30,0.9,50",
+                   "--episodes", "2", "--json", "--no-progress", "--workers", "1", "--control", "external_0:shuffled"])
+    ft = json.loads(capsys.readouterr().out)  # the view control, scored alike by adapt and evaluate
+    assert rc == 0 and ft["controls"]["external_0_shuffled"]["success_rate"] == outs["finetune"]["controls"][
+        "external_0_shuffled"]["success"] and outs["maml"]["controls"] == {}
     assert ev["action_accuracy"]["accuracy"] == outs["maml"]["action_accuracy"]
     assert ev["closed_loop"]["success_rate"] == outs["maml"]["closed_loop_success"]
     assert ev["closed_loop"]["on_policy"]["accuracy"] == outs["maml"]["on_policy_accuracy"]

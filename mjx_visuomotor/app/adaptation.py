@@ -92,18 +92,8 @@ def adapt(base: BaselineRun, camera: cameras.CameraConfig, cfg: adaptm.AdaptConf
     checkpoint/, summary.json} when given; videos: an `on_rollout` callback (`video.EpisodeVideos`) that sees the
     adapted system's closed-loop episodes; controls: view controls scored on the same closed-loop episodes (each
     snapshot too). Returns the result: both metrics (and per snapshot), the time split."""
-    from mjx_visuomotor.learn import scoring
-
     say = log or (lambda _: None)
-    _check(arm, meta_params, cfg, camera)
-    if controls and not cfg.eval_episodes:
-        raise ValueError(f"view controls {list(controls)} are closed loops, but eval_episodes is 0")
-    controls = tuple(scoring.check_control(base.policy, c, cfg.eval_episodes, base.rollout_batch) for c in controls)
-    if arm != "none":
-        try:
-            meta.external_key(base.policy)
-        except ValueError as e:
-            raise ValueError(f"arm {arm!r} at {base.checkpoint}: {e}") from None
+    controls = _check(arm, meta_params, cfg, camera, base, controls)
     out = pathlib.Path(out_dir) if out_dir is not None else None
     t_all = time.perf_counter()
     theta, frozen = meta.split_encoder(base.params) if arm != "none" else (None, None)
@@ -173,9 +163,19 @@ def scratch(base: BaselineRun, camera: cameras.CameraConfig, episodes: int, seed
             "eval_s": round(t2 - t1, 3), "seconds": round(t2 - t0, 3)}
 
 
-def _check(arm: str, meta_params, cfg: adaptm.AdaptConfig, camera) -> None:
+def _check(arm: str, meta_params, cfg: adaptm.AdaptConfig, camera, base: BaselineRun, controls) -> tuple:
+    """Every argument of `adapt` checked before any work; returns the view controls, validated."""
+    from mjx_visuomotor.learn import scoring
+
     if arm not in ARMS:
         raise ValueError(f"arm={arm!r} must be one of {ARMS}")
+    if arm != "none":
+        try:
+            meta.external_key(base.policy)
+        except ValueError as e:
+            raise ValueError(f"arm {arm!r} at {base.checkpoint}: {e}") from None
+    if controls and not cfg.eval_episodes:
+        raise ValueError(f"view controls {list(controls)} are closed loops, but eval_episodes is 0")
     if meta_params is None and (arm == "maml" or (arm != "none" and cfg.rule == "inner")):
         raise ValueError(f"arm {arm!r} with rule {cfg.rule!r} needs the meta run's parameters (meta_params=, from "
                          f"a meta-train run: its initialisation and inner learning rates)")
@@ -183,6 +183,7 @@ def _check(arm: str, meta_params, cfg: adaptm.AdaptConfig, camera) -> None:
         raise ValueError(f"arm {arm!r} adapts from new episodes: episodes must be >= 1 (0 only with arm 'none')")
     if not isinstance(camera, cameras.CameraConfig):
         raise ValueError(f"camera must be a cameras.CameraConfig, got {type(camera).__name__}")
+    return tuple(scoring.check_control(base.policy, c, cfg.eval_episodes, base.rollout_batch) for c in controls)
 
 
 def _reusable(path: pathlib.Path, base: BaselineRun, camera: cameras.CameraConfig, n: int) -> bool:

@@ -150,12 +150,12 @@ class StudyConfig:
         if self.adapt.eval_episodes < 1:
             raise ValueError("StudyConfig.adapt.eval_episodes must be >= 1: every cell is scored closed loop")
         self._check_cameras_and_rules(arms, eps)
-        self._check_controls()
         if not isinstance(self.single_camera, bool):
             raise ValueError(f"StudyConfig.single_camera={self.single_camera!r} must be a bool")
         if self.single_camera and len(self.train.policy.cameras) < 2:
             raise ValueError(f"StudyConfig.single_camera: the study's policy reads {self.train.policy.cameras} "
                              f"already; the single-camera controls are of a two-camera recipe")
+        self._check_controls()
         if not np.allclose(self.train.camera.as_array(), cameras.CANONICAL[0].as_array(), atol=1e-6):
             raise ValueError("StudyConfig.train.camera must be the baseline camera cameras.CANONICAL[0] (the "
                              "held-out cameras are the other canonical views)")
