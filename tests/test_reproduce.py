@@ -521,13 +521,16 @@ def test_a_study_refuses_view_controls_it_cannot_score_before_any_work():
     assert reproduce.config_from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
 
 
-def test_the_single_camera_baselines_are_trained_and_scored_zero_shot_beside_the_two_camera_one(smoke_run, tmp_path):
+def test_the_single_camera_baselines_are_trained_and_scored_zero_shot_beside_the_two_camera_one(tmp_path):
     """single_camera: the hand-only and external-only twins of the study's recipe, zero shot at every camera; a
     hand-only policy reads no external view, so its closed loop is the same at every camera, and the external view
-    control is not run on it (it does not read that camera)."""
-    cfg = dataclasses.replace(study_slice(), arms=("finetune",), zero_shot_canonical=(0,), single_camera=True)
+    control is not run on it (it does not read that camera). Its own one-round baselines: no shared artefact, so the
+    test runs beside the ones that share the session's baseline."""
+    one = dataclasses.replace(SMOKE, rounds=1)
+    cfg = dataclasses.replace(study_slice(), train=one, arms=("finetune",), zero_shot_canonical=(0,),
+                              single_camera=True)
     assert [k for k, _ in reproduce.plan(cfg)][:3] == ["baseline", "single_camera_baseline", "single_camera_baseline"]
-    reproduce.reproduce(cfg, tmp_path / "s", baseline=smoke_run, progress=False, log=None)
+    reproduce.reproduce(cfg, tmp_path / "s", progress=False, log=None)
     rows = json.loads((tmp_path / "s" / "results.json").read_text())
     by = {(r["camera"], r["arm"]): r for r in rows}
     assert {a for _, a in by} == {"none", "hand_only", "external_only", "finetune"} and {c for c, _ in by} == {0, 1}
@@ -540,7 +543,7 @@ def test_the_single_camera_baselines_are_trained_and_scored_zero_shot_beside_the
         saved = json.loads((tmp_path / "s" / f"baseline-{view}" / "config.json").read_text())["train"]
         assert saved["policy"]["cameras"] == [[k, n] for k, n in SMOKE.policy.cameras if n == view]
         assert {k: v for k, v in saved.items() if k != "policy"} == {
-            k: v for k, v in json.loads(json.dumps(SMOKE.to_dict())).items() if k != "policy"}
+            k: v for k, v in json.loads(json.dumps(one.to_dict())).items() if k != "policy"}
     with pytest.raises(ValueError, match="single-camera controls are of a two-camera recipe"):
         dataclasses.replace(cfg, train=reproduce.single_camera_config(cfg, "hand"))
     assert "hand camera only (same recipe), zero shot" in (tmp_path / "s" / "report.md").read_text()
