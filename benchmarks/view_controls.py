@@ -12,9 +12,10 @@ RUN: finished `mjxv train-baseline` run folders, e.g. the quick recipe on each t
     uv run mjxv train-baseline --preset cpu                   # runs/cpu: wide_hand, the cpu recipe (~30 min)
     uv run mjxv train-baseline --preset cpu --randomize-camera
 
-(and the same quick lines with --task wide_hand). Every closed loop goes through the one scoring path (`BaselineRun.score`, the run's evaluation configurations and
-batch sizes: `mjxv evaluate --control`'s figures). Each control is run where the policy reads its camera. Writes
-benchmarks/results/view_controls.json (a row per run and camera) and prints the table.
+(and the same quick lines with --task wide_hand). Every closed loop goes through the one scoring path
+(`BaselineRun.score`, the run's evaluation configurations and batch sizes: `mjxv evaluate --control`'s figures).
+Each control is run where the policy reads its camera. Writes benchmarks/results/view_controls.json (a row per run
+and camera) and prints the table.
 """
 
 from __future__ import annotations

@@ -389,7 +389,7 @@ def findings(cfg, rows: Sequence[dict], level: dict, layout) -> list[str]:
             v = [r["closed_loop_success"] for r in g]
             what = f"N = {n}" + (f", {steps} steps" if steps and SPECS[arm].rule == "adam" else "")
             spread = f" [{min(v):.2f}, {max(v):.2f}]  ({len(v)} cells)" if len(v) > 1 else "  (1 cell)"
-            beside = "".join(f"; {control_label(c)} {_fmt(_mean_of(g, c + '_success'))}" for c in names)
+            beside = "".join(f"; {control_label(c)} {_fmt(_mean([r.get(c + '_success') for r in g]))}" for c in names)
             L.append(f"    {LABELS[arm]:<{width}}  {what:<18} {np.mean(v):.2f}{spread}{beside}")
     return L + [f"Files: {layout.results_csv}, {layout.report}, {layout.figure}"]
 
@@ -434,16 +434,11 @@ def headline(rows: Sequence[dict], level: float | None, cams: Sequence[int],
         near = sum(x >= level - WITHIN - 1e-9 for x in v) if level is not None else None
         out.append([LABELS[arm], str(n), "-" if steps is None else str(steps),
                     f"{np.mean(v):.2f} [{min(v):.2f}, {max(v):.2f}]",
-                    *[_fmt(_mean_of(g, c + "_success")) for c in controls], f"{'-' if near is None else near}/{len(v)}",
+                    *[_fmt(_mean([r.get(c + "_success") for r in g])) for c in controls],
+                    f"{'-' if near is None else near}/{len(v)}",
                     f"{np.mean(acc):.3f}" if acc else "-", _secs(np.median(comp)) if comp else "-",
                     _secs(np.median(dat)) if dat else "-", _secs(max(total)) if total else "-"])
     return out
-
-
-def _mean_of(rows: Sequence[dict], key: str) -> float | None:
-    """The mean of `key` over the rows that have it (None when none does)."""
-    v = [r[key] for r in rows if r.get(key) is not None]
-    return float(np.mean(v)) if v else None
 
 
 def _secs(x) -> str:
@@ -574,8 +569,8 @@ def _controls_section(cfg, rows: Sequence[dict]) -> list[str]:
     for (cam, arm, n, steps), g in sorted(groups.items(), key=lambda kv: (kv[0][0], order(kv[0][1]), kv[0][2],
                                                                             kv[0][3] or 0)):
         L.append(f"| {camera_label(cam)} | {LABELS[arm]} | {n} | {'-' if steps is None else steps} | "
-                 f"{_fmt(_mean_of(g, 'closed_loop_success'))} | "
-                 + " | ".join(_fmt(_mean_of(g, c + "_success")) for c in names) + " |")
+                 f"{_fmt(_mean([r.get('closed_loop_success') for r in g]))} | "
+                 + " | ".join(_fmt(_mean([r.get(c + "_success") for r in g])) for c in names) + " |")
     return L + [""]
 
 
