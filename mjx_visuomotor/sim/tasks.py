@@ -3,16 +3,18 @@ differ in what the eye-in-hand camera can see.
 
     wide_hand    the hand camera's 75 deg lens sees the whole table from the start pose: the cube and the target are
                  in its image at 100% of starts (40 expert episodes, object seed 7), so the hand camera alone does
-                 the task (`cpu` preset, hand only 0.90, two cameras 0.89) and the external view is not needed.
-                 The scene every result before tasks existed was measured on; a config without a task means it.
+                 the task (the quick recipe: hand only 0.88, both cameras 0.84) and the external view is not
+                 needed. The scene every result before tasks existed was measured on; a config without a task means
+                 it.
     narrow_hand  a 15 deg close-up wrist lens: from the start pose the cube is in its image at 5% of starts and the
                  target at 12%; over an expert episode the cube is in view at 56% of steps (the approach from above
                  and the grasp). Where the cube and the target are must come from the external camera; the hand
-                 view helps the last centimetres. The paper's premise (the eye-in-hand view is limited, the external
-                 camera adds what it cannot see), made true of the scene. The study's default (`presets`).
+                 view helps the last centimetres (the quick recipe: hand only 0.02, external only 0.32, both 0.82).
+                 The paper's premise (the eye-in-hand view is limited, the external camera adds what it cannot see),
+                 made true of the scene. The study's default (`presets`).
 
 Visibility: the object's centre inside the hand camera's square image, measured along expert episodes
-(`benchmarks/hand_view.py`). A task is part of a run's `EnvConfig` (its `task` field): every stage that loads a
+(`benchmarks/hand_view.py`); success: 50 closed-loop episodes of seed-0 runs (`benchmarks/view_controls.py`). A task is part of a run's `EnvConfig` (its `task` field): every stage that loads a
 run builds its scene, and renders, from it.
 """
 
