@@ -26,6 +26,7 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 from mjx_visuomotor import cameras, presets, seeding
+from mjx_visuomotor.sim import tasks
 from mjx_visuomotor.app.study.arms import ARMS, RANDOMIZED_ARMS
 
 SEED_MAX = seeding.SEED_MAX  # collection seeds are uint32
@@ -324,8 +325,6 @@ def _objects_file():
 
 
 def _task():
-    from mjx_visuomotor.sim import tasks
-
     return flag(None, "the task: " + "; ".join(f"{t.name}, {t.summary}" for t in tasks.TASKS.values())
                 + " (default: the preset's)", choices=tuple(tasks.TASKS))
 
@@ -469,9 +468,9 @@ class CollectFlags:
     size: int = _size(84, "image height = width, px, 32 to 512")
     noise: float = flag(0.0, "std of the executed-action noise, m, 0 to 0.1 (labels stay clean)", lo=0.0, hi=0.1)
     backend: str = flag("auto", BACKEND_HELP, choices=BACKENDS)
-    task: str = flag("wide_hand", "the task the scene is built for: narrow_hand (a 15 deg wrist lens) or wide_hand "
-                                  "(a 75 deg hand lens, the scene of every dataset recorded before tasks)",
-                     choices=("narrow_hand", "wide_hand"))
+    task: str = flag(tasks.LEGACY, "the task the scene is built for: " + "; ".join(
+        f"{t.name}, {t.summary}" for t in tasks.TASKS.values()) + f" (default: {tasks.LEGACY}, the scene of every "
+        "dataset recorded before tasks)", choices=tuple(tasks.TASKS))
     workers: int | str = _workers()
     round: int = flag(0, "DAgger round recorded with the episodes", lo=0)
     seed: int = _seed()
