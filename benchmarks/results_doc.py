@@ -97,6 +97,7 @@ COMMANDS = {  # what regenerates each file (the benchmark scripts' docstrings; a
     "adaptation_sampled_maml_adam": "uv run python benchmarks/adaptation_sampled.py --maml-adam "
                                     "--meta RUN --out benchmarks/results/adaptation_sampled_maml_adam.json",
     "meta_grad_cost": "uv run python benchmarks/meta_grad_cost.py --vmap",
+    "meta_processes": "uv run python benchmarks/meta_processes.py",
     "train_throughput": "uv run --extra bench-torch python benchmarks/train_throughput.py",
     "xla_flag_ab": "uv run python benchmarks/xla_flag_ab.py",
     "sim_throughput": "uv run python benchmarks/sim_throughput.py",
@@ -1105,6 +1106,26 @@ def sec_meta_grad(results: pathlib.Path) -> list[str] | None:
     return L
 
 
+def sec_meta_processes(results: pathlib.Path) -> list[str] | None:
+    d = _load(results, "meta_processes.json")
+    if d is None:
+        return None
+    L = ["## Meta-training across processes (jax.distributed)", ""]
+    L += source(["meta_processes.json"], COMMANDS["meta_processes"], d.get("machine"))
+    L += ["", "One meta-step of each preset's meta-training (second order, synthetic images) in one process on every "
+          "core, the same pinned to one core, and as 2 processes of one `jax.distributed` run (`mjxv meta-train "
+          "--processes 2`: one core each, each building and computing half the tasks, the meta-gradient averaged "
+          "over gloo). Speed-up = the 1-process step time / the row's; max diff = the largest gap of the "
+          "meta-parameters after the same steps from the 1-process run's.", ""]
+    rows = [[r.get("preset"), r.get("layout"), r.get("tasks"), r.get("K"), fn(r.get("compile_s")),
+             fn(1000 * r["step_s"]) if r.get("step_s") is not None else "-",
+             fn(1000 * r["feed_s"]) if r.get("feed_s") is not None else "-", fn(r.get("tasks_per_s")),
+             fn(r.get("speedup")), fn(r.get("max_param_diff_vs_1_process"))] for r in d.get("rows", [])]
+    L += [table(["preset", "layout", "tasks", "K", "compile s", "step ms", "of it feeding ms", "tasks/s", "speed-up",
+                 "max diff"], rows), ""]
+    return L
+
+
 # --- training throughput, XLA flags -------------------------------------------------------------------------
 def sec_train(results: pathlib.Path) -> list[str] | None:
     d = _load(results, "train_throughput.json")
@@ -1448,8 +1469,9 @@ PAGES = {  # docs/results/<page>.md: (its title, what it holds, the section make
                    ("sec_adaptation",)),
     "unseen-cameras": ("Adaptation at unseen cameras, and the MAML ablations", "README's headline table, every "
                        "arm per file, the ablations", ("sec_adaptation_sampled",)),
-    "throughput": ("Throughput and cost", "meta-gradient cost, training against PyTorch, XLA flags, simulation, "
-                   "rendering, collection, rollouts, loading", ("sec_meta_grad", "sec_train", "sec_xla", "throughput")),
+    "throughput": ("Throughput and cost", "meta-gradient cost, meta-training across processes, training against "
+                   "PyTorch, XLA flags, simulation, rendering, collection, rollouts, loading",
+                   ("sec_meta_grad", "sec_meta_processes", "sec_train", "sec_xla", "throughput")),
     "expert-and-parity": ("The expert and PyBullet parity", "the scripted expert's robustness, the PyBullet "
                           "reference", ("sec_expert", "sec_pybullet")),
     "views": ("What each policy looks at, and the tasks", "view controls, single-camera policies, what the hand "

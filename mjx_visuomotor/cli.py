@@ -151,7 +151,7 @@ def main(argv=None) -> int:
     from mjx_visuomotor import commands, interrupt
     from mjx_visuomotor.app.runs import RunFolderError
 
-    session = commands.Session()
+    session = commands.Session(argv=tuple(argv))
     try:
         # Commands that check interrupt.check() at safe points; elsewhere Ctrl-C raises at once.
         with interrupt.interruptible() if args.command in CHECKS_INTERRUPT else contextlib.nullcontext():
@@ -164,6 +164,8 @@ def main(argv=None) -> int:
         if text:
             print(text)
         return 0
+    except commands.Exited as e:  # the processes it started (meta-train --processes) have ended
+        return e.code
     except (flags.FlagError, RunFolderError) as e:
         args.parser.print_usage(sys.stderr)
         print(f"{name}: error: {e}", file=sys.stderr)

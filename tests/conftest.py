@@ -33,6 +33,9 @@ def _choose_gl_platform() -> None:
 _choose_gl_platform()
 if "PYTEST_XDIST_WORKER" not in os.environ:  # xdist's workers inherit the controller's folder: one cache for all
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="mjxv-tests-jax-cache-")
+    # every compile is cached, not only those over JAX's 1 s default: the CLI tests' subprocesses compile the
+    # session's smoke functions again, each a fraction of a second
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

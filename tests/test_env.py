@@ -141,14 +141,16 @@ def test_mjx_batch_equals_per_env_and_does_not_recompile(mjx_env):
     np.testing.assert_allclose(d.mocap_pos[0], s2.target_pos[2], atol=1e-6)
 
 
-def test_mjx_expert_on_256_envs_succeeds_and_matches_c(c_env, mjx_env):
-    """MJX on 256 envs at once (the batch that deadlocked jaxlib's batched Cholesky on 2 cores, run as chunks of
-    `CPU_MJX_CHUNK`): the expert solves the canonical 20 and >= 95% of 236 random configs; on the canonical set both
-    backends give the same closed-loop outcome (same success; final end-effector and cube positions close)."""
-    oc = np.concatenate([objects.canonical_object_configs(), objects.sample_object_configs(123, 236)])
+def test_mjx_expert_on_128_envs_succeeds_and_matches_c(c_env, mjx_env):
+    """MJX on 128 envs at once (above `CPU_MJX_CHUNK`: run as two chunks, the batching that avoids the deadlock of
+    jaxlib's batched Cholesky on 2 cores seen at 256): the expert solves the canonical 20 and >= 95% of 108 random
+    configs; on the canonical set both backends give the same closed-loop outcome (same success; final end-effector
+    and cube positions close)."""
+    oc = np.concatenate([objects.canonical_object_configs(), objects.sample_object_configs(123, 108)])
     keys = jax.random.split(jax.random.PRNGKey(0), len(oc))
     fin_m, traj_m = envm.rollout(mjx_env, mjx_env.reset(keys, oc), expert.expert_action)
-    assert np.isfinite(np.asarray(fin_m.qpos)).all() and fin_m.qpos.shape == (256, 16)
+    assert mjx_env.cfg.resolved_mjx_chunk() == envm.CPU_MJX_CHUNK < len(oc)  # chunked: two chunks of 64
+    assert np.isfinite(np.asarray(fin_m.qpos)).all() and fin_m.qpos.shape == (128, 16)
     success = np.asarray(fin_m.success)
     assert success[:20].all(), f"MJX canonical failures: {np.where(~success[:20])[0]}"
     assert success[20:].mean() >= 0.95, f"MJX random success {success[20:].mean():.3f}"

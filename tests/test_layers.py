@@ -10,7 +10,8 @@ PACKAGE = pathlib.Path(__file__).resolve().parents[1] / "mjx_visuomotor"
 
 # Bottom to top; a module may import its own layer and those below. README's module table states the same.
 LAYERS = [
-    ("bottom", ["_xla", "geometry", "cameras", "seeding", "interrupt", "configs", "progress", "sysinfo", "data"]),
+    ("bottom", ["_xla", "geometry", "cameras", "seeding", "interrupt", "processes", "configs", "progress", "sysinfo",
+                "data"]),
     ("sim", ["sim"]),
     ("render", ["render"]),
     ("observation", ["observation", "rollout"]),

@@ -1,5 +1,6 @@
 """MAML core (`learn.meta`): the meta-gradient against finite differences on a tiny float64 network, first order,
-K = 0, learned inner learning rates, remat, frozen parts untouched, and sharded == single-device."""
+K = 0, learned inner learning rates, remat, frozen parts untouched, and sharded over 4 devices == single-device
+(on a convolutional loss; across processes: test_processes.py)."""
 
 from __future__ import annotations
 
@@ -182,8 +183,10 @@ def test_shard_tasks_refuses_an_uneven_meta_batch():
     theta, frozen, tasks = _problem(tasks=3, dtype=np.float32)
     if mesh.devices.size == 1:
         meta.shard_tasks(tasks, mesh)  # one device: anything divides
-    with pytest.raises(ValueError, match="divisible"):
+    with pytest.raises(ValueError, match="same leading"):
         meta.shard_tasks({"a": np.zeros((3, 2)), "b": np.zeros((4, 2))}, mesh)
+    with pytest.raises(ValueError, match="3 tasks; it must be divisible by the 2 devices"):
+        meta.check_divides(3, jax.sharding.Mesh(np.asarray(jax.devices() * 2), ("tasks",)))
 
 
 SHARDED = textwrap.dedent("""
@@ -191,26 +194,28 @@ SHARDED = textwrap.dedent("""
     import mjx_visuomotor  # noqa: F401 - sets its XLA flags before the backend starts
     import jax, numpy as np
     assert len(jax.devices()) == 4, jax.devices()
-    from tests.test_meta import _problem, tiny_loss
+    from tests.test_processes import conv_loss, conv_problem
     from mjx_visuomotor.learn import meta
-    theta, frozen, tasks = _problem(seed=5, tasks=8, n=6, dtype=np.float32)
+    theta, frozen, tasks = conv_problem(tasks=8)
     cfg = meta.MetaConfig(inner_steps=2, inner_lr=0.3)
     mp = meta.init_meta_params(theta, cfg)
-    grad = lambda g: jax.jit(lambda mp, fr, t: meta.meta_gradient(mp, fr, t, tiny_loss, task_groups=g))
-    (v1, _), g1 = grad(1)(mp, frozen, jax.device_put(tasks, jax.devices()[0]))
+    (v1, _), g1 = jax.jit(lambda mp, fr, t: meta.meta_gradient(mp, fr, t, conv_loss))(mp, frozen, tasks)
     mesh = meta.task_mesh()
     sharded = meta.shard_tasks(tasks, mesh)
     shards = len(sharded["support"]["images"].sharding.device_set)
-    (v4, _), g4 = grad(4)(meta.replicate(mp, mesh), meta.replicate(frozen, mesh), sharded)
+    (v4, _), g4 = jax.jit(meta.sharded_meta_gradient(mesh, conv_loss))(meta.replicate(mp, mesh),
+                                                                       meta.replicate(frozen, mesh), sharded)
     opt = meta.make_meta_optimizer(cfg)
     copy = lambda t: jax.tree.map(np.array, t)  # the step donates its parameters: give each call its own
-    mp1, _, m1 = meta.make_meta_step(tiny_loss, opt)(copy(mp), opt.init(copy(mp)), frozen, tasks)
-    mp4, _, m4 = meta.make_meta_step(tiny_loss, opt, task_groups=4)(meta.replicate(copy(mp), mesh), meta.replicate(opt.init(copy(mp)), mesh),
-                      meta.replicate(frozen, mesh), sharded)
+    mp1, _, m1 = meta.make_meta_step(conv_loss, opt)(copy(mp), opt.init(copy(mp)), frozen, tasks)
+    mp4, _, m4 = meta.make_meta_step(conv_loss, opt, mesh=mesh)(meta.replicate(copy(mp), mesh),
+                                                               meta.replicate(opt.init(copy(mp)), mesh),
+                                                               meta.replicate(frozen, mesh), sharded)
     flat = lambda t: np.concatenate([np.ravel(np.asarray(x)) for x in jax.tree.leaves(t)])
     print(json.dumps({"shards": shards, "v1": float(v1), "v4": float(v4),
                       "grad_diff": float(np.max(np.abs(flat(g1) - flat(g4)))), "grad_max": float(np.max(np.abs(flat(g1)))),
-                      "step_diff": float(np.max(np.abs(flat(mp1) - flat(mp4))))}))
+                      "step_diff": float(np.max(np.abs(flat(mp1) - flat(mp4)))),
+                      "loss_diff": float(abs(m1["meta_loss"] - m4["meta_loss"]))}))
 """)
 
 
@@ -224,5 +229,6 @@ def test_sharded_meta_gradient_equals_single_device():
     res = json.loads(out.stdout.strip().splitlines()[-1])
     assert res["shards"] == 4
     assert abs(res["v1"] - res["v4"]) <= 1e-6 * abs(res["v1"])
-    assert res["grad_diff"] <= 1e-5 * res["grad_max"]
-    assert res["step_diff"] <= 1e-6
+    assert res["grad_diff"] <= 1e-5 * res["grad_max"] and res["grad_max"] > 1e-3
+    assert res["loss_diff"] <= 1e-6 * abs(res["v1"])
+    assert res["step_diff"] <= 2e-3  # one Adam step of rate 1e-3: rounding can flip the sign of a ~0 gradient

@@ -19,7 +19,11 @@ Read top to bottom:
      after K inner steps from the meta-learned initialisation and from the baseline encoder (what fine-tuning
      with the same K steps gives), an orbax checkpoint, metrics.csv/json and meta_curve.png.
 
-Tasks are split over every device of `jax.devices()` when there are several (`meta.shard_tasks`).
+Tasks are split over every device of `jax.devices()` when there are several (`meta.shard_tasks`), and over
+several processes under `jax.distributed` (`mjxv meta-train --processes N`, `mjx_visuomotor.processes`): each
+process builds (and, for protocol "distribution", renders) only its share of every meta-step's tasks
+(`meta.process_rows`); XLA averages the meta-gradient across them. Process 0 writes the run folder, evaluates
+and prints; the others only compute. The meta-parameters are the same, to float rounding, as one process's.
 Run folder: config.json, data/, checkpoints/step_NNNNNN/, metrics.csv, metrics.json, meta_curve.png, summary.json,
 tensorboard/ (event files while it trains).
 """
@@ -35,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from mjx_visuomotor import cameras, configs, interrupt, progress as progressm, seeding
+from mjx_visuomotor import cameras, configs, interrupt, processes, progress as progressm, seeding
 from mjx_visuomotor.app import baseline as baselinem, events, runs
 from mjx_visuomotor.learn import meta
 
@@ -186,25 +190,43 @@ def meta_train(cfg: MetaTrainConfig, baseline, run_dir, *, resume: bool = False,
                on_progress: Callable[[float], None] | None = None) -> dict:
     """Run meta-training into run_dir (see the module docstring); return the summary. baseline: a train-baseline
     run folder or checkpoint. on_progress(fraction of the meta-steps done) is called after every meta-step."""
-    say = log or (lambda _: None)
+    main = processes.is_main()  # under jax.distributed only process 0 writes, prints and evaluates
+    say = (log or (lambda _: None)) if main else (lambda _: None)
     base = load_baseline(baseline)
     cams, train_ids, test_ids = protocol_cameras(cfg, base.camera)
     layout = MetaLayout(pathlib.Path(run_dir))
-    runs.prepare_folder(layout.root, "meta_train", {**cfg.to_dict(), "baseline": str(base.checkpoint)},
-                        resume=resume, overwrite=overwrite, subfolders=(layout.data, layout.checkpoints),
-                        extendable=("meta.meta_steps",))  # a constant outer rate: 300 then 700 more = 1000 at once
+    if main:
+        runs.prepare_folder(layout.root, "meta_train", {**cfg.to_dict(), "baseline": str(base.checkpoint)},
+                            resume=resume, overwrite=overwrite, subfolders=(layout.data, layout.checkpoints),
+                            extendable=("meta.meta_steps",))  # a constant outer rate: 300 then 700 more = 1000
     t_run = time.perf_counter()
-    build_views(cfg, base, cams, layout, progress=progress, say=say)
+    if main:
+        build_views(cfg, base, cams, layout, progress=progress, say=say)
+    processes.barrier("meta-train: views written")
     run = _Setup.make(cfg, base, layout, say)
     if resume:
         run.restore(layout, say)
     meta_info = {"policy": _policy_dict(base.policy), "image_size": base.image_size, "meta_train": cfg.to_dict(),
                  "baseline": str(base.checkpoint), "cameras": [c.to_dict() for c in cams], "train_cameras": train_ids,
                  "test_cameras": test_ids}
-    evaluation = eval_tasks(run.views, run.targets, test_ids, cfg.meta, cfg.seed, run.action)
-    zero_shot = _camera_losses(run.loss_fn, run.frozen, run.theta, run.views, run.targets, run.action)
-    bar = progressm.bar(cfg.meta.meta_steps - run.start, "meta-train", enabled=progress)
-    tb = events.EventLog(layout.root)
+    if processes.count() > 1:
+        meta_info["processes"] = processes.count()
+    evaluation = eval_tasks(run.views, run.targets, test_ids, cfg.meta, cfg.seed, run.action) if main else None
+    zero_shot = (_camera_losses(run.loss_fn, run.frozen_local, run.theta, run.views, run.targets, run.action)
+                 if main else None)
+    _loop(cfg, run, layout, train_ids, evaluation, meta_info, t_run, main=main, progress=progress, say=say,
+          on_progress=on_progress)
+    if not main:
+        return {}
+    return _finish(cfg, layout, run.history, cams, train_ids, test_ids, zero_shot, base, time.perf_counter() - t_run)
+
+
+def _loop(cfg: MetaTrainConfig, run: _Setup, layout: MetaLayout, train_ids, evaluation, meta_info: dict, t_run: float,
+          *, main: bool, progress: bool, say, on_progress) -> None:
+    """The meta-steps from run.start; every eval_every a checkpoint (process 0) and a Ctrl-C check that every
+    process takes together."""
+    bar = progressm.bar(cfg.meta.meta_steps - run.start, "meta-train", enabled=progress and main)
+    tb = events.EventLog(layout.root) if main else None
     try:
         for s in range(run.start, cfg.meta.meta_steps):
             metrics = run.step(cfg, s, train_ids)
@@ -213,22 +235,27 @@ def meta_train(cfg: MetaTrainConfig, baseline, run_dir, *, resume: bool = False,
                 bar.update(1)
                 bar.set_postfix(loss=f"{loss:.4f}")
             done = s + 1
-            tb.scalars(done, {"train/meta_loss": loss, "train/support_loss_before":
-                              float(metrics["support_loss_before"]), "train/grad_norm": float(metrics["grad_norm"])})
+            if tb is not None:
+                tb.scalars(done, {"train/meta_loss": loss,
+                                  "train/support_loss_before": float(metrics["support_loss_before"]),
+                                  "train/grad_norm": float(metrics["grad_norm"])})
             if on_progress is not None:
                 on_progress(done / cfg.meta.meta_steps)
             if done % cfg.meta.eval_every == 0 or done == cfg.meta.meta_steps:
-                _checkpoint(cfg, run, layout, done, metrics, evaluation, meta_info, time.perf_counter() - t_run, say)
-                tb.scalars(done, {f"eval/{k}": run.history[-1].get(k) for k in events.EVAL_SCALARS})
-                tb.flush()
-                interrupt.check()
+                if main:
+                    _checkpoint(cfg, run, layout, done, metrics, evaluation, meta_info, time.perf_counter() - t_run,
+                                say)
+                    tb.scalars(done, {f"eval/{k}": run.history[-1].get(k) for k in events.EVAL_SCALARS})
+                    tb.flush()
+                if processes.agree(interrupt.requested()):  # every process stops after the same checkpoint
+                    raise KeyboardInterrupt
     finally:
-        tb.close()
+        if tb is not None:
+            tb.close()
         if bar is not None:
             bar.close()
         if run.renderer is not None:
             run.renderer.close()
-    return _finish(cfg, layout, run.history, cams, train_ids, test_ids, zero_shot, base, time.perf_counter() - t_run)
 
 
 @dataclasses.dataclass
@@ -241,7 +268,8 @@ class _Setup:
     action: bool
     loss_fn: Any
     theta: Any  # the baseline encoder's parameters
-    frozen: Any
+    frozen: Any  # on the mesh's devices (replicated)
+    frozen_local: Any  # the same on this process alone (evaluation, zero-shot losses)
     mesh: Any
     step_fn: Any
     score: Any
@@ -272,9 +300,9 @@ class _Setup:
         optimizer = meta.make_meta_optimizer(mc)
         mesh = meta.task_mesh()
         step_fn = meta.make_meta_step(loss_fn, optimizer, mc.first_order, mc.learn_inner_lr, mc.remat,
-                                      task_groups=mesh.devices.size)
+                                      mesh=mesh if mesh.devices.size > 1 else None)
         mp = jax.tree.map(lambda x: jax.numpy.array(x, copy=True), meta.init_meta_params(theta, mc))  # donated
-        run = cls(views_, tg, mc.action_weight > 0, loss_fn, theta, frozen, mesh, step_fn,
+        run = cls(views_, tg, mc.action_weight > 0, loss_fn, theta, frozen, frozen, mesh, step_fn,
                   meta.make_adapted_loss(loss_fn), mp, optimizer.init(mp), meta.init_meta_params(theta, mc), [])
         if cfg.protocol == "distribution":
             from mjx_visuomotor.render import Renderer
@@ -285,7 +313,8 @@ class _Setup:
                                     max_cameras=1)
         if run.sharded:  # tasks over devices; each device maps over its own (meta.meta_loss)
             if mc.meta_batch % mesh.devices.size:
-                raise ValueError(f"meta_batch={mc.meta_batch} does not divide over the {mesh.devices.size} devices")
+                raise ValueError(f"meta_batch={mc.meta_batch} does not divide over the {mesh.devices.size} devices"
+                                 + (f" of {processes.count()} processes" if processes.count() > 1 else ""))
             run.mp, run.opt_state, run.frozen = (meta.replicate(x, mesh) for x in (run.mp, run.opt_state, frozen))
         return run
 
@@ -300,7 +329,7 @@ class _Setup:
         last = checkpoint.latest(layout.checkpoints, CHECKPOINT_PREFIX)
         if last is None:
             return
-        state, m = checkpoint.restore(last, {"meta_params": self.mp, "opt_state": self.opt_state})
+        state, m = checkpoint.restore(last, meta.local_copy({"meta_params": self.mp, "opt_state": self.opt_state}))
         self.mp, self.opt_state, self.history, self.start = (state["meta_params"], state["opt_state"],
                                                              list(m["history"]), m["step"])
         if self.sharded:
@@ -309,23 +338,23 @@ class _Setup:
 
     def step(self, cfg: MetaTrainConfig, s: int, train_ids: list[int]) -> dict:
         """Meta-step s: its tasks (numpy RNG keyed by (seed, s), so resume is exact) and one meta-gradient step."""
-        import jax
 
         from mjx_visuomotor.learn import views as viewsm
 
         mc = cfg.meta
         rng = seeding.numpy_rng(cfg.seed, s)
+        rows = meta.process_rows(mc.meta_batch, self.mesh)  # this process's share (all of them with one)
         if self.distribution is not None:  # fresh cameras: camera s * meta_batch + t is task t's
             cams = self.distribution.cameras(range(s * mc.meta_batch, (s + 1) * mc.meta_batch))
             tasks = viewsm.sample_rendered_tasks(rng, self.views, self.targets, self.renderer, cams, mc.support,
-                                                 mc.query, action=self.action)
+                                                 mc.query, action=self.action, rows=rows)
         else:
             tasks, _ = viewsm.sample_tasks(rng, self.views, self.targets, train_ids, mc.meta_batch, mc.support,
-                                           mc.query, action=self.action)
-        tasks = meta.shard_tasks(tasks, self.mesh) if self.sharded else tasks
+                                           mc.query, action=self.action, rows=rows)
+        tasks = meta.shard_tasks(tasks, self.mesh, mc.meta_batch) if self.sharded else tasks
         t0 = time.perf_counter()
         self.mp, self.opt_state, metrics = self.step_fn(self.mp, self.opt_state, self.frozen, tasks)
-        metrics = jax.device_get(metrics)
+        metrics = meta.local_copy(metrics)
         dt = time.perf_counter() - t0
         if self.compile_s is None and s == self.start:
             self.compile_s = dt
@@ -348,9 +377,10 @@ def _checkpoint(cfg: MetaTrainConfig, run: _Setup, layout: MetaLayout, done: int
            "support_loss_before": float(metrics["support_loss_before"]), "grad_norm": float(metrics["grad_norm"]),
            "step_ms": 1000 * float(np.median(run.step_times)) if run.step_times else None,
            "compile_s": run.compile_s, "elapsed_s": elapsed}
-    row.update(_evaluate(run.score, run.mp, run.baseline_mp, run.frozen, evaluation))
+    mp = meta.local_copy(run.mp)  # this process's replica (the global array spans every process's devices)
+    row.update(_evaluate(run.score, mp, run.baseline_mp, run.frozen_local, evaluation))
     if cfg.meta.learn_inner_lr:  # where the learned inner rates have got to (all leaves and steps)
-        rates = np.concatenate([np.ravel(x) for x in jax.tree.leaves(jax.device_get(run.mp["lrs"]))])
+        rates = np.concatenate([np.ravel(x) for x in jax.tree.leaves(mp["lrs"])])
         row.update(inner_lr_min=float(rates.min()), inner_lr_median=float(np.median(rates)),
                    inner_lr_max=float(rates.max()))
     run.history.append(row)
@@ -360,7 +390,7 @@ def _checkpoint(cfg: MetaTrainConfig, run: _Setup, layout: MetaLayout, done: int
         f"{row['test_loss_base']:.4f})" + (f"; inner rates {row['inner_lr_min']:.3g}-{row['inner_lr_max']:.3g}"
                                            if "inner_lr_min" in row else ""))
     checkpoint.save(checkpoint.round_dir(layout.checkpoints, done, CHECKPOINT_PREFIX),
-                    {"meta_params": jax.device_get(run.mp), "opt_state": jax.device_get(run.opt_state)},
+                    {"meta_params": mp, "opt_state": meta.local_copy(run.opt_state)},
                     {"step": done, "history": run.history, **meta_info}, overwrite=True)
     checkpoint.prune(layout.checkpoints, cfg.keep_checkpoints, CHECKPOINT_PREFIX)
     write_metrics(layout, run.history)

@@ -29,6 +29,15 @@ class Session:
 
     log: Callable[[str], None] = lambda m: print(m, file=sys.stderr)  # noqa: E731
     interrupt_hint: str | None = None
+    argv: tuple[str, ...] = ()  # the command line after `mjxv` (what `--processes N` starts again N times)
+
+
+class Exited(Exception):  # noqa: N818 - not an error: the exit code of processes a command started
+    """A command that ran others (`--processes`) ends with their exit code."""
+
+    def __init__(self, code: int):
+        super().__init__(f"exit code {code}")
+        self.code = code
 
 
 def _json(obj) -> str:
@@ -276,8 +285,13 @@ def evaluate(f: flags.EvaluateFlags, s: Session) -> str:
 
 
 def meta_train(f: flags.MetaTrainFlags, s: Session) -> str:
-    from mjx_visuomotor import presets
+    from mjx_visuomotor import presets, processes
     from mjx_visuomotor.app import baseline, meta_train as mt
+
+    cluster = processes.Cluster.from_env()  # set when this is one of the processes `--processes N` started
+    if cluster is not None and f.processes > 1:
+        raise flags.FlagError(f"--processes {f.processes} inside a process of a multi-process run "
+                              f"({processes.ENV_PROCESS_ID}={cluster.process_id}): unset the MJXV_* variables")
 
     saved, name = _saved_run_config(f, "meta_train", mt.config_from_dict)
     preset = f.preset or "smoke"
@@ -300,6 +314,15 @@ def meta_train(f: flags.MetaTrainFlags, s: Session) -> str:
     if f.resume and (note := runs.xla_flags_note(out, "meta-train", resume=True)):
         s.log(note)
     s.interrupt_hint = f"; checkpoints are kept in {out}: continue with the same command and --resume"
+    if f.processes > 1:
+        if cfg.meta.meta_batch % f.processes:
+            raise flags.FlagError(f"--processes {f.processes} must divide the meta-batch of {cfg.meta.meta_batch} "
+                                  f"tasks (each process builds an equal share of them; set --meta-batch)")
+        argv = [*_without_option(s.argv, "--processes"), "--out", str(out)]
+        raise Exited(processes.launch(["-m", "mjx_visuomotor.cli", *argv], f.processes, say=s.log))
+    processes.join(cluster)
+    if not processes.is_main():  # process 0 speaks for the run; errors still reach each worker's log
+        s.log = lambda _: None
     s.log(f"mjxv meta-train: preset {preset if saved is None else f'from {f.config}'}, protocol {cfg.protocol}, "
           f"baseline {f.baseline}, {cfg.meta.meta_steps} meta-steps x {cfg.meta.meta_batch} tasks, "
           f"K={cfg.meta.inner_steps} ({'first' if cfg.meta.first_order else 'second'} order) -> {out}")
@@ -447,6 +470,19 @@ COMMANDS: dict[str, Callable] = {
     "render-grid": render_grid, "train-baseline": train_baseline, "evaluate": evaluate, "meta-train": meta_train,
     "adapt": adapt, "reproduce": reproduce, "view": view,
 }
+
+
+def _without_option(argv, name: str) -> list[str]:
+    """argv without `name VALUE` / `name=VALUE`."""
+    out, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a == name:
+            skip = True
+        elif not a.startswith(name + "="):
+            out.append(a)
+    return out
 
 
 def run(command: str, f, s: Session | None = None) -> str:

@@ -699,6 +699,10 @@ class MetaTrainFlags:
     seed: int | None = _seed(None, f"random seed, 0 to {2**31 - 1}: tasks, sampled cameras (default: 0, or the "
                                    f"--config's)", 2**31 - 1)
     workers: int | str = _workers()
+    processes: int = flag(1, "run as this many processes of one jax.distributed run on this machine, each pinned to "
+                             "its share of the cores and building its share of every meta-step's tasks (the "
+                             "meta-batch must divide by it); the result equals one process's to float rounding",
+                          lo=1, hi=64, rerun=False)
     no_progress: bool = _no_progress()
 
     def check(self):

@@ -37,6 +37,25 @@ def _ocp():
     return ocp
 
 
+def _checkpointer(state: str | None = None):
+    """An orbax checkpointer whose every operation is this process's alone. Under jax.distributed orbax would
+    otherwise make each save and restore a collective of all processes; here process 0 alone writes
+    (`processes.is_main`) and any process may read a complete checkpoint. state: the handler of the "state"
+    item, "standard" (to save) or "pytree" (to restore); None when only the meta item is read."""
+    ocp = _ocp()
+    if jax.process_count() == 1:
+        return ocp.Checkpointer(ocp.CompositeCheckpointHandler())
+    me = jax.process_index()
+    opts = ocp.options.MultiprocessingOptions(primary_host=me, active_processes={me})
+    items = {"meta": ocp.JsonCheckpointHandler(multiprocessing_options=opts)}
+    if state is not None:
+        kind = {"standard": ocp.StandardCheckpointHandler, "pytree": ocp.PyTreeCheckpointHandler}[state]
+        items["state"] = kind(multiprocessing_options=opts)
+    handler = ocp.CompositeCheckpointHandler(composite_options=ocp.CompositeOptions(multiprocessing_options=opts),
+                                             **items)
+    return ocp.Checkpointer(handler, multiprocessing_options=opts)
+
+
 def round_dir(folder: str | os.PathLike, round: int, prefix: str = "round") -> pathlib.Path:
     """folder/round_NNN (or step_NNNNNN with prefix="step")."""
     return pathlib.Path(folder) / f"{prefix}_{round:0{_NUMBERED[prefix]}d}"
@@ -60,7 +79,7 @@ def save(path: str | os.PathLike, state: Mapping[str, Any], meta: Mapping[str, A
     target = path.with_name(path.name + ".new") if path.exists() else path
     if target.exists():  # a replacement left by a crash: never complete under our name
         shutil.rmtree(target)
-    ckpt = ocp.Checkpointer(ocp.CompositeCheckpointHandler())
+    ckpt = _checkpointer("standard")
     ckpt.save(target, args=ocp.args.Composite(state=ocp.args.StandardSave(dict(state)),
                                               meta=ocp.args.JsonSave(dict(meta))))
     ckpt.close()
@@ -110,7 +129,7 @@ def read_meta(path: str | os.PathLike) -> dict:
     """The checkpoint's JSON meta, without loading any array."""
     ocp = _ocp()
     path = _check_path(path)
-    ckpt = ocp.Checkpointer(ocp.CompositeCheckpointHandler())
+    ckpt = _checkpointer()
     try:
         meta = ckpt.restore(path, args=ocp.args.Composite(meta=ocp.args.JsonRestore())).meta
     except Exception as e:  # noqa: BLE001 - orbax raises many kinds; name the file instead
@@ -132,9 +151,9 @@ def restore(path: str | os.PathLike, like: Any, *, partial: bool = False) -> tup
     path = _check_path(path)
     if partial:
         _check_items_match(path, like)
-    device = jax.sharding.SingleDeviceSharding(jax.devices()[0])  # restored onto this process's first device
+    device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])  # onto this process's first device
     abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype, sharding=device), like)
-    ckpt = ocp.Checkpointer(ocp.CompositeCheckpointHandler())
+    ckpt = _checkpointer("pytree")
     try:
         state = ckpt.restore(path, args=ocp.args.Composite(state=ocp.args.PyTreeRestore(
             abstract, restore_args=ocp.checkpoint_utils.construct_restore_args(abstract),

@@ -29,9 +29,10 @@ out bit-identical and that no gradient is formed for it. Any `loss_fn(theta, fro
 which is how the tests check the meta-gradient of a tiny float64 network against finite differences.
 
 Scale-out: `shard_tasks` lays the meta-batch's task axis over a `jax.sharding.Mesh` (`NamedSharding`, no
-hand-written collectives: XLA reduces the task mean); the parameters are replicated. Several hosts: call
-`jax.distributed.initialize()` in each process first, then build the mesh over `jax.devices()` (all hosts'
-devices) and feed each host its part of the tasks with `jax.make_array_from_process_local_data`.
+hand-written collectives: XLA reduces the task mean); the parameters are replicated (`replicate`). Several
+processes (`mjx_visuomotor.processes`, `jax.distributed`): the mesh spans every process's devices, each process
+builds only the tasks `process_rows` gives it and `shard_tasks` joins the parts into one global array
+(`jax.make_array_from_process_local_data`); `local_copy` reads a replicated result back on any process.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 import jax
+import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 import optax
@@ -230,8 +232,8 @@ def meta_loss(meta_params: dict, frozen, tasks: Mapping, loss_fn: LossFn, *, fir
     per-task weights becomes a grouped convolution, which XLA's CPU backend runs several times slower than T
     separate ones (benchmarks/meta_grad_cost.py --vmap). Why unrolled: XLA's CPU backend ran convolutions inside
     a real loop ~10x slower than the same convolutions unrolled (8 gradient passes of the cpu-preset encoder at
-    batch 32: 5.3 s in `lax.map`, 0.47-0.53 s unrolled). Use G = 1 on one CPU, G = the number of devices when
-    sharding (each device then runs its own tasks in turn), G = None on a GPU."""
+    batch 32: 5.3 s in `lax.map`, 0.47-0.53 s unrolled). Use G = 1 on one CPU, G = None on a GPU; over several
+    devices `sharded_meta_gradient` runs G = 1 on each."""
     per_task = functools.partial(task_loss, loss_fn=loss_fn, first_order=first_order,
                                  learn_inner_lr=learn_inner_lr, remat=remat)
     t = {int(np.shape(x)[0]) for x in jax.tree.leaves(tasks)}
@@ -270,17 +272,46 @@ def make_meta_optimizer(cfg: MetaConfig) -> optax.GradientTransformation:
                                                       "lrs": optax.adam(cfg.rates_lr)}, labels))
 
 
+def sharded_meta_gradient(mesh: jax.sharding.Mesh, loss_fn: LossFn, **options) -> Callable:
+    """`meta_gradient` with the tasks split over the mesh's devices (every process's, under jax.distributed):
+    `(meta_params, frozen, tasks) -> ((mean outer loss, aux), grads)`, the parameters replicated, `tasks`
+    sharded on its leading axis (`shard_tasks`). Each device computes the mean loss and meta-gradient of its own
+    tasks in turn (`task_groups=1`: no vmap, no grouped convolutions) and `lax.pmean` averages them over the
+    devices (equal shares, so the mean of the means is the meta-batch's mean); XLA picks the collective (gloo on
+    CPU across processes, NCCL on GPUs). Written out with `shard_map` rather than left to the automatic
+    partitioner: jaxlib 0.10's partitioning of the vmapped per-task convolutions gave a wrong meta-gradient for a
+    convolutional encoder (tests/test_processes.py shows the gap)."""
+    from jax.sharding import PartitionSpec as P
+
+    options = {**options, "task_groups": 1}
+
+    def on_device(meta_params, frozen, tasks):
+        # this device's own copy: differentiating the replicated value itself would sum every device's gradient
+        # into each (the transpose of the implicit broadcast), the inner steps included
+        meta_params, frozen = jax.lax.pcast((meta_params, frozen), "tasks", to="varying")
+        out = meta_gradient(meta_params, frozen, tasks, loss_fn, **options)
+        flat, unflatten = jax.flatten_util.ravel_pytree(out)  # one all-reduce, not one per leaf
+        return unflatten(jax.lax.pmean(flat, "tasks"))
+
+    return jax.shard_map(on_device, mesh=mesh, in_specs=(P(), P(), P("tasks")), out_specs=P())
+
+
 @functools.lru_cache(maxsize=16)
 def make_meta_step(loss_fn: LossFn, optimizer: optax.GradientTransformation, first_order: bool = False,
-                   learn_inner_lr: bool = False, remat: bool = False, task_groups: int | None = 1) -> Callable:
+                   learn_inner_lr: bool = False, remat: bool = False, task_groups: int | None = 1,
+                   mesh: jax.sharding.Mesh | None = None) -> Callable:
     """`step(meta_params, opt_state, frozen, tasks) -> (meta_params, opt_state, metrics)`, jitted once per
-    arguments (keep the optimizer object); meta_params and opt_state are donated. Works unchanged on tasks
-    sharded over several devices (`shard_tasks`; pass task_groups = the device count)."""
-    options = {"first_order": first_order, "learn_inner_lr": learn_inner_lr, "remat": remat,
-               "task_groups": task_groups}
+    arguments (keep the optimizer object); meta_params and opt_state are donated. mesh: the tasks are sharded
+    over its devices (`shard_tasks`; the rest `replicate`d) and each device computes its share
+    (`sharded_meta_gradient`; task_groups is then 1 per device)."""
+    options = {"first_order": first_order, "learn_inner_lr": learn_inner_lr, "remat": remat}
+    if mesh is not None and mesh.devices.size > 1:
+        gradient = sharded_meta_gradient(mesh, loss_fn, **options)
+    else:
+        gradient = functools.partial(meta_gradient, loss_fn=loss_fn, task_groups=task_groups, **options)
 
     def step(meta_params, opt_state, frozen, tasks):
-        (value, aux), grads = meta_gradient(meta_params, frozen, tasks, loss_fn, **options)
+        (value, aux), grads = gradient(meta_params, frozen, tasks)
         updates, opt_state = optimizer.update(grads, opt_state, meta_params)
         meta_params = optax.apply_updates(meta_params, updates)
         metrics = {**aux, "meta_loss": value, "grad_norm": optax.tree.norm(grads["theta"]),
@@ -310,21 +341,57 @@ def task_mesh(devices=None) -> jax.sharding.Mesh:
     return jax.sharding.Mesh(devices.reshape(-1), ("tasks",))
 
 
-def shard_tasks(tasks: Mapping, mesh: jax.sharding.Mesh) -> Any:
-    """The meta-batch with its leading (task) axis split over the mesh; T must divide evenly."""
-    n = mesh.devices.size
-    t = {np.shape(x)[0] for x in jax.tree.leaves(tasks)}
-    if len(t) != 1 or next(iter(t)) % n:
-        raise ValueError(f"the meta-batch has {sorted(t)} tasks; it must be one count divisible by the {n} devices "
-                         f"of the mesh (set MetaConfig.meta_batch to a multiple of {n})")
+def process_rows(total: int, mesh: jax.sharding.Mesh) -> np.ndarray:
+    """The task indices (of a meta-batch of `total`) that this process feeds: those its devices hold under
+    `shard_tasks` (all of them with one process)."""
+    check_divides(total, mesh)
     sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("tasks"))
-    return jax.tree.map(lambda x: jax.device_put(x, sharding), tasks)
+    rows = sorted({i for (s,) in sharding.addressable_devices_indices_map((total,)).values()
+                   for i in range(*s.indices(total))})
+    return np.asarray(rows, dtype=np.int64)
+
+
+def check_divides(total: int, mesh: jax.sharding.Mesh) -> None:
+    n = mesh.devices.size
+    if total % n:
+        raise ValueError(f"the meta-batch has {total} tasks; it must be divisible by the {n} devices of the mesh "
+                         f"(set MetaConfig.meta_batch to a multiple of {n})")
+
+
+def shard_tasks(tasks: Mapping, mesh: jax.sharding.Mesh, total: int | None = None) -> Any:
+    """The meta-batch with its leading (task) axis split over the mesh. `tasks` holds this process's rows
+    (`process_rows`) of a meta-batch of `total` tasks (default: all of them, as with one process)."""
+    t = {np.shape(x)[0] for x in jax.tree.leaves(tasks)}
+    if len(t) != 1:
+        raise ValueError(f"every leaf of the meta-batch needs the same leading (task) axis, got sizes {sorted(t)}")
+    local = t.pop()
+    total = local * jax.process_count() if total is None else total
+    check_divides(total, mesh)
+    if local != len(process_rows(total, mesh)):
+        raise ValueError(f"this process holds {local} tasks of the meta-batch of {total}; it feeds "
+                         f"{len(process_rows(total, mesh))} (meta.process_rows)")
+    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("tasks"))
+    return jax.tree.map(lambda x: jax.make_array_from_process_local_data(sharding, np.asarray(x),
+                                                                         (total, *np.shape(x)[1:])), tasks)
 
 
 def replicate(tree: Any, mesh: jax.sharding.Mesh) -> Any:
-    """`tree` copied whole onto every device of the mesh (parameters, optimiser state, frozen policy)."""
+    """`tree` copied whole onto every device of the mesh (parameters, optimiser state, frozen policy); with
+    several processes each must pass the same values."""
     sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
-    return jax.tree.map(lambda x: jax.device_put(x, sharding), tree)
+    # from host memory: a device-to-device copy onto other processes' devices needs a cross-host transport
+    return jax.tree.map(lambda x: jax.device_put(np.asarray(x) if jax.process_count() > 1 else x, sharding), tree)
+
+
+def local_copy(tree: Any) -> Any:
+    """numpy copies of a tree of replicated arrays, read from this process's own replica (works on every process
+    of a multi-process run, where the global array is not addressable as a whole)."""
+    def one(x):
+        if isinstance(x, jax.Array) and not x.is_fully_addressable:
+            return np.asarray(x.addressable_data(0))
+        return np.asarray(x)
+
+    return jax.tree.map(one, tree)
 
 
 def external_key(cfg: policym.PolicyConfig) -> str:

@@ -173,30 +173,35 @@ def split_episodes(rng: np.random.Generator, num_episodes: int) -> tuple[np.ndar
 
 
 def sample_tasks(rng: np.random.Generator, views: ViewSet, tg: dict, cameras_: Sequence[int], meta_batch: int,
-                 support: int, query: int, *, action: bool = False) -> dict:
+                 support: int, query: int, *, action: bool = False, rows: Sequence[int] | None = None) -> dict:
     """(meta-batch, cameras drawn): the meta-batch is {"support": batch, "query": batch} with a leading task axis
     (T = meta_batch); each task is one of `cameras_` (drawn without replacement while there are enough), its
-    support and query states from disjoint random halves of the episodes."""
+    support and query states from disjoint random halves of the episodes. rows: build only these tasks (one
+    process's share, `meta.process_rows`); the draws are those of the whole meta-batch, so every process agrees."""
     cams = list(cameras_)
     if not cams:
         raise ValueError("sample_tasks: no cameras to draw tasks from")
     per_episode = _episode_states(views)
     chosen = rng.choice(cams, size=meta_batch, replace=meta_batch > len(cams))
+    keep = set(range(meta_batch) if rows is None else (int(r) for r in rows))
     tasks = []
-    for c in chosen:
+    for t, c in enumerate(chosen):
         sup, qry = split_episodes(rng, views.num_episodes)
         s_idx = sample_indices(rng, np.concatenate([per_episode[e] for e in sup]), support)
         q_idx = sample_indices(rng, np.concatenate([per_episode[e] for e in qry]), query)
-        tasks.append({"support": batch(views, tg, int(c), s_idx, action=action),
-                      "query": batch(views, tg, int(c), q_idx, action=action)})
+        if t in keep:
+            tasks.append({"support": batch(views, tg, int(c), s_idx, action=action),
+                          "query": batch(views, tg, int(c), q_idx, action=action)})
     return jax.tree.map(lambda *xs: np.stack(xs), *tasks), [int(c) for c in chosen]
 
 
 def sample_rendered_tasks(rng: np.random.Generator, views: ViewSet, tg: dict, renderer, task_cameras: Sequence,
-                          support: int, query: int, *, action: bool = False) -> dict:
+                          support: int, query: int, *, action: bool = False,
+                          rows: Sequence[int] | None = None) -> dict:
     """The meta-batch of `sample_tasks` for cameras that are not in the view set (a fresh draw from a camera
     distribution): task t is camera task_cameras[t], its support and query states from disjoint random halves of the
-    episodes, rendered from the stored states in one `renderer` call (each state from its task's camera)."""
+    episodes, rendered from the stored states in one `renderer` call (each state from its task's camera). rows:
+    draw for every task, render and build only these (one process's share)."""
     if views.states is None:
         raise ValueError(f"{views.path or 'the view set'} holds no state vectors to render other cameras from")
     per_episode = _episode_states(views)
@@ -205,14 +210,16 @@ def sample_rendered_tasks(rng: np.random.Generator, views: ViewSet, tg: dict, re
         sup, qry = split_episodes(rng, views.num_episodes)
         picks.append((sample_indices(rng, np.concatenate([per_episode[e] for e in sup]), support),
                       sample_indices(rng, np.concatenate([per_episode[e] for e in qry]), query)))
+    rows = list(range(len(task_cameras))) if rows is None else [int(r) for r in rows]
+    picks = [picks[r] for r in rows]
     idx = np.concatenate([np.concatenate(p) for p in picks])
-    cams = np.repeat(cameras.stack_configs(list(task_cameras))[:, None], support + query, axis=0)
+    cams = np.repeat(cameras.stack_configs([task_cameras[r] for r in rows])[:, None], support + query, axis=0)
     images = renderer.render(views.states[idx], cams, include_hand=False)["external"][:, 0]
     tasks = []
     for t, (s_idx, q_idx) in enumerate(picks):
-        rows = images[t * (support + query):(t + 1) * (support + query)]
-        tasks.append({"support": _with_images(batch(views, tg, 0, s_idx, action=action), rows[:support]),
-                      "query": _with_images(batch(views, tg, 0, q_idx, action=action), rows[support:])})
+        block = images[t * (support + query):(t + 1) * (support + query)]
+        tasks.append({"support": _with_images(batch(views, tg, 0, s_idx, action=action), block[:support]),
+                      "query": _with_images(batch(views, tg, 0, q_idx, action=action), block[support:])})
     return jax.tree.map(lambda *xs: np.stack(xs), *tasks)
 
 
