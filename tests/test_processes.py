@@ -152,3 +152,29 @@ def test_meta_train_over_two_processes_matches_one_and_stops_together_on_ctrl_c(
     info = checkpoint.read_meta(checkpoint.latest(out / "checkpoints", "step"))
     assert info["processes"] == 2 and info["step"] == max(mine)
     assert os.listdir(out) and not any(n.startswith("process_") for n in os.listdir(out))  # workers write nothing
+
+
+def test_a_process_builds_exactly_its_rows_of_the_meta_batch(smoke_run, meta_run):
+    """`rows=` (a process's share) gives those tasks of the whole meta-batch, bit for bit, stored or rendered."""
+    from mjx_visuomotor import cameras, seeding
+    from mjx_visuomotor.app import meta_train
+    from mjx_visuomotor.learn import views as viewsm
+    from mjx_visuomotor.render import Renderer
+
+    base = meta_train.load_baseline(smoke_run)
+    vs = viewsm.ViewSet.load(meta_run / "data" / "views.hdf5")
+    tg = viewsm.targets(base.params, base.policy, vs)
+    whole, cams = viewsm.sample_tasks(seeding.numpy_rng(0, 7), vs, tg, [1, 2, 3], 4, 3, 2)
+    part, cams_part = viewsm.sample_tasks(seeding.numpy_rng(0, 7), vs, tg, [1, 2, 3], 4, 3, 2, rows=[1, 3])
+    assert cams == cams_part
+    jax.tree.map(lambda a, b: np.testing.assert_array_equal(a[[1, 3]], b), whole, part)
+    moved = cameras.CameraDistribution(base.camera, cameras.CameraRanges(), 5).cameras(range(4))
+    renderer = Renderer(meta_train._model(base), base.image_size, base.image_size, workers=1, max_batch=20,
+                        max_cameras=1)
+    try:
+        whole = viewsm.sample_rendered_tasks(seeding.numpy_rng(0, 8), vs, tg, renderer, moved, 3, 2)
+        part = viewsm.sample_rendered_tasks(seeding.numpy_rng(0, 8), vs, tg, renderer, moved, 3, 2, rows=[2])
+    finally:
+        renderer.close()
+    jax.tree.map(lambda a, b: np.testing.assert_array_equal(a[[2]], b), whole, part)
+    assert not np.array_equal(whole["support"]["images"][2], whole["support"]["images"][0])  # tasks differ

@@ -279,8 +279,9 @@ def sharded_meta_gradient(mesh: jax.sharding.Mesh, loss_fn: LossFn, **options) -
     tasks in turn (`task_groups=1`: no vmap, no grouped convolutions) and `lax.pmean` averages them over the
     devices (equal shares, so the mean of the means is the meta-batch's mean); XLA picks the collective (gloo on
     CPU across processes, NCCL on GPUs). Written out with `shard_map` rather than left to the automatic
-    partitioner: jaxlib 0.10's partitioning of the vmapped per-task convolutions gave a wrong meta-gradient for a
-    convolutional encoder (tests/test_processes.py shows the gap)."""
+    partitioner: jaxlib 0.10.2's partitioning of `meta_loss(task_groups=devices)` on sharded tasks gave a wrong
+    meta-gradient for convolutional encoders on 2 and 4 CPU devices (the smoke encoder; `conv_loss` in
+    tests/test_processes.py), right for an MLP."""
     from jax.sharding import PartitionSpec as P
 
     options = {**options, "task_groups": 1}
