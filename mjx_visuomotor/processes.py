@@ -133,13 +133,9 @@ def broadcast(tree: Any) -> Any:
 
 def agree(flag: bool) -> bool:
     """Process 0's `flag` on every process: a decision (stop now) that all must take at the same step."""
-    return bool(broadcast(np_bool(flag)))
-
-
-def np_bool(flag: bool):
     import numpy as np
 
-    return np.asarray(bool(flag))
+    return bool(broadcast(np.asarray(bool(flag))))
 
 
 # --- the local launcher -------------------------------------------------------------------------------------
