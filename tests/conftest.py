@@ -36,6 +36,13 @@ if "PYTEST_XDIST_WORKER" not in os.environ:  # xdist's workers inherit the contr
     # every compile is cached, not only those over JAX's 1 s default: the CLI tests' subprocesses compile the
     # session's smoke functions again, each a fraction of a second
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+    # The tests check behaviour, not speed, and most of their time is XLA compiling small programs: LLVM's
+    # optimisation level 0 halves it (test_meta + test_nets + test_policy: 91 s -> 49 s on 2 cores). The
+    # package's own flags are still added on import (`_xla.apply`). Set MJXV_TEST_XLA_OPT to another level to test
+    # at it (e.g. 3, XLA's default).
+    _opt = f"--xla_backend_optimization_level={os.environ.get('MJXV_TEST_XLA_OPT', '0')}"
+    if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_opt}".strip()
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
@@ -63,8 +70,12 @@ def c_env():
     e.close()
 
 
+MJX_BATCH = envm.CPU_MJX_CHUNK  # every test on `mjx_env` steps this one batch shape: one compile (~45 s) for all
+
+
 @pytest.fixture(scope="session")
 def mjx_env():
+    """The MJX env; its tests run batches of `MJX_BATCH` environments (another shape compiles again)."""
     return envm.make_env(envm.EnvConfig(backend="mjx"))
 
 
@@ -105,20 +116,22 @@ def study_run(smoke_run):
     return out
 
 
-TRAINED = ("smoke_run", "meta_run", "study_run")
+# fixture -> the xdist group of the tests that use it (the first that matches)
+GROUPS = (("meta_run", "meta"), ("study_run", "study"), ("smoke_run", "smoke"), ("mjx_env", "mjx"))
 
 
 def pytest_collection_modifyitems(config, items):
-    """Under `pytest -n 2` (README's test command) every test that reads a trained artefact runs on one worker, in
-    collection order, so the artefacts are trained once and no two processes touch a run folder at once; the
-    other tests spread over both workers (XLA compiles are single-threaded, so two run side by side). The tests on
-    the session's MJX env share a worker too: its compiles are the slow part, made once there."""
+    """Under `pytest -n 2` (README's test command) the tests on one trained artefact run on one worker, in collection
+    order, so it is trained once there and the tests that change its folder run in a fixed order: the meta run's
+    tests in one group, the study slice's in another, the tests on the baseline alone in a third (each worker
+    trains its own baseline, 20-30 s, in its own temporary folder: no two processes touch a run folder). The tests
+    on the session's MJX env share a worker too: its compiles are the slow part, made once there. The other tests
+    spread over both workers (XLA compiles are single-threaded, so two run side by side)."""
     for item in items:
         names = getattr(item, "fixturenames", ())
-        if any(name in names for name in TRAINED):
-            item.add_marker(pytest.mark.xdist_group("trained"))
-        elif "mjx_env" in names:
-            item.add_marker(pytest.mark.xdist_group("mjx"))
+        group = next((g for name, g in GROUPS if name in names), None)
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))
 
 
 def wilson_reference(k: int, n: int) -> tuple[float, float]:

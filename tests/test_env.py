@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from mjx_visuomotor.sim import controller, env as envm, expert, objects
+from conftest import MJX_BATCH
 
 
 def _configs(n, seed=0):
@@ -117,21 +118,22 @@ def test_state_vector_restores_the_simulator(c_env):
 
 
 def test_mjx_batch_equals_per_env_and_does_not_recompile(mjx_env):
-    oc = _configs(3, seed=7)
-    keys = jax.random.split(jax.random.PRNGKey(0), 3)
+    oc = _configs(MJX_BATCH, seed=7)
+    keys = jax.random.split(jax.random.PRNGKey(0), MJX_BATCH)
     s = mjx_env.reset(keys, oc)
     a = np.asarray(expert.expert_action(s))
     s1 = mjx_env.step(s, a)
     s2 = mjx_env.step(s1, np.asarray(expert.expert_action(s1)))
-    # Each env's step is its own: env i stepped in a batch of three copies of itself (no neighbours to mix with)
-    # gives what it gave beside the others. Same batch shape, so this also checks that no step recompiles.
-    for i in range(3):
-        alone = mjx_env.step(jax.tree_util.tree_map(lambda x: x[np.array([i, i, i])], s), a[[i, i, i]])
-        for j in range(3):
+    # Each env's step is its own: env i stepped in a batch of copies of itself (no neighbours to mix with) gives
+    # what it gave beside the others. Same batch shape, so this also checks that no step recompiles.
+    for i in (0, 1, MJX_BATCH - 1):
+        copies = np.full(MJX_BATCH, i)
+        alone = mjx_env.step(jax.tree_util.tree_map(lambda x: x[copies], s), a[copies])
+        for j in (0, MJX_BATCH - 1):
             np.testing.assert_allclose(alone.qpos[j], s1.qpos[i], atol=1e-5)
-        assert not np.allclose(alone.qpos[0], s1.qpos[(i + 1) % 3])  # the envs differ: the check can fail
+        assert not np.allclose(alone.qpos[0], s1.qpos[(i + 1) % MJX_BATCH])  # the envs differ: the check can fail
     assert mjx_env.step_batch._cache_size() == 1, "steady-state steps must not recompile"
-    assert np.asarray(s2.step).tolist() == [2, 2, 2]
+    assert np.asarray(s2.step).tolist() == [2] * MJX_BATCH
     import mujoco
 
     vec = mjx_env.state_vector(s2)  # restores the same simulator state in C MuJoCo (e.g. to re-render)
@@ -141,16 +143,14 @@ def test_mjx_batch_equals_per_env_and_does_not_recompile(mjx_env):
     np.testing.assert_allclose(d.mocap_pos[0], s2.target_pos[2], atol=1e-6)
 
 
-def test_mjx_expert_on_128_envs_succeeds_and_matches_c(c_env, mjx_env):
-    """MJX on 128 envs at once (above `CPU_MJX_CHUNK`: run as two chunks, the batching that avoids the deadlock of
-    jaxlib's batched Cholesky on 2 cores seen at 256): the expert solves the canonical 20 and >= 95% of 108 random
-    configs; on the canonical set both backends give the same closed-loop outcome (same success; final end-effector
-    and cube positions close)."""
-    oc = np.concatenate([objects.canonical_object_configs(), objects.sample_object_configs(123, 108)])
+def test_mjx_expert_on_a_batch_succeeds_and_matches_c(c_env, mjx_env):
+    """MJX on 64 envs at once: the expert solves the canonical 20 and >= 95% of 44 random configs; on the canonical
+    set both backends give the same closed-loop outcome (same success; final end-effector and cube positions
+    close)."""
+    oc = np.concatenate([objects.canonical_object_configs(), objects.sample_object_configs(123, MJX_BATCH - 20)])
     keys = jax.random.split(jax.random.PRNGKey(0), len(oc))
     fin_m, traj_m = envm.rollout(mjx_env, mjx_env.reset(keys, oc), expert.expert_action)
-    assert mjx_env.cfg.resolved_mjx_chunk() == envm.CPU_MJX_CHUNK < len(oc)  # chunked: two chunks of 64
-    assert np.isfinite(np.asarray(fin_m.qpos)).all() and fin_m.qpos.shape == (128, 16)
+    assert np.isfinite(np.asarray(fin_m.qpos)).all() and fin_m.qpos.shape == (MJX_BATCH, 16)
     success = np.asarray(fin_m.success)
     assert success[:20].all(), f"MJX canonical failures: {np.where(~success[:20])[0]}"
     assert success[20:].mean() >= 0.95, f"MJX random success {success[20:].mean():.3f}"

@@ -11,6 +11,7 @@ from mjx_visuomotor import cameras, data, interrupt, observation, rollout, seedi
 from mjx_visuomotor.render import Renderer
 from mjx_visuomotor.sim import env as envm, expert, objects
 from mjx_visuomotor.sim import state as statem
+from conftest import MJX_BATCH
 
 SIZE = 48
 CAMS = [cameras.BASELINE]
@@ -184,14 +185,16 @@ def test_rollout_validates_before_work(c_env, renderer):
 
 
 def test_rollout_runs_on_the_mjx_backend(mjx_env):
-    """The same host loop drives MJX's batched step (3 envs: the batch test_env compiled already)."""
-    with Renderer(mjx_env.model, SIZE, SIZE, max_batch=3, max_cameras=1) as r:
-        res = rollout.rollout(mjx_env, r, CAMS, OC[:3], policy=reach_policy, params=_params(0.1), beta=0.5,
+    """The same host loop drives MJX's batched step (the batch shape test_env compiles)."""
+    oc = objects.sample_object_configs(4, MJX_BATCH)
+    with Renderer(mjx_env.model, SIZE, SIZE, max_batch=MJX_BATCH, max_cameras=1) as r:
+        res = rollout.rollout(mjx_env, r, CAMS, oc, policy=reach_policy, params=_params(0.1), beta=0.5,
                               action_noise=0.005, n_steps=3)
-    assert res.states.shape == (3, 3, 39) and np.isfinite(res.states).all()
-    assert res.images["hand"].shape == (3, 3, SIZE, SIZE, 3)
-    state = mjx_env.reset(seeding.episode_keys(0, seeding.Stream.RESET, [0, 1, 2]), OC[:3])
+    assert res.states.shape == (MJX_BATCH, 3, 39) and np.isfinite(res.states).all()
+    assert res.images["hand"].shape == (MJX_BATCH, 3, SIZE, SIZE, 3)
+    state = mjx_env.reset(seeding.episode_keys(0, seeding.Stream.RESET, range(MJX_BATCH)), oc)
     np.testing.assert_allclose(res.states[:, 0], mjx_env.state_vector(state), atol=1e-6)
+    assert 0 < res.expert_acted.mean() < 1  # beta 0.5: both acted
 
 
 # --- seeding ------------------------------------------------------------------------------------------------
