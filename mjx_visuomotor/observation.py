@@ -14,7 +14,7 @@ under `ViewControl("external_0", "shuffled")` does its task without reading the 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 
 import numpy as np
 
@@ -52,12 +52,22 @@ def check_camera_configs(camera_configs, n_states: int | None = None):
     return configs
 
 
-def observe_vectors(state_vectors: np.ndarray, ee_pos, gripper, renderer, camera_configs) -> dict:
+def observe_vectors(state_vectors: np.ndarray, ee_pos, gripper, renderer, camera_configs,
+                    only: Collection[str] | None = None) -> dict:
     """`observe` from (B, S) `STATE_SPEC` vectors, (B, 3) TCP positions and (B,) gripper openings; camera_configs:
-    see `check_camera_configs`."""
-    out = renderer.render(state_vectors, camera_configs, include_hand=True)
+    see `check_camera_configs`. only: the image keys to render (e.g. the cameras a policy reads; None: every
+    camera); the others are neither rendered nor in "images", and those rendered have exactly the pixels of a
+    full observation (`Renderer.render`'s draw)."""
+    n_ext = len(camera_configs) if not isinstance(camera_configs, np.ndarray) else camera_configs.shape[1]
+    keys = camera_names(n_ext)  # the externals, then the hand: the renderer's order of views
+    draw = None if only is None else [k in only for k in keys]
+    if only is not None and not set(only) <= set(keys):
+        raise ValueError(f"cannot render camera(s) {sorted(set(only) - set(keys))}: the observation has {list(keys)}")
+    out = renderer.render(state_vectors, camera_configs, include_hand=True, draw=draw)
     images = {external_name(k): out["external"][:, k] for k in range(out["external"].shape[1])}
     images[HAND] = out["hand"]
+    if only is not None:
+        images = {k: v for k, v in images.items() if k in only}
     return {"images": images, **low_dim(ee_pos, gripper)}
 
 

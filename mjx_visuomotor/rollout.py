@@ -162,6 +162,9 @@ def rollout(env, renderer, camera_configs: Sequence[cameras.CameraConfig], objec
     `interrupt.check()` every control step; `on_step(t)`, if given, after each (e.g. to drive a caller's progress
     bar). view_control (an `observation.ViewControl`): the learner is given that camera's images shuffled across
     the batch's episodes (or blanked) at every step; the expert's labels and the recorded images stay the true ones.
+    A policy with a `cameras` attribute (its observation image keys, as `policy.make_act` sets) is shown only those
+    cameras when images are not recorded, and only those are rendered (a hand-only policy's rollout skips the
+    external view), with exactly the pixels of a full rendering.
     Returns a `Rollout` of (B, T, ...) arrays.
     """
     oc = objects.validate_object_configs(object_configs)
@@ -209,6 +212,8 @@ def rollout(env, renderer, camera_configs: Sequence[cameras.CameraConfig], objec
     coin = draw(seeding.Stream.BETA) < beta if 0 < beta < 1 else np.full((b, t_max), beta == 1)
     coin[:, :random_steps] = False  # the random start: nobody's policy acted
     act = None if policy is None else jitted_policy(policy)
+    # Without recording, render only the cameras the policy reads, when it says (`policy.make_act`'s `cameras`).
+    reads = None if policy is None or record_images else _policy_cameras(policy, cams)
     expert_cfg = expert_config_for(env)
     timer = dict.fromkeys(("sim", "render", "policy", "expert", "record"), 0.0)
     clock = time.perf_counter
@@ -223,7 +228,7 @@ def rollout(env, renderer, camera_configs: Sequence[cameras.CameraConfig], objec
             t0 = clock()
             vectors = statem.state_vectors(env.model, state)
             t1 = clock()
-            obs = (observation.observe_vectors(vectors, state.ee_pos, state.gripper, renderer, cams)
+            obs = (observation.observe_vectors(vectors, state.ee_pos, state.gripper, renderer, cams, only=reads)
                    if renderer is not None else observation.low_dim(state.ee_pos, state.gripper))
             t2 = clock()
             label = np.asarray(_expert_label(state.ee_pos, state.cube_pos, state.target_pos, state.gripper,
@@ -264,6 +269,19 @@ def rollout(env, renderer, camera_configs: Sequence[cameras.CameraConfig], objec
     return Rollout(images=rec.pop("images"), expert_acted=coin, object_configs=oc, episode_ids=ids.astype(np.int64),
                    round=int(round), seconds=timer, learner_actions=rec.pop("learner_actions", None),
                    episode_cameras=cams if isinstance(cams, np.ndarray) else None, **rec)
+
+
+def _policy_cameras(policy, cams) -> tuple[str, ...] | None:
+    """The observation image keys `policy` reads (its `cameras` attribute), or None (unknown: render every camera)."""
+    reads = getattr(policy, "cameras", None)
+    if reads is None:
+        return None
+    n_ext = cams.shape[1] if isinstance(cams, np.ndarray) else len(cams)
+    missing = sorted(set(reads) - set(observation.camera_names(n_ext)))
+    if missing:
+        raise ValueError(f"the policy reads camera(s) {missing}, but the rollout has {n_ext} external camera "
+                         f"config(s): {list(observation.camera_names(n_ext))}")
+    return tuple(reads)
 
 
 def _check_policy_output(actions, b: int) -> np.ndarray:

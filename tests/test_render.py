@@ -192,6 +192,30 @@ def test_workers_give_the_same_pixels(model, renderer):
                                                                       CANONICAL[:3])["external"])
 
 
+@pytest.mark.parametrize("size, workers", [(84, 1), (84, 2), (1024, 1)])  # 1024 px: a sheet of 4 tiles, refilled
+def test_views_not_drawn_are_black_and_the_others_keep_their_pixels(model, size, workers):
+    """`draw` skips views (a policy that reads one camera): those come back black and cost nothing; every drawn
+    view, depth included, has exactly the pixels of a call that draws all (each keeps its tile in the sheet),
+    in process, in workers, and across several sheets in one call."""
+    states = _states(model, 5)
+    with render.Renderer(model, size, size, depth=True, max_batch=8, max_cameras=2, workers=workers) as r:
+        full = r.render(states, CANONICAL[:2])
+        for draw in [(False, False, True), (False, True, False), (True, False, True), (False, False, False)]:
+            out = r.render(states, CANONICAL[:2], draw=draw)
+            for k, view in (("external", 0), ("external", 1), ("hand", None)):
+                for key in (k, f"{k}_depth"):
+                    got, want = (out[key], full[key]) if view is None else (out[key][:, view], full[key][:, view])
+                    if draw[2 if view is None else view]:
+                        np.testing.assert_array_equal(got, want)
+                    else:
+                        assert not got.any()
+        ext = r.render(states, CANONICAL[:2], include_hand=False, draw=(True, False))["external"]
+        np.testing.assert_array_equal(ext[:, 0], r.render(states, CANONICAL[:2], include_hand=False)["external"][:, 0])
+        with pytest.raises(ValueError, match=r"draw has 2 entries, but a state has 3 views \(2 external camera\(s\) "
+                                             r"\+ the hand\)"):
+            r.render(states, CANONICAL[:2], draw=(True, True))
+
+
 def test_each_state_can_have_its_own_cameras(model, renderer):
     """(B, C, 8) camera configs: state b seen from its own C cameras (a camera drawn per episode). A view lands
     in the tile the shared-camera call would give it, so a state whose cameras equal the shared ones gets the

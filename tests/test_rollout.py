@@ -1,5 +1,6 @@
 """The observation + rollout path (collection, DAgger, evaluation) and the seeding scheme."""
 
+import functools
 import types
 
 import jax
@@ -304,3 +305,40 @@ def test_view_controls_refuse_what_they_cannot_do(c_env, renderer):
         rollout.rollout(c_env, renderer, CAMS, OC, n_steps=1, view_control=shuffle)
     with pytest.raises(ValueError, match="no 'external_1' images"):
         observation.ViewControl("external_1").apply({"images": {"hand": np.zeros((2, 4, 4, 3), np.uint8)}})
+
+
+def _hand_policy(params, obs):
+    """Reads the hand camera only: the hand image's brightness shifts the target."""
+    feat = obs["images"]["hand"].astype(jnp.float32).mean((1, 2, 3))[:, None] / 255
+    xyz = obs["ee_pos"] + feat * params["w"][0]
+    return jnp.concatenate([xyz, jnp.full_like(obs["gripper"], 0.2)], axis=-1)
+
+
+def test_a_policy_that_names_its_cameras_gets_only_those_rendered_with_the_same_pixels(c_env, renderer, monkeypatch):
+    """Without recording, a policy with `cameras` (as `policy.make_act` sets) is shown only those cameras: the
+    others are not drawn (the renderer's draw mask), and the episode is exactly the one rendered in full."""
+    def hand_only(params, obs):
+        assert set(obs["images"]) == {"hand"}
+        return _hand_policy(params, obs)
+
+    hand_only.cameras = ("hand",)
+    draws = []
+    render = renderer.render
+    monkeypatch.setattr(renderer, "render", lambda *a, **k: draws.append(k.get("draw")) or render(*a, **k))
+    run = functools.partial(rollout.rollout, c_env, renderer, CAMS, OC, params=_params(0.3), n_steps=6,
+                            record_images=False)
+    mine, full = run(policy=hand_only), run(policy=_hand_policy)
+    assert draws == [[False, True]] * 6 + [None] * 6  # views: external_0, hand
+    np.testing.assert_array_equal(mine.learner_actions, full.learner_actions)
+    np.testing.assert_array_equal(mine.states, full.states)
+    assert not np.allclose(full.learner_actions[:, 0, :3], full.ee_pos[:, 0])  # the hand image moved it
+    def named(params, obs):
+        return _hand_policy(params, obs)
+
+    named.cameras = ("hand",)
+    recorded = run(policy=named, record_images=True)
+    assert set(recorded.images) == {"hand", "external_0"} and draws[-1] is None  # recording renders every camera
+    np.testing.assert_array_equal(recorded.learner_actions, full.learner_actions)
+    hand_only.cameras = ("external_1",)
+    with pytest.raises(ValueError, match=r"reads camera\(s\) \['external_1'\], but the rollout has 1 external"):
+        run(policy=hand_only)

@@ -288,6 +288,7 @@ def make_act(cfg: PolicyConfig) -> Callable[[dict, dict], jax.Array]:
         return act(params, obs, cfg)
 
     policy_act.__doc__ = f"policy.act with {cfg!r}"
+    policy_act.cameras = tuple(k for k, _ in cfg.cameras)  # what it reads: `rollout` renders only these
     return policy_act
 
 

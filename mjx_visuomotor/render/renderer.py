@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import threading
 import weakref
+from collections.abc import Sequence
 
 import mujoco
 import numpy as np
@@ -107,7 +108,8 @@ class Renderer:
             raise ValueError(f"state vector {int(np.argmax(bad))} has non-finite entries")
         return np.ascontiguousarray(states)
 
-    def render(self, state_vectors, camera_configs=(), include_hand: bool = True) -> dict[str, np.ndarray]:
+    def render(self, state_vectors, camera_configs=(), include_hand: bool = True, *,
+               draw: Sequence[bool] | None = None) -> dict[str, np.ndarray]:
         """Images of every state from every camera config.
 
         state_vectors: (B, S) float64 `env.STATE_SPEC` vectors (or one (S,) vector). camera_configs: (C, 8)
@@ -116,6 +118,9 @@ class Renderer:
         pixels depend on its tile, not on which cameras the other states have.
         Returns external (B, C, H, W, 3) uint8 and, with include_hand, hand (B, H, W, 3); with depth=True also
         external_depth (B, C, H, W) and hand_depth (B, H, W), float32 metres.
+        draw: per view (the C external cameras, then the hand if included), whether to render it; None: all. A
+        view not drawn costs nothing and comes back black (zeros); the others are exactly the pixels of a call that
+        draws every view (each keeps its tile), so a policy that reads one camera can skip the other's rendering.
         """
         if self._local is None and self._pool is None:
             raise RuntimeError("Renderer.render called after close()")
@@ -123,12 +128,20 @@ class Renderer:
         cams = per_state_cameras(camera_configs, len(states))
         n, c, h, w = len(states), cams.shape[1], self.height, self.width
         per_state = c + int(include_hand)
-        rgb = np.empty((n, per_state, h, w, 3), np.uint8)
-        dep = np.empty((n, per_state, h, w), np.float32) if self.depth else None
+        if draw is not None:
+            draw = tuple(bool(v) for v in draw)
+            if len(draw) != per_state:
+                raise ValueError(f"draw has {len(draw)} entries, but a state has {per_state} views ({c} external "
+                                 f"camera(s){' + the hand' if include_hand else ''})")
+            if all(draw):
+                draw = None
+        alloc = np.empty if draw is None else np.zeros  # views not drawn stay black
+        rgb = alloc((n, per_state, h, w, 3), np.uint8)
+        dep = alloc((n, per_state, h, w), np.float32) if self.depth else None
         if self._pool is not None and c > self.max_cameras:
             raise ValueError(f"{c} camera configs > max_cameras={self.max_cameras} of this Renderer")
         with self._lock:
-            self._render_into(states, cams, include_hand, rgb, dep)
+            self._render_into(states, cams, include_hand, rgb, dep, draw)
         out = {"external": np.ascontiguousarray(rgb[:, :c])}
         if include_hand:
             out["hand"] = np.ascontiguousarray(rgb[:, c])
@@ -138,8 +151,8 @@ class Renderer:
                 out["hand_depth"] = np.ascontiguousarray(dep[:, c])
         return out
 
-    def _render_into(self, states, cams, include_hand, rgb, dep):
-        if not rgb.shape[1]:
+    def _render_into(self, states, cams, include_hand, rgb, dep, draw):
+        if not rgb.shape[1] or (draw is not None and not any(draw)):
             return
         # Rounds of at most max_batch states, each starting at the sheet's first slot (the same layout with
         # and without workers).
@@ -147,12 +160,13 @@ class Renderer:
             b1 = min(len(states), b0 + self.max_batch)
             if self._local is not None:
                 self._local.render(states[b0:b1], cams[b0:b1], include_hand, rgb[b0:b1],
-                                   None if dep is None else dep[b0:b1])
+                                   None if dep is None else dep[b0:b1], draw=draw)
                 continue
-            r, d = self._pool.render(states[b0:b1], cams[b0:b1], include_hand)
-            rgb[b0:b1] = r
+            r, d = self._pool.render(states[b0:b1], cams[b0:b1], include_hand, draw)
+            views = slice(None) if draw is None else np.flatnonzero(draw)  # the shared buffer's other views are stale
+            rgb[b0:b1, views] = r[:, views]
             if dep is not None:
-                dep[b0:b1] = d
+                dep[b0:b1, views] = d[:, views]
 
 
 def per_state_cameras(camera_configs, n_states: int) -> np.ndarray:

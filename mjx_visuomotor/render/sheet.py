@@ -135,11 +135,13 @@ class SheetRenderer:
             eye.frustum_width, eye.orthographic = 0.0, 0
 
     def render(self, states: np.ndarray, cams: np.ndarray, include_hand: bool, rgb_out: np.ndarray,
-               depth_out: np.ndarray | None, first_tile: int = 0):
+               depth_out: np.ndarray | None, first_tile: int = 0, draw: tuple[bool, ...] | None = None):
         """Fill rgb_out (n, C + hand, H, W, 3) [and depth_out (n, C + hand, H, W)], hand last. cams: (n, C, 10)
         GL camera rows, state b seen from cams[b].
 
         first_tile: index in the whole call of this part's first tile (workers render parts of a call).
+        draw: per view (C externals, then the hand), whether to render it (None: all). A view not drawn keeps its
+        slot in the sheet, so the others get exactly the pixels of a full call; its output is left as it was.
         """
         if self._con is None:
             raise RuntimeError("render called after close")
@@ -147,33 +149,41 @@ class SheetRenderer:
         m, d, scn, con = self.model, self._data, self._scene, self._con
         n_cams = cams.shape[1]
         per_state = n_cams + int(include_hand)
+        if draw is not None and len(draw) != per_state:
+            raise ValueError(f"draw has {len(draw)} entries for {per_state} views per state")
         # Render order per state: the hand first (the scene's camera right after mjv_updateScene), then the
         # external cameras; output order: external cameras, then the hand.
-        views = ([n_cams] if include_hand else []) + list(range(n_cams))
+        views = [j for j in ([n_cams] if include_hand else []) + list(range(n_cams)) if draw is None or draw[j]]
         flat_rgb = rgb_out.reshape(-1, self.height, self.width, 3)
         flat_depth = None if depth_out is None else depth_out.reshape(-1, self.height, self.width)
-        start = slot = first_tile % self.capacity
+        slots: list[int] = []  # the sheet slots drawn since the last read, and their output indices
         pending: list[int] = []
+        sheet = start = 0
         for b, state in enumerate(states):
             mujoco.mj_setState(m, d, state, STATE_SPEC)
             mujoco.mj_kinematics(m, d)
             mujoco.mj_camlight(m, d)
             mujoco.mjv_updateScene(m, d, self._option, None, self._hand, mujoco.mjtCatBit.mjCAT_ALL, scn)
             for j in views:
-                if slot == self.capacity:
-                    self._flush(start, slot, pending, flat_rgb, flat_depth)
-                    start = slot = 0
-                    pending = []
+                # the view's tile in the whole call (hand first per state) and its slot: a sheet holds `capacity`
+                tile = first_tile + b * per_state + (0 if j == n_cams else j + int(include_hand))
+                if pending and tile // self.capacity != sheet:  # the sheet is full: read it before drawing over it
+                    self._flush(start, slots[-1] + 1, slots, pending, flat_rgb, flat_depth)
+                    slots, pending = [], []
+                if not pending:
+                    sheet, start = divmod(tile, self.capacity)
                 if j < n_cams:
                     self._set_camera(cams[b, j])
+                slot = tile % self.capacity
                 mujoco.mjr_render(self._rects[slot], scn, con)
+                slots.append(slot)
                 pending.append(b * per_state + j)
-                slot += 1
         if pending:
-            self._flush(start, slot, pending, flat_rgb, flat_depth)
+            self._flush(start, slots[-1] + 1, slots, pending, flat_rgb, flat_depth)
 
-    def _flush(self, s0: int, s1: int, out_index: list[int], flat_rgb, flat_depth):
-        """Read slots [s0, s1) of the sheet (one mjr_readPixels) into the outputs at `out_index`."""
+    def _flush(self, s0: int, s1: int, slots: list[int], out_index: list[int], flat_rgb, flat_depth):
+        """Read slots [s0, s1) of the sheet (one mjr_readPixels); the tiles at `slots` go to the outputs at
+        `out_index`."""
         h, w, cols = self.height, self.width, self.cols
         r0, r1 = s0 // cols, -(-s1 // cols)
         nr = r1 - r0
@@ -181,12 +191,12 @@ class SheetRenderer:
         rgb = self._rgb[: nr * h * cols * w * 3].reshape(nr * h, cols * w, 3)
         zbuf = None if self._zbuf is None else self._zbuf[: nr * h * cols * w].reshape(nr * h, cols * w)
         mujoco.mjr_readPixels(rgb, zbuf, rect, self._con)
-        lo, hi = s0 - r0 * cols, s1 - r0 * cols
+        at = np.asarray(slots) - r0 * cols
         # GL rows run bottom-up: flip each tile so that image row 0 is the top.
         tiles = rgb.reshape(nr, h, cols, w, 3)[:, ::-1].transpose(0, 2, 1, 3, 4).reshape(nr * cols, h, w, 3)
-        flat_rgb[out_index] = tiles[lo:hi]
+        flat_rgb[out_index] = tiles[at]
         if zbuf is not None:
-            z = zbuf.reshape(nr, h, cols, w)[:, ::-1].transpose(0, 2, 1, 3).reshape(nr * cols, h, w)[lo:hi]
+            z = zbuf.reshape(nr, h, cols, w)[:, ::-1].transpose(0, 2, 1, 3).reshape(nr * cols, h, w)[at]
             flat_depth[out_index] = self._linear_depth(z)
 
     def _linear_depth(self, z: np.ndarray) -> np.ndarray:

@@ -46,7 +46,7 @@ def _worker_main(fd: int) -> None:
         renderer = SheetRenderer(model, height, width, depth, max_tiles, platform)
         conn.send(("ready", None))
         while (msg := conn.recv()) is not None:
-            b0, b1, n_states, n_cams, include_hand = msg
+            b0, b1, n_states, n_cams, include_hand, draw = msg
             try:
                 per_state = n_cams + int(include_hand)
                 states = np.ndarray(shapes["states"], np.float64, blocks["states"].buf)[b0:b1]
@@ -54,7 +54,7 @@ def _worker_main(fd: int) -> None:
                 rgb = np.ndarray((n_states, per_state, height, width, 3), np.uint8, blocks["rgb"].buf)[b0:b1]
                 dep = (np.ndarray((n_states, per_state, height, width), np.float32, blocks["depth"].buf)[b0:b1]
                        if depth else None)
-                renderer.render(states, cams, include_hand, rgb, dep, first_tile=b0 * per_state)
+                renderer.render(states, cams, include_hand, rgb, dep, first_tile=b0 * per_state, draw=draw)
                 conn.send(("ok", None))
             except Exception:  # noqa: BLE001 - reported to the parent, which raises it
                 conn.send(("error", traceback.format_exc()))
@@ -132,8 +132,8 @@ class WorkerPool:
             raise RuntimeError(f"render worker {i} failed:\n{payload}")
         assert kind == expected, kind
 
-    def render(self, states, cams, include_hand):
-        """cams: (n, C, 10) GL camera rows, state b seen from cams[b]."""
+    def render(self, states, cams, include_hand, draw=None):
+        """cams: (n, C, 10) GL camera rows, state b seen from cams[b]; draw: see `SheetRenderer.render`."""
         n, n_cams = len(states), cams.shape[1]
         per_state = n_cams + int(include_hand)
         self.states[:n] = states
@@ -142,7 +142,7 @@ class WorkerPool:
         busy = []
         for i, (b0, b1) in enumerate(zip(bounds[:-1], bounds[1:])):
             if b1 > b0:
-                self._conns[i].send((int(b0), int(b1), n, n_cams, include_hand))
+                self._conns[i].send((int(b0), int(b1), n, n_cams, include_hand, draw))
                 busy.append(i)
         for i in busy:
             self._receive(i, "ok")
