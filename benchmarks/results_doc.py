@@ -98,6 +98,7 @@ COMMANDS = {  # what regenerates each file (the benchmark scripts' docstrings; a
                                     "--meta RUN --out benchmarks/results/adaptation_sampled_maml_adam.json",
     "meta_grad_cost": "uv run python benchmarks/meta_grad_cost.py --vmap",
     "meta_processes": "uv run python benchmarks/meta_processes.py",
+    "rollout_cell": "uv run python benchmarks/rollout_cell.py --repeats 3",
     "train_throughput": "uv run --extra bench-torch python benchmarks/train_throughput.py",
     "xla_flag_ab": "uv run python benchmarks/xla_flag_ab.py",
     "sim_throughput": "uv run python benchmarks/sim_throughput.py",
@@ -1126,6 +1127,32 @@ def sec_meta_processes(results: pathlib.Path) -> list[str] | None:
     return L
 
 
+def sec_rollout_cell(results: pathlib.Path) -> list[str] | None:
+    d = _load(results, "rollout_cell.json")
+    if d is None:
+        return None
+    L = ["## One closed-loop evaluation cell at the `cpu` preset", ""]
+    L += source(["rollout_cell.json"], COMMANDS["rollout_cell"], d.get("machine"))
+    args = d.get("args", {})
+    L += ["", f"One cell of the study: {args.get('episodes')} episodes of {args.get('steps')} control steps in one "
+          "batch, the `cpu` preset's encoders at 84 px acting alone, nothing recorded. \"every camera\" renders the "
+          "hand and external views at every step whatever the policy reads (before); \"read cameras\" renders only "
+          "the cameras the policy reads (`policy.make_act`'s `cameras`), with the same pixels. Medians of the runs; "
+          "stage times per control step.", ""]
+    rows = [[r.get("policy"), r.get("rendering"), r.get("runs"), fn(r.get("seconds")), fn(r.get("env_steps_per_s")),
+             fn(r.get("speedup")), fn(r.get("render_ms_per_step")), fn(r.get("policy_ms_per_step")),
+             fn(r.get("sim_ms_per_step"))] for r in d.get("rows", [])]
+    L += [table(["policy", "rendering", "runs", "cell s", "env steps/s", "speed-up", "render ms", "policy ms",
+                 "sim ms"], rows), ""]
+    bounds = [[b.get("policy"), b.get("batch"), fn(b.get("policy_ms")), fn(b.get("policy_cores")),
+               fn(b.get("render_ms")), fn(b.get("render_cores"))] for b in d.get("stage_bounds", [])]
+    L += ["What bounds the cell: each stage alone at the cell's batch, and the cores it keeps busy (CPU time over "
+          "wall time, render workers included). Both stages keep the machine's cores busy, so overlapping them "
+          "cannot shorten the cell on this machine; only less work can.", "",
+          table(["policy", "batch", "policy ms", "policy cores busy", "render ms", "render cores busy"], bounds), ""]
+    return L
+
+
 # --- training throughput, XLA flags -------------------------------------------------------------------------
 def sec_train(results: pathlib.Path) -> list[str] | None:
     d = _load(results, "train_throughput.json")
@@ -1471,7 +1498,7 @@ PAGES = {  # docs/results/<page>.md: (its title, what it holds, the section make
                        "arm per file, the ablations", ("sec_adaptation_sampled",)),
     "throughput": ("Throughput and cost", "meta-gradient cost, meta-training across processes, training against "
                    "PyTorch, XLA flags, simulation, rendering, collection, rollouts, loading",
-                   ("sec_meta_grad", "sec_meta_processes", "sec_train", "sec_xla", "throughput")),
+                   ("sec_meta_grad", "sec_meta_processes", "sec_train", "sec_xla", "sec_rollout_cell", "throughput")),
     "expert-and-parity": ("The expert and PyBullet parity", "the scripted expert's robustness, the PyBullet "
                           "reference", ("sec_expert", "sec_pybullet")),
     "views": ("What each policy looks at, and the tasks", "view controls, single-camera policies, what the hand "
