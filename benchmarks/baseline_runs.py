@@ -69,6 +69,8 @@ def load(folder: pathlib.Path) -> dict:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("runs", nargs="+", type=pathlib.Path, help="run folders")
+    p.add_argument("--out", type=pathlib.Path, default=None,
+                   help="JSON path (default results/baseline_runs.json); another file keeps that one's runs")
     args = p.parse_args(argv)
     rows = [load(r) for r in args.runs]
     print_table(rows, ["run", "arm", "seed", "episodes", "action_accuracy", "closed_loop_success",
@@ -89,7 +91,7 @@ def main(argv=None) -> int:
     print_table(summary, ["arm", "seeds", "action_accuracy_mean", "action_accuracy_min", "action_accuracy_max",
                           "closed_loop_success_mean", "closed_loop_success_min", "closed_loop_success_max",
                           "on_policy_accuracy_mean", "on_policy_accuracy_min", "on_policy_accuracy_max"])
-    path = write_json("baseline_runs", {"machine": machine(), "runs": rows, "arms": summary})
+    path = write_json("baseline_runs", {"machine": machine(), "runs": rows, "arms": summary}, args.out)
     print(f"\nwrote {path}")
     return 0
 

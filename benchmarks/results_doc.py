@@ -91,6 +91,9 @@ FIGURES = {  # PNG -> (what it shows, the section embedding it); any other PNG i
 OTHER_ROWS = 20  # a generically rendered list longer than this is only counted
 COMMANDS = {  # what regenerates each file (the benchmark scripts' docstrings; argv is shown where a file keeps it)
     "baseline_runs": "uv run python benchmarks/baseline_runs.py RUN [RUN ...]",
+    "baseline_runs_narrow_hand": "uv run mjxv train-baseline --preset cpu --task narrow_hand --rounds 7 --seed 0 --out "
+                                 "runs/cpu-narrow_hand-r7 && uv run python benchmarks/baseline_runs.py "
+                                 "runs/cpu-narrow_hand-r7 --out benchmarks/results/baseline_runs_narrow_hand.json",
     "dagger_vs_bc_gap": "uv run python benchmarks/dagger_vs_bc_gap.py DAGGER_RUN:BC_RUN [...]",
     "adaptation_speed": "uv run python benchmarks/adaptation_speed.py --meta runs/meta-cpu --floors",
     "adaptation_sampled": "uv run python benchmarks/adaptation_sampled.py --meta RUN",
@@ -610,13 +613,25 @@ def _study_earlier(st: Study) -> list[str]:
 
 # --- baseline runs, DAgger vs BC ----------------------------------------------------------------------------
 def sec_baseline(results: pathlib.Path) -> list[str] | None:
-    d = _load(results, "baseline_runs.json")
+    return _baseline_runs(results, "baseline_runs", "Baseline runs: BC and DAgger per arm and seed")
+
+
+def sec_baseline_narrow(results: pathlib.Path) -> list[str] | None:
+    return _baseline_runs(results, "baseline_runs_narrow_hand", "The `cpu` recipe on narrow_hand, two more rounds",
+                          "The `cpu` preset's recipe with 7 rounds instead of 5 (two more all-learner DAgger rounds) "
+                          "on narrow_hand, the task whose 15 deg wrist view makes the external camera necessary: "
+                          "issue 33 asks for >= 0.90 closed loop of the two-camera fixed baseline there.")
+
+
+def _baseline_runs(results: pathlib.Path, name: str, title: str, intro: str | None = None) -> list[str] | None:
+    d = _load(results, f"{name}.json")
     if d is None:
         return None
-    L = ["## Baseline runs: BC and DAgger per arm and seed", ""]
-    L += source(["baseline_runs.json"], COMMANDS["baseline_runs"], d.get("machine"))
-    L += ["", "The machine line is the process that summarised the runs; each run's own numbers are read from its "
-          "folder. Runs: " + ", ".join(f"`{_base(r['run'])}`" for r in d.get("runs", [])) + ".", ""]
+    L = [f"## {title}", ""]
+    L += source([f"{name}.json"], COMMANDS[name], d.get("machine"))
+    L += ["", (f"{intro} " if intro else "") + "The machine line is the process that summarised the runs; each run's "
+          "own numbers are read from its folder. Runs: " + ", ".join(f"`{_base(r['run'])}`" for r in d.get("runs", []))
+          + ".", ""]
     L += ["### Per arm", "", "Mean over seeds [min, max].", ""]
     rows = [[a["arm"], _cams_text(a.get("seeds", [])),
              mmm(a.get("closed_loop_success_mean"), a.get("closed_loop_success_min"),
@@ -1491,7 +1506,7 @@ PAGES = {  # docs/results/<page>.md: (its title, what it holds, the section make
     "cpu-study": ("The cpu study (the paper's canonical protocol)", "Figure 2 at canonical cameras, per camera, "
                   "zero shot, episodes needed, wall time", ("sec_study",)),
     "baselines": ("Baselines, and DAgger vs BC", "BC and DAgger per arm and seed; accuracy on their own training "
-                  "data", ("sec_baseline", "sec_gap")),
+                  "data", ("sec_baseline", "sec_baseline_narrow", "sec_gap")),
     "adaptation": ("Adaptation at one held-out camera", "episodes and wall time per arm, loss options",
                    ("sec_adaptation",)),
     "unseen-cameras": ("Adaptation at unseen cameras, and the MAML ablations", "README's headline table, every "
