@@ -91,8 +91,9 @@ def test_configs_round_trip_through_json():
     with pytest.raises(ValueError, match=r"unknown TrainConfig field\(s\) \['epoch'\]"):
         presets.baseline("cpu", epoch=3)
     assert presets.baseline("cpu", seed=3).seed == 3
-    cpu = presets.baseline("cpu")  # the headline study trains the cpu recipe, on the task that needs the external view
-    assert presets.baseline("unseen") == dataclasses.replace(cpu, env=cpu.env.with_task("narrow_hand"))
+    cpu = presets.baseline("cpu")  # the headline study trains the cpu recipe, on the task that needs the external view,
+    # with two more (all-learner) DAgger rounds
+    assert presets.baseline("unseen") == dataclasses.replace(cpu, env=cpu.env.with_task("narrow_hand"), rounds=7)
     assert cpu.env.task == "wide_hand" and presets.baseline("quick").env.task == "narrow_hand"
 
 

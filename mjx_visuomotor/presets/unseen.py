@@ -20,9 +20,12 @@ was 0.61 closed loop at these cameras where the K = 1 protocol run was 0.42 (pai
 meta-steps scored the same as 200, so the run stops at 200. K = 1 at the same rate was level with K = 1 at rate 10:
 the extra steps, not the smaller step, are what it buys.
 
-The protocol and the cost below were measured on task wide_hand, before the task, the view control and the
-single-camera baselines joined the preset; on narrow_hand neither is measured yet. The controls add one closed loop
-to every cell (about 20 s each) and the two single-camera baselines about 27 min each.
+The baselines run the cpu recipe with 7 rounds instead of 5 (160 expert-labelled episodes): on narrow_hand the
+cpu recipe's closed loop rose 0.18, 0.33, 0.42, 0.44, 0.74, 0.84, 0.87 over 7 rounds (seed 0, 54 min,
+docs/results/baselines.md), where 5 rounds ended at 0.65. The meta protocol and the cost below were measured on task
+wide_hand, before the task, the view control and the single-camera baselines joined the preset; on narrow_hand
+neither is measured yet. The controls add one closed loop to every cell (about 20 s each), the two extra rounds
+about 25 min to each of the four baselines.
 
 Cost (AMD EPYC, 2 cores; the whole run not yet timed in one piece): measured in this preset's own run, the fixed
 baseline 26.9 min (0.93 closed loop), the randomised one about as long, the zero-shot stage 7 min, a meta run's cold
@@ -46,7 +49,11 @@ from mjx_visuomotor.sim import tasks
 
 def baseline() -> TrainConfig:
     b = cpu.baseline()  # the cpu recipe, cosine rate (the randomised twin is the same with a camera box)
-    return dataclasses.replace(b, env=b.env.with_task(tasks.DEFAULT))  # narrow_hand: the external view is needed
+    return dataclasses.replace(
+        b,
+        env=b.env.with_task(tasks.DEFAULT),  # narrow_hand: the external view is needed
+        rounds=7,  # two more all-learner DAgger rounds: on narrow_hand (seed 0) 5 rounds scored 0.65, 7 scored 0.87
+    )
 
 
 def meta_train() -> MetaTrainConfig:
