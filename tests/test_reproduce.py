@@ -375,6 +375,13 @@ def test_a_saved_config_killed_midway_then_resumed_gives_the_same_csv(smoke_run,
     assert (out / "summary.csv").read_bytes() == (study_run / "summary.csv").read_bytes()
     saved = json.loads((out / "config.json").read_text())["reproduce"]
     assert saved == json.loads((study_run / "config.json").read_text())["reproduce"]
+    # calls.json: the killed call (its seconds to its last finished task, no end), then the resumed one, finished;
+    # provenance.json sums them, so a study run in pieces states its whole wall time and each piece's commit
+    calls = json.loads((out / "calls.json").read_text())
+    assert [c["ended"] for c in calls] == [None, "finished"]
+    assert all(c["seconds"] > 0 and c["started_utc"].endswith("Z") and "commit" in c for c in calls)
+    prov = json.loads((out / "provenance.json").read_text())
+    assert prov["calls"] == calls and prov["seconds_all_calls"] == pytest.approx(sum(c["seconds"] for c in calls))
 
 
 # --- the command line refuses bad values before any work ----------------------------------------------------

@@ -184,7 +184,13 @@ def provenance(cfg, layout, base) -> dict:
         started = json.loads((layout.root / "config.json").read_text()).get("commit")
     except (OSError, ValueError, AttributeError):
         started = None
+    try:
+        calls = json.loads((layout.root / "calls.json").read_text())
+    except (OSError, ValueError):
+        calls = []
+    seconds = [c.get("seconds") for c in calls if isinstance(c, dict)]
     return {**sysinfo.provenance(), "started_at_commit": started, "seeds": list(range(cfg.seeds)),
+            "calls": calls, "seconds_all_calls": round(sum(s for s in seconds if s is not None), 1),
             "run_dir": sysinfo.repo_relative(layout.root),
             "baseline": None if base is None or base.run is None else sysinfo.repo_relative(base.run)}
 

@@ -342,6 +342,7 @@ class StudyLayout:
         """A single-camera control's run folder: baseline-hand, baseline-external."""
         return self.root / f"baseline-{view}"
     cameras = property(lambda self: self.root / "cameras.json")
+    calls = property(lambda self: self.root / "calls.json")
     steps_csv = property(lambda self: self.root / "steps.csv")
     steps_figure = property(lambda self: self.root / "steps.png")
     cells = property(lambda self: self.root / "cells")
@@ -445,6 +446,7 @@ def reproduce(cfg: StudyConfig, run_dir, *, baseline=None, resume: bool = False,
     runs.prepare_folder(layout.root, "reproduce", {**cfg.to_dict(), "baseline": str(base_dir)}, resume=resume,
                         overwrite=overwrite, subfolders=(layout.cells,))
     t_run = time.perf_counter()
+    call = _record_call(layout, None)
     tasks = plan(cfg)
     costs = [task_cost(cfg, k, w) for k, w in tasks]
     bar = progressm.bar(round(sum(costs)), "reproduce", enabled=progress, unit="work",
@@ -457,19 +459,27 @@ def reproduce(cfg: StudyConfig, run_dir, *, baseline=None, resume: bool = False,
     say(report.table_header())
     for row in rows:
         say(report.table_line(row))
+    ended = "failed"
     try:
         for (kind, what), cost in zip(tasks, costs):
             advance = _advancer(bar, cost)
             ran = _run_task(cfg, layout, state, kind, what, base_dir, baseline is None, say, advance)
+            if ran:  # a call killed outright keeps the seconds to its last finished task (ended: null)
+                _record_call(layout, {**call, "seconds": round(time.perf_counter() - t_run, 1)})
             if bar is not None:
                 if ran:
                     advance(1.0)
                 else:  # done before this call: the ETA is over what is left
                     bar.total = max(bar.n, bar.total - cost)
                     bar.refresh()
+        ended = "finished"
+    except KeyboardInterrupt:
+        ended = "interrupted"
+        raise
     finally:
         if bar is not None:
             bar.close()
+        _record_call(layout, {**call, "seconds": round(time.perf_counter() - t_run, 1), "ended": ended})
     rows = _done_rows(layout)
     out = report.write_all(cfg, layout, rows, state["base"])
     if layout.work.exists():
@@ -510,6 +520,32 @@ def _run_task(cfg: StudyConfig, layout: StudyLayout, state: dict, kind: str, wha
     say(report.table_line(row))
     interrupt.check()
     return True
+
+
+def _record_call(layout: StudyLayout, done: dict | None) -> dict:
+    """calls.json: one entry per call of the study on its run folder (commit, dirty, machine, UTC start; then its
+    seconds and how it ended), so a study run over several calls (--resume) states its whole wall time and every
+    commit that computed part of it. done=None appends this call's entry; else it replaces the last one."""
+    from mjx_visuomotor import sysinfo
+    from mjx_visuomotor.data import atomic
+
+    path = layout.calls
+    try:
+        calls = json.loads(path.read_text())
+        calls = calls if isinstance(calls, list) else []
+    except (OSError, ValueError):
+        calls = []
+    if done is None:
+        made = sysinfo.provenance()
+        entry = {"started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "commit": made["commit"],
+                 "dirty": made["dirty"], "cpu": made["machine"].get("cpu"), "cores": made["machine"].get("cores"),
+                 "seconds": None, "ended": None}
+        calls.append(entry)
+    else:
+        entry = done
+        calls[-1:] = [done]
+    atomic.write_text(path, json.dumps(calls, indent=2) + "\n")
+    return entry
 
 
 def _saved_baseline(layout: StudyLayout) -> str | None:
