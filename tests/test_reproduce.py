@@ -382,6 +382,15 @@ def test_a_saved_config_killed_midway_then_resumed_gives_the_same_csv(smoke_run,
     assert all(c["seconds"] > 0 and c["started_utc"].endswith("Z") and "commit" in c for c in calls)
     prov = json.loads((out / "provenance.json").read_text())
     assert prov["calls"] == calls and prov["seconds_all_calls"] == pytest.approx(sum(c["seconds"] for c in calls))
+    # every task each call finished, once over both calls: the 6 zero-shot cells and the 2 adaptation cells (the
+    # kill may fall between a cell's file and its record: that cell's time is then the killed call's remainder)
+    tasks = [t["task"] for c in calls for t in c["tasks"] if t["task"].startswith("cam")]
+    cells = {p.stem for p in (out / "cells").glob("*.json")}
+    assert len(set(tasks)) == len(tasks) and set(tasks) <= cells and len(tasks) >= len(cells) - 1
+    split = {r["stage"]: r for r in report.time_split(calls)}
+    assert split["zero shot"]["tasks"] == 6 and split["total"]["seconds"] == pytest.approx(prov["seconds_all_calls"])
+    assert sum(r["seconds"] for k, r in split.items() if k != "total") == pytest.approx(split["total"]["seconds"])
+    assert "## Where the time went" in (out / "report.md").read_text()
 
 
 # --- the command line refuses bad values before any work ----------------------------------------------------

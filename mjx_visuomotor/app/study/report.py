@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import pathlib
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -162,7 +163,8 @@ def write_all(cfg, layout, rows: list[dict], base) -> dict:
     if cfg.steps_grid:
         runs.write_csv(layout.steps_csv, steps, STEPS_FIELDS)
         plot_steps(cfg, steps, level, layout.steps_figure)
-    text = markdown(cfg, rows, summary, level, reach, history, base, steps)
+    text = markdown(cfg, rows, summary, level, reach, history, base, steps) + "\n".join(
+        time_markdown(read_calls(layout.root)))
     from mjx_visuomotor.data import atomic
 
     atomic.write_text(layout.report, text)
@@ -184,15 +186,65 @@ def provenance(cfg, layout, base) -> dict:
         started = json.loads((layout.root / "config.json").read_text()).get("commit")
     except (OSError, ValueError, AttributeError):
         started = None
-    try:
-        calls = json.loads((layout.root / "calls.json").read_text())
-    except (OSError, ValueError):
-        calls = []
-    seconds = [c.get("seconds") for c in calls if isinstance(c, dict)]
+    calls = read_calls(layout.root)
+    seconds = [c.get("seconds") for c in calls]
     return {**sysinfo.provenance(), "started_at_commit": started, "seeds": list(range(cfg.seeds)),
             "calls": calls, "seconds_all_calls": round(sum(s for s in seconds if s is not None), 1),
             "run_dir": sysinfo.repo_relative(layout.root),
             "baseline": None if base is None or base.run is None else sysinfo.repo_relative(base.run)}
+
+
+def read_calls(root) -> list[dict]:
+    """The study's calls.json (the driver's record of every call on the run folder); [] when absent or unreadable."""
+    try:
+        calls = json.loads((pathlib.Path(root) / "calls.json").read_text())
+    except (OSError, ValueError):
+        return []
+    return [c for c in calls if isinstance(c, dict)] if isinstance(calls, list) else []
+
+
+NOT_ENDED = "not ended (running, or killed: its seconds to its last finished task)"
+OUTSIDE_TASKS = "outside finished tasks (start-up, compiles between tasks, reports, interrupted work)"
+
+
+def time_split(calls: Sequence[dict]) -> list[dict]:
+    """Where the study's wall time went, over all its calls: one row per stage (a baseline or meta run, the zero-
+    shot stage, an arm at its N) in the order first run, {"stage", "tasks", "seconds", "median_s", "share"}, then
+    the time outside finished tasks, then "total". A call killed outright counts to its last finished task."""
+    stages: dict[str, list[float]] = {}
+    for c in calls:
+        for t in c.get("tasks") or []:
+            stages.setdefault(str(t.get("stage")), []).append(float(t.get("seconds") or 0.0))
+    total = sum(float(c.get("seconds") or 0.0) for c in calls)
+    rows = [{"stage": k, "tasks": len(v), "seconds": sum(v), "median_s": float(np.median(v))}
+            for k, v in stages.items()]
+    rows.append({"stage": OUTSIDE_TASKS, "tasks": None, "seconds": max(0.0, total - sum(r["seconds"] for r in rows)),
+                 "median_s": None})
+    rows.append({"stage": "total", "tasks": sum(len(v) for v in stages.values()), "seconds": total, "median_s": None})
+    for r in rows:
+        r["share"] = r["seconds"] / total if total > 0 else None
+    return rows
+
+
+def time_markdown(calls: Sequence[dict]) -> list[str]:
+    """report.md's last section: the calls (commit, machine, seconds, how each ended) and `time_split`."""
+    if not calls:
+        return []
+    total = sum(float(c.get("seconds") or 0.0) for c in calls)
+    L = ["## Where the time went", "",
+         f"{len(calls)} call(s) of the study on this folder, {total / 3600:.2f} h in all (wall time, from "
+         f"`calls.json`):", "",
+         "| call | started (UTC) | commit | machine | seconds | ended |", "|---|---|---|---|---|---|"]
+    for i, c in enumerate(calls):
+        commit = (c.get("commit") or "?")[:7] + (" (dirty)" if c.get("dirty") else "")
+        L.append(f"| {i + 1} | {c.get('started_utc')} | {commit} | {c.get('cpu')}, {c.get('cores')} cores | "
+                 f"{_fmt(c.get('seconds'), 0)} | {c.get('ended') or NOT_ENDED} |")
+    L += ["", "| stage | tasks | seconds | median s a task | share |", "|---|---|---|---|---|"]
+    for r in time_split(calls):
+        share = "-" if r["share"] is None else f"{100 * r['share']:.0f}%"
+        tasks = "" if r["tasks"] is None else r["tasks"]
+        L.append(f"| {r['stage']} | {tasks} | {r['seconds']:.0f} | {_fmt(r['median_s'], 1)} | {share} |")
+    return L + [""]
 
 
 STEPS_FIELDS = ["camera", "arm", "episodes", "seed", "steps", "closed_loop_success", "action_accuracy"]

@@ -36,7 +36,8 @@ configurations to every arm.
 
 Run folder: config.json, baseline/ (and baseline-randomized/), meta-cam<K>/ (or meta/, meta-randomized/),
 cells/cam<camera>-<arm>-n<N>-s<seed>.json, work/ (a cell in progress, shared episodes), results.csv, results.json
-(one row per camera, arm, N, steps, seed), provenance.json (commit, machine, XLA_FLAGS, seeds), summary.csv,
+(one row per camera, arm, N, steps, seed), calls.json (every call on the folder: commit, machine, UTC start,
+seconds, how it ended), provenance.json (commit, machine, XLA_FLAGS, seeds, the calls and their seconds), summary.csv,
 figure2.png, report.md (and steps.csv, steps.png), videos/ (one closed-loop episode as MP4 + GIF: the
 baseline camera, zero shot at each adapted camera, each arm there at the largest N, seed 0).
 """
@@ -463,9 +464,13 @@ def reproduce(cfg: StudyConfig, run_dir, *, baseline=None, resume: bool = False,
     try:
         for (kind, what), cost in zip(tasks, costs):
             advance = _advancer(bar, cost)
+            t_task = time.perf_counter()
             ran = _run_task(cfg, layout, state, kind, what, base_dir, baseline is None, say, advance)
             if ran:  # a call killed outright keeps the seconds to its last finished task (ended: null)
-                _record_call(layout, {**call, "seconds": round(time.perf_counter() - t_run, 1)})
+                call["tasks"].append({"task": task_name(kind, what), "stage": stage_name(kind, what),
+                                      "seconds": round(time.perf_counter() - t_task, 2)})
+                call["seconds"] = round(time.perf_counter() - t_run, 1)
+                _record_call(layout, call)
             if bar is not None:
                 if ran:
                     advance(1.0)
@@ -522,10 +527,27 @@ def _run_task(cfg: StudyConfig, layout: StudyLayout, state: dict, kind: str, wha
     return True
 
 
+def task_name(kind: str, what) -> str:
+    """A task of the plan as calls.json names it: "baseline", "single_camera_baseline:hand", "meta:randomized",
+    or a cell's file stem ("cam101-maml-n5-s0"; zero shot included)."""
+    if isinstance(what, Cell):
+        return f"cam{what.camera}-{what.arm}-n{what.episodes}-s{what.seed}"
+    return kind if what is None else f"{kind}:{what}"
+
+
+def stage_name(kind: str, what) -> str:
+    """The row of the time split a task counts in: a baseline or meta run by name, "zero shot", or a cell's arm
+    at its N (scratch at each N apart: its cost grows with N)."""
+    if isinstance(what, Cell):
+        return "zero shot" if kind == "zero_shot" else f"{what.arm} N={what.episodes}"
+    return task_name(kind, what)
+
+
 def _record_call(layout: StudyLayout, done: dict | None) -> dict:
     """calls.json: one entry per call of the study on its run folder (commit, dirty, machine, UTC start; then its
-    seconds and how it ended), so a study run over several calls (--resume) states its whole wall time and every
-    commit that computed part of it. done=None appends this call's entry; else it replaces the last one."""
+    seconds, how it ended and the seconds of every task it finished), so a study run over several calls (--resume)
+    states its whole wall time, where it went (`report.time_split`) and every commit that computed part of it.
+    done=None appends this call's entry; else it replaces the last one."""
     from mjx_visuomotor import sysinfo
     from mjx_visuomotor.data import atomic
 
@@ -539,7 +561,7 @@ def _record_call(layout: StudyLayout, done: dict | None) -> dict:
         made = sysinfo.provenance()
         entry = {"started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "commit": made["commit"],
                  "dirty": made["dirty"], "cpu": made["machine"].get("cpu"), "cores": made["machine"].get("cores"),
-                 "seconds": None, "ended": None}
+                 "seconds": None, "ended": None, "tasks": []}
         calls.append(entry)
     else:
         entry = done
