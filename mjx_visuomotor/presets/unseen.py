@@ -21,17 +21,18 @@ meta-steps scored the same as 200, so the run stops at 200. K = 1 at the same ra
 the extra steps, not the smaller step, are what it buys.
 
 The baselines run the cpu recipe with 7 rounds instead of 5 (160 expert-labelled episodes): on narrow_hand the
-cpu recipe's closed loop rose 0.18, 0.33, 0.42, 0.44, 0.74, 0.84, 0.87 over 7 rounds (seed 0, 54 min,
-docs/results/baselines.md), where 5 rounds ended at 0.65. The meta protocol and the cost below were measured on task
-wide_hand, before the task, the view control and the single-camera baselines joined the preset; on narrow_hand
-neither is measured yet. The controls add one closed loop to every cell (about 20 s each), the two extra rounds
-about 25 min to each of the four baselines.
+cpu recipe's closed loop rose 0.18, 0.33, 0.42, 0.44, 0.74, 0.84, 0.87 over 7 rounds (seed 0), where 5 rounds
+ended at 0.65 (docs/results/baselines.md). The meta protocol was chosen on task wide_hand; on narrow_hand it is
+not yet measured.
 
-Cost (AMD EPYC, 2 cores; the whole run not yet timed in one piece): measured in this preset's own run, the fixed
-baseline 26.9 min (0.93 closed loop), the randomised one about as long, the zero-shot stage 7 min, a meta run's cold
-compile 5.4 min then 4.48 s a meta-step (about 20 min for 200); from the committed per-cell times, the 168 cells
-about 2.8 h (scratch 73 min, the two Adam arms with their snapshot evaluations 65 min). About 4.4 h in all: over
-twice the 2 h target, bounded by closed-loop evaluation, the two baselines and scratch's training.
+Cost (AMD EPYC, 2 cores). Measured in this preset's own run on narrow_hand: the fixed baseline about 55 min
+(8,750 Adam steps at 335-356 ms; 0.87 closed loop, the figures of a separate 54 min train-baseline run of the same
+config). Estimated from earlier wide_hand runs: the randomised baseline about as long, the two single-camera
+baselines somewhat less (one encoder), the zero-shot stage about 10 min, each meta run about 25 min (a 5.4 min
+cold compile, then 4.5 s a meta-step), the 168 cells about 2.8 h plus about 1 h for the view control beside every
+closed loop. About 7-8 h in all: nearly four times the 2 h target, bounded by the train step (four baselines:
+about half the total) and by closed-loop evaluation (the cells). The run's own report.md ends in the measured
+split over all its calls (`calls.json`).
 """
 
 from __future__ import annotations
