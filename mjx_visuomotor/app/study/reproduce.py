@@ -467,10 +467,7 @@ def reproduce(cfg: StudyConfig, run_dir, *, baseline=None, resume: bool = False,
             t_task = time.perf_counter()
             ran = _run_task(cfg, layout, state, kind, what, base_dir, baseline is None, say, advance)
             if ran:  # a call killed outright keeps the seconds to its last finished task (ended: null)
-                call["tasks"].append({"task": task_name(kind, what), "stage": stage_name(kind, what),
-                                      "seconds": round(time.perf_counter() - t_task, 2)})
-                call["seconds"] = round(time.perf_counter() - t_run, 1)
-                _record_call(layout, call)
+                _record_task(layout, call, kind, what, time.perf_counter() - t_task, time.perf_counter() - t_run)
             if bar is not None:
                 if ran:
                     advance(1.0)
@@ -541,6 +538,13 @@ def stage_name(kind: str, what) -> str:
     if isinstance(what, Cell):
         return "zero shot" if kind == "zero_shot" else f"{what.arm} N={what.episodes}"
     return task_name(kind, what)
+
+
+def _record_task(layout: StudyLayout, call: dict, kind: str, what, seconds: float, call_seconds: float) -> None:
+    """A task this call finished, into its calls.json entry (with the call's seconds so far)."""
+    call["tasks"].append({"task": task_name(kind, what), "stage": stage_name(kind, what), "seconds": round(seconds, 2)})
+    call["seconds"] = round(call_seconds, 1)
+    _record_call(layout, call)
 
 
 def _record_call(layout: StudyLayout, done: dict | None) -> dict:
