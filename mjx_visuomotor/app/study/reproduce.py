@@ -555,12 +555,7 @@ def _record_call(layout: StudyLayout, done: dict | None) -> dict:
     from mjx_visuomotor import sysinfo
     from mjx_visuomotor.data import atomic
 
-    path = layout.calls
-    try:
-        calls = json.loads(path.read_text())
-        calls = calls if isinstance(calls, list) else []
-    except (OSError, ValueError):
-        calls = []
+    calls = report.read_calls(layout.root)
     if done is None:
         made = sysinfo.provenance()
         entry = {"started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "commit": made["commit"],
@@ -570,7 +565,7 @@ def _record_call(layout: StudyLayout, done: dict | None) -> dict:
     else:
         entry = done
         calls[-1:] = [done]
-    atomic.write_text(path, json.dumps(calls, indent=2) + "\n")
+    atomic.write_text(layout.calls, json.dumps(calls, indent=2) + "\n")
     return entry
 
 
