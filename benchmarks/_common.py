@@ -10,10 +10,10 @@ import statistics
 import sys
 import time
 
+from tables import RESULTS  # noqa: F401 - the results folder, defined once (benchmarks/tables.py)
+
 from mjx_visuomotor.data import atomic
 from mjx_visuomotor.sysinfo import machine_info, provenance, repo_relative
-
-RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 
 
 def machine() -> dict:

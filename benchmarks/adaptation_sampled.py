@@ -33,12 +33,16 @@ against adaptation steps, and the zero-shot floor against how far each camera is
 from __future__ import annotations
 
 import argparse
+import json
 import pathlib
 import sys
+
+import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 from _common import command_line, machine, print_table, write_result  # noqa: E402
+from tables import LINK, RESULTS, SHOWN, ci, fn, fx, machine_short, mmm, read_result, run_name, source, table  # noqa: E402
 
 from mjx_visuomotor.app.study.arms import WITHIN  # noqa: E402
 from mjx_visuomotor.sysinfo import repo_relative  # noqa: E402
@@ -160,7 +164,6 @@ def merge_rows(rows: list[dict], more: list[dict]) -> list[dict]:
 
 def summarise(payload: dict) -> list[dict]:
     """Mean [min, max] over cameras and seeds of closed-loop success per (kind, arm, N, steps)."""
-    import numpy as np
 
     groups: dict[tuple, list[float]] = {}
     for r in payload["rows"]:
@@ -175,7 +178,6 @@ def summarise(payload: dict) -> list[dict]:
 
 
 def plot(payload: dict, path: pathlib.Path) -> None:
-    import numpy as np
     from matplotlib.figure import Figure
 
     from mjx_visuomotor.learn import curve
@@ -324,6 +326,215 @@ def main(argv=None) -> int:
     plot(payload, png)
     print(f"wrote {png}")
     return 0
+
+
+# --- its section of docs/results (benchmarks/results_doc.py lists the sections) --------------------
+MAIN = "adaptation_sampled_protocol"  # the file of README's table at unseen cameras before a study is published
+EXTRA = {  # more arms at the same cameras and seeds, merged into that table (file -> arm renames)
+    "adaptation_sampled_randomized": {},
+    "adaptation_sampled_scratch": {},
+}  # the MAML ablations' files have their own table (maml_ablations.py)
+HEADLINE_TITLE = "Every arm at unseen cameras (README's headline table)"
+HEADLINE_ANCHOR = "docs/results/unseen-cameras.md#every-arm-at-unseen-cameras-readmes-headline-table"
+
+
+DOC_LABELS = {  # this script's arms as its docs tables name them (its files predate the study's LABELS)
+    "none": "none (zero shot)", "maml": "MAML (its inner loop)", "finetune": "fine-tune (Adam)",
+    "finetune_k": "baseline encoder + MAML's inner loop", "maml_adam": "MAML start + Adam",
+    "randomized_none": "camera-randomised, zero shot", "randomized_finetune": "camera-randomised + Adam",
+    "randomized_maml": "camera-randomised + MAML", "scratch": "scratch: BC + DAgger on the N episodes"}
+
+
+FILES = {  # adaptation_sampled.py's result files -> their section titles
+    MAIN: "Adaptation at unseen sampled cameras: 8 cameras x 3 seeds",
+    "adaptation_sampled_randomized": "The camera-randomised baseline at the same unseen cameras",
+    "adaptation_sampled_meta1000": "Ablation: MAML after 1000 meta-steps at the same unseen cameras",
+    "adaptation_sampled_rates": "Ablation: inner rates learned at their own Adam rate",
+    "adaptation_sampled_scratch": "Scratch at the same unseen cameras: the paper's arm without meta-learning",
+    "adaptation_sampled_k3": "Ablation: K = 3 inner steps at the same unseen cameras",
+    "adaptation_sampled_k1_lr333": "Ablation: K = 1 at inner rate 3.33",
+    "adaptation_sampled_k3_300": "Ablation: K = 3 after 300 meta-steps",
+    "adaptation_sampled_k3_fo": "Ablation: first-order MAML, K = 3",
+    "adaptation_sampled_normalize": "Ablation: feature errors normalised per dimension",
+    "adaptation_sampled_cameras5": "Ablation: 5 fixed meta-training cameras instead of fresh ones",
+    "adaptation_sampled_outside": "Extrapolation: cameras just outside the sampling box",
+    "adaptation_sampled": "A pilot at 4 unseen sampled cameras, seed 0",
+    "adaptation_sampled_maml_adam": "Adam from the meta-learned start at unseen sampled cameras",
+}
+
+
+PLOT_WITH = {  # sampled files whose PNG also draws other files' arms (adaptation_sampled.py --plot-only --with)
+    "adaptation_sampled_scratch": ("adaptation_sampled_protocol", "adaptation_sampled_randomized"),
+}
+
+
+def doc_file_section(results: pathlib.Path, name: str, title: str) -> list[str] | None:
+    """Per (camera kind, arm, steps), mean [min, max] over cameras and seeds, with the time split; then closed
+    loop per camera."""
+    d = read_result(results, f"{name}.json")
+    if d is None:
+        return None
+    rows = d.get("rows", [])
+    args = d.get("args") or {}
+    cmd = "uv run python benchmarks/adaptation_sampled.py " + " ".join(_argv(d))
+    L = [f"## {title}", ""]
+    L += source([f"{name}.json", f"{name}.png"], cmd.strip(), d.get("machine"))
+    seeds = sorted({r["seed"] for r in rows if r["arm"] != "none"})
+    L += ["", f"Meta-training run `{run_name(d.get('meta_run'))}` (over the camera box); cameras: "
+          f"{args.get('n_cameras', '?')} drawn from its test stream (sampled), {args.get('outside', 0)} outside the "
+          f"box, canonical {args.get('canonical') or []}; seeds {seeds}; {args.get('eval_episodes', '?')} closed-loop "
+          f"episodes a cell. Baseline camera's closed loop {ci(d.get('baseline_camera'), d.get('baseline_camera_ci95'))}"
+          f". Compute: the adaptation steps alone (compile apart; at a snapshot of a longer run, its share of the run's "
+          f"steps); data: collecting and rendering the new episodes (by the first arm at a camera, N and seed; the "
+          f"others reuse them). Mean [min, max] over cameras and seeds.", ""]
+    if (results / f"{name}.png").is_file():
+        if name in PLOT_WITH:
+            L += [f"The figure draws this file's arms beside those of {', '.join(f'`{w}.json`' for w in PLOT_WITH[name])}"
+                  f" at the same cameras: `uv run python benchmarks/adaptation_sampled.py --plot-only "
+                  f"{SHOWN}/{name}.json --with {' '.join(f'{SHOWN}/{w}.json' for w in PLOT_WITH[name])}`.", ""]
+        L += [f"![{title}]({LINK}/{name}.png)", ""]
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["kind"], r["arm"], r["episodes"], r["steps"] or 0), []).append(r)
+    order = {k: i for i, k in enumerate(DOC_LABELS)}
+    out = []
+    for (kind, arm, n, steps), g in sorted(groups.items(), key=lambda kv: (kv[0][0], order.get(kv[0][1], 99),
+                                                                            kv[0][2], kv[0][3])):
+        def stat(key, digits=2):
+            v = [r[key] for r in g if r.get(key) is not None]
+            return mmm(float(np.mean(v)), min(v), max(v), digits) if v else "-"
+
+        def med(key):
+            v = [r[key] for r in g if r.get(key) is not None]
+            return fn(float(np.median(v))) if v else "-"
+        out.append([kind, DOC_LABELS.get(arm, arm), n, steps, len(g), stat("closed_loop_success"),
+                    stat("action_accuracy", 3), stat("on_policy_accuracy", 3), med("compute_s"), med("data_s")])
+    L += [table(["cameras", "arm", "N", "steps", "cells", "closed loop", "action accuracy", "on-policy accuracy",
+                 "compute s (median)", "data s (median)"], out), ""]
+    cams = list(dict.fromkeys((r["kind"], r["index"]) for r in rows))
+    cols = sorted(dict.fromkeys((r["arm"], r["steps"] or 0) for r in rows), key=lambda c: (order.get(c[0], 99), c[1]))
+    by = {}
+    for r in rows:
+        by.setdefault((r["kind"], r["index"], r["arm"], r["steps"] or 0), []).append(r["closed_loop_success"])
+    first = {(r["kind"], r["index"]): r for r in rows}
+    L += ["### Closed loop per camera", "", "Camera offsets from the baseline camera (azimuth, elevation in degrees; "
+          "distance in m); a cell with several seeds gives their mean.", ""]
+    L += [table(["camera", "d azimuth", "d elevation", "d distance"]
+                + [f"{DOC_LABELS.get(a, a)}" + (f", {k} steps" if k else "") for a, k in cols],
+                [[f"{kind} {i}", fn(first[(kind, i)].get("d_azimuth")), fn(first[(kind, i)].get("d_elevation")),
+                  fn(first[(kind, i)].get("d_distance"))]
+                 + [fx(float(np.mean(by[(kind, i, a, k)]))) if (kind, i, a, k) in by else "-" for a, k in cols]
+                 for kind, i in cams]), ""]
+    return L
+
+
+def headline_table(results_dir=RESULTS, short: bool = False) -> list[str] | None:
+    """The table at unseen cameras: per arm and adaptation step count at N = the steps sweep's N, closed loop
+    mean [min, max] over the protocol run's sampled cameras and seeds, how many cells come within WITHIN of the
+    baseline camera, and the time split; arms from EXTRA files at the same cameras are added. short:
+    README's caption (three lines; the sources and commands are in docs/results.md's section)."""
+    results = pathlib.Path(results_dir)
+    d = read_result(results, f"{MAIN}.json")
+    if d is None:
+        return None
+    n = (d.get("args") or {}).get("steps_episodes")
+    cams = {json.dumps(r["camera"], sort_keys=True) for r in d["rows"] if r["kind"] == "sampled"}
+    rows = [{**r, "file": MAIN} for r in d["rows"] if r["kind"] == "sampled"]
+    extra = []
+    for name, rename in EXTRA.items():
+        e = read_result(results, f"{name}.json")
+        if e is None:
+            continue
+        got = [{**r, "arm": rename.get(r["arm"], r["arm"]), "file": name} for r in e["rows"]
+               if r["kind"] == "sampled" and json.dumps(r["camera"], sort_keys=True) in cams]
+        have = {r["arm"] for r in rows}
+        rows += [r for r in got if r["arm"] not in have]
+        extra.append((name, e))
+    level = d["baseline_camera"]
+    # every arm of a (camera, seed, N) adapts on the same new episodes, collected and rendered once: that cost is
+    # each arm's data time
+    collect: dict[tuple, float] = {}
+    for r in rows:
+        key = (r["file"], r["kind"], r["index"], r["seed"], r["episodes"])
+        collect[key] = max(collect.get(key, 0.0), r.get("data_s") or 0.0)
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:  # the adaptation arms at the steps sweep's N; scratch at every N it was measured at
+        if r["episodes"] in (0, n) or r["arm"] == "scratch":
+            groups.setdefault((r["arm"], r["episodes"], r["steps"] or 0), []).append(r)
+    order = {k: i for i, k in enumerate(DOC_LABELS)}
+    out = []
+    for (arm, n_arm, steps), g in sorted(groups.items(), key=lambda kv: (order.get(kv[0][0], 99), kv[0][1:])):
+        v = [r["closed_loop_success"] for r in g]
+        near = sum(x >= level - WITHIN for x in v)
+        acc = [r["action_accuracy"] for r in g if r.get("action_accuracy") is not None]
+        comp = [r["compute_s"] for r in g if r.get("compute_s") is not None]
+        data = [collect[(r["file"], r["kind"], r["index"], r["seed"], r["episodes"])] for r in g
+                if r.get("compute_s") is not None]
+        total = [c + x for c, x in zip(comp, data)]
+        if arm == "scratch":  # its collection, rendering and training, in one
+            comp = total = [r["fit_s"] for r in g if r.get("fit_s") is not None]
+        out.append([DOC_LABELS.get(arm, arm), n_arm, steps if arm != "scratch" else "-",
+                    mmm(float(np.mean(v)), min(v), max(v)), f"{near}/{len(v)}",
+                    fx(float(np.mean(acc)), 3) if acc else "-",
+                    *[fn(float(np.median(x))) if x else "-" for x in (comp, data)],
+                    fn(float(max(total))) if total else "-"])
+    seeds = sorted({r["seed"] for r in rows if not r["arm"].endswith("none")})
+    cmd = "uv run python benchmarks/adaptation_sampled.py " + " ".join(_argv(d))
+    head = table(["arm", "new episodes N", "adaptation steps", "closed loop", f"cells within {WITHIN:.2f} of the "
+                  "baseline camera", "action accuracy (paper's metric, mean)", "compute s (median)",
+                  "data s (median)", "compute + data s (max)"], out)
+    if short:
+        return [f"Closed-loop success at {len(cams)} unseen cameras of the sampling box x seeds "
+                f"{', '.join(map(str, seeds))}, N = {n} new episodes, {(d.get('args') or {}).get('eval_episodes')} "
+                f"episodes a cell: mean [min, max] over cells; the baseline camera scores {fx(level)}. Measured in "
+                f"pieces on {machine_short(d.get('machine'))}; sources, commands and the meta-training: "
+                f"[docs/results.md]({HEADLINE_ANCHOR}).", "", head]
+    rl = "".join(f" The camera-randomised baseline scores "
+                 f"{ci(e['randomized_baseline_camera'], e.get('randomized_baseline_camera_ci95'))} there."
+                 for _, e in extra if e.get("randomized_baseline_camera") is not None)
+    return [f"Closed-loop success at {len(cams)} unseen cameras drawn from the sampling box (a seed no training stage "
+            f"uses), seeds {', '.join(map(str, seeds))}, {(d.get('args') or {}).get('eval_episodes')} episodes a cell; "
+            f"mean [min, max] over cameras x seeds. The baseline camera: "
+            f"{ci(level, d.get('baseline_camera_ci95'))}.{rl} {_meta_text(d.get('meta_config') or {})} Compute: the "
+            f"adaptation steps (compile apart); data: collecting and rendering the N new episodes, which every arm "
+            f"of a camera and seed shares; scratch's compute is its collection, rendering and training (the first "
+            f"cell compiles). Source: `{SHOWN}/{MAIN}.json`, from `{cmd}`"
+            + "".join(f"; `{SHOWN}/{name}.json`, from `uv run python benchmarks/adaptation_sampled.py "
+                      f"{' '.join(_argv(e))}`" for name, e in extra)
+            + f"; on {machine_short(d.get('machine'))}.", "", head]
+
+
+def _argv(d: dict) -> list[str]:
+    """A sampled-camera file's command-line flags, for benchmarks/adaptation_sampled.py (files written before
+    it was its own script recorded the old `--cameras sampled` switch of adaptation_speed.py first)."""
+    argv = list(d.get("argv", []))
+    return argv[2:] if argv[:2] == ["--cameras", "sampled"] else argv
+
+
+def doc_headline(results: pathlib.Path) -> list[str] | None:
+    """README's headline table with its whole caption (sources, commands, the meta-training, the time split)."""
+    t = headline_table(results)
+    return None if t is None else [f"## {HEADLINE_TITLE}", "", *t, ""]
+
+
+def _meta_text(mc: dict) -> str:
+    """One sentence on how the meta run behind a sampled-camera file was meta-trained."""
+    m = mc.get("meta") or {}
+    if not m:
+        return ""
+    return (f"MAML meta-trained over the box ({mc.get('protocol')} protocol): {m.get('meta_steps')} meta-steps x "
+            f"{m.get('meta_batch')} fresh cameras, K = {m.get('inner_steps')} inner step"
+            f"{'s' if m.get('inner_steps') != 1 else ''}, {'first' if m.get('first_order') else 'second'} order"
+            f"{_rates_text(m)}.")
+
+
+def _rates_text(m: dict) -> str:
+    """How a meta run's inner rates were set: fixed, or learned at the shared or their own outer Adam rate."""
+    if not m.get("learn_inner_lr"):
+        return ""
+    own = m.get("rates_lr")
+    return (f", inner rates learned at their own outer Adam rate {own:g}" if own is not None else
+            f", inner rates learned at the shared outer Adam rate {m.get('outer_lr', 1e-3):g}")
 
 
 if __name__ == "__main__":

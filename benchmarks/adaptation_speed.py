@@ -25,8 +25,9 @@ import sys
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 from _common import command_line, machine, print_table, write_result  # noqa: E402
+from tables import LINK, ci, fg, fn, fx, read_result, run_name, source, table  # noqa: E402
 
-from mjx_visuomotor.app.study.arms import WITHIN  # noqa: E402 - success within this of the baseline camera's
+from mjx_visuomotor.app.study.arms import SHORT_LABELS, WITHIN  # noqa: E402 - success within this of the baseline camera's
 from mjx_visuomotor.sysinfo import repo_relative  # noqa: E402
 
 
@@ -134,6 +135,72 @@ def main(argv=None) -> int:
     plot(rows, floor, baseline, camera.to_dict(), png)
     print(f"wrote {png}")
     return 0
+
+
+# --- its section of docs/results (benchmarks/results_doc.py lists the sections) --------------------
+COMMAND = "uv run python benchmarks/adaptation_speed.py --meta runs/meta-cpu --floors"  # docs' Regenerate line
+
+
+def _doc_camera(c: dict | None) -> str:
+    if not c:
+        return "-"
+    s = ", ".join(f"{k} {c[key]:g}" for k, key in (("az", "azimuth"), ("el", "elevation"), ("dist", "distance"),
+                                                   ("fovy", "fovy"), ("roll", "roll")) if c.get(key) is not None
+                  and (key != "roll" or c[key]))
+    return s or "-"
+
+
+def doc_section(results: pathlib.Path) -> list[str] | None:
+    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
+    d = read_result(results, "adaptation_speed.json")
+    if d is None:
+        return None
+    argv = d.get("argv")
+    cmd = ("uv run python benchmarks/adaptation_speed.py " + " ".join(argv)) if argv else COMMAND
+    L = ["## Adaptation speed at one held-out camera", ""]
+    L += source(["adaptation_speed.json"], cmd, d.get("machine"))
+    L += ["", f"Meta-training run `{run_name(d.get('meta_run'))}`; held-out camera {d.get('camera_index')} "
+          f"({_doc_camera(d.get('camera'))}); one seed. Baseline camera's closed loop "
+          f"{fx(d.get('baseline_camera_success'))}, "
+          f"within {fx(d.get('within'))}.", ""]
+    if (results / "adaptation_speed.png").is_file():
+        L += [f"![Adaptation at a held-out camera]({LINK}/adaptation_speed.png)", ""]
+    floors = d.get("floors") or ([d["floor"]] if d.get("floor") else [])
+    if floors:
+        L += ["### No adaptation, per canonical camera", "", "[lo, hi]: the stored interval.", ""]
+        rows = [[f.get("camera_index"), _doc_camera(f.get("camera")),
+                 ci(f.get("closed_loop_success"), f.get("closed_loop_ci95")),
+                 fx(f.get("action_accuracy"), 3)] for f in floors]
+        L += [table(["camera", "pose", "closed loop", "action accuracy"], rows), ""]
+    rows = d.get("rows", [])
+    if rows:
+        arms = list(dict.fromkeys(r["arm"] for r in rows))
+        ns = sorted({r["episodes"] for r in rows})
+        by = {(r["arm"], r["episodes"]): r for r in rows}
+        L += [f"### New episodes at camera {d.get('camera_index')}", "",
+              "Adaptation seconds include rendering the new episodes.", ""]
+        out = []
+        for label, key, dig in (("closed loop", "closed_loop_success", 2), ("action accuracy", "action_accuracy", 3),
+                                ("adaptation s", "adaptation_s", None)):
+            for a in arms:
+                out.append([SHORT_LABELS.get(a, a), label] + [
+                    (fx(by[(a, n)].get(key), dig) if dig else fn(by[(a, n)].get(key))) if (a, n) in by else "-"
+                    for n in ns])
+        L += [table(["arm", "metric"] + [f"N = {n}" for n in ns], out), ""]
+    need = d.get("episodes_needed") or {}
+    if need:
+        L += ["Episodes needed to come within the band of the baseline camera's closed loop (none: not in the grid):",
+              "", table(["arm", "episodes", "adaptation s"],
+                        [[SHORT_LABELS.get(a, a), v.get("episodes") if v.get("episodes") is not None else "none",
+                          fn(v.get("adaptation_s"))] for a, v in need.items()]), ""]
+    opts = d.get("loss_options") or []
+    if opts:
+        L += ["### Loss options", "",
+              table(["loss", "arm", "N", "closed loop", "action accuracy", "adaptation s", "first loss", "last loss"],
+                    [[o.get("loss"), SHORT_LABELS.get(o.get("arm"), o.get("arm")), o.get("episodes"),
+                      ci(o.get("closed_loop_success"), o.get("closed_loop_ci95")), fx(o.get("action_accuracy"), 3),
+                      fn(o.get("adaptation_s")), fg(o.get("loss_first")), fg(o.get("loss_last"))] for o in opts]), ""]
+    return L
 
 
 if __name__ == "__main__":

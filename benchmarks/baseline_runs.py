@@ -23,6 +23,7 @@ import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from _common import machine, print_table, repo_relative, write_json  # noqa: E402
+from tables import fn, fx, listed, mmm, read_result, run_name, source, table  # noqa: E402
 
 
 def _arm(train: dict) -> str:
@@ -94,6 +95,67 @@ def main(argv=None) -> int:
     path = write_json("baseline_runs", {"machine": machine(), "runs": rows, "arms": summary}, args.out)
     print(f"\nwrote {path}")
     return 0
+
+
+# --- its section of docs/results (benchmarks/results_doc.py lists the sections) --------------------
+COMMAND = "uv run python benchmarks/baseline_runs.py RUN [RUN ...]"  # docs' Regenerate line
+NARROW_HAND_COMMAND = ("uv run mjxv train-baseline --preset cpu --task narrow_hand --rounds 7 --seed 0 --out "
+                       "runs/cpu-narrow_hand-r7 && uv run python benchmarks/baseline_runs.py runs/cpu-narrow_hand-r7 "
+                       "--out benchmarks/results/baseline_runs_narrow_hand.json")
+
+
+def doc_section(results: pathlib.Path) -> list[str] | None:
+    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
+    return _doc_runs(results, "baseline_runs", "Baseline runs: BC and DAgger per arm and seed")
+
+
+def doc_section_narrow_hand(results: pathlib.Path) -> list[str] | None:
+    """The section of the narrow_hand baseline summary (baseline_runs_narrow_hand.json)."""
+    return _doc_runs(results, "baseline_runs_narrow_hand", "The `cpu` recipe on narrow_hand, two more rounds",
+                     "The `cpu` preset's recipe with 7 rounds instead of 5 (two more all-learner DAgger rounds) "
+                     "on narrow_hand, the task whose 15 deg wrist view makes the external camera necessary: "
+                     "issue 33 asks for >= 0.90 closed loop of the two-camera fixed baseline there.")
+
+
+def _doc_runs(results: pathlib.Path, name: str, title: str, intro: str | None = None) -> list[str] | None:
+    d = read_result(results, f"{name}.json")
+    if d is None:
+        return None
+    L = [f"## {title}", ""]
+    L += source([f"{name}.json"], COMMAND if name == "baseline_runs" else NARROW_HAND_COMMAND, d.get("machine"))
+    names = ", ".join(f"`{run_name(r['run'])}`" for r in d.get("runs", []))
+    L += ["", (f"{intro} " if intro else "") + "The machine line is the process that summarised the runs; each run's "
+          f"own numbers are read from its folder. Runs: {names}.", ""]
+    L += ["### Per arm", "", "Mean over seeds [min, max].", ""]
+    rows = [[a["arm"], listed(a.get("seeds", [])),
+             mmm(a.get("closed_loop_success_mean"), a.get("closed_loop_success_min"),
+                 a.get("closed_loop_success_max")),
+             mmm(a.get("action_accuracy_mean"), a.get("action_accuracy_min"), a.get("action_accuracy_max"), 3),
+             mmm(a.get("on_policy_accuracy_mean"), a.get("on_policy_accuracy_min"),
+                 a.get("on_policy_accuracy_max"), 3)] for a in d.get("arms", [])]
+    L += [table(["arm", "seeds", "closed loop", "action accuracy (held-out expert states)",
+                 "on-policy accuracy"], rows), ""]
+    L += ["### Per run", "", "Final round; minutes = collection + training + evaluation over all rounds.", ""]
+    rows = [[run_name(r.get("run")), r.get("arm"), r.get("seed"), r.get("episodes"),
+             fx(r.get("closed_loop_success")), fx(r.get("closed_loop_lifted")), r.get("closed_loop_episodes"),
+             fx(r.get("action_accuracy"), 3), fx(r.get("on_policy_accuracy"), 3), r.get("on_policy_source", "-"),
+             fn(r.get("minutes"))] for r in d.get("runs", [])]
+    L += [table(["run", "arm", "seed", "episodes", "closed loop", "lifted", "closed-loop episodes",
+                 "action accuracy", "on-policy accuracy", "on-policy from", "minutes"], rows), ""]
+    runs = [r for r in d.get("runs", []) if r.get("history")]
+    if runs:
+        rounds = sorted({h["round"] for r in runs for h in r["history"]})
+        L += ["### Per round", "", "Closed loop / action accuracy after each round (expert-labelled episodes so far "
+              "in brackets).", ""]
+        rows = []
+        for r in runs:
+            by = {h["round"]: h for h in r["history"]}
+            rows.append([run_name(r["run"])] + [
+                f"{fx(by[k].get('closed_loop_success'))} / {fx(by[k].get('action_accuracy'), 3)} "
+                f"({by[k].get('expert_labelled_episodes', by[k].get('episodes', '-'))})" if k in by else "-"
+                for k in rounds])
+        L += [table(["run"] + [f"round {k}" for k in rounds], rows), ""]
+    return L
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine, print_table, write_json  # noqa: E402
+from tables import fn, fx, read_result, source, table  # noqa: E402
 
 from mjx_visuomotor import cameras, collect, data  # noqa: E402
 from mjx_visuomotor.sim import env as envm, objects
@@ -91,6 +92,32 @@ def pixel_differences(a_path, b_path, n: int) -> dict:
             d = np.abs(a.images[cam].astype(np.int16) - b.images[cam]).max(-1)
             total, nonzero, big = total + d.size, nonzero + int((d > 0).sum()), big + int((d > 1).sum())
     return {"differing_pixels": nonzero / total, "off_by_more_than_1": big / total}
+
+
+# --- its section of docs/results (benchmarks/results_doc.py lists the sections) --------------------
+COMMAND = "uv run python benchmarks/collect_throughput.py"  # docs' Regenerate line
+
+
+def doc_section(results: Path) -> list[str] | None:
+    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
+    d = read_result(results, "collect_throughput.json")
+    if d is None:
+        return None
+    L = ["### Collection", ""]
+    L += source(["collect_throughput.json"], COMMAND, d.get("machine"))
+    a = d.get("args") or {}
+    L += ["", "Recorded arguments: " + ", ".join(f"{k} {fn(v) if not isinstance(v, str) else v}"
+                                                  for k, v in sorted(a.items())) + ".", ""]
+
+    def pct(x):
+        return "-" if x is None else f"{100 * float(x):.4f} %"
+    rows = [[r.get("stage"), r.get("episodes"), fn(r.get("seconds")), fn(r.get("episodes_per_s")),
+             fn(r.get("frames_per_s")), fx(r.get("success_rate")),
+             fn(r.get("MB")), pct(r.get("differing_pixels")), pct(r.get("off_by_more_than_1"))]
+            for r in d.get("rows", [])]
+    L += [table(["stage", "episodes", "seconds", "episodes/s", "frames/s", "success", "MB", "pixels differing",
+                 "off by more than one level"], rows), ""]
+    return L
 
 
 if __name__ == "__main__":

@@ -27,6 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from _common import machine, print_table, repo_relative, write_json  # noqa: E402
+from tables import fn, fx, listed, read_result, run_name, source, table  # noqa: E402
 
 BUCKET = 10  # control steps per bucket of the miss histogram
 
@@ -135,6 +136,44 @@ def main(argv=None) -> int:
     path = write_json("dagger_vs_bc_gap", {"machine": machine(), "runs": rows, "mean": mean})
     print(f"\nwrote {path}")
     return 0
+
+
+# --- its section of docs/results (benchmarks/results_doc.py lists the sections) --------------------
+COMMAND = "uv run python benchmarks/dagger_vs_bc_gap.py DAGGER_RUN:BC_RUN [...]"  # docs' Regenerate line
+
+
+def doc_section(results: pathlib.Path) -> list[str] | None:
+    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
+    d = read_result(results, "dagger_vs_bc_gap.json")
+    if d is None:
+        return None
+    L = ["## DAgger vs BC: accuracy on their own training data", ""]
+    L += source(["dagger_vs_bc_gap.json"], COMMAND, d.get("machine"))
+    L += ["", "Action accuracy of each run's final policy on the round-0 demonstrations both arms share, on its own "
+          "training aggregate, and on the held-out expert episodes; gap = round 0 - held out; xyz error in mm.", ""]
+    rows = [[m.get("lr_schedule"), m.get("arm"), listed(m.get("seeds", [])), fx(m.get("round0_accuracy_mean"), 3),
+             fx(m.get("aggregate_accuracy_mean"), 3), fx(m.get("heldout_accuracy_mean"), 3), fx(m.get("gap_mean"), 3),
+             fn(m.get("round0_xyz_error_mm_mean")), fn(m.get("aggregate_xyz_error_mm_mean")),
+             fn(m.get("heldout_xyz_error_mm_mean"))] for m in d.get("mean", [])]
+    L += ["### Means over seeds", "",
+          table(["lr schedule", "arm", "seeds", "round 0", "aggregate", "held out", "gap", "round-0 error",
+                 "aggregate error", "held-out error"], rows), ""]
+    runs = d.get("runs", [])
+    if runs:
+        step = runs[0].get("bucket_steps")
+        L += ["### Per run: where the held-out misses fall", "",
+              f"Held-out xyz misses and where they fall (control-step buckets of {step}); distances are medians, "
+              "in mm: the error, and the label's distance from the hand at the misses and over all steps.", ""]
+        rows = [[r.get("lr_schedule"), r.get("seed"), r.get("arm"), run_name(r.get("run")),
+                 fx(r.get("round0_accuracy"), 3),
+                 fx(r.get("aggregate_accuracy"), 3), fx(r.get("heldout_accuracy"), 3), fx(r.get("gap"), 3),
+                 r.get("xyz_misses"), " ".join(str(b) for b in r.get("misses_per_bucket", [])),
+                 fn(r.get("median_error_mm")), fn(r.get("p90_error_mm")), fn(r.get("label_distance_at_misses_mm")),
+                 fn(r.get("label_distance_all_mm"))] for r in runs]
+        L += [table(["lr schedule", "seed", "arm", "run", "round 0", "aggregate", "held out", "gap", "xyz misses",
+                     "misses per bucket", "median error", "p90 error", "label distance at misses",
+                     "label distance, all"], rows), ""]
+    return L
 
 
 if __name__ == "__main__":

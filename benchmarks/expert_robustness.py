@@ -17,6 +17,7 @@ Measured (2 cores, 200 configs, seeds 0/1): this expert 0 cm 100/100%, 0.5 cm 10
 from __future__ import annotations
 
 import argparse
+import pathlib
 import sys
 import time
 
@@ -24,6 +25,7 @@ import numpy as np
 
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
 from _common import machine, print_table, write_json  # noqa: E402
+from tables import fx, listed, read_result, source, table  # noqa: E402
 
 from mjx_visuomotor import rollout as ro  # noqa: E402
 from mjx_visuomotor.sim import env as envm, objects  # noqa: E402
@@ -76,6 +78,29 @@ def main() -> None:
     name = "expert_robustness_quick" if args.quick else "expert_robustness"
     path = write_json(name, {"machine": machine(), "args": vars(args), "episode_length": 80, "rows": rows})
     print(f"wrote {path}")
+
+
+# --- its section of docs/results (benchmarks/results_doc.py lists the sections) --------------------
+COMMAND = "uv run python benchmarks/expert_robustness.py"  # docs' Regenerate line
+
+
+def doc_section(results: pathlib.Path) -> list[str] | None:
+    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
+    d = read_result(results, "expert_robustness.json")
+    if d is None:
+        return None
+    L = ["## Expert robustness", ""]
+    L += source(["expert_robustness.json"], COMMAND, d.get("machine"))
+    rows = d.get("rows", [])
+    cases = list(dict.fromkeys(r["case"] for r in rows))
+    seeds = sorted({r["seed"] for r in rows})
+    by = {(r["case"], r["seed"]): r for r in rows}
+    n = sorted({r.get("configs") for r in rows if r.get("configs") is not None})
+    L += ["", f"Scripted expert's success over {listed(n)} object configurations per seed, episodes of "
+          f"{d.get('episode_length')} control steps.", ""]
+    L += [table(["case"] + [f"seed {s}" for s in seeds],
+                [[c] + [fx(by[(c, s)].get("success"), 3) if (c, s) in by else "-" for s in seeds] for c in cases]), ""]
+    return L
 
 
 if __name__ == "__main__":

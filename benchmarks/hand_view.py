@@ -15,6 +15,7 @@ cube 5%, target 12% of starts, the cube in view at 56% of steps.
 from __future__ import annotations
 
 import argparse
+import pathlib
 import sys
 
 import mujoco
@@ -22,6 +23,7 @@ import numpy as np
 
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
 from _common import command_line, print_table, write_json  # noqa: E402
+from tables import fn, fx, read_result, source, table  # noqa: E402
 
 from mjx_visuomotor import rollout as ro  # noqa: E402
 from mjx_visuomotor.sim import env as envm, objects, scene  # noqa: E402
@@ -75,6 +77,24 @@ def main(argv=None) -> None:
     path = write_json("hand_view", {"argv": command_line(argv), "episodes": args.episodes, "seed": args.seed,
                                     "expert_success": float(res.success[:, -1].mean()), "rows": rows})
     print(f"wrote {path}")
+
+
+# --- its section of docs/results (benchmarks/results_doc.py lists the sections) --------------------
+def doc_section(results: pathlib.Path) -> list[str] | None:
+    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
+    d = read_result(results, "hand_view.json")
+    if d is None:
+        return None
+    L = ["## What the hand camera sees of the task, per lens", ""]
+    L += source(["hand_view.json"], f"uv run python benchmarks/hand_view.py {' '.join(d.get('argv', []))}".strip(),
+                (d.get("provenance") or {}).get("machine"))
+    L += ["", f"Share of {d.get('episodes')} expert episodes (object seed {d.get('seed')}) whose cube / target centre "
+          f"is inside the hand camera's image at the start pose, and over every step (`sim.tasks`: wide_hand is 75 "
+          f"deg, narrow_hand 15).", ""]
+    L += [table(["hand fovy (deg)", "cube at start", "target at start", "cube, steps in view", "target, steps in view"],
+                [[fn(r["fovy"]), fx(r["cube_at_start"]), fx(r["target_at_start"]), fx(r["cube_steps_in_view"]),
+                  fx(r["target_steps_in_view"])] for r in d.get("rows", [])]), ""]
+    return L
 
 
 if __name__ == "__main__":

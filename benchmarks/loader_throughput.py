@@ -33,6 +33,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine, print_table, repo_relative, write_json  # noqa: E402
+from tables import fn, read_result, source, table  # noqa: E402
 
 from mjx_visuomotor import cameras, collect, data  # noqa: E402
 from mjx_visuomotor.sim import env as envm, objects  # noqa: E402
@@ -180,6 +181,36 @@ def main(argv=None):
     print(f"wrote {out}")
     if not ok:
         raise SystemExit(1)
+
+
+# --- its section of docs/results (benchmarks/results_doc.py lists the sections) --------------------
+COMMAND = "uv run python benchmarks/loader_throughput.py"  # docs' Regenerate line
+
+
+def doc_section(results: Path) -> list[str] | None:
+    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
+    d = read_result(results, "loader_throughput.json")
+    if d is None:
+        return None
+    L = ["### Data loader", ""]
+    L += source(["loader_throughput.json"], COMMAND, d.get("machine"))
+    ds, asm = d.get("dataset") or {}, d.get("assumption") or {}
+    text = []
+    if ds:
+        text.append(f"Dataset: {fn(ds.get('episodes'))} episodes, {fn(ds.get('samples'))} samples, "
+                    f"{fn((ds.get('bytes_on_disk') or 0) / 1e6)} MB on disk")
+    if asm:
+        text.append(f"assumed consumer {fn(asm.get('consumer_samples_per_s'))} samples/s, target "
+                    f"{fn(asm.get('target_samples_per_s'))} samples/s ({fn(asm.get('target_factor'))}x)")
+    if d.get("pass") is not None:
+        text.append(f"default loader meets the target: {fn(bool(d['pass']))}")
+    L += ["", "; ".join(text) + ". Modes as the file holds them; x consumer = samples/s over the assumed consumer.", ""]
+    rows = [[r.get("mode"), fn(bool(r.get("cached"))), r.get("prefetch"), fn(r.get("fill_s")),
+             fn(r.get("median_batch_ms")), fn(r.get("samples_per_s")), fn(r.get("frames_per_s")),
+             fn(r.get("x_consumer"))] for r in d.get("rows", [])]
+    L += [table(["mode", "RAM cache", "prefetch", "fill s", "median batch ms", "samples/s", "frames/s",
+                 "x consumer"], rows), ""]
+    return L
 
 
 if __name__ == "__main__":

@@ -25,12 +25,13 @@ import sys
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 from _common import RESULTS, command_line, print_table, repo_relative, write_result  # noqa: E402
+from mjx_visuomotor.app.study.arms import WITHIN  # noqa: E402
+from tables import LINK, SHOWN, fn, fx, machine_short, mmm, read_result, source, table  # noqa: E402
 
 REFERENCE = RESULTS / "adaptation_sampled_protocol.json"
 RANDOMIZED = RESULTS / "adaptation_sampled_randomized.json"  # MAML from the camera-randomised baseline, same cells
 FILES = tuple(RESULTS / f"adaptation_sampled_{n}.json" for n in (
     "meta1000", "rates", "cameras5", "normalize", "k1_lr333", "k3", "k3_300", "k3_fo"))
-WITHIN = 0.05
 IGNORED = {"render_workers", "keep_checkpoints", "eval_every", "meta_steps", "test_cameras", "heldout_camera"}
 FINETUNE_STEPS = (10, 200)
 
@@ -247,6 +248,67 @@ def main(argv=None) -> int:
                 ["label", "closed_loop_mean", "within", "vs ref", "vs ft10", "vs ft200", "compute_s_median"])
     plot(payload, write_result("maml_ablations", payload, args.out))
     return 0
+
+
+NAME = "maml_ablations"  # its result file: benchmarks/results/NAME.json
+TITLE = "MAML ablations at the same unseen cameras"
+
+# --- its section of docs/results (benchmarks/results_doc.py lists the sections) --------------------
+def doc_table(results_dir=RESULTS) -> list[str] | None:
+    """Every MAML ablation (benchmarks/maml_ablations.py's file): what changed against the protocol meta run, its
+    closed loop over the same cells, and the paired differences to the protocol run's MAML and fine-tuning."""
+    d = read_result(pathlib.Path(results_dir), f"{NAME}.json")
+    if d is None:
+        return None
+
+    def pair(p):
+        return "-" if not p else f"{p['mean']:+.2f} ({p['better']}/{p['cells']})"
+
+    def near(p):  # against the run that differs least: its value of each field that differs
+        if not p:
+            return "-"
+        was = ", ".join(f"{a} meta-steps" if k == "step" else f"{k} {'default' if a is None else a}"
+                        for k, (a, _) in p["differs"].items() if not (k == "train_cameras" and a is None))
+        return f"{pair(p)} against {was}"
+
+    ref_step = next((r["meta_step"] for r in d["ablations"] if r["name"] == "reference"), None)
+
+    def what(r):
+        text = ", ".join(f"{k} {v}" for k, v in r["changes"].items()) or (
+            "none (the protocol run)" if r["meta_step"] == ref_step else "more meta-steps (the run continued)")
+        return f"baseline encoder + the inner loop of: {text}" if r["arm"] == "finetune_k" else text
+    rows = [[what(r), r["meta_step"], r["inner_steps"], mmm(r["closed_loop_mean"], r["min"], r["max"]),
+             f"{r['within']}/{r['cells']}", pair(r.get("vs_reference_maml")), near(r.get("vs_nearest")),
+             pair(r.get("vs_finetune_10")),
+             pair(r.get("vs_finetune_200")), fn(r["compute_s_median"])] for r in d["ablations"]]
+    ft = ", ".join(f"{k} steps {fx(v)}" for k, v in d["finetune"].items())
+    return [f"MAML from the fixed-camera baseline, each row a meta run that changes the protocol run's meta-train "
+            f"config as named (fields of `mjxv meta-train`), scored at the same {d['cells']} cells (unseen cameras "
+            f"x seeds, N = {d['episodes']} new episodes, 50 closed-loop episodes a cell) with its own inner loop. "
+            f"Paired: the mean difference in closed loop, same cell, and in how many cells it is higher; the nearest "
+            f"run is the row whose meta run differs from this one least (one field where there is one); fine-tune "
+            f"is clipped Adam from the baseline encoder on the same episodes ({ft}). The baseline camera: "
+            f"{fx(d['baseline_camera'])}. Source: `{SHOWN}/{NAME}.json`, from `uv run python "
+            f"benchmarks/maml_ablations.py`, which reads {', '.join(f'`{f}`' for f in [d['reference'], *d['files']])}"
+            f" (each file's command is in its section of [docs/results.md](docs/results.md)); on "
+            f"{machine_short(d.get('machine'))}.", "",
+            table(["what changed", "meta-steps", "K", "closed loop", f"cells within {WITHIN:.2f}",
+                   "vs protocol MAML", "vs the nearest run", "vs 10 Adam steps", "vs 200 Adam steps",
+                   "compute s (median)"], rows)]
+
+
+def doc_section(results: pathlib.Path) -> list[str] | None:
+    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
+    t = doc_table(results)
+    if t is None:
+        return None
+    L = [f"## {TITLE}", ""]
+    L += source([f"{NAME}.json", f"{NAME}.png"], "uv run python benchmarks/maml_ablations.py",
+                read_result(results, f"{NAME}.json").get("machine"))
+    L += ["", *[x.replace("[docs/results.md](docs/results.md)", "this document") for x in t], ""]
+    if (results / f"{NAME}.png").is_file():
+        L += [f"![{TITLE}]({LINK}/{NAME}.png)", ""]
+    return L
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@ import time
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 from _common import command_line, machine, print_table, write_json  # noqa: E402
+from tables import fn, read_result, source, table  # noqa: E402
 
 LAYOUTS = (("1 process", 1, None), ("1 process, 1 core", 1, 1), ("2 processes", 2, None))
 
@@ -162,6 +163,31 @@ def main() -> None:
                        "speedup", "max_param_diff_vs_1_process"])
     path = write_json("meta_processes", {"command": command_line(), "machine": machine(), "rows": rows}, args.out)
     print(f"wrote {path}")
+
+
+# --- its section of docs/results (benchmarks/results_doc.py lists the sections) --------------------
+COMMAND = "uv run python benchmarks/meta_processes.py"  # docs' Regenerate line
+
+
+def doc_section(results: pathlib.Path) -> list[str] | None:
+    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
+    d = read_result(results, "meta_processes.json")
+    if d is None:
+        return None
+    L = ["## Meta-training across processes (jax.distributed)", ""]
+    L += source(["meta_processes.json"], COMMAND, d.get("machine"))
+    L += ["", "One meta-step of each preset's meta-training (second order, synthetic images) in one process on every "
+          "core, the same pinned to one core, and as 2 processes of one `jax.distributed` run (`mjxv meta-train "
+          "--processes 2`: one core each, each building and computing half the tasks, the meta-gradient averaged "
+          "over gloo). Speed-up = the 1-process step time / the row's; max diff = the largest gap of the "
+          "meta-parameters after the same steps from the 1-process run's.", ""]
+    rows = [[r.get("preset"), r.get("layout"), r.get("tasks"), r.get("K"), fn(r.get("compile_s")),
+             fn(1000 * r["step_s"]) if r.get("step_s") is not None else "-",
+             fn(1000 * r["feed_s"]) if r.get("feed_s") is not None else "-", fn(r.get("tasks_per_s")),
+             fn(r.get("speedup")), fn(r.get("max_param_diff_vs_1_process"))] for r in d.get("rows", [])]
+    L += [table(["preset", "layout", "tasks", "K", "compile s", "step ms", "of it feeding ms", "tasks/s", "speed-up",
+                 "max diff"], rows), ""]
+    return L
 
 
 if __name__ == "__main__":

@@ -28,17 +28,24 @@ import sys
 import tempfile
 import time
 
-os.environ.setdefault("MUJOCO_GL", "egl")  # mujoco.Renderer (the naive loop) reads it when mujoco is imported
-
 import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from _common import machine, print_table, write_json  # noqa: E402
+from tables import fn, read_result, source, table  # noqa: E402
 
-import mujoco  # noqa: E402
+mujoco = cameras = render = scene = None  # imported by _import_gl(): MUJOCO_GL must be set before mujoco is
 
-from mjx_visuomotor import cameras, render  # noqa: E402
-from mjx_visuomotor.sim import scene
+
+def _import_gl() -> None:
+    """Import mujoco and the renderer, MUJOCO_GL set first (mujoco.Renderer, the naive loop, reads it when mujoco
+    is imported). Not at the top: the docs import this file for its doc_section, and must not set MUJOCO_GL."""
+    global mujoco, cameras, render, scene
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import mujoco
+
+    from mjx_visuomotor import cameras, render
+    from mjx_visuomotor.sim import scene
 
 SIZES = (64, 84, 128)
 BATCH = 64
@@ -210,6 +217,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="84 px only, fewer repeats")
     args = ap.parse_args(argv)
+    _import_gl()
     sizes, repeats = ((84,), 3) if args.quick else (SIZES, 5)
     model = scene.build_model()
     configs = cameras.CANONICAL
@@ -288,6 +296,35 @@ def main(argv=None) -> int:
                       "mesh_faces": int(model.nmeshface)}, "rows": rows, "summary": summary})
     print(f"wrote {path}")
     return 0
+
+
+# --- its section of docs/results (benchmarks/results_doc.py lists the sections) --------------------
+COMMAND = "uv run --extra pybullet python benchmarks/render_throughput.py"  # docs' Regenerate line
+
+
+def doc_section(results: pathlib.Path) -> list[str] | None:
+    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
+    d = read_result(results, "render_throughput.json")
+    if d is None:
+        return None
+    L = ["### Rendering", ""]
+    L += source(["render_throughput.json"], COMMAND, d.get("machine"))
+    sc = d.get("scene") or {}
+    L += ["", "RGB frames/s, median (and best) over rounds" +
+          (f"; scene: {sc.get('ngeom')} geoms, {fn(sc.get('mesh_faces'))} mesh faces" if sc else "") + ".", ""]
+    rows = [[r.get("size"), r.get("what"), r.get("batch"), r.get("frames"), fn(r.get("frames_per_s")),
+             fn(r.get("best_frames_per_s")), r.get("rounds")] for r in d.get("rows", [])]
+    L += [table(["px", "what", "batch", "frames", "frames/s", "best frames/s", "rounds"], rows), ""]
+    summ = d.get("summary") or {}
+    sizes = [k for k in summ if k.isdigit()]
+    if sizes:
+        keys = list(dict.fromkeys(k for s in sizes for k in summ[s]))
+        L += ["Speed-ups per size:", "",
+              table(["px"] + keys, [[s] + [fn(summ[s].get(k)) for k in keys] for s in sizes]), ""]
+    for k, v in summ.items():
+        if not k.isdigit() and isinstance(v, dict):
+            L += [f"Target `{k}`: " + ", ".join(f"{kk} {fn(vv)}" for kk, vv in v.items()) + ".", ""]
+    return L
 
 
 if __name__ == "__main__":

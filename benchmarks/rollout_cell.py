@@ -30,6 +30,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine, print_table, write_json  # noqa: E402
+from tables import fn, read_result, source, table  # noqa: E402
 
 from mjx_visuomotor import cameras, observation, presets, rollout, seeding  # noqa: E402
 from mjx_visuomotor.learn import policy as policym  # noqa: E402
@@ -146,6 +147,37 @@ def main(argv=None):
     out = write_json("rollout_cell", {"machine": info, "args": {**vars(args), "steps": steps}, "rows": rows,
                                       "runs": runs, "stage_bounds": bounds})
     print(f"wrote {out}")
+
+
+# --- its section of docs/results (benchmarks/results_doc.py lists the sections) --------------------
+COMMAND = "uv run python benchmarks/rollout_cell.py --repeats 3"  # docs' Regenerate line
+
+
+def doc_section(results: Path) -> list[str] | None:
+    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
+    d = read_result(results, "rollout_cell.json")
+    if d is None:
+        return None
+    L = ["## One closed-loop evaluation cell at the `cpu` preset", ""]
+    L += source(["rollout_cell.json"], COMMAND, d.get("machine"))
+    args = d.get("args", {})
+    L += ["", f"One cell of the study: {args.get('episodes')} episodes of {args.get('steps')} control steps in one "
+          "batch, the `cpu` preset's encoders at 84 px acting alone, nothing recorded. \"every camera\" renders the "
+          "hand and external views at every step whatever the policy reads (before); \"read cameras\" renders only "
+          "the cameras the policy reads (`policy.make_act`'s `cameras`), with the same pixels. Medians of the runs; "
+          "stage times per control step.", ""]
+    rows = [[r.get("policy"), r.get("rendering"), r.get("runs"), fn(r.get("seconds")), fn(r.get("env_steps_per_s")),
+             fn(r.get("speedup")), fn(r.get("render_ms_per_step")), fn(r.get("policy_ms_per_step")),
+             fn(r.get("sim_ms_per_step"))] for r in d.get("rows", [])]
+    L += [table(["policy", "rendering", "runs", "cell s", "env steps/s", "speed-up", "render ms", "policy ms",
+                 "sim ms"], rows), ""]
+    bounds = [[b.get("policy"), b.get("batch"), fn(b.get("policy_ms")), fn(b.get("policy_cores")),
+               fn(b.get("render_ms")), fn(b.get("render_cores"))] for b in d.get("stage_bounds", [])]
+    L += ["What bounds the cell: each stage alone at the cell's batch, and the cores it keeps busy (CPU time over "
+          "wall time, render workers included). Both stages keep the machine's cores busy, so overlapping them "
+          "cannot shorten the cell on this machine; only less work can.", "",
+          table(["policy", "batch", "policy ms", "policy cores busy", "render ms", "render cores busy"], bounds), ""]
+    return L
 
 
 if __name__ == "__main__":

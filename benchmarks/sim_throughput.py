@@ -10,6 +10,7 @@ profile of where a control step's time goes. Writes benchmarks/results/sim_throu
 from __future__ import annotations
 
 import argparse
+import pathlib
 import sys
 import time
 
@@ -20,6 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
 from _common import machine, median_time, print_table, write_json  # noqa: E402
+from tables import fn, read_result, source, table  # noqa: E402
 
 from mjx_visuomotor.sim import env as envm, expert, objects  # noqa: E402
 
@@ -122,6 +124,31 @@ def main(argv=None):
     path = write_json("sim_throughput", {"machine": info, "substeps": substeps, "rows": rows, "profile_c": prof,
                                          "summary": summary, "xla_flags": __import__("os").environ.get("XLA_FLAGS")})
     print(f"wrote {path}")
+
+
+# --- its section of docs/results (benchmarks/results_doc.py lists the sections) --------------------
+COMMAND = "uv run python benchmarks/sim_throughput.py"  # docs' Regenerate line
+
+
+def doc_section(results: pathlib.Path) -> list[str] | None:
+    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
+    d = read_result(results, "sim_throughput.json")
+    if d is None:
+        return None
+    L = ["### Simulation", ""]
+    L += source(["sim_throughput.json"], COMMAND, d.get("machine"))
+    L += ["", f"Control step = controller + {d.get('substeps')} physics substeps"
+          + (f"; XLA_FLAGS `{d['xla_flags']}`" if d.get("xla_flags") else "") + ".", ""]
+    rows = [[r.get("backend"), r.get("batch"), fn(r.get("mjx_chunk")), fn(r.get("step_ms")),
+             fn(r.get("control_steps_per_s")), fn(r.get("physics_steps_per_s")), fn(r.get("first_call_s"))]
+            for r in d.get("rows", [])]
+    L += [table(["backend", "batch", "MJX chunk", "step ms", "control steps/s", "physics steps/s", "first call s"],
+                rows), ""]
+    prof, summ = d.get("profile_c") or {}, d.get("summary") or {}
+    if prof or summ:
+        kv = [[f"profile: {k}", fn(v)] for k, v in prof.items()] + [[f"summary: {k}", fn(v)] for k, v in summ.items()]
+        L += [table(["quantity", "value"], kv), ""]
+    return L
 
 
 if __name__ == "__main__":

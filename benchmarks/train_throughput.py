@@ -45,6 +45,7 @@ import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from _common import machine, print_table, repo_relative, write_json  # noqa: E402
+from tables import fn, read_result, source, table  # noqa: E402
 
 # The configurations mirror the baseline presets, mjx_visuomotor/presets/ (hard-coded so this script times the same
 # work whatever the presets become; tests/test_train_throughput.py says when they drift apart): encoder width /
@@ -764,6 +765,96 @@ def main(argv=None):
     path = write_json("train_throughput", payload, args.out)
     print(f"wrote {path}")
     return payload
+
+
+# --- its section of docs/results (benchmarks/results_doc.py lists the sections) --------------------
+COMMAND = "uv run --extra bench-torch python benchmarks/train_throughput.py"  # docs' Regenerate line
+
+
+def doc_section(results: pathlib.Path) -> list[str] | None:
+    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
+    d = read_result(results, "train_throughput.json")
+    if d is None:
+        return None
+    L = ["## Training throughput: JAX vs PyTorch", ""]
+    L += source(["train_throughput.json"], COMMAND, d.get("machine"))
+    extra = []
+    if d.get("torch"):
+        extra.append(f"PyTorch: {d['torch']}.")
+    if d.get("wall_s") is not None:
+        extra.append(f"Whole benchmark: {fn(d['wall_s'])} s.")
+    if d.get("quiet") is not None:
+        extra.append(f"Quiet machine: {fn(bool(d['quiet']))}.")
+    L += ["", " ".join(extra + ["One full BC step (both encoders, policy head, augmentation, Adam); % of peak = "
+                                "achieved GFLOP/s over the matmul peak measured in the same process."]), ""]
+    params = {(r["config"], r["batch"]): r.get("params") for r in d.get("rows", [])}
+    cfgs = [[c.get("name"), c.get("width"), "-".join(str(s) for s in c.get("stage_sizes", [])), c.get("head"),
+             c.get("size"), c.get("batch"), fn(params.get((c.get("name"), c.get("batch"))))]
+            for c in d.get("configs", [])]
+    L += ["### Configurations", "", table(["config", "width", "stages", "head", "px", "batch", "parameters"], cfgs), ""]
+    rows = [[r.get("config"), r.get("batch"), r.get("impl"), fn(r.get("step_ms")), fn(r.get("samples_per_s")),
+             fn(r.get("gflops")), fn(r.get("pct_of_peak")), fn(r.get("compile_s"))] for r in d.get("rows", [])]
+    L += ["### Step time per implementation", "",
+          table(["config", "batch", "implementation", "step ms", "samples/s", "GFLOP/s", "% of peak", "compile s"],
+                rows), ""]
+    summ = [[s.get("config"), s.get("batch"), fn(s.get("xla_gflop")), fn(s.get("analytic_gflop")), s.get("jax_best"),
+             fn(s.get("jax_best_pct_peak")), s.get("torch_best"), fn(s.get("torch_best_pct_peak")),
+             fn(s.get("jax_over_torch_time")), fn(s.get("ynn_off_speedup"))] for s in d.get("summary", [])]
+    L += ["### Summary", "", "JAX / PyTorch time: best JAX step over best PyTorch step (above one: JAX slower).", "",
+          table(["config", "batch", "XLA GFLOP/step", "analytic GFLOP/step", "best JAX", "% of peak", "best PyTorch",
+                 "% of peak", "JAX / PyTorch time", "speed-up without YNNPACK"], summ), ""]
+    t = d.get("targets")
+    if t:
+        L += [f"Targets at {t.get('config')}, batch {t.get('batch')}: JAX {fn(t.get('jax_best_pct_peak'))} % of peak "
+              f"(met: {fn(bool(t.get('pct_peak_met')))}); JAX / PyTorch time {fn(t.get('jax_over_torch_time'))} "
+              f"(no slower than PyTorch: {fn(bool(t.get('no_slower_than_torch_met')))}).", ""]
+    peak = d.get("matmul_peak") or {}
+    if peak:
+        L += ["Matmul peak per process:", "",
+              table(["setting", "n", "ms", "GFLOP/s"],
+                    [[k, v.get("n"), fn(v.get("ms")), fn(v.get("gflops"))] for k, v in sorted(peak.items())]), ""]
+    mjx = d.get("mjx") or {}
+    if mjx:
+        rows = [[k, v.get("batch"), fn(v.get("step_ms")), fn(v.get("control_steps_per_s")), fn(v.get("first_call_s"))]
+                for k, v in sorted(mjx.items()) if isinstance(v, dict)]
+        L += ["MJX env step under each flag setting (speed-up without YNNPACK "
+              f"{fn(mjx.get('ynn_off_speedup'))}):", "",
+              table(["setting", "batch", "step ms", "control steps/s", "first call s"], rows), ""]
+    L += _doc_profile(d.get("profile") or {})
+    return L
+
+
+def _doc_profile(p: dict) -> list[str]:
+    sets = [k for k in sorted(p) if isinstance(p[k], dict) and "convolutions" in p[k]]
+    if not sets:
+        return []
+    first = p[sets[0]]
+    L = [f"### Profile: {first.get('config')} width, batch {first.get('batch')}", "",
+         "Each distinct convolution timed alone (forward; input + weight gradients), in ms.", ""]
+    layers = [c["layer"] for c in first["convolutions"]]
+    by = {s: {c["layer"]: c for c in p[s]["convolutions"]} for s in sets}
+    head = ["layer", "count"] + [f"{s} {w}" for s in sets for w in ("fwd", "bwd")]
+    rows = [[lay, by[sets[0]][lay].get("count")] + [fn(by[s].get(lay, {}).get(w)) for s in sets
+                                                     for w in ("fwd_ms", "bwd_ms")] for lay in layers]
+    L += [table(head, rows), ""]
+    parts = sorted({k for s in sets for k in (p[s].get("estimate_ms") or {})})
+    if parts:
+        L += ["Estimated step time by part (ms):", "",
+              table(["part"] + sets, [[k] + [fn((p[s].get("estimate_ms") or {}).get(k)) for s in sets]
+                                      for k in parts]), ""]
+    one = p.get("one_core")
+    tor = p.get("torch_one_thread")
+    lines = []
+    if one:
+        lines.append(f"one core ({one.get('setting')}): step {fn(one.get('step_ms'))} ms, two-core speed-up "
+                     f"{fn(one.get('two_core_speedup'))}, matmul two-core speed-up "
+                     f"{fn(one.get('matmul_two_core_speedup'))}")
+    if tor:
+        lines.append(f"PyTorch one thread ({tor.get('impl')}): step {fn(tor.get('step_ms'))} ms, two-thread speed-up "
+                     f"{fn(tor.get('two_thread_speedup'))}")
+    if lines:
+        L += ["; ".join(lines) + ".", ""]
+    return L
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from _common import command_line, print_table, repo_relative, write_json  # noqa: E402
+from tables import fx, read_result, source, table  # noqa: E402
 
 from mjx_visuomotor import cameras, observation  # noqa: E402
 from mjx_visuomotor.commands.flags import camera_arg  # noqa: E402
@@ -81,6 +82,27 @@ def main(argv=None) -> None:
     print_table(rows, ["run", "policy", "camera", "closed_loop", *labels])
     path = write_json("view_controls", {"argv": command_line(argv), "episodes": args.episodes, "rows": rows})
     print(f"wrote {path}")
+
+
+# --- its section of docs/results (benchmarks/results_doc.py lists the sections) --------------------
+def doc_section(results: pathlib.Path) -> list[str] | None:
+    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
+    d = read_result(results, "view_controls.json")
+    if d is None:
+        return None
+    rows = d.get("rows", [])
+    labels = [c for c in ("external shuffled", "hand shuffled", "external blank") if any(c in r for r in rows)]
+    L = ["## What each policy looks at: view controls and single-camera policies", ""]
+    L += source(["view_controls.json"], f"uv run python benchmarks/view_controls.py {' '.join(d.get('argv', []))}".strip(),
+                (d.get("provenance") or {}).get("machine"))
+    L += ["", f"Closed-loop success on {d.get('episodes')} of each run's evaluation configurations, beside the same "
+          "episodes with one camera's images taken from another episode of the batch at the same step (shuffled) or "
+          "black (blank); a control runs only where the policy reads that camera. The runs are "
+          "`mjxv train-baseline` runs, their commands in `benchmarks/view_controls.py`.", ""]
+    L += [table(["run", "policy", "seed", "camera", "closed loop", *labels],
+                [[r["run"], r["policy"], r["seed"], r["camera"] + (" (its own)" if r.get("own camera") else ""),
+                  fx(r["closed_loop"]), *[fx(r.get(c)) for c in labels]] for r in rows]), ""]
+    return L
 
 
 if __name__ == "__main__":

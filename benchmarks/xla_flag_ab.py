@@ -26,6 +26,7 @@ import time
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 import train_throughput as tt  # noqa: E402
 from _common import machine, print_table, write_json  # noqa: E402
+from tables import fn, read_result, source, table  # noqa: E402
 
 PARTS = ("mjx_step_ms", "train_step_ms", "act_ms")
 
@@ -106,6 +107,37 @@ def main(argv=None) -> None:
                "flag_settings": tt.FLAG_SETTINGS, "rows": rows, "verdict": verdict, "quiet": not busy}
     path = write_json("xla_flag_ab", payload, args.out)
     print(f"wrote {path}")
+
+
+# --- its section of docs/results (benchmarks/results_doc.py lists the sections) --------------------
+COMMAND = "uv run python benchmarks/xla_flag_ab.py"  # docs' Regenerate line
+
+
+def doc_section(results: pathlib.Path) -> list[str] | None:
+    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
+    d = read_result(results, "xla_flag_ab.json")
+    if d is None:
+        return None
+    L = ["## XLA flag A/B: YNNPACK on and off", ""]
+    L += source(["xla_flag_ab.json"], COMMAND, d.get("machine"))
+    args = d.get("args") or {}
+    L += ["", "Recorded arguments: " + ", ".join(f"{k} {fn(v)}" for k, v in sorted(args.items())) + ". Settings: "
+          + "; ".join(f"{k} `{v}`" for k, v in sorted((d.get("flag_settings") or {}).items()))
+          + (f". Quiet machine: {fn(bool(d['quiet']))}." if d.get("quiet") is not None else "."), ""]
+    ver = d.get("verdict") or []
+    if ver:
+        L += ["Median over rounds, ms:", "",
+              table(["part", "YNNPACK on", "YNNPACK off", "speed-up without YNNPACK"],
+                    [[v.get("part"), fn(v.get("ynn_on")), fn(v.get("ynn_off")), fn(v.get("speedup_without_ynn"))]
+                     for v in ver]), ""]
+    rows = [[r.get("round"), r.get("setting"), fn(r.get("mjx_step_ms")), fn(r.get("train_step_ms")),
+             fn(r.get("act_ms")),
+             fn(r.get("mjx_first_call_s")), fn(r.get("train_compile_s")), fn(r.get("load_avg_end"))]
+            for r in d.get("rows", [])]
+    L += ["Every process, in the order run:", "",
+          table(["round", "setting", "MJX step ms", "train step ms", "policy act ms", "MJX first call s",
+                 "train compile s", "load at end"], rows), ""]
+    return L
 
 
 if __name__ == "__main__":

@@ -330,11 +330,12 @@ def test_a_sampled_study_end_to_end_writes_one_row_per_camera_arm_n_steps_seed(s
     assert "## At unseen cameras: which arm wins where" in text
     # published, the run folder gives README's headline table: its report's own table, row for row
     sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
+    import published_studies
     import results_doc
 
-    dest = results_doc.publish(tmp_path / "s", tmp_path / "results")
+    dest = published_studies.publish(tmp_path / "s", tmp_path / "results")
     assert json.loads((dest / "config.json").read_text())["reproduce"]["baseline"].startswith("<outside>/")
-    block = results_doc.study_headline(tmp_path / "results")
+    block = published_studies.study_headline(tmp_path / "results")
     table = [x for line in block for x in line.split("\n") if x.startswith("| ")]
     assert "| closed loop | hand blank (mean) |" in table[0]
     assert table and all(x in text for x in table) and len(table) == 1 + len(

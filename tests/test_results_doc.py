@@ -1,6 +1,7 @@
 """docs/results.md and README's results block are what benchmarks/results_doc.py makes of the committed result
 files (numbers in docs come from result files by a script), and the script reads the files rather than echoing
-a template. No JAX: the generator is stdlib + numpy.
+a template. Each section is formatted beside the script that writes its file (`doc_section`), with the one table
+helper `benchmarks/tables.py`.
 """
 
 import csv
@@ -22,7 +23,11 @@ def _load():
     return mod
 
 
-rd = _load()
+rd = _load()  # puts benchmarks/ on sys.path: the section modules import as results_doc does
+import adaptation_sampled  # noqa: E402
+import maml_ablations  # noqa: E402
+import published_studies as studies  # noqa: E402
+import tables  # noqa: E402
 
 
 def _section(doc: str, heading: str) -> str:
@@ -51,23 +56,39 @@ def test_readme_quick_block_matches_result_files():
     assert parts is not None, "README.md shows the main job's table between quick-table markers"
     assert parts[1] == rd.quick_block(rd.RESULTS), f"README.md's quick block is stale: {FIX}"
     # the table is read from the study's rows: every row of results.csv at a held-out camera is in it
-    rows = rd._csv(rd.RESULTS / "reproduce_quick" / "results.csv")
+    rows = tables.csv_rows(rd.RESULTS / "reproduce_quick" / "results.csv")
     held = json.loads((rd.RESULTS / "reproduce_quick" / "config.json").read_text())["reproduce"]["heldout_cameras"]
     for r in rows:
         if r["camera"] in held:
-            assert f"{rd.fx(r['closed_loop_success'])} [{rd.fx(r['closed_loop_lo'])}" in parts[1], r
+            assert f"{tables.fx(r['closed_loop_success'])} [{tables.fx(r['closed_loop_lo'])}" in parts[1], r
 
 
 def test_readme_sampled_block_matches_the_protocol_run():
-    """README's table at unseen cameras is made from the protocol run's rows: every (arm, steps) mean at N = the
-    sweep's N, over every sampled camera and seed of the JSON, is in it."""
+    """README's table at unseen cameras is made from the published study's rows where one is published (every
+    (arm, N, steps) mean [min, max] over its unseen sampled cameras and seeds is in it, and every row is its own
+    report.md's), else from the protocol run's: every (arm, steps) mean at N = the sweep's N, over every sampled
+    camera and seed of the JSON."""
     import numpy as np
 
     readme = (ROOT / "README.md").read_text()
     parts = rd.readme_split(readme, rd.SAMPLED_BEGIN, rd.SAMPLED_END)
     assert parts is not None, "README.md shows the protocol run's table between sampled-table markers"
     assert parts[1] == rd.sampled_block(rd.RESULTS), f"README.md's sampled block is stale: {FIX}"
-    d = json.loads((rd.RESULTS / f"{rd.SAMPLED_MAIN}.json").read_text())
+    published = rd.RESULTS / studies.PUBLISHED
+    if (published / "results.json").is_file():
+        rows = json.loads((published / "results.json").read_text())
+        lines = [x for x in parts[1].splitlines() if x.startswith("| ")]
+        report = (published / "report.md").read_text()
+        assert len(lines) > 2 and all(x in report for x in lines), "README's rows are the study report's"
+        groups = {}
+        for r in rows:
+            if 100 <= r["camera"] < 200 and r.get("closed_loop_success") is not None:
+                groups.setdefault((r["arm"], r["episodes"], r.get("steps")), []).append(r["closed_loop_success"])
+        assert len(groups) >= 8
+        for key, v in groups.items():
+            assert tables.mmm(float(np.mean(v)), min(v), max(v)) in parts[1], key
+        return
+    d = json.loads((rd.RESULTS / f"{adaptation_sampled.MAIN}.json").read_text())
     n = d["args"]["steps_episodes"]
     groups: dict = {}
     for r in d["rows"]:
@@ -80,15 +101,16 @@ def test_readme_sampled_block_matches_the_protocol_run():
         if r["kind"] == "sampled" and r["episodes"] in (0, n):
             acc.setdefault((r["arm"], r["steps"]), []).append(r["action_accuracy"])
     for (arm, steps), v in groups.items():
-        cell = f"| {rd.SAMPLED_ARMS.get(arm, arm)} | {0 if arm.endswith('none') else n} | {steps or 0} | "
-        assert cell + rd.mmm(float(np.mean(v)), min(v), max(v)) in parts[1], (arm, steps)
+        cell = f"| {adaptation_sampled.DOC_LABELS.get(arm, arm)} | {0 if arm.endswith('none') else n} | {steps or 0} | "
+        assert cell + tables.mmm(float(np.mean(v)), min(v), max(v)) in parts[1], (arm, steps)
         line = next(x for x in parts[1].splitlines() if x.startswith(cell))
-        assert f"| {rd.fx(float(np.mean(acc[(arm, steps)])), 3)} |" in line, (arm, steps)  # both metrics
+        assert f"| {tables.fx(float(np.mean(acc[(arm, steps)])), 3)} |" in line, (arm, steps)  # both metrics
 
 
 def test_episodes_to_level_agrees_with_the_study_report():
-    """The rule mirrored here (WITHIN) gives the study's own episodes-to-level table (reproduce_cpu/report.md)."""
-    st = rd.Study(rd.RESULTS)
+    """The docs' episodes to the level (report.episodes_to_level on summary.csv) is the study's own table
+    (reproduce_cpu/report.md)."""
+    st = studies.CpuStudy(rd.RESULTS)
     table = _section(st.report, "## Episodes needed to reach the baseline level")
     rows = [line.split("|")[1:-1] for line in table.splitlines()[4:] if line.startswith("| ")]
     assert len(rows) == len(st.cameras) * 2
@@ -127,7 +149,7 @@ def test_generator_reads_the_files(tmp_path):
     head_old = _section(before, "### Headline: mean over held-out cameras")
     assert old in head_old and new not in head_old
     assert new in head_new and old not in head_new
-    block = rd.readme_block(res)
+    block = studies.cpu_readme_block(res)
     assert new in block and old not in block
     runs_new, runs_old = _section(doc, "### Per run"), _section(before, "### Per run")
     assert "| cpu-cosine-s0 |" in runs_new and "| 0.12 |" in runs_new and "| 0.12 |" not in runs_old
@@ -148,12 +170,12 @@ def test_the_docs_ablation_table_is_the_ablation_files():
     """docs/results.md's ablation table is maml_ablations.json's: one row per ablation, each mean and paired
     difference (README keeps one headline table; the ablations live in the docs)."""
     doc = (ROOT / "docs" / "results" / "unseen-cameras.md").read_text()
-    section = doc[doc.index(f"## {rd.ABLATION_TITLE}\n"):]
+    section = doc[doc.index(f"## {maml_ablations.TITLE}\n"):]
     section = section[:section.index("\n## ", 1)]
-    d = json.loads((rd.RESULTS / f"{rd.ABLATIONS}.json").read_text())
+    d = json.loads((rd.RESULTS / f"{maml_ablations.NAME}.json").read_text())
     assert len([x for x in section.splitlines() if x.startswith("| ")]) == 1 + len(d["ablations"])
     for r in d["ablations"]:
-        assert rd.mmm(r["closed_loop_mean"], r["min"], r["max"]) in section, r["label"]
+        assert tables.mmm(r["closed_loop_mean"], r["min"], r["max"]) in section, r["label"]
         if r["vs_reference_maml"]:
             p = r["vs_reference_maml"]
             assert f"{p['mean']:+.2f} ({p['better']}/{p['cells']})" in section, r["label"]
@@ -175,6 +197,6 @@ def test_readme_is_a_front_page():
 def test_a_file_with_its_own_section_is_not_repeated_under_other_files():
     doc = rd.render(rd.RESULTS)
     other = doc[doc.index("## Other result files"):] if "## Other result files" in doc else ""
-    for name in [*rd.SAMPLED_FILES, rd.ABLATIONS]:
+    for name in [*adaptation_sampled.FILES, maml_ablations.NAME]:
         if (rd.RESULTS / f"{name}.json").is_file():
             assert f"### {name}\n" not in other, name

@@ -60,6 +60,7 @@ DEFAULT_ARMS = ("scratch", "finetune", "maml")  # the paper's
 RANDOMIZED_ARMS = tuple(n for n in ARMS if SPECS[n].baseline == "randomized")
 SINGLE_CAMERA = {"hand": HAND_ONLY, "external": EXTERNAL_ONLY}  # view -> its zero-shot arm
 LABELS = {n: a.label for n, a in SPECS.items()}
+SHORT_LABELS = {"scratch": "scratch", "finetune": "fine-tune", "maml": "MAML", "none": "none (zero shot)"}  # tables
 COLORS = {n: a.color for n, a in SPECS.items()}
 
 WITHIN = 0.05  # "reaches the baseline level": closed-loop success within 5 points of the baseline camera's
