@@ -334,8 +334,8 @@ EXTRA = {  # more arms at the same cameras and seeds, merged into that table (fi
     "adaptation_sampled_randomized": {},
     "adaptation_sampled_scratch": {},
 }  # the MAML ablations' files have their own table (maml_ablations.py)
-HEADLINE_TITLE = "Every arm at unseen cameras (README's headline table)"
-HEADLINE_ANCHOR = "docs/results/unseen-cameras.md#every-arm-at-unseen-cameras-readmes-headline-table"
+HEADLINE_TITLE = "Every arm at unseen cameras on wide_hand, merged from the benchmark files"
+HEADLINE_ANCHOR = "docs/results/unseen-cameras.md#every-arm-at-unseen-cameras-on-wide_hand-merged-from-the-benchmark-files"
 
 
 DOC_LABELS = {  # this script's arms as its docs tables name them (its files predate the study's LABELS)
@@ -512,7 +512,8 @@ def _argv(d: dict) -> list[str]:
 
 
 def doc_headline(results: pathlib.Path) -> list[str] | None:
-    """README's headline table with its whole caption (sources, commands, the meta-training, the time split)."""
+    """The wide_hand table at unseen cameras (README's headline before the narrow_hand study was published) with
+    its whole caption (sources, commands, the meta-training, the time split)."""
     t = headline_table(results)
     return None if t is None else [f"## {HEADLINE_TITLE}", "", *t, ""]
 
