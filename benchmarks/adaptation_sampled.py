@@ -42,7 +42,8 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 from _common import command_line, machine, print_table, write_result  # noqa: E402
-from tables import LINK, RESULTS, SHOWN, ci, fn, fx, machine_short, mmm, read_result, run_name, source, table  # noqa: E402
+from tables import (LINK, RESULTS, SHOWN, ci, fn, fx, machine_short, mmm, read_result, run_name, slug,  # noqa: E402
+                    source, table)
 
 from mjx_visuomotor.app.study.arms import WITHIN  # noqa: E402
 from mjx_visuomotor.sysinfo import repo_relative  # noqa: E402
@@ -335,7 +336,7 @@ EXTRA = {  # more arms at the same cameras and seeds, merged into that table (fi
     "adaptation_sampled_scratch": {},
 }  # the MAML ablations' files have their own table (maml_ablations.py)
 HEADLINE_TITLE = "Every arm at unseen cameras on wide_hand, merged from the benchmark files"
-HEADLINE_ANCHOR = "docs/results/unseen-cameras.md#every-arm-at-unseen-cameras-on-wide_hand-merged-from-the-benchmark-files"
+HEADLINE_ANCHOR = "docs/results/unseen-cameras.md#" + slug(HEADLINE_TITLE)
 
 
 DOC_LABELS = {  # this script's arms as its docs tables name them (its files predate the study's LABELS)
