@@ -18,11 +18,13 @@ import numpy as np
 from tables import (LINK, RESULTS, SHOWN, ci, csv_rows, fn, fx, listed, machine_short, mmm, read_result, source,
                     table)
 
-from mjx_visuomotor.app.study import report
+from mjx_visuomotor import observation
+from mjx_visuomotor.app.study import arms, report
 from mjx_visuomotor.app.study.arms import SHORT_LABELS, WITHIN
 
 QUICK_CMD = "uv run mjxv reproduce --preset quick"
 STUDY_CMD = "uv run mjxv reproduce --preset cpu"
+UNSEEN_CMD = "uv run mjxv reproduce --preset unseen"  # the headline's one command (a test holds its config to it)
 STUDY_TITLE = "The unseen-camera study, from its one run folder"
 METRIC_NAMES = {"closed_loop_success": "closed loop", "action_accuracy": "action accuracy",
                 "on_policy_accuracy": "on-policy accuracy"}
@@ -100,8 +102,6 @@ def _quick_rows(results: pathlib.Path) -> tuple[list[dict], dict] | None:
 def quick_table(results_dir=RESULTS) -> list[str] | None:
     """The quick study's table: the baseline camera, zero shot at each held-out camera, every arm there per N, each
     with its Wilson interval, and the share of the zero-shot drop it recovers."""
-    from mjx_visuomotor import observation
-
     got = _quick_rows(pathlib.Path(results_dir))
     if got is None:
         return None
@@ -375,7 +375,7 @@ def publish(run: pathlib.Path, results_dir=RESULTS, name: str = PUBLISHED) -> pa
     cfg = json.loads((run / "config.json").read_text())
     if not isinstance(cfg.get("reproduce"), dict):
         raise ValueError(f"--publish {run}: its config.json is not a reproduce run's")
-    from mjx_visuomotor.app.study import arms, reproduce  # the plan: is every cell of it in?
+    from mjx_visuomotor.app.study import reproduce  # the plan: is every cell of it in?
 
     plan = reproduce.config_from_dict({k: v for k, v in cfg["reproduce"].items() if k != "baseline"})
     done = sum(1 for f in (run / "cells").glob("*.json") if json.loads(f.read_text())["arm"] not in arms.ZERO_SHOT_ARMS)
@@ -396,9 +396,8 @@ def publish(run: pathlib.Path, results_dir=RESULTS, name: str = PUBLISHED) -> pa
 
 def study_headline(results_dir=RESULTS, name: str = PUBLISHED, link: str = SHOWN) -> list[str] | None:
     """README's headline table from the published study (None when there is none): every arm at its unseen
-    sampled cameras (`report.headline`, the table its own report.md shows), with a three-line caption."""
-    from mjx_visuomotor.app.study import arms, report
-
+    sampled cameras (`report.headline`, the table its own report.md shows), with a three-line caption naming the
+    one command that made it, its commit and its wall time over every call."""
     d = pathlib.Path(results_dir) / name
     rows = read_result(d, "results.json")
     if rows is None:
@@ -410,9 +409,13 @@ def study_headline(results_dir=RESULTS, name: str = PUBLISHED, link: str = SHOWN
     seeds = sorted({r["seed"] for r in rows if r["episodes"]})
     controls = [c.replace(":", "_") for c in cfg.get("controls") or ()]  # "external_0:shuffled" -> its row prefix
     commit = (prov.get("commit") or "unknown")[:10] + (" (dirty)" if prov.get("dirty") else "")
-    return [f"Closed-loop success at {len(cams)} unseen cameras of the sampling box x seeds "
-            f"{', '.join(map(str, seeds))}, {(cfg.get('adapt') or {}).get('eval_episodes')} episodes a cell: mean "
-            f"[min, max] over cells; the baseline camera scores {fx(level)}. From one `mjxv reproduce` run (its config: "
-            f"`{SHOWN}/{name}/config.json`) at commit {commit} on {machine_short(prov.get('machine'))}; its report: "
-            f"[{SHOWN}/{name}/report.md]({link}/{name}/report.md).", "",
-            table(report.headline_columns(controls), report.headline(rows, level, cams, controls))]
+    calls, hours = len(prov.get("calls") or []), (prov.get("seconds_all_calls") or 0) / 3600
+    gloss = "".join(f" {observation.control_label(c).capitalize()}: " + (
+        f"another episode's {c.split('_')[0]} images." if c.endswith("shuffled") else
+        f"{c.split('_')[0]} images black.") for c in controls)
+    return [f"Closed-loop success at {len(cams)} unseen cameras x {len(seeds)} seeds, "
+            f"{(cfg.get('adapt') or {}).get('eval_episodes')} episodes a cell: mean [min, max] over cells; the "
+            f"baseline camera scores {fx(level)}.{gloss} From `{UNSEEN_CMD}` at {commit}, {hours:.1f} h in {calls} "
+            f"call{'s' if calls != 1 else ''} on {machine_short(prov.get('machine'))}; "
+            f"[report]({link}/{name}/report.md).",
+            "", table(report.headline_columns(controls), report.headline(rows, level, cams, controls))]

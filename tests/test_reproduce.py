@@ -523,6 +523,16 @@ def test_the_cpu_study_preset_is_the_config_its_committed_results_were_measured_
     assert cfg.train.lr_schedule == "constant" and presets.baseline("cpu").lr_schedule == "cosine"
 
 
+def test_the_published_headline_study_is_the_unseen_preset():
+    """benchmarks/results/reproduce_unseen (README's headline table) is what `uv run mjxv reproduce --preset unseen`
+    runs: the same StudyConfig, so the one documented command regenerates it."""
+    path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks/results/reproduce_unseen/config.json"
+    if not path.is_file():
+        pytest.skip("no headline study published yet (benchmarks/results_doc.py --publish runs/reproduce-unseen)")
+    saved = {k: v for k, v in json.loads(path.read_text())["reproduce"].items() if k != "baseline"}
+    assert runs.config_diff(saved, json.loads(json.dumps(presets.study("unseen").to_dict()))) == []
+
+
 def test_a_study_refuses_view_controls_it_cannot_score_before_any_work():
     with pytest.raises(ValueError, match="StudyConfig.controls.*must be CAMERA:MODE"):
         presets.study("smoke", controls=("external_0",))
