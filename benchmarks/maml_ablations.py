@@ -250,10 +250,11 @@ def main(argv=None) -> int:
     return 0
 
 
+# --- its section of docs/results (benchmarks/results_doc.py lists the sections) --------------------
 NAME = "maml_ablations"  # its result file: benchmarks/results/NAME.json
 TITLE = "MAML ablations at the same unseen cameras"
 
-# --- its section of docs/results (benchmarks/results_doc.py lists the sections) --------------------
+
 def doc_table(results_dir=RESULTS) -> list[str] | None:
     """Every MAML ablation (benchmarks/maml_ablations.py's file): what changed against the protocol meta run, its
     closed loop over the same cells, and the paired differences to the protocol run's MAML and fine-tuning."""
