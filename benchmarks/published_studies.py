@@ -25,7 +25,7 @@ from mjx_visuomotor.app.study.arms import SHORT_LABELS, WITHIN
 QUICK_CMD = "uv run mjxv reproduce --preset quick"
 STUDY_CMD = "uv run mjxv reproduce --preset cpu"
 UNSEEN_CMD = "uv run mjxv reproduce --preset unseen"  # the headline's one command (a test holds its config to it)
-STUDY_TITLE = "The unseen-camera study, from its one run folder"
+STUDY_TITLE = "The headline study on narrow_hand: every arm at unseen cameras, from one run folder"
 METRIC_NAMES = {"closed_loop_success": "closed loop", "action_accuracy": "action accuracy",
                 "on_policy_accuracy": "on-policy accuracy"}
 
@@ -392,6 +392,23 @@ def publish(run: pathlib.Path, results_dir=RESULTS, name: str = PUBLISHED) -> pa
         elif (run / f).is_file():
             atomic.write_bytes(dest / f, (run / f).read_bytes())
     return dest
+
+
+def unseen_section(results: pathlib.Path, link: str = LINK) -> list[str] | None:
+    """The published headline study's docs section: README's table with its caption, the figure of success
+    against adaptation steps, and where the time went (the run's report.md section, verbatim)."""
+    head = study_headline(results, link=link)
+    if head is None:
+        return None
+    d = pathlib.Path(results) / PUBLISHED
+    L = [f"## {STUDY_TITLE}", "", *head, ""]
+    if (d / "steps.png").is_file():
+        L += [f"![Success against adaptation steps at the unseen cameras]({link}/{PUBLISHED}/steps.png)", ""]
+    text = (d / "report.md").read_text() if (d / "report.md").is_file() else ""
+    if "## Where the time went" in text:
+        body = text[text.index("## Where the time went"):].split("\n## ")[0].rstrip("\n")
+        L += ["#" + body, ""]  # one level down: a subsection of this section
+    return L
 
 
 def study_headline(results_dir=RESULTS, name: str = PUBLISHED, link: str = SHOWN) -> list[str] | None:

@@ -72,6 +72,12 @@ FIGURES = {  # PNG -> (what it shows, the section embedding it); any other PNG i
                                        "Scratch at the same unseen cameras: the paper's arm without meta-learning"),
     "adaptation_sampled_k3.png": ("MAML with K = 3 inner steps at the same unseen cameras",
                                   "Ablation: K = 3 inner steps at the same unseen cameras"),
+    "reproduce_unseen/steps.png": ("The headline study on narrow_hand: success against adaptation steps",
+                                   "The headline study on narrow_hand: every arm at unseen cameras, from one run "
+                                   "folder"),
+    "reproduce_unseen/figure2.png": ("The headline study on narrow_hand: success against N per arm",
+                                     "The headline study on narrow_hand: every arm at unseen cameras, from one run "
+                                     "folder"),
     "maml_ablations.png": ("Every MAML ablation at the same unseen cells, paired with the protocol run",
                            "MAML ablations at the same unseen cameras"),
     "adaptation_sampled_k1_lr333.png": ("MAML with K = 1 at inner rate 3.33 at the same unseen cameras",
@@ -99,8 +105,7 @@ OTHER_ROWS = 20  # a generically rendered list longer than this is only counted
 def unseen_cameras(results: pathlib.Path) -> list[str] | None:
     """The published headline study, then every adaptation_sampled.py file (README's table before a study was
     published, and the ablations' files), the MAML ablations' summary after the randomised baseline's file."""
-    study = studies.study_headline(results, link=LINK)
-    out = [f"## {studies.STUDY_TITLE}", "", *study, ""] if study is not None else []
+    out = studies.unseen_section(results) or []
     out += adaptation_sampled.doc_headline(results) or []
     for name, title in adaptation_sampled.FILES.items():
         out += adaptation_sampled.doc_file_section(results, name, title) or []
