@@ -340,7 +340,9 @@ def test_a_sampled_study_end_to_end_writes_one_row_per_camera_arm_n_steps_seed(s
     assert "| closed loop | hand blank (mean) |" in table[0]
     assert table and all(x in text for x in table) and len(table) == 1 + len(
         {(r["arm"], r["episodes"], r.get("steps")) for r in rows if r["camera"] == 100})
-    assert "commit " in block[0] and results_doc.sampled_block(tmp_path / "results").count("| ") > 0
+    assert "--preset unseen" in block[0] and results_doc.sampled_block(tmp_path / "results").count("| ") > 0
+    section = "\n".join(published_studies.unseen_section(tmp_path / "results"))  # docs: + figure and time split
+    assert "reproduce_unseen/steps.png)" in section and "### Where the time went" in section
 
 
 def test_the_zero_shot_row_at_the_baseline_camera_is_the_baseline_runs_own_score(study_run, smoke_run):
