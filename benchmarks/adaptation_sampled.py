@@ -42,8 +42,8 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 from _common import command_line, machine, print_table, write_result  # noqa: E402
-from tables import (LINK, RESULTS, SHOWN, ci, fn, fx, machine_short, mmm, read_result, run_name, slug,  # noqa: E402
-                    source, table)
+from tables import (LINK, RESULTS, SHOWN, ci, fn, fx, machine_short, mmm, opening, read_result,  # noqa: E402
+                    run_name, slug, table)
 
 from mjx_visuomotor.app.study.arms import WITHIN  # noqa: E402
 from mjx_visuomotor.sysinfo import repo_relative  # noqa: E402
@@ -378,8 +378,7 @@ def doc_file_section(results: pathlib.Path, name: str, title: str) -> list[str] 
     rows = d.get("rows", [])
     args = d.get("args") or {}
     cmd = "uv run python benchmarks/adaptation_sampled.py " + " ".join(_argv(d))
-    L = [f"## {title}", ""]
-    L += source([f"{name}.json", f"{name}.png"], cmd.strip(), d.get("machine"))
+    L = opening(f"## {title}", [f"{name}.json", f"{name}.png"], cmd.strip(), d.get("machine"))
     seeds = sorted({r["seed"] for r in rows if r["arm"] != "none"})
     L += ["", f"Meta-training run `{run_name(d.get('meta_run'))}` (over the camera box); cameras: "
           f"{args.get('n_cameras', '?')} drawn from its test stream (sampled), {args.get('outside', 0)} outside the "

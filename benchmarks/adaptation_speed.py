@@ -25,7 +25,7 @@ import sys
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 from _common import command_line, machine, print_table, write_result  # noqa: E402
-from tables import LINK, ci, fg, fn, fx, read_result, run_name, source, table  # noqa: E402
+from tables import LINK, ci, fg, fn, fx, opening, run_name, section, table  # noqa: E402
 
 from mjx_visuomotor.app.study.arms import SHORT_LABELS, WITHIN  # noqa: E402 - success within this of the baseline camera's
 from mjx_visuomotor.sysinfo import repo_relative  # noqa: E402
@@ -150,15 +150,12 @@ def _doc_camera(c: dict | None) -> str:
     return s or "-"
 
 
-def doc_section(results: pathlib.Path) -> list[str] | None:
-    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
-    d = read_result(results, "adaptation_speed.json")
-    if d is None:
-        return None
+@section("adaptation_speed.json")
+def doc_section(d: dict, results: pathlib.Path) -> list[str]:
+    """This script's section of docs/results, from its file d (results_doc.PAGES places it)."""
     argv = d.get("argv")
     cmd = ("uv run python benchmarks/adaptation_speed.py " + " ".join(argv)) if argv else COMMAND
-    L = ["## Adaptation speed at one held-out camera", ""]
-    L += source(["adaptation_speed.json"], cmd, d.get("machine"))
+    L = opening("## Adaptation speed at one held-out camera", ["adaptation_speed.json"], cmd, d.get("machine"))
     L += ["", f"Meta-training run `{run_name(d.get('meta_run'))}`; held-out camera {d.get('camera_index')} "
           f"({_doc_camera(d.get('camera'))}); one seed. Baseline camera's closed loop "
           f"{fx(d.get('baseline_camera_success'))}, "

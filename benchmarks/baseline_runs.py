@@ -23,7 +23,7 @@ import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from _common import machine, print_table, repo_relative, write_json  # noqa: E402
-from tables import fn, fx, listed, mmm, read_result, run_name, source, table  # noqa: E402
+from tables import fn, fx, opening, listed, mmm, read_result, run_name, table  # noqa: E402
 
 
 def _arm(train: dict) -> str:
@@ -121,8 +121,8 @@ def _doc_runs(results: pathlib.Path, name: str, title: str, intro: str | None = 
     d = read_result(results, f"{name}.json")
     if d is None:
         return None
-    L = [f"## {title}", ""]
-    L += source([f"{name}.json"], COMMAND if name == "baseline_runs" else NARROW_HAND_COMMAND, d.get("machine"))
+    cmd = COMMAND if name == "baseline_runs" else NARROW_HAND_COMMAND
+    L = opening(f"## {title}", [f"{name}.json"], cmd, d.get("machine"))
     names = ", ".join(f"`{run_name(r['run'])}`" for r in d.get("runs", []))
     L += ["", (f"{intro} " if intro else "") + "The machine line is the process that summarised the runs; each run's "
           f"own numbers are read from its folder. Runs: {names}.", ""]

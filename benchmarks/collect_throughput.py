@@ -22,7 +22,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine, print_table, write_json  # noqa: E402
-from tables import fn, fx, read_result, source, table  # noqa: E402
+from tables import fn, fx, opening, section, table  # noqa: E402
 
 from mjx_visuomotor import cameras, collect, data  # noqa: E402
 from mjx_visuomotor.sim import env as envm, objects
@@ -98,13 +98,10 @@ def pixel_differences(a_path, b_path, n: int) -> dict:
 COMMAND = "uv run python benchmarks/collect_throughput.py"  # docs' Regenerate line
 
 
-def doc_section(results: Path) -> list[str] | None:
-    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
-    d = read_result(results, "collect_throughput.json")
-    if d is None:
-        return None
-    L = ["### Collection", ""]
-    L += source(["collect_throughput.json"], COMMAND, d.get("machine"))
+@section("collect_throughput.json")
+def doc_section(d: dict, results: Path) -> list[str]:
+    """This script's section of docs/results, from its file d (results_doc.PAGES places it)."""
+    L = opening("### Collection", ["collect_throughput.json"], COMMAND, d.get("machine"))
     a = d.get("args") or {}
     L += ["", "Recorded arguments: " + ", ".join(f"{k} {fn(v) if not isinstance(v, str) else v}"
                                                   for k, v in sorted(a.items())) + ".", ""]

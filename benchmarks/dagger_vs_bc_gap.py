@@ -27,7 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from _common import machine, print_table, repo_relative, write_json  # noqa: E402
-from tables import fn, fx, listed, read_result, run_name, source, table  # noqa: E402
+from tables import fn, fx, opening, listed, run_name, section, table  # noqa: E402
 
 BUCKET = 10  # control steps per bucket of the miss histogram
 
@@ -142,13 +142,11 @@ def main(argv=None) -> int:
 COMMAND = "uv run python benchmarks/dagger_vs_bc_gap.py DAGGER_RUN:BC_RUN [...]"  # docs' Regenerate line
 
 
-def doc_section(results: pathlib.Path) -> list[str] | None:
-    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
-    d = read_result(results, "dagger_vs_bc_gap.json")
-    if d is None:
-        return None
-    L = ["## DAgger vs BC: accuracy on their own training data", ""]
-    L += source(["dagger_vs_bc_gap.json"], COMMAND, d.get("machine"))
+@section("dagger_vs_bc_gap.json")
+def doc_section(d: dict, results: pathlib.Path) -> list[str]:
+    """This script's section of docs/results, from its file d (results_doc.PAGES places it)."""
+    L = opening("## DAgger vs BC: accuracy on their own training data", ["dagger_vs_bc_gap.json"], COMMAND,
+                d.get("machine"))
     L += ["", "Action accuracy of each run's final policy on the round-0 demonstrations both arms share, on its own "
           "training aggregate, and on the held-out expert episodes; gap = round 0 - held out; xyz error in mm.", ""]
     rows = [[m.get("lr_schedule"), m.get("arm"), listed(m.get("seeds", [])), fx(m.get("round0_accuracy_mean"), 3),

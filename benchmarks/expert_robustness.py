@@ -25,7 +25,7 @@ import numpy as np
 
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
 from _common import machine, print_table, write_json  # noqa: E402
-from tables import fx, listed, read_result, source, table  # noqa: E402
+from tables import fx, opening, listed, section, table  # noqa: E402
 
 from mjx_visuomotor import rollout as ro  # noqa: E402
 from mjx_visuomotor.sim import env as envm, objects  # noqa: E402
@@ -84,13 +84,10 @@ def main() -> None:
 COMMAND = "uv run python benchmarks/expert_robustness.py"  # docs' Regenerate line
 
 
-def doc_section(results: pathlib.Path) -> list[str] | None:
-    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
-    d = read_result(results, "expert_robustness.json")
-    if d is None:
-        return None
-    L = ["## Expert robustness", ""]
-    L += source(["expert_robustness.json"], COMMAND, d.get("machine"))
+@section("expert_robustness.json")
+def doc_section(d: dict, results: pathlib.Path) -> list[str]:
+    """This script's section of docs/results, from its file d (results_doc.PAGES places it)."""
+    L = opening("## Expert robustness", ["expert_robustness.json"], COMMAND, d.get("machine"))
     rows = d.get("rows", [])
     cases = list(dict.fromkeys(r["case"] for r in rows))
     seeds = sorted({r["seed"] for r in rows})

@@ -23,7 +23,7 @@ import numpy as np
 
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
 from _common import command_line, print_table, write_json  # noqa: E402
-from tables import fn, fx, read_result, source, table  # noqa: E402
+from tables import fn, fx, opening, section, table  # noqa: E402
 
 from mjx_visuomotor import rollout as ro  # noqa: E402
 from mjx_visuomotor.sim import env as envm, objects, scene  # noqa: E402
@@ -80,13 +80,11 @@ def main(argv=None) -> None:
 
 
 # --- its section of docs/results (benchmarks/results_doc.py lists the sections) --------------------
-def doc_section(results: pathlib.Path) -> list[str] | None:
-    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
-    d = read_result(results, "hand_view.json")
-    if d is None:
-        return None
-    L = ["## What the hand camera sees of the task, per lens", ""]
-    L += source(["hand_view.json"], f"uv run python benchmarks/hand_view.py {' '.join(d.get('argv', []))}".strip(),
+@section("hand_view.json")
+def doc_section(d: dict, results: pathlib.Path) -> list[str]:
+    """This script's section of docs/results, from its file d (results_doc.PAGES places it)."""
+    cmd = f"uv run python benchmarks/hand_view.py {' '.join(d.get('argv', []))}".strip()
+    L = opening("## What the hand camera sees of the task, per lens", ["hand_view.json"], cmd,
                 (d.get("provenance") or {}).get("machine"))
     L += ["", f"Share of {d.get('episodes')} expert episodes (object seed {d.get('seed')}) whose cube / target centre "
           f"is inside the hand camera's image at the start pose, and over every step (`sim.tasks`: wide_hand is 75 "

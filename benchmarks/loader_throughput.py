@@ -33,7 +33,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine, print_table, repo_relative, write_json  # noqa: E402
-from tables import fn, read_result, source, table  # noqa: E402
+from tables import fn, opening, section, table  # noqa: E402
 
 from mjx_visuomotor import cameras, collect, data  # noqa: E402
 from mjx_visuomotor.sim import env as envm, objects  # noqa: E402
@@ -187,13 +187,10 @@ def main(argv=None):
 COMMAND = "uv run python benchmarks/loader_throughput.py"  # docs' Regenerate line
 
 
-def doc_section(results: Path) -> list[str] | None:
-    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
-    d = read_result(results, "loader_throughput.json")
-    if d is None:
-        return None
-    L = ["### Data loader", ""]
-    L += source(["loader_throughput.json"], COMMAND, d.get("machine"))
+@section("loader_throughput.json")
+def doc_section(d: dict, results: Path) -> list[str]:
+    """This script's section of docs/results, from its file d (results_doc.PAGES places it)."""
+    L = opening("### Data loader", ["loader_throughput.json"], COMMAND, d.get("machine"))
     ds, asm = d.get("dataset") or {}, d.get("assumption") or {}
     text = []
     if ds:

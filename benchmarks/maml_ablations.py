@@ -26,7 +26,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 from _common import RESULTS, command_line, print_table, repo_relative, write_result  # noqa: E402
 from mjx_visuomotor.app.study.arms import WITHIN  # noqa: E402
-from tables import LINK, SHOWN, fn, fx, machine_short, mmm, read_result, source, table  # noqa: E402
+from tables import LINK, SHOWN, fn, fx, opening, machine_short, mmm, read_result, table  # noqa: E402
 
 REFERENCE = RESULTS / "adaptation_sampled_protocol.json"
 RANDOMIZED = RESULTS / "adaptation_sampled_randomized.json"  # MAML from the camera-randomised baseline, same cells
@@ -303,8 +303,7 @@ def doc_section(results: pathlib.Path) -> list[str] | None:
     t = doc_table(results)
     if t is None:
         return None
-    L = [f"## {TITLE}", ""]
-    L += source([f"{NAME}.json", f"{NAME}.png"], "uv run python benchmarks/maml_ablations.py",
+    L = opening(f"## {TITLE}", [f"{NAME}.json", f"{NAME}.png"], "uv run python benchmarks/maml_ablations.py",
                 read_result(results, f"{NAME}.json").get("machine"))
     L += ["", *[x.replace("[docs/results.md](docs/results.md)", "this document") for x in t], ""]
     if (results / f"{NAME}.png").is_file():

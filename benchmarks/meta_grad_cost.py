@@ -25,7 +25,7 @@ import time
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 from _common import command_line, machine, print_table, write_json  # noqa: E402
-from tables import fn, read_result, source, table  # noqa: E402
+from tables import fn, opening, section, table  # noqa: E402
 
 
 def time_calls(fn, min_time: float, min_repeats: int = 3, max_repeats: int = 30) -> tuple[float, float, int]:
@@ -146,15 +146,12 @@ def main(argv=None) -> int:
 COMMAND = "uv run python benchmarks/meta_grad_cost.py --vmap"  # docs' Regenerate line
 
 
-def doc_section(results: pathlib.Path) -> list[str] | None:
-    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
-    d = read_result(results, "meta_grad_cost.json")
-    if d is None:
-        return None
+@section("meta_grad_cost.json")
+def doc_section(d: dict, results: pathlib.Path) -> list[str]:
+    """This script's section of docs/results, from its file d (results_doc.PAGES places it)."""
     argv = d.get("argv")
     cmd = ("uv run python benchmarks/meta_grad_cost.py " + " ".join(argv)) if argv else COMMAND
-    L = ["## Meta-gradient cost", ""]
-    L += source(["meta_grad_cost.json"], cmd, d.get("machine"))
+    L = opening("## Meta-gradient cost", ["meta_grad_cost.json"], cmd, d.get("machine"))
     L += ["", "One MAML meta-step against a plain forward + backward pass on the same images; ratio = step time / "
           "plain, in the same process; compile = first call.", ""]
     rows = [[r.get("preset"), r.get("width"), r.get("head"), r.get("image"), r.get("K"), r.get("tasks"),

@@ -28,7 +28,7 @@ import time
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 from _common import command_line, machine, print_table, write_json  # noqa: E402
-from tables import fn, read_result, source, table  # noqa: E402
+from tables import fn, opening, section, table  # noqa: E402
 
 LAYOUTS = (("1 process", 1, None), ("1 process, 1 core", 1, 1), ("2 processes", 2, None))
 
@@ -169,13 +169,11 @@ def main() -> None:
 COMMAND = "uv run python benchmarks/meta_processes.py"  # docs' Regenerate line
 
 
-def doc_section(results: pathlib.Path) -> list[str] | None:
-    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
-    d = read_result(results, "meta_processes.json")
-    if d is None:
-        return None
-    L = ["## Meta-training across processes (jax.distributed)", ""]
-    L += source(["meta_processes.json"], COMMAND, d.get("machine"))
+@section("meta_processes.json")
+def doc_section(d: dict, results: pathlib.Path) -> list[str]:
+    """This script's section of docs/results, from its file d (results_doc.PAGES places it)."""
+    L = opening("## Meta-training across processes (jax.distributed)", ["meta_processes.json"], COMMAND,
+                d.get("machine"))
     L += ["", "One meta-step of each preset's meta-training (second order, synthetic images) in one process on every "
           "core, the same pinned to one core, and as 2 processes of one `jax.distributed` run (`mjxv meta-train "
           "--processes 2`: one core each, each building and computing half the tasks, the meta-gradient averaged "

@@ -15,7 +15,7 @@ import json
 import pathlib
 
 import numpy as np
-from tables import (LINK, RESULTS, SHOWN, ci, csv_rows, fn, fx, listed, machine_short, mmm, read_result, source,
+from tables import (LINK, RESULTS, SHOWN, ci, csv_rows, fn, fx, listed, machine_short, mmm, opening, read_result,
                     table)
 
 from mjx_visuomotor import observation
@@ -149,8 +149,7 @@ def quick_section(results: pathlib.Path) -> list[str] | None:
     files = [f"reproduce_quick/{f}" for f in ("results.csv", "summary.csv", "config.json", "report.md")
              if (d / f).is_file()]
     config = read_result(d, "config.json") or {}
-    L = ["## The quick study (README's main job)", ""]
-    L += source(files, QUICK_CMD, config.get("machine"))
+    L = opening("## The quick study (README's main job)", files, QUICK_CMD, config.get("machine"))
     L += ["", f"The study's own report, written by the run: [reproduce_quick/report.md]({LINK}/reproduce_quick/"
           "report.md).", "", *t, ""]
     if (d / "figure2.png").is_file():
@@ -172,8 +171,7 @@ def cpu_section(results: pathlib.Path) -> list[str] | None:
         return None
     files = [f"reproduce_cpu/{f}" for f in ("summary.csv", "results.csv", "results.json", "config.json",
                                             "report.md") if (st.dir / f).is_file()]
-    L = ["## The cpu study", ""]
-    L += source(files, STUDY_CMD, st.machine)
+    L = opening("## The cpu study", files, STUDY_CMD, st.machine)
     L += ["", f"The study's own report, written by the run: [reproduce_cpu/report.md]({LINK}/reproduce_cpu/report.md)"
           ".", ""]
     s, tr = st.study, st.study.get("train", {})

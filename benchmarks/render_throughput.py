@@ -32,7 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from _common import machine, print_table, write_json  # noqa: E402
-from tables import fn, read_result, source, table  # noqa: E402
+from tables import fn, opening, section, table  # noqa: E402
 
 mujoco = cameras = render = scene = None  # imported by _import_gl(): MUJOCO_GL must be set before mujoco is
 
@@ -302,13 +302,10 @@ def main(argv=None) -> int:
 COMMAND = "uv run --extra pybullet python benchmarks/render_throughput.py"  # docs' Regenerate line
 
 
-def doc_section(results: pathlib.Path) -> list[str] | None:
-    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
-    d = read_result(results, "render_throughput.json")
-    if d is None:
-        return None
-    L = ["### Rendering", ""]
-    L += source(["render_throughput.json"], COMMAND, d.get("machine"))
+@section("render_throughput.json")
+def doc_section(d: dict, results: pathlib.Path) -> list[str]:
+    """This script's section of docs/results, from its file d (results_doc.PAGES places it)."""
+    L = opening("### Rendering", ["render_throughput.json"], COMMAND, d.get("machine"))
     sc = d.get("scene") or {}
     L += ["", "RGB frames/s, median (and best) over rounds" +
           (f"; scene: {sc.get('ngeom')} geoms, {fn(sc.get('mesh_faces'))} mesh faces" if sc else "") + ".", ""]

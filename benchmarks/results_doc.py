@@ -44,7 +44,7 @@ import sim_throughput  # noqa: E402
 import train_throughput  # noqa: E402
 import view_controls  # noqa: E402
 import xla_flag_ab  # noqa: E402
-from tables import LINK, RESULTS, ROOT, SHOWN, fn, read_result, slug, source, table, wrap  # noqa: E402
+from tables import LINK, RESULTS, ROOT, SHOWN, fn, opening, read_result, slug, source, table, wrap  # noqa: E402
 
 DOC = ROOT / "docs" / "results.md"
 README = ROOT / "README.md"
@@ -131,8 +131,7 @@ def pybullet(results: pathlib.Path) -> list[str] | None:
     d = read_result(results, "pybullet_reference.json")
     if d is None:
         return None
-    L = ["## PyBullet reference", ""]
-    L += source(["pybullet_reference.json"], PYBULLET_CMD, d.get("machine"))
+    L = opening("## PyBullet reference", ["pybullet_reference.json"], PYBULLET_CMD, d.get("machine"))
     cfg = d.get("pybullet_config") or {}
     L += ["", "The same scene, controller and expert in PyBullet, one client per environment"
           + ("; config: " + ", ".join(f"{k} {v}" for k, v in cfg.items() if v is not None) if cfg else "")

@@ -30,7 +30,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine, print_table, write_json  # noqa: E402
-from tables import fn, read_result, source, table  # noqa: E402
+from tables import fn, opening, section, table  # noqa: E402
 
 from mjx_visuomotor import cameras, observation, presets, rollout, seeding  # noqa: E402
 from mjx_visuomotor.learn import policy as policym  # noqa: E402
@@ -153,13 +153,11 @@ def main(argv=None):
 COMMAND = "uv run python benchmarks/rollout_cell.py --repeats 3"  # docs' Regenerate line
 
 
-def doc_section(results: Path) -> list[str] | None:
-    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
-    d = read_result(results, "rollout_cell.json")
-    if d is None:
-        return None
-    L = ["## One closed-loop evaluation cell at the `cpu` preset", ""]
-    L += source(["rollout_cell.json"], COMMAND, d.get("machine"))
+@section("rollout_cell.json")
+def doc_section(d: dict, results: Path) -> list[str]:
+    """This script's section of docs/results, from its file d (results_doc.PAGES places it)."""
+    L = opening("## One closed-loop evaluation cell at the `cpu` preset", ["rollout_cell.json"], COMMAND,
+                d.get("machine"))
     args = d.get("args", {})
     L += ["", f"One cell of the study: {args.get('episodes')} episodes of {args.get('steps')} control steps in one "
           "batch, the `cpu` preset's encoders at 84 px acting alone, nothing recorded. \"every camera\" renders the "

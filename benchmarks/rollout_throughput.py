@@ -24,7 +24,7 @@ import jax.numpy as jnp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine, print_table, write_json  # noqa: E402
-from tables import fn, read_result, source, table  # noqa: E402
+from tables import fn, opening, section, table  # noqa: E402
 
 from mjx_visuomotor import cameras, observation, rollout, seeding  # noqa: E402
 from mjx_visuomotor.render import Renderer  # noqa: E402
@@ -120,13 +120,10 @@ def main(argv=None):
 COMMAND = "uv run python benchmarks/rollout_throughput.py"  # docs' Regenerate line
 
 
-def doc_section(results: Path) -> list[str] | None:
-    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
-    d = read_result(results, "rollout_throughput.json")
-    if d is None:
-        return None
-    L = ["### Rollouts with rendering", ""]
-    L += source(["rollout_throughput.json"], COMMAND, d.get("machine"))
+@section("rollout_throughput.json")
+def doc_section(d: dict, results: Path) -> list[str]:
+    """This script's section of docs/results, from its file d (results_doc.PAGES places it)."""
+    L = opening("### Rollouts with rendering", ["rollout_throughput.json"], COMMAND, d.get("machine"))
     L += ["", "Hand + one external view rendered every step; ms per control step by part.", ""]
     rows = [[r.get("policy"), r.get("batch"), r.get("size"), fn(r.get("episodes_per_s")), fn(r.get("env_steps_per_s")),
              fn(r.get("frames_per_s")), fn(r.get("sim_ms_per_step")), fn(r.get("render_ms_per_step")),

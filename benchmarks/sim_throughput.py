@@ -21,7 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
 from _common import machine, median_time, print_table, write_json  # noqa: E402
-from tables import fn, read_result, source, table  # noqa: E402
+from tables import fn, opening, section, table  # noqa: E402
 
 from mjx_visuomotor.sim import env as envm, expert, objects  # noqa: E402
 
@@ -130,13 +130,10 @@ def main(argv=None):
 COMMAND = "uv run python benchmarks/sim_throughput.py"  # docs' Regenerate line
 
 
-def doc_section(results: pathlib.Path) -> list[str] | None:
-    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
-    d = read_result(results, "sim_throughput.json")
-    if d is None:
-        return None
-    L = ["### Simulation", ""]
-    L += source(["sim_throughput.json"], COMMAND, d.get("machine"))
+@section("sim_throughput.json")
+def doc_section(d: dict, results: pathlib.Path) -> list[str]:
+    """This script's section of docs/results, from its file d (results_doc.PAGES places it)."""
+    L = opening("### Simulation", ["sim_throughput.json"], COMMAND, d.get("machine"))
     L += ["", f"Control step = controller + {d.get('substeps')} physics substeps"
           + (f"; XLA_FLAGS `{d['xla_flags']}`" if d.get("xla_flags") else "") + ".", ""]
     rows = [[r.get("backend"), r.get("batch"), fn(r.get("mjx_chunk")), fn(r.get("step_ms")),

@@ -6,6 +6,7 @@ without JAX."""
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import pathlib
 import textwrap
@@ -129,6 +130,23 @@ def source(files: list[str], command: str, machine: dict | None) -> list[str]:
     """The lines naming a section's files, the command that regenerates them, and the machine."""
     return ["- Source: " + ", ".join(f"`{SHOWN}/{f}`" for f in files) + ".", f"- Regenerate: `{command}`.",
             "- " + machine_line(machine)]
+
+
+def opening(heading: str, files: list[str], command: str, machine: dict | None) -> list[str]:
+    """A section's first lines: its heading ("## Title"), then the Source / Regenerate / Machine lines."""
+    return [heading, "", *source(files, command, machine)]
+
+
+def section(file: str):
+    """Decorate a `doc_section(d, results)`: it is called with the JSON of results/`file`, and gives None (no
+    section) when the file is absent."""
+    def decorate(fn):
+        @functools.wraps(fn)
+        def doc_section(results) -> list[str] | None:
+            d = read_result(results, file)
+            return None if d is None else fn(d, pathlib.Path(results))
+        return doc_section
+    return decorate
 
 
 def read_result(results: pathlib.Path, name: str):

@@ -45,7 +45,7 @@ import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from _common import machine, print_table, repo_relative, write_json  # noqa: E402
-from tables import fn, read_result, source, table  # noqa: E402
+from tables import fn, opening, section, table  # noqa: E402
 
 # The configurations mirror the baseline presets, mjx_visuomotor/presets/ (hard-coded so this script times the same
 # work whatever the presets become; tests/test_train_throughput.py says when they drift apart): encoder width /
@@ -771,13 +771,10 @@ def main(argv=None):
 COMMAND = "uv run --extra bench-torch python benchmarks/train_throughput.py"  # docs' Regenerate line
 
 
-def doc_section(results: pathlib.Path) -> list[str] | None:
-    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
-    d = read_result(results, "train_throughput.json")
-    if d is None:
-        return None
-    L = ["## Training throughput: JAX vs PyTorch", ""]
-    L += source(["train_throughput.json"], COMMAND, d.get("machine"))
+@section("train_throughput.json")
+def doc_section(d: dict, results: pathlib.Path) -> list[str]:
+    """This script's section of docs/results, from its file d (results_doc.PAGES places it)."""
+    L = opening("## Training throughput: JAX vs PyTorch", ["train_throughput.json"], COMMAND, d.get("machine"))
     extra = []
     if d.get("torch"):
         extra.append(f"PyTorch: {d['torch']}.")

@@ -26,7 +26,7 @@ import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from _common import command_line, print_table, repo_relative, write_json  # noqa: E402
-from tables import fx, read_result, source, table  # noqa: E402
+from tables import fx, opening, section, table  # noqa: E402
 
 from mjx_visuomotor import cameras, observation  # noqa: E402
 from mjx_visuomotor.commands.flags import camera_arg  # noqa: E402
@@ -85,15 +85,13 @@ def main(argv=None) -> None:
 
 
 # --- its section of docs/results (benchmarks/results_doc.py lists the sections) --------------------
-def doc_section(results: pathlib.Path) -> list[str] | None:
-    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
-    d = read_result(results, "view_controls.json")
-    if d is None:
-        return None
+@section("view_controls.json")
+def doc_section(d: dict, results: pathlib.Path) -> list[str]:
+    """This script's section of docs/results, from its file d (results_doc.PAGES places it)."""
     rows = d.get("rows", [])
     labels = [c for c in ("external shuffled", "hand shuffled", "external blank") if any(c in r for r in rows)]
-    L = ["## What each policy looks at: view controls and single-camera policies", ""]
-    L += source(["view_controls.json"], f"uv run python benchmarks/view_controls.py {' '.join(d.get('argv', []))}".strip(),
+    cmd = f"uv run python benchmarks/view_controls.py {' '.join(d.get('argv', []))}".strip()
+    L = opening("## What each policy looks at: view controls and single-camera policies", ["view_controls.json"], cmd,
                 (d.get("provenance") or {}).get("machine"))
     L += ["", f"Closed-loop success on {d.get('episodes')} of each run's evaluation configurations, beside the same "
           "episodes with one camera's images taken from another episode of the batch at the same step (shuffled) or "

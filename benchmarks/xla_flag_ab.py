@@ -26,7 +26,7 @@ import time
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 import train_throughput as tt  # noqa: E402
 from _common import machine, print_table, write_json  # noqa: E402
-from tables import fn, read_result, source, table  # noqa: E402
+from tables import fn, opening, section, table  # noqa: E402
 
 PARTS = ("mjx_step_ms", "train_step_ms", "act_ms")
 
@@ -113,13 +113,10 @@ def main(argv=None) -> None:
 COMMAND = "uv run python benchmarks/xla_flag_ab.py"  # docs' Regenerate line
 
 
-def doc_section(results: pathlib.Path) -> list[str] | None:
-    """This script's section of docs/results (None without its file); results_doc.PAGES places it."""
-    d = read_result(results, "xla_flag_ab.json")
-    if d is None:
-        return None
-    L = ["## XLA flag A/B: YNNPACK on and off", ""]
-    L += source(["xla_flag_ab.json"], COMMAND, d.get("machine"))
+@section("xla_flag_ab.json")
+def doc_section(d: dict, results: pathlib.Path) -> list[str]:
+    """This script's section of docs/results, from its file d (results_doc.PAGES places it)."""
+    L = opening("## XLA flag A/B: YNNPACK on and off", ["xla_flag_ab.json"], COMMAND, d.get("machine"))
     args = d.get("args") or {}
     L += ["", "Recorded arguments: " + ", ".join(f"{k} {fn(v)}" for k, v in sorted(args.items())) + ". Settings: "
           + "; ".join(f"{k} `{v}`" for k, v in sorted((d.get("flag_settings") or {}).items()))
