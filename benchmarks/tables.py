@@ -1,7 +1,6 @@
 """The one table helper of the result docs: number formats, markdown tables, the Source / Regenerate / Machine
 lines, and reading a result file. Each benchmark formats its own file's section with these (`doc_section` beside
-the code that writes the file); `results_doc.py` only lists the sections. Stdlib and numpy, so the docs build
-without JAX."""
+the code that writes the file); `results_doc.py` only lists the sections. Stdlib only."""
 
 from __future__ import annotations
 
@@ -10,8 +9,6 @@ import functools
 import json
 import pathlib
 import textwrap
-
-import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results"
@@ -65,12 +62,6 @@ def ci(x, bounds, digits: int = 2) -> str:
     if not bounds:
         return fx(x, digits)
     return f"{fx(x, digits)} [{fx(bounds[0], digits)}, {fx(bounds[1], digits)}]"
-
-
-def spread(values, digits: int = 2) -> str:
-    """mean [min, max] of a list of numbers ('-' when empty)."""
-    v = [x for x in values if x is not None]
-    return mmm(float(np.mean(v)), min(v), max(v), digits) if v else "-"
 
 
 def table(headers: list[str], rows: list[list]) -> str:
