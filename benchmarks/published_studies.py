@@ -93,20 +93,27 @@ def cpu_readme_block(results_dir=RESULTS) -> str:
 
 
 # --- the quick study (reproduce_quick/): README's main job --------------------------------------------------
+QUICK = "reproduce_quick"  # the main job's, copied by --publish RUN --as reproduce_quick
+
+
 def _quick_rows(results: pathlib.Path) -> tuple[list[dict], dict] | None:
-    d = results / "reproduce_quick"
+    d = results / QUICK
     rows = csv_rows(d / "results.csv")
     return (rows, read_result(d, "config.json") or {}) if rows else None
 
 
 def quick_table(results_dir=RESULTS) -> list[str] | None:
-    """The quick study's table: the baseline camera, zero shot at each held-out camera, every arm there per N, each
-    with its Wilson interval, and the share of the zero-shot drop it recovers."""
+    """The quick study's table: at unseen cameras (a sampled study, the main job), each system's closed loop at the
+    baseline camera, over the unseen cameras and outside the box (`_quick_unseen`); at canonical held-out cameras,
+    the baseline camera, zero shot at each, every arm there per N, each with its Wilson interval, and the share of
+    the zero-shot drop it recovers."""
     got = _quick_rows(pathlib.Path(results_dir))
     if got is None:
         return None
     rows, config = got
     study = config.get("reproduce", {})
+    if study.get("cameras") == "sampled":
+        return _quick_unseen(rows, config)
     held = study.get("heldout_cameras", [])
     base = next((r for r in rows if r["camera"] == 0 and r["arm"] == "none"), None)
     if base is None:
@@ -139,6 +146,41 @@ def quick_table(results_dir=RESULTS) -> list[str] | None:
                          f"{c.split('_')[0]} images black.") for c in controls),
             "", table(["system", "new episodes N", "closed loop", *[observation.control_label(c) for c in controls],
                        "of the zero-shot drop recovered"], out)]
+
+
+def _quick_unseen(rows: list[dict], config: dict) -> list[str] | None:
+    """The main job at unseen cameras: one row per system (the two baselines zero shot, then each adaptation arm at
+    each N), its closed loop at the baseline camera, mean [min, max] over the unseen sampled cameras, over those
+    outside the box, and each view control's mean over the unseen cameras."""
+    study = config.get("reproduce", {})
+    controls = [c.replace(":", "_") for c in study.get("controls") or ()]
+    groups = {"unseen": lambda c: arms.SAMPLED <= c < arms.OUTSIDE, "outside": lambda c: c >= arms.OUTSIDE}
+    cams = {g: sorted({r["camera"] for r in rows if inside(r["camera"])}) for g, inside in groups.items()}
+    if not cams["unseen"]:
+        return None
+    systems = sorted({(r["arm"], r["episodes"]) for r in rows if r.get("closed_loop_success") is not None},
+                     key=lambda k: (arms.order(k[0]), k[1]))
+
+    def over(arm, n, cs, key="closed_loop_success", spread=True):
+        v = [r[key] for r in rows if r["arm"] == arm and r["episodes"] == n and r["camera"] in cs
+             and r.get(key) is not None]
+        return "-" if not v else fx(float(np.mean(v))) if len(v) == 1 or not spread else \
+            mmm(float(np.mean(v)), min(v), max(v))
+
+    label = {**arms.LABELS, arms.ZERO_SHOT: "fixed-camera baseline, zero shot"}
+    out = [[label.get(a, a), n, over(a, n, [0]), over(a, n, cams["unseen"]),
+            *([over(a, n, cams["outside"])] if cams["outside"] else []),
+            *[over(a, n, cams["unseen"], f"{c}_success", spread=False) for c in controls]] for a, n in systems]
+    n_eval = (study.get("adapt") or {}).get("eval_episodes")
+    seeds = sorted({r["seed"] for r in rows})
+    head = ["system", "new episodes N", "baseline camera", f"{len(cams['unseen'])} unseen cameras",
+            *([f"{len(cams['outside'])} outside the box"] if cams["outside"] else []),
+            *[f"{observation.control_label(c)} (unseen, mean)" for c in controls]]
+    gloss = "".join(f" {observation.control_label(c).capitalize()}: the same episodes, another episode's "
+                    f"{c.split('_')[0]} images." for c in controls if c.endswith("shuffled"))
+    return [f"Closed-loop success, {n_eval} episodes a cell (seed {', '.join(map(str, seeds))}), mean [min, max] over "
+            f"cameras. Source: `{SHOWN}/{QUICK}/results.csv`, from `{QUICK_CMD}` on "
+            f"{machine_short(config.get('machine'))}.{gloss}", "", table(head, out)]
 
 
 def quick_section(results: pathlib.Path) -> list[str] | None:
@@ -352,8 +394,6 @@ def _cpu_earlier(st: CpuStudy) -> list[str]:
 # --- the headline study, published from its run folder -----------------------------------------------------
 PUBLISHED = "reproduce_unseen"  # `mjxv reproduce --preset unseen`'s run folder, copied by --publish
 
-
-QUICK = "reproduce_quick"  # the main job's, copied by --publish RUN --as reproduce_quick
 
 
 PUBLISH_FILES = ("config.json", "provenance.json", "results.csv", "results.json", "summary.csv", "steps.csv",

@@ -228,3 +228,16 @@ def test_a_single_camera_policy_trains_scores_and_loads_and_refuses_adaptation(t
     assert rc == 2 and "--views hand reads only the hand camera" in err
     _, default, _ = commands.train_baseline_config(flags.TrainBaselineFlags(preset="quick", views="external"))
     assert str(default) == "runs/quick-external"
+
+
+def test_meta_train_takes_its_presets_protocol():
+    """`mjxv meta-train --preset unseen` meta-trains over the camera box as the preset says (it used to fall back to
+    leave_one_out whatever the preset); --protocol still overrides, and the other presets stay leave_one_out."""
+    import pathlib
+
+    def config(**kw):
+        return commands.meta_train_config(flags.MetaTrainFlags(baseline=pathlib.Path("runs/b"), **kw))[1]
+
+    assert config(preset="unseen").protocol == "distribution"
+    assert config(preset="unseen", protocol="sampled").protocol == "sampled"
+    assert config(preset="quick").protocol == "leave_one_out" and config().protocol == "leave_one_out"

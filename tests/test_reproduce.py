@@ -535,6 +535,19 @@ def test_the_published_headline_study_is_the_unseen_preset():
     assert runs.config_diff(saved, json.loads(json.dumps(presets.study("unseen").to_dict()))) == []
 
 
+def test_the_main_job_is_the_headline_in_miniature_and_its_published_run_is_the_preset():
+    """`mjxv reproduce --preset quick` (README's main job) scores the fixed and the camera-randomised baseline at >= 4
+    unseen cameras of the box and one outside it, zero shot and after fine-tuning and MAML's inner loop from N <= 5;
+    benchmarks/results/reproduce_quick (README's quick table) is that config, so the main job regenerates it."""
+    cfg = presets.study("quick")
+    assert cfg.cameras == "sampled" and cfg.test_cameras >= 4 and cfg.outside_cameras >= 1 and cfg.randomized
+    assert {"finetune", "maml"} <= set(cfg.arms) and max(cfg.episodes) <= 5 and cfg.maml_rule == "inner"
+    assert cfg.controls == ("external_0:shuffled",) and cfg.train.env.task == "narrow_hand"
+    path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks/results/reproduce_quick/config.json"
+    saved = {k: v for k, v in json.loads(path.read_text())["reproduce"].items() if k != "baseline"}
+    assert runs.config_diff(saved, json.loads(json.dumps(cfg.to_dict()))) == []
+
+
 def test_a_study_refuses_view_controls_it_cannot_score_before_any_work():
     with pytest.raises(ValueError, match="StudyConfig.controls.*must be CAMERA:MODE"):
         presets.study("smoke", controls=("external_0",))

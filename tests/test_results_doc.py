@@ -10,7 +10,6 @@ import json
 import pathlib
 import shutil
 
-import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 FIX = "run `uv run python benchmarks/results_doc.py` and commit the result"
@@ -28,6 +27,7 @@ import adaptation_sampled  # noqa: E402
 import maml_ablations  # noqa: E402
 import published_studies as studies  # noqa: E402
 import tables  # noqa: E402
+from mjx_visuomotor.app.study import arms  # noqa: E402
 
 
 def _section(doc: str, heading: str) -> str:
@@ -55,11 +55,23 @@ def test_readme_quick_block_matches_result_files():
     parts = rd.readme_split(readme, rd.QUICK_BEGIN, rd.QUICK_END)
     assert parts is not None, "README.md shows the main job's table between quick-table markers"
     assert parts[1] == rd.quick_block(rd.RESULTS), f"README.md's quick block is stale: {FIX}"
-    # the table is read from the study's rows: every row of results.csv at a held-out camera is in it
+    # the table is read from the study's rows
     rows = tables.csv_rows(rd.RESULTS / "reproduce_quick" / "results.csv")
-    held = json.loads((rd.RESULTS / "reproduce_quick" / "config.json").read_text())["reproduce"]["heldout_cameras"]
-    for r in rows:
-        if r["camera"] in held:
+    study = json.loads((rd.RESULTS / "reproduce_quick" / "config.json").read_text())["reproduce"]
+    if study.get("cameras") == "sampled":  # each system's mean [min, max] over the unseen cameras is in its row
+        import numpy as np
+
+        lines = {x.split(" | ")[0].lstrip("| "): x for x in parts[1].splitlines() if x.startswith("| ")}
+        systems = {(r["arm"], r["episodes"]) for r in rows}
+        assert {"none", "randomized_none", *study["arms"]} <= {a for a, _ in systems}
+        for arm, n in systems:
+            v = [r["closed_loop_success"] for r in rows if (r["arm"], r["episodes"]) == (arm, n)
+                 and 100 <= r["camera"] < 200]
+            label = "fixed-camera baseline, zero shot" if arm == "none" else arms.LABELS[arm]
+            assert tables.mmm(float(np.mean(v)), min(v), max(v)) in lines[label], (arm, n)
+        return
+    for r in rows:  # canonical held-out cameras: every row of results.csv at one is in it
+        if r["camera"] in study["heldout_cameras"]:
             assert f"{tables.fx(r['closed_loop_success'])} [{tables.fx(r['closed_loop_lo'])}" in parts[1], r
 
 

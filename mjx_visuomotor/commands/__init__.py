@@ -284,14 +284,11 @@ def evaluate(f: flags.EvaluateFlags, s: Session) -> str:
     return _json(result) if f.json else "\n".join(text.evaluate_lines(result, f.tolerance))
 
 
-def meta_train(f: flags.MetaTrainFlags, s: Session) -> str:
-    from mjx_visuomotor import presets, processes
-    from mjx_visuomotor.app import baseline, meta_train as mt
-
-    cluster = processes.Cluster.from_env()  # set when this is one of the processes `--processes N` started
-    if cluster is not None and f.processes > 1:
-        raise flags.FlagError(f"--processes {f.processes} inside a process of a multi-process run "
-                              f"({processes.ENV_PROCESS_ID}={cluster.process_id}): unset the MJXV_* variables")
+def meta_train_config(f: flags.MetaTrainFlags):
+    """(the saved config or None, the MetaTrainConfig the flags ask for, the run folder): the preset (its protocol
+    included) or --config, with every flag given applied."""
+    from mjx_visuomotor import presets
+    from mjx_visuomotor.app import meta_train as mt
 
     saved, name = _saved_run_config(f, "meta_train", mt.config_from_dict)
     preset = f.preset or "smoke"
@@ -301,15 +298,29 @@ def meta_train(f: flags.MetaTrainFlags, s: Session) -> str:
     mfields.update({k: True for k in ("first_order", "learn_inner_lr", "remat", "normalize") if getattr(f, k)})
     overrides = _given(f, ("protocol", "seed", "heldout_camera", "episodes"))
     if saved is None:
-        overrides.update(protocol=f.protocol or "leave_one_out", seed=f.seed or 0)
+        overrides.update(protocol=f.protocol or base.protocol, seed=f.seed or 0)
     if f.workers != "auto":
         overrides["render_workers"] = f.workers
     cfg = _typed(f"--preset {preset} with {mfields or ''} {overrides}",
                  lambda: dataclasses.replace(base, meta=dataclasses.replace(base.meta, **mfields), **overrides))
-    baseline.checkpoint_path(f.baseline)  # FileNotFoundError / CheckpointError (exit 1) before any work
     out = f.out or (pathlib.Path("runs") / f"{name}-rerun" if saved is not None else pathlib.Path("runs") / (
         f"meta-{preset}" + (f"-cam{cfg.heldout_camera}" if cfg.protocol == "leave_one_out" and f.heldout_camera else "")
         + ("-sampled" if cfg.protocol == "sampled" else "") + (f"-seed{f.seed}" if f.seed else "")))
+    return saved, cfg, out
+
+
+def meta_train(f: flags.MetaTrainFlags, s: Session) -> str:
+    from mjx_visuomotor import processes
+    from mjx_visuomotor.app import baseline, meta_train as mt
+
+    cluster = processes.Cluster.from_env()  # set when this is one of the processes `--processes N` started
+    if cluster is not None and f.processes > 1:
+        raise flags.FlagError(f"--processes {f.processes} inside a process of a multi-process run "
+                              f"({processes.ENV_PROCESS_ID}={cluster.process_id}): unset the MJXV_* variables")
+
+    saved, cfg, out = meta_train_config(f)
+    preset = f.preset or "smoke"
+    baseline.checkpoint_path(f.baseline)  # FileNotFoundError / CheckpointError (exit 1) before any work
     runs.check_empty(out, resume=f.resume, overwrite=f.overwrite)
     if f.resume and (note := runs.xla_flags_note(out, "meta-train", resume=True)):
         s.log(note)

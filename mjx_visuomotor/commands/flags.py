@@ -674,8 +674,9 @@ class MetaTrainFlags:
     overwrite: bool = flag(False, "delete --out and start again", rerun=False)
     protocol: str | None = flag(None, "leave_one_out: the 6 canonical cameras, one held out; sampled: a fixed set of "
                                       "random cameras, meta-test on unseen ones; distribution: fresh cameras from the "
-                                      "sampling box every meta-step, meta-test on cameras of another seed (default: "
-                                      "leave_one_out, or the --config's)",
+                                      "sampling box every meta-step, meta-test on cameras of another seed (default: the "
+                                      "preset's: distribution for unseen, leave_one_out for the rest; or the "
+                                      "--config's)",
                                 choices=("leave_one_out", "sampled", "distribution"))
     heldout_camera: int | None = flag(None, "leave_one_out: canonical camera index held out for meta-test, 1-5 "
                                             "(default: 1)", lo=1, hi=len(cameras.CANONICAL) - 1)
@@ -773,7 +774,8 @@ class ReproduceFlags:
     """The paper's study end to end: baseline, meta-training, then the scratch / fine-tune / MAML arms at held-out
     cameras over an episode grid and seeds; results CSV, Figure 2 and report.md in one run folder."""
 
-    preset: str | None = _preset("smoke (toy sizes, minutes), quick (README's main job), unseen (the headline: every "
+    preset: str | None = _preset("smoke (toy sizes, minutes), quick (README's main job: the headline in miniature, both "
+                                 "baselines at 4 unseen cameras + 1 outside the box), unseen (the headline: every "
                                  "arm at 8 unseen cameras x 3 seeds, both baselines, hours), cpu (the paper's canonical "
                                  "protocol, 2 cores, hours), paper (the paper's settings, a "
                                  "GPU)")

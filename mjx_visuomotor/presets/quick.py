@@ -1,22 +1,31 @@
-"""quick: README's main job, the paper's result in miniature in about ten minutes on 2 cores from a fresh clone.
+"""quick: README's main job, the headline study (`presets.unseen`) in miniature, from a fresh clone on 2 cores.
 A small ResNet (3 stages of one BasicBlock at width 8, 64 px frames) learns pick-and-place by BC + DAgger on task
 narrow_hand (`sim.tasks`: a 15 deg wrist lens that cannot see the cube or the target from the start pose, so the
-external view is needed), is scored at its own camera and zero shot at canonical cameras 1 and 2, and its external
-encoder is then adapted at held-out camera 2 (40 degrees of azimuth away) from N = 5 and 10 new episodes
-(fine-tuning, and from the first-order MAML start meta-learned with camera 2 left out). Beside every closed loop:
-the same episodes with another episode's external images (the view control). It is sized by wall time: every
-field below says what it costs.
+external view is needed), twice: at the baseline camera, and camera-randomised (every training episode from its own
+camera of the sampling box). Both are scored zero shot at their own camera, at 4 unseen cameras of the box (its
+test stream) and at 1 camera just outside it; there the fixed one's external encoder adapts from N = 5 new episodes:
+fine-tuning (100 Adam steps), and MAML's own inner loop (1 step, learned rates) from a start meta-learned over the
+box. Beside every closed loop: the same episodes with another episode's external images (the view control).
+`--cameras canonical` gives the paper's protocol at held-out canonical camera 2 instead.
 
-Measured on narrow_hand (AMD EPYC, 2 cores; seed 0; benchmarks/results/reproduce_quick): 352 s with warm uv and
-XLA caches. The baseline scores 0.82 [0.69, 0.90] closed loop on 50 held-out configurations and 0.00 with the
-external images shuffled; the same recipe reading the hand camera alone 0.02, the external camera alone 0.32. Zero
-shot at camera 2: 0.12; fine-tuning from 5 episodes there 0.46, MAML 0.32; every policy 0.00 under the control.
-On wide_hand (`--task wide_hand`, the scene before tasks; 9 min 40 s from a fresh clone) the same recipe scored
-0.84, and 0.02 zero shot at camera 2, fine-tuning from 10 episodes 0.52 back; at camera 1 (the other azimuth
-extreme) the same fine-tuning recovered only 0.06 -> 0.26, which is why camera 2 is the one held out.
+Measured (AMD EPYC, 2 cores; seed 0; benchmarks/results/reproduce_quick): 910 s of study (15 min 19 s wall) with warm
+uv and XLA caches; the baselines 262 s each (58%: 6,288 Adam steps at 32-41 ms), the zero-shot stage 157 s (12
+tasks), the meta run 74 s, the 10 cells 153 s. That is 1.5x the 10 min target (issue 32): it is bounded by the train
+step (issue 34). Numbers: the fixed baseline 0.82 [0.69, 0.90] on its 50 held-out configurations (0.90 in the
+zero-shot stage's 30); at the unseen cameras zero shot 0.24, the randomised baseline 0.32 (0.37 at its own
+camera), fine-tuning 0.53, MAML 0.25; every policy 0.00-0.02 under the view control. The same order as the headline
+(fine-tuning first, randomisation above the fixed baseline's zero shot but far below fine-tuning), with MAML's one
+inner step level with zero shot where the headline's 3 steps gained 0.33.
+
+Earlier, the canonical miniature (camera 2 held out, first-order MAML with Adam steps from its start, 352 s): zero
+shot 0.12, fine-tuning from 5 episodes 0.46, MAML 0.32. First-order MAML over the box: 0.06 at the unseen cameras,
+below zero shot (held-out loss 0.0164 after its step against 0.0087 with none), which is why the study's meta run is
+second order (0.0079).
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 from mjx_visuomotor.app.meta_train import MetaTrainConfig
 from mjx_visuomotor.app.study.reproduce import StudyConfig
@@ -67,19 +76,39 @@ def meta_train() -> MetaTrainConfig:
     )
 
 
+def unseen_meta_train() -> MetaTrainConfig:
+    """The study's meta run over the camera box: K = 1 as above, but second order with a learned per-layer rate."""
+    m = meta_train()
+    return dataclasses.replace(
+        m,
+        meta=dataclasses.replace(
+            m.meta,
+            first_order=False,  # second order: held-out loss 0.0079 after the step, first order 0.0164 (no step 0.0087)
+            learn_inner_lr=True,  # per-layer inner rates, meta-learned with the initialisation (the headline's)
+            rates_lr=0.05,  # their own outer Adam rate, as the headline's
+        ),
+        protocol="distribution",  # fresh cameras of the box every meta-step, tested on another seed's cameras
+    )
+
+
 def study() -> StudyConfig:
     return StudyConfig(
-        train=baseline(),  # the baseline above (and the scratch arm's recipe)
-        meta=meta_train(),  # camera 2 left out (the study sets it per held-out camera)
-        heldout_cameras=(2,),  # one held-out camera: 10 degrees of azimuth against the baseline's 50
-        episodes=(5, 10),  # N = 5 and 10 new episodes
-        seeds=1,  # one seed per cell: time goes to 50 closed-loop episodes a cell instead
-        arms=("finetune", "maml"),  # scratch from <= 10 episodes scores 0 (the cpu study) and costs a training run
+        train=baseline(),  # both baselines' recipe: the fixed-camera one, and its camera-randomised twin
+        meta=unseen_meta_train(),  # over the box, second order with learned rates (first order made MAML worse)
+        cameras="sampled",  # adapt at cameras of the box's test stream, never a training camera (the headline's)
+        test_cameras=4,  # 4 unseen cameras of the box
+        outside_cameras=1,  # and 1 from the shell just outside it
+        randomized=True,  # the camera-randomised baseline, scored zero shot at every camera
+        arms=("finetune", "maml"),  # its adaptation arms (randomized_*) would cost a second meta run and 10 cells
+        episodes=(5,),  # N = 5 new episodes, shared by both arms of a camera
+        seeds=1,  # one seed: time goes to 5 cameras instead
+        maml_rule="inner",  # MAML adapts with its own inner loop, as meta-trained (the headline's rule)
         adapt=adapt.AdaptConfig(
-            steps=100,  # 100 clipped-Adam steps per adaptation
-            eval_episodes=50,  # 50 closed-loop episodes per cell (Wilson interval about +-0.13)
+            steps=100,  # 100 clipped-Adam steps of fine-tuning
+            eval_episodes=30,  # 30 closed-loop episodes a cell: 120 an arm over the 4 unseen cameras
         ),
-        zero_shot_episodes=50,  # 50 closed-loop episodes per camera of the zero-shot stage
-        zero_shot_canonical=(1,),  # zero shot at cameras 0, 1 (the other azimuth extreme) and 2 only: 35 s saved
-        controls=("external_0:shuffled",),  # beside every cell: the same episodes, another episode's external images
+        zero_shot_episodes=30,  # 30 closed-loop episodes a camera in the zero-shot stage
+        zero_shot_canonical=(),  # zero shot at the baseline camera and the adapted ones only
+        controls=("external_0:shuffled",),  # beside every closed loop: another episode's external images
+        heldout_cameras=(2,),  # `--cameras canonical`: the paper's protocol at canonical camera 2 instead
     )
