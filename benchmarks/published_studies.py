@@ -196,7 +196,7 @@ def quick_section(results: pathlib.Path) -> list[str] | None:
           "report.md).", "", *t, ""]
     if (d / "figure2.png").is_file():
         L += [f"![The quick study: success against N per arm]({LINK}/reproduce_quick/figure2.png)", ""]
-    return L
+    return L + time_went(d)
 
 
 def _sum_cell(st: CpuStudy, cam, arm, n, metric) -> str:
@@ -442,11 +442,16 @@ def unseen_section(results: pathlib.Path, link: str = LINK) -> list[str] | None:
     L = [f"## {STUDY_TITLE}", "", *head, ""]
     if (d / "steps.png").is_file():
         L += [f"![Success against adaptation steps at the unseen cameras]({link}/{PUBLISHED}/steps.png)", ""]
+    return L + time_went(d)
+
+
+def time_went(d: pathlib.Path) -> list[str]:
+    """A published study's "Where the time went" (its report.md section, verbatim, one heading level down: a
+    subsection of the docs section), or nothing when the report has none."""
     text = (d / "report.md").read_text() if (d / "report.md").is_file() else ""
-    if "## Where the time went" in text:
-        body = text[text.index("## Where the time went"):].split("\n## ")[0].rstrip("\n")
-        L += ["#" + body, ""]  # one level down: a subsection of this section
-    return L
+    if "## Where the time went" not in text:
+        return []
+    return ["#" + text[text.index("## Where the time went"):].split("\n## ")[0].rstrip("\n"), ""]
 
 
 def study_headline(results_dir=RESULTS, name: str = PUBLISHED, link: str = SHOWN) -> list[str] | None:
