@@ -395,7 +395,6 @@ def _cpu_earlier(st: CpuStudy) -> list[str]:
 PUBLISHED = "reproduce_unseen"  # `mjxv reproduce --preset unseen`'s run folder, copied by --publish
 
 
-
 PUBLISH_FILES = ("config.json", "provenance.json", "results.csv", "results.json", "summary.csv", "steps.csv",
                  "report.md", "figure2.png", "steps.png")
 
