@@ -30,6 +30,13 @@ METRIC_NAMES = {"closed_loop_success": "closed loop", "action_accuracy": "action
                 "on_policy_accuracy": "on-policy accuracy"}
 
 
+def control_gloss(controls, what: str = "") -> str:
+    """The caption's sentence per view control (its row prefix, "external_0_shuffled"): what replaced the images."""
+    return "".join(f" {observation.control_label(c).capitalize()}: {what}" + (
+        f"another episode's {c.split('_')[0]} images." if c.endswith("shuffled") else
+        f"{c.split('_')[0]} images black.") for c in controls)
+
+
 # --- the cpu study (reproduce_cpu/) -------------------------------------------------------------------------
 class CpuStudy:
     """The cpu study's files, read once."""
@@ -141,9 +148,7 @@ def quick_table(results_dir=RESULTS) -> list[str] | None:
     return [f"Closed-loop success, 95% Wilson interval over {n} held-out object configurations per row (seed "
             f"{', '.join(str(s) for s in sorted({r['seed'] for r in rows}))}). Source: "
             f"`{SHOWN}/reproduce_quick/results.csv`, from `{QUICK_CMD}` on {machine_short(config.get('machine'))}."
-            + "".join(f" {observation.control_label(c).capitalize()}: the same episodes, "
-                      + (f"another episode's {c.split('_')[0]} images." if c.endswith("shuffled") else
-                         f"{c.split('_')[0]} images black.") for c in controls),
+            + control_gloss(controls, "the same episodes, "),
             "", table(["system", "new episodes N", "closed loop", *[observation.control_label(c) for c in controls],
                        "of the zero-shot drop recovered"], out)]
 
@@ -176,8 +181,7 @@ def _quick_unseen(rows: list[dict], config: dict) -> list[str] | None:
     head = ["system", "new episodes N", "baseline camera", f"{len(cams['unseen'])} unseen cameras",
             *([f"{len(cams['outside'])} outside the box"] if cams["outside"] else []),
             *[f"{observation.control_label(c)} (unseen, mean)" for c in controls]]
-    gloss = "".join(f" {observation.control_label(c).capitalize()}: the same episodes, another episode's "
-                    f"{c.split('_')[0]} images." for c in controls if c.endswith("shuffled"))
+    gloss = control_gloss(controls, "the same episodes, ")
     return [f"Closed-loop success, {n_eval} episodes a cell (seed {', '.join(map(str, seeds))}), mean [min, max] over "
             f"cameras. Source: `{SHOWN}/{QUICK}/results.csv`, from `{QUICK_CMD}` on "
             f"{machine_short(config.get('machine'))}.{gloss}", "", table(head, out)]
@@ -469,9 +473,7 @@ def study_headline(results_dir=RESULTS, name: str = PUBLISHED, link: str = SHOWN
     controls = [c.replace(":", "_") for c in cfg.get("controls") or ()]  # "external_0:shuffled" -> its row prefix
     commit = (prov.get("commit") or "unknown")[:10] + (" (dirty)" if prov.get("dirty") else "")
     calls, hours = len(prov.get("calls") or []), (prov.get("seconds_all_calls") or 0) / 3600
-    gloss = "".join(f" {observation.control_label(c).capitalize()}: " + (
-        f"another episode's {c.split('_')[0]} images." if c.endswith("shuffled") else
-        f"{c.split('_')[0]} images black.") for c in controls)
+    gloss = control_gloss(controls)
     return [f"Closed-loop success at {len(cams)} unseen cameras x {len(seeds)} seeds, "
             f"{(cfg.get('adapt') or {}).get('eval_episodes')} episodes a cell: mean [min, max] over cells; the "
             f"baseline camera scores {fx(level)}.{gloss} From `{UNSEEN_CMD}` at {commit}, {hours:.1f} h in {calls} "
