@@ -42,6 +42,7 @@ import rollout_cell  # noqa: E402
 import rollout_throughput  # noqa: E402
 import sim_throughput  # noqa: E402
 import train_throughput  # noqa: E402
+import trunk_forms  # noqa: E402
 import view_controls  # noqa: E402
 import xla_flag_ab  # noqa: E402
 from tables import LINK, RESULTS, ROOT, SHOWN, fn, opening, read_result, slug, source, table, wrap  # noqa: E402
@@ -199,9 +200,9 @@ PAGES = {  # docs/results/<page>.md: (its title, what it holds, its sections: re
     "unseen-cameras": ("Adaptation at unseen cameras, and the MAML ablations", "README's headline table, every "
                        "arm per file, the ablations", (unseen_cameras,)),
     "throughput": ("Throughput and cost", "meta-gradient cost, meta-training across processes, training against "
-                   "PyTorch, XLA flags, simulation, rendering, collection, rollouts, loading",
+                   "PyTorch, the stem's two forms, XLA flags, simulation, rendering, collection, rollouts, loading",
                    (meta_grad_cost.doc_section, meta_processes.doc_section, train_throughput.doc_section,
-                    xla_flag_ab.doc_section, rollout_cell.doc_section, throughput)),
+                    trunk_forms.doc_section, xla_flag_ab.doc_section, rollout_cell.doc_section, throughput)),
     "expert-and-parity": ("The expert and PyBullet parity", "the scripted expert's robustness, the PyBullet "
                           "reference", (expert_robustness.doc_section, pybullet)),
     "views": ("What each policy looks at, and the tasks", "view controls, single-camera policies, what the hand "
