@@ -26,8 +26,8 @@ CPU trap: inputs whose last stage ends on a 2x2 map (64x64) hit a naive-loop XLA
 
 The stem's convolution and max-pool are computed in equal forms that XLA's CPU kernels run faster (`StemConv`,
 `max_pool_3x3_s2`; same parameters, same values): against torchvision's form in one process, the policy's act
-at the evaluation cell's batch ran 1.12x (`cpu` preset) and 1.38x (`quick`) faster, a BC step 1.05x and 1.07x
-(benchmarks/trunk_forms.py, AMD EPYC, 2 cores).
+at the evaluation cell's batch ran 1.09-1.12x (`cpu` preset) and 1.33-1.38x (`quick`) faster, a BC step only
+1.03-1.07x: the stage convolutions bound it (benchmarks/trunk_forms.py, 2 runs, AMD EPYC, 2 cores).
 """
 
 from __future__ import annotations
