@@ -454,7 +454,8 @@ def time_went(d: pathlib.Path) -> list[str]:
     text = (d / "report.md").read_text() if (d / "report.md").is_file() else ""
     if "## Where the time went" not in text:
         return []
-    return ["#" + text[text.index("## Where the time went"):].split("\n## ")[0].rstrip("\n"), ""]
+    lines = text[text.index("## Where the time went"):].split("\n## ")[0].rstrip("\n").split("\n")
+    return ["#" + lines[0], *lines[1:], ""]  # one line an element: the contents list reads headings per element
 
 
 def study_headline(results_dir=RESULTS, name: str = PUBLISHED, link: str = SHOWN) -> list[str] | None:

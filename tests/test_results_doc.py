@@ -212,3 +212,12 @@ def test_a_file_with_its_own_section_is_not_repeated_under_other_files():
     for name in [*adaptation_sampled.FILES, maml_ablations.NAME]:
         if (rd.RESULTS / f"{name}.json").is_file():
             assert f"### {name}\n" not in other, name
+
+
+def test_a_studys_time_split_is_a_subsection_of_one_line_elements_so_the_contents_list_shows_only_its_heading():
+    lines = studies.time_went(ROOT / "benchmarks" / "results" / "reproduce_quick")
+    assert lines[0] == "### Where the time went" and any(line.startswith("| total |") for line in lines)
+    assert all("\n" not in line for line in lines)  # one string with newlines became a 1,000-character heading
+    page = (ROOT / "docs" / "results" / "quick-study.md").read_text()
+    contents = page.split("## Contents", 1)[1].split("\n## ", 1)[0]
+    assert "  - [Where the time went](#where-the-time-went)" in contents and "| total |" not in contents
