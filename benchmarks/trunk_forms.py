@@ -1,12 +1,14 @@
-"""The trunk's stem in two equal forms, side by side in one process: what `nets.StemConv` (space-to-depth) and
-`nets.max_pool_3x3_s2` (strided views) save against torchvision's form (`nn.Conv` 7x7/2 and `nn.max_pool`).
+"""The trunk's stem in two equal forms, side by side in one process: torchvision's (`nets.stem_conv`, a 7x7/2
+`nn.Conv`; `nets.stem_pool`, `nn.max_pool`), the package's, against a candidate that XLA's CPU kernels run faster
+(`SpaceToDepthStem`: a 4x4/1 convolution of the 2x2 space-to-depth input; `strided_max_pool`: the max of 9 strided
+views). The candidate is not adopted (nets' docstring says why); this measures what it would save.
 
     uv run python benchmarks/trunk_forms.py [--presets quick cpu] [--repeats 12] [--cell-repeats 3] [--quick]
 
 Per preset (its policy, image size and batch): one BC training step (`step.make_train_step`, augmentation and
 Adam included) and one act at the closed-loop cell's batch (50 episodes, both cameras), each compiled ahead of
 time in both forms from the same parameters (persistent compilation cache off), then timed in alternating
-blocks of 3 calls; medians. The forms compute the same function (tests/test_nets.py checks values and
+blocks of 3 calls; medians. The forms compute the same function (tests/test_trunk_forms.py checks values and
 gradients); the first step's loss is recorded for both. With `--cell-repeats` > 0, the `cpu` preset's whole
 50-episode closed-loop cell (`rollout.rollout`, as `benchmarks/rollout_cell.py` runs it: 80 control steps,
 rendering what the policy reads) is timed in both forms too, alternating, on one renderer.
@@ -25,6 +27,7 @@ from pathlib import Path
 
 import flax.linen as nn
 import jax
+import jax.numpy as jnp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine, print_table, write_json  # noqa: E402
@@ -33,30 +36,61 @@ from tables import fn, opening, section, table  # noqa: E402
 from mjx_visuomotor import cameras, presets, rollout  # noqa: E402
 from mjx_visuomotor.learn import nets, policy as policym, step as stepm  # noqa: E402
 
-FORMS = ("torchvision", "package")
+FORMS = ("torchvision", "space_to_depth")
 CELL_EPISODES = 50
 
 
-def _torchvision_stem(features: int, name: str) -> nn.Module:
-    """The stem convolution as torchvision writes it: the same parameter (name, shape) as `nets.StemConv`."""
-    return nn.Conv(features, (7, 7), strides=(2, 2), padding=((3, 3), (3, 3)), use_bias=False, name=name)
+class SpaceToDepthStem(nn.Module):
+    """torchvision's stem convolution (7x7, stride 2, pad 3, no bias; the kernel exactly `nn.Conv`'s: name, shape,
+    init) as a 4x4 stride-1 convolution of the 2x2 space-to-depth input with the kernel zero-padded to 8x8: the
+    same sums in another order. XLA's CPU kernel is slow on a 3-channel stride-2 convolution."""
+
+    features: int
+
+    @nn.compact
+    def __call__(self, x):
+        b, h, w, c = x.shape
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (7, 7, c, self.features))
+        ho, wo = (h - 1) // 2 + 1, (w - 1) // 2 + 1  # the output map: (h + 2*3 - 7) // 2 + 1
+        # pad 3 at the top/left; at the bottom/right up to the 2*ho + 6 rows (2*wo + 6 columns) the last 8x8
+        # window reaches (its 8th row/column meets the zero padding of the kernel)
+        x = jnp.pad(x, ((0, 0), (3, 2 * ho + 3 - h), (3, 2 * wo + 3 - w), (0, 0)))
+        x = x.reshape(b, ho + 3, 2, wo + 3, 2, c).transpose(0, 1, 3, 2, 4, 5).reshape(b, ho + 3, wo + 3, 4 * c)
+        k = jnp.pad(kernel, ((0, 1), (0, 1), (0, 0), (0, 0)))
+        k = k.reshape(4, 2, 4, 2, c, self.features).transpose(0, 2, 1, 3, 4, 5).reshape(4, 4, 4 * c, self.features)
+        return jax.lax.conv_general_dilated(x, k.astype(x.dtype), (1, 1), "VALID",
+                                            dimension_numbers=("NHWC", "HWIO", "NHWC"))
+
+
+def strided_max_pool(x: jax.Array) -> jax.Array:
+    """torchvision's stem max-pool (3x3, stride 2, pad 1) as the maximum of 9 strided views of the padded map:
+    `nn.max_pool`'s values exactly, and its gradient wherever a window's maximum is unique (after the ReLU, ties
+    are zeros, whose gradient the ReLU stops anyway). Its backward is elementwise selects, where XLA's CPU
+    select-and-scatter builds four index maps of the input's size."""
+    _, h, w, _ = x.shape
+    ho, wo = (h - 1) // 2 + 1, (w - 1) // 2 + 1
+    xp = jnp.pad(x, ((0, 0), (1, 2 * ho - h), (1, 2 * wo - w), (0, 0)), constant_values=-jnp.inf)
+    views = [xp[:, i:i + 2 * ho - 1:2, j:j + 2 * wo - 1:2] for i in range(3) for j in range(3)]
+    return functools.reduce(jnp.maximum, views)
 
 
 @contextlib.contextmanager
 def trunk_form(form: str):
-    """Trace the trunk in `form` inside this block: "package" as landed, "torchvision" with the stem's reference
-    ops swapped in (read by `nets.ResNet` when a function is traced, so compile inside the block)."""
-    if form == "package":
+    """Trace the trunk in `form` inside this block: "torchvision" as the package has it, "space_to_depth" with the
+    candidate stem swapped in (`nets.ResNet` reads `nets.stem_conv` / `nets.stem_pool` when a function is traced,
+    so compile inside the block)."""
+    if form not in FORMS:
+        raise ValueError(f"form={form!r} must be one of {FORMS}")
+    if form == "torchvision":
         yield
         return
-    saved = nets.StemConv, nets.max_pool_3x3_s2
-    nets.StemConv = _torchvision_stem
-    nets.max_pool_3x3_s2 = functools.partial(nn.max_pool, window_shape=(3, 3), strides=(2, 2),
-                                             padding=((1, 1), (1, 1)))
+    saved = nets.stem_conv, nets.stem_pool
+    nets.stem_conv = lambda features, name: SpaceToDepthStem(features, name=name)
+    nets.stem_pool = strided_max_pool
     try:
         yield
     finally:
-        nets.StemConv, nets.max_pool_3x3_s2 = saved
+        nets.stem_conv, nets.stem_pool = saved
 
 
 def _make_batch(size: int, batch: int, seed: int = 0) -> dict:
@@ -204,13 +238,15 @@ COMMAND = "uv run python benchmarks/trunk_forms.py"  # docs' Regenerate line
 @section("trunk_forms.json")
 def doc_section(d: dict, results: Path) -> list[str]:
     """This script's section of docs/results, from its file d (results_doc.PAGES places it)."""
-    L = opening("## The stem in two equal forms: torchvision's and the package's", ["trunk_forms.json"], COMMAND,
-                d.get("machine"))
+    L = opening("## The stem in two equal forms: torchvision's (the package's) and a candidate", ["trunk_forms.json"],
+                COMMAND, d.get("machine"))
     L += ["", "The same function in two forms, compiled from the same parameters in one process and timed in "
-          "alternating blocks (medians): torchvision's stem (`nn.Conv` 7x7/2, `nn.max_pool` 3x3/2) and the "
-          "package's (`nets.StemConv`: a 4x4/1 convolution of the 2x2 space-to-depth input; `nets.max_pool_3x3_s2`: "
-          "the maximum of 9 strided views). A train step is one BC step at the preset's batch (both encoders, "
-          "augmentation, Adam); act is the policy at the closed-loop cell's batch of 50.", ""]
+          "alternating blocks (medians): torchvision's stem (`nn.Conv` 7x7/2, `nn.max_pool` 3x3/2), which the package "
+          "uses, and a candidate (space_to_depth: a 4x4/1 convolution of the 2x2 space-to-depth input; the maximum "
+          "of 9 strided views). A train step is one BC step at the preset's batch (both encoders, augmentation, "
+          "Adam); act is the policy at the closed-loop cell's batch of 50. Not adopted: another rounding order "
+          "retrains every published run to other numbers (the quick study's fixed baseline: 0.82 -> 0.76 on its 50 "
+          "held-out configurations, seed 0).", ""]
     rows = [[r.get("preset"), r.get("form"), r.get("batch"), fn(r.get("train_step_ms")), fn(r.get("train_speedup")),
              fn(r.get("act_ms")), fn(r.get("act_speedup")), fn(r.get("compile_train_s"))] for r in d.get("rows", [])]
     L += [table(["preset", "form", "batch", "train step ms", "speed-up", "act ms (50)", "speed-up", "compile s"],

@@ -220,37 +220,3 @@ def test_fast_init_matches_linens_structure_and_default_distributions():
 
     with pytest.raises(ValueError, match=r"no rule for parameter \['params'\]\['gain'\]"):
         nets.fast_init(Odd(), KEY, x)
-
-
-def _reference_stem(features):
-    """The stem as torchvision writes it: the form `nets.StemConv` must equal."""
-    return nn.Conv(features, (7, 7), strides=(2, 2), padding=((3, 3), (3, 3)), use_bias=False)
-
-
-@pytest.mark.parametrize("hw", [(84, 84), (64, 64), (33, 33), (37, 50)])
-def test_stem_conv_is_the_7x7_stride_2_convolution_with_the_same_kernel_and_gradients(hw):
-    x = jax.random.normal(jax.random.PRNGKey(1), (2, *hw, 3))
-    stem, ref = nets.StemConv(8), _reference_stem(8)
-    v = stem.init(KEY, x)
-    jax.tree.map(np.testing.assert_array_equal, v, ref.init(KEY, x))  # same name, shape, init: same checkpoints
-    y, y_ref = stem.apply(v, x), ref.apply(v, x)
-    assert y.shape == y_ref.shape == (2, (hw[0] - 1) // 2 + 1, (hw[1] - 1) // 2 + 1, 8)
-    np.testing.assert_allclose(y, y_ref, rtol=0, atol=1e-5)
-    g = jax.random.normal(jax.random.PRNGKey(2), y.shape)
-    grads = jax.vjp(stem.apply, v, x)[1](g)
-    grads_ref = jax.vjp(ref.apply, v, x)[1](g)
-    for a, b in zip(jax.tree.leaves(grads), jax.tree.leaves(grads_ref)):
-        np.testing.assert_allclose(a, b, rtol=0, atol=1e-4 * float(np.abs(b).max()))
-
-
-@pytest.mark.parametrize("hw", [(42, 42), (32, 32), (17, 17), (19, 26)])
-def test_max_pool_is_flax_max_pool_in_values_and_gradients(hw):
-    shape = (2, *hw, 4)  # distinct values, so every window's maximum is unique
-    x = (jax.random.permutation(KEY, np.prod(shape)) / np.prod(shape) - 0.5).reshape(shape)
-    ref = functools.partial(nn.max_pool, window_shape=(3, 3), strides=(2, 2), padding=((1, 1), (1, 1)))
-    np.testing.assert_array_equal(nets.max_pool_3x3_s2(x), ref(x))
-    g = jax.random.normal(KEY, ref(x).shape)
-    np.testing.assert_array_equal(jax.vjp(nets.max_pool_3x3_s2, x)[1](g)[0], jax.vjp(ref, x)[1](g)[0])
-    # after the ReLU, as in the trunk: ties among zeros split the gradient differently, the ReLU stops it anyway
-    relu_pool = lambda f: jax.grad(lambda x: jnp.vdot(f(jax.nn.relu(x)), g))  # noqa: E731
-    np.testing.assert_array_equal(relu_pool(nets.max_pool_3x3_s2)(x), relu_pool(ref)(x))

@@ -24,10 +24,11 @@ with train=False: the statistics learned in BC stay fixed while the weights adap
 CPU trap: inputs whose last stage ends on a 2x2 map (64x64) hit a naive-loop XLA convolution; 84x84 ends on
 3x3 (`feature_map_size`). Time at 84 px or >= 80.
 
-The stem's convolution and max-pool are computed in equal forms that XLA's CPU kernels run faster (`StemConv`,
-`max_pool_3x3_s2`; same parameters, same values): against torchvision's form in one process, the policy's act
-at the evaluation cell's batch ran 1.09-1.12x (`cpu` preset) and 1.33-1.38x (`quick`) faster, a BC step only
-1.03-1.07x: the stage convolutions bound it (benchmarks/trunk_forms.py, 2 runs, AMD EPYC, 2 cores).
+The stem is torchvision's form, `stem_conv` and `stem_pool`. benchmarks/trunk_forms.py measured equal forms that XLA's
+CPU kernels run faster (a space-to-depth 4x4/1 convolution; the max of 9 strided views): act at the evaluation cell's
+batch 1.09-1.38x, a BC step 1.03-1.07x. They are not adopted: another float rounding order retrains every published
+run to other numbers (the quick study's fixed baseline went from 0.82 to 0.76 on its 50 held-out configurations, seed
+0), and the presets' recipes are not yet robust to that.
 """
 
 from __future__ import annotations
@@ -168,40 +169,15 @@ def make_norm(kind: str, groups: int, momentum: float, train: bool) -> Norm:
     return lambda channels, name: nn.GroupNorm(num_groups=min(groups, channels), epsilon=NORM_EPS, name=name)
 
 
-class StemConv(nn.Module):
-    """torchvision's stem convolution (7x7, stride 2, pad 3, no bias), its kernel exactly `nn.Conv`'s (name, shape,
-    init: checkpoints are unchanged), computed as a 4x4 stride-1 convolution of the 2x2 space-to-depth input with
-    the kernel zero-padded to 8x8: the same sums in another order (float32 rounding apart). Why: XLA's CPU kernel
-    is slow on a 3-channel stride-2 convolution, faster on 12 channels at stride 1 (the module docstring's
-    numbers)."""
-
-    features: int
-
-    @nn.compact
-    def __call__(self, x):
-        b, h, w, c = x.shape
-        kernel = self.param("kernel", nn.initializers.lecun_normal(), (7, 7, c, self.features))
-        ho, wo = (h - 1) // 2 + 1, (w - 1) // 2 + 1  # the output map: (h + 2*3 - 7) // 2 + 1
-        # pad 3 at the top/left; at the bottom/right up to the 2*ho + 6 rows (2*wo + 6 columns) the last 8x8
-        # window reaches (its 8th row/column meets the zero padding of the kernel)
-        x = jnp.pad(x, ((0, 0), (3, 2 * ho + 3 - h), (3, 2 * wo + 3 - w), (0, 0)))
-        x = x.reshape(b, ho + 3, 2, wo + 3, 2, c).transpose(0, 1, 3, 2, 4, 5).reshape(b, ho + 3, wo + 3, 4 * c)
-        k = jnp.pad(kernel, ((0, 1), (0, 1), (0, 0), (0, 0)))
-        k = k.reshape(4, 2, 4, 2, c, self.features).transpose(0, 2, 1, 3, 4, 5).reshape(4, 4, 4 * c, self.features)
-        return jax.lax.conv_general_dilated(x, k.astype(x.dtype), (1, 1), "VALID",
-                                            dimension_numbers=("NHWC", "HWIO", "NHWC"))
+def stem_conv(features: int, name: str) -> nn.Module:
+    """torchvision's stem convolution: 7x7, stride 2, pad 3, no bias (benchmarks/trunk_forms.py swaps in another
+    form of the same function to time it)."""
+    return nn.Conv(features, (7, 7), strides=(2, 2), padding=((3, 3), (3, 3)), use_bias=False, name=name)
 
 
-def max_pool_3x3_s2(x: jax.Array) -> jax.Array:
-    """torchvision's stem max-pool (3x3, stride 2, pad 1) as the maximum of 9 strided views of the padded map:
-    `nn.max_pool`'s values exactly, and its gradient wherever a window's maximum is unique (after the ReLU, ties
-    are zeros, whose gradient the ReLU stops anyway). Why: its backward is elementwise selects, where XLA's CPU
-    select-and-scatter for `nn.max_pool` builds four index maps of the input's size."""
-    _, h, w, _ = x.shape
-    ho, wo = (h - 1) // 2 + 1, (w - 1) // 2 + 1
-    xp = jnp.pad(x, ((0, 0), (1, 2 * ho - h), (1, 2 * wo - w), (0, 0)), constant_values=-jnp.inf)
-    views = [xp[:, i:i + 2 * ho - 1:2, j:j + 2 * wo - 1:2] for i in range(3) for j in range(3)]
-    return functools.reduce(jnp.maximum, views)
+def stem_pool(x: jax.Array) -> jax.Array:
+    """torchvision's stem max-pool: 3x3, stride 2, pad 1."""
+    return nn.max_pool(x, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)))
 
 
 _conv3x3 = functools.partial(nn.Conv, kernel_size=(3, 3), padding=((1, 1), (1, 1)), use_bias=False)
@@ -236,9 +212,9 @@ class ResNet(nn.Module):
 
     @nn.compact
     def __call__(self, x):
-        x = StemConv(self.width, name="stem_conv")(x)
+        x = stem_conv(self.width, name="stem_conv")(x)
         x = nn.relu(self.norm(self.width, name="stem_norm")(x))
-        x = max_pool_3x3_s2(x)
+        x = stem_pool(x)
         for i, n_blocks in enumerate(self.stage_sizes):
             for j in range(n_blocks):
                 x = BasicBlock(self.width * 2**i, 2 if i > 0 and j == 0 else 1, self.norm,
