@@ -2,7 +2,7 @@ import hashlib
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from mjx_visuomotor.sim import objects
@@ -71,6 +71,7 @@ ROWS = st.tuples(X, Y, YAW, X, Y)
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(row=ROWS)
+@example(row=(0.62, 0.0, 0.0, 0.5, 0.0))  # the spawn box's edge, which float32 positions read back just outside
 def test_an_accepted_object_config_resets_to_a_clear_reachable_start(c_env, row):
     import jax
 
@@ -87,7 +88,8 @@ def test_an_accepted_object_config_resets_to_a_clear_reachable_start(c_env, row)
     cube, target = np.asarray(s.cube_pos)[0], np.asarray(s.target_pos)[0]
     np.testing.assert_allclose(cube[:2], row[:2], atol=1e-6)
     np.testing.assert_allclose(target[:2], row[3:], atol=1e-6)
-    assert np.all(objects.SPAWN_LOW - 1e-9 <= cube[:2]) and np.all(cube[:2] <= objects.SPAWN_HIGH + 1e-9)
+    # the simulator's positions are float32: an accepted 0.62 (the box's edge) reads back as 0.6200000048
+    assert np.all(objects.SPAWN_LOW - 1e-6 <= cube[:2]) and np.all(cube[:2] <= objects.SPAWN_HIGH + 1e-6)
     # no point of the (yawed) cube's footprint lies on the target square
     u = np.linspace(-1, 1, 15) * sc.cube_half_size
     gx, gy = np.meshgrid(u, u)
