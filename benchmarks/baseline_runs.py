@@ -102,6 +102,11 @@ COMMAND = "uv run python benchmarks/baseline_runs.py RUN [RUN ...]"  # docs' Reg
 NARROW_HAND_COMMAND = ("uv run mjxv train-baseline --preset cpu --task narrow_hand --rounds 7 --seed 0 --out "
                        "runs/cpu-narrow_hand-r7 && uv run python benchmarks/baseline_runs.py runs/cpu-narrow_hand-r7 "
                        "--out benchmarks/results/baseline_runs_narrow_hand.json")
+QUICK_COMMAND = ("for s in 0 1 2; do uv run mjxv train-baseline --preset quick --seed $s --out runs/quick-s$s; done && "
+                 "uv run python benchmarks/baseline_runs.py runs/quick-s0 runs/quick-s1 runs/quick-s2 --out "
+                 "benchmarks/results/baseline_runs_quick.json")
+COMMANDS = {"baseline_runs": COMMAND, "baseline_runs_narrow_hand": NARROW_HAND_COMMAND,
+            "baseline_runs_quick": QUICK_COMMAND}
 
 
 def doc_section(results: pathlib.Path) -> list[str] | None:
@@ -117,11 +122,18 @@ def doc_section_narrow_hand(results: pathlib.Path) -> list[str] | None:
                      "issue 33 asks for >= 0.90 closed loop of the two-camera fixed baseline there.")
 
 
+def doc_section_quick(results: pathlib.Path) -> list[str] | None:
+    """The section of the quick recipe's seeds (baseline_runs_quick.json): the main job's baseline."""
+    return _doc_runs(results, "baseline_runs_quick", "The quick recipe (the main job's baseline) over seeds",
+                     "`mjxv train-baseline --preset quick` is the baseline that README's main job trains (seed 0), "
+                     "at three seeds: how far its closed loop moves with the seed alone.")
+
+
 def _doc_runs(results: pathlib.Path, name: str, title: str, intro: str | None = None) -> list[str] | None:
     d = read_result(results, f"{name}.json")
     if d is None:
         return None
-    cmd = COMMAND if name == "baseline_runs" else NARROW_HAND_COMMAND
+    cmd = COMMANDS[name]
     L = opening(f"## {title}", [f"{name}.json"], cmd, d.get("machine"))
     names = ", ".join(f"`{run_name(r['run'])}`" for r in d.get("runs", []))
     L += ["", (f"{intro} " if intro else "") + "The machine line is the process that summarised the runs; each run's "

@@ -189,7 +189,8 @@ def other(results: pathlib.Path, sourced: set[str]) -> list[str] | None:
 
 # --- the document ---------------------------------------------------------------------------------------------
 PAGES = {  # docs/results/<page>.md: (its title, what it holds, its sections: results folder -> lines or None)
-    "quick-study": ("The quick study (README's main job)", "the main job's numbers", (studies.quick_section,)),
+    "quick-study": ("The quick study (README's main job)", "the main job's numbers, its baseline over seeds",
+                    (studies.quick_section, baseline_runs.doc_section_quick)),
     "cpu-study": ("The cpu study (the paper's canonical protocol)", "Figure 2 at canonical cameras, per camera, "
                   "zero shot, episodes needed, wall time", (studies.cpu_section,)),
     "baselines": ("Baselines, and DAgger vs BC", "BC and DAgger per arm and seed; accuracy on their own training "
