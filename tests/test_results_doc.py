@@ -163,7 +163,8 @@ def test_generator_reads_the_files(tmp_path):
     assert new in head_new and old not in head_new
     block = studies.cpu_readme_block(res)
     assert new in block and old not in block
-    runs_new, runs_old = _section(doc, "### Per run"), _section(before, "### Per run")
+    page = "## Baseline runs: BC and DAgger per arm and seed"  # its "### Per run" (the quick page has one too)
+    runs_new, runs_old = (_section(d[d.index(page):], "### Per run") for d in (doc, before))
     assert "| cpu-cosine-s0 |" in runs_new and "| 0.12 |" in runs_new and "| 0.12 |" not in runs_old
 
     # --check: exit 1 on a stale doc or README block, 0 once written; it writes nothing itself

@@ -562,9 +562,9 @@ class RenderGridFlags:
 class TrainBaselineFlags:
     """Train the baseline policy: expert demos, BC, DAgger rounds, both metrics per round, into a run folder."""
 
-    preset: str | None = _preset("smoke (CI-sized, ~30 s), quick (a small ResNet, ~5 min on 2 cores, ~0.8 closed loop), "
-                                 "cpu and unseen (ResNet-18 topology at width 16, <= 35 min on 2 cores), "
-                                 "paper (width 64, 6 x 15 epochs, batch 250; for a GPU)")
+    preset: str | None = _preset("smoke (CI-sized, ~30 s), quick (a small ResNet, ~5 min on 2 cores, closed loop "
+                                 "0.60-0.86 over seeds 0-2), cpu and unseen (ResNet-18 topology at width 16, <= 35 "
+                                 "min on 2 cores), paper (width 64, 6 x 15 epochs, batch 250; for a GPU)")
     config: Path | None = _run_config()
     out: Path | None = flag(None, "run folder (default: runs/PRESET[-bc][-HEAD][-seedN])", rerun=False)
     resume: bool = flag(False, "continue the run in --out after its last finished round", rerun=False)
