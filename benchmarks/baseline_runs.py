@@ -60,7 +60,8 @@ def load(folder: pathlib.Path) -> dict:
     acc, source = on_policy(folder, cfg, last)
     return {"run": repo_relative(folder), "arm": _arm(cfg), "seed": cfg["seed"], "rounds": len(history),
             "episodes": last["episodes"], "action_accuracy": last["action_accuracy"],
-            "closed_loop_success": last.get("closed_loop_success"), "closed_loop_lifted": last.get("closed_loop_lifted"),
+            "closed_loop_success": last.get("closed_loop_success"),
+            "closed_loop_lifted": last.get("closed_loop_lifted"),
             "closed_loop_episodes": last.get("closed_loop_episodes"), "on_policy_accuracy": acc,
             "on_policy_source": source,
             "minutes": round(sum(h["collect_s"] + h["train_s"] + h["eval_s"] for h in history) / 60, 1),

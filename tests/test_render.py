@@ -425,3 +425,35 @@ def test_osmesa_fallback_renders_the_same_pixels(tmp_path, model, renderer):
     here = renderer.render(states, configs)  # same layout: max_batch 8, 4 cameras + hand per state
     for k in here:
         np.testing.assert_array_equal(osmesa[k], here[k], err_msg=f"{k}: OSMesa vs {render.gl_backend()}")
+
+
+def test_an_interrupted_close_still_unlinks_the_shared_memory_and_stops_the_workers(model, monkeypatch):
+    """A second Ctrl-C while the pool waits for its workers to exit raises inside close(): the blocks are unlinked
+    and the workers killed all the same (before, the blocks stayed in /dev/shm until the resource tracker
+    warned of them at shutdown)."""
+    import subprocess
+
+    r = render.Renderer(model, 32, 32, max_batch=2, max_cameras=1, workers=2)
+    r.render(_states(model, 2), CANONICAL[:1])
+    pool = r._pool  # noqa: SLF001 - what close() must clean up
+    names = [b.name for b in pool._blocks.values()]  # noqa: SLF001
+    procs = list(pool._procs)  # noqa: SLF001
+    assert len(names) == 3 and len(procs) == 2
+    real_wait = subprocess.Popen.wait
+
+    def interrupted_wait(self, timeout=None):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(subprocess.Popen, "wait", interrupted_wait)
+    with pytest.raises(KeyboardInterrupt):
+        r.close()
+    monkeypatch.setattr(subprocess.Popen, "wait", real_wait)
+    for p in procs:
+        assert p.wait(timeout=10) is not None  # killed, not left running
+    if os.path.isdir("/dev/shm"):
+        assert not [n for n in names if os.path.exists(f"/dev/shm/{n.lstrip('/')}")]
+    from multiprocessing import shared_memory
+
+    for n in names:
+        with pytest.raises(FileNotFoundError):
+            shared_memory.SharedMemory(name=n)

@@ -93,7 +93,8 @@ class WorkerPool:
         if depth:
             sizes["depth"] = max_batch * per_state * height * width * 4
         try:
-            self._blocks = {k: shared_memory.SharedMemory(create=True, size=v) for k, v in sizes.items()}
+            for k, v in sizes.items():  # one at a time, so close() unlinks every block made before an error
+                self._blocks[k] = shared_memory.SharedMemory(create=True, size=v)
             self.states = np.ndarray(self.shapes["states"], np.float64, self._blocks["states"].buf)
             self.cams = np.ndarray(self.shapes["cams"], np.float64, self._blocks["cams"].buf)
             names = {k: b.name for k, b in self._blocks.items()}
@@ -152,22 +153,31 @@ class WorkerPool:
         return rgb, dep
 
     def close(self):
-        for conn in self._conns:
-            with contextlib.suppress(OSError):
-                conn.send(None)
-        for proc in self._procs:
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-        for conn in self._conns:
-            conn.close()
-        self._procs, self._conns = [], []
-        for b in self._blocks.values():
-            with contextlib.suppress(Exception):
-                b.close()
-                b.unlink()
-        self._blocks = {}
+        """Ask the workers to exit and wait for them; whatever interrupts the wait (a second Ctrl-C), the workers
+        left are killed and the shared-memory blocks unlinked, so none outlives the pool."""
+        try:
+            for conn in self._conns:
+                with contextlib.suppress(OSError):
+                    conn.send(None)
+            for proc in self._procs:
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+        finally:
+            for proc in self._procs:
+                if proc.poll() is None:
+                    proc.kill()
+            for conn in self._conns:
+                conn.close()
+            self._procs, self._conns = [], []
+            self.states = self.cams = None  # views of the blocks: drop them before closing the blocks
+            for b in self._blocks.values():
+                with contextlib.suppress(Exception):
+                    b.close()
+                with contextlib.suppress(FileNotFoundError):
+                    b.unlink()
+            self._blocks = {}
 
 
