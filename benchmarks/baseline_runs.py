@@ -11,6 +11,8 @@ The on-policy action accuracy (the policy's actions against the expert's labels 
 episodes visit) is in metrics.json of runs trained since it was added. For older runs it is read from
 RUN/evaluate.json, the report of `mjxv evaluate --checkpoint RUN --out RUN/evaluate.json`, which is used only if
 it evaluated the run's last round at its training camera and reproduced the closed-loop figure the run measured.
+The view controls (closed loop with each camera's images shuffled across episodes: what the policy looks at) come
+from the same file when it was written with `--control external:shuffled --control hand:shuffled`.
 """
 
 from __future__ import annotations
@@ -34,13 +36,12 @@ def _arm(train: dict) -> str:
     return f"{algo}, width {enc['width']} {enc['head']}, {train['image_size']} px{lr}"
 
 
-def on_policy(folder: pathlib.Path, cfg: dict, last: dict) -> tuple[float | None, str | None]:
-    """(on-policy action accuracy, where it came from): metrics.json's last row, else a matching evaluate.json."""
-    if last.get("on_policy_accuracy") is not None:
-        return last["on_policy_accuracy"], "metrics.json"
+def evaluation(folder: pathlib.Path, cfg: dict, last: dict) -> dict | None:
+    """RUN/evaluate.json's result, used only if it evaluated the run's last round at its training camera and
+    reproduced the closed-loop figure the run measured (else exit naming the file); None without the file."""
     report = folder / "evaluate.json"
     if not report.is_file():
-        return None, None
+        return None
     res = json.loads(report.read_text())["result"]
     cl = res.get("closed_loop") or {}
     same = (res.get("round") == last["round"] and res.get("camera") == cfg["camera"]
@@ -50,20 +51,40 @@ def on_policy(folder: pathlib.Path, cfg: dict, last: dict) -> tuple[float | None
         raise SystemExit(f"{report}: not an evaluation of this run's last round at its camera that reproduces its "
                          f"closed-loop figure ({cl.get('success_rate')} vs {last.get('closed_loop_success')}); "
                          f"re-run `mjxv evaluate --checkpoint {folder} --out {report} --overwrite`")
-    return cl["on_policy"]["accuracy"], "evaluate.json"
+    return res
+
+
+def on_policy(last: dict, res: dict | None) -> tuple[float | None, str | None]:
+    """(on-policy action accuracy, where it came from): metrics.json's last row, else the run's evaluate.json."""
+    if last.get("on_policy_accuracy") is not None:
+        return last["on_policy_accuracy"], "metrics.json"
+    if res is None:
+        return None, None
+    return res["closed_loop"]["on_policy"]["accuracy"], "evaluate.json"
+
+
+CONTROLS = {"external_shuffled": "external_0_shuffled", "hand_shuffled": "hand_shuffled"}  # row field: control
+
+
+def view_controls(res: dict | None) -> dict:
+    """Closed-loop success with each camera's images shuffled across episodes (`mjxv evaluate --control`), on
+    the run's own evaluation episodes; None where evaluate.json ran no such control."""
+    controls = (res or {}).get("controls") or {}
+    return {k: (controls.get(name) or {}).get("success_rate") for k, name in CONTROLS.items()}
 
 
 def load(folder: pathlib.Path) -> dict:
     cfg = json.loads((folder / "config.json").read_text())["train"]
     history = json.loads((folder / "metrics.json").read_text())
     last = history[-1]
-    acc, source = on_policy(folder, cfg, last)
+    res = evaluation(folder, cfg, last)
+    acc, source = on_policy(last, res)
     return {"run": repo_relative(folder), "arm": _arm(cfg), "seed": cfg["seed"], "rounds": len(history),
             "episodes": last["episodes"], "action_accuracy": last["action_accuracy"],
             "closed_loop_success": last.get("closed_loop_success"),
             "closed_loop_lifted": last.get("closed_loop_lifted"),
             "closed_loop_episodes": last.get("closed_loop_episodes"), "on_policy_accuracy": acc,
-            "on_policy_source": source,
+            "on_policy_source": source, **view_controls(res),
             "minutes": round(sum(h["collect_s"] + h["train_s"] + h["eval_s"] for h in history) / 60, 1),
             "history": history}
 
@@ -76,15 +97,15 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     rows = [load(r) for r in args.runs]
     print_table(rows, ["run", "arm", "seed", "episodes", "action_accuracy", "closed_loop_success",
-                       "on_policy_accuracy", "closed_loop_lifted", "minutes"])
+                       *CONTROLS, "on_policy_accuracy", "closed_loop_lifted", "minutes"])
     arms = {}
     for r in rows:
         arms.setdefault(r["arm"], []).append(r)
     summary = []
     for arm, rs in arms.items():
         row = {"arm": arm, "seeds": [r["seed"] for r in rs]}
-        for k in ("action_accuracy", "closed_loop_success", "on_policy_accuracy"):
-            vals = [r[k] for r in rs if r[k] is not None]
+        for k in ("action_accuracy", "closed_loop_success", "on_policy_accuracy", *CONTROLS):
+            vals = [r[k] for r in rs if r.get(k) is not None]
             row[f"{k}_mean"] = statistics.mean(vals) if vals else None
             row[f"{k}_min"], row[f"{k}_max"] = (min(vals), max(vals)) if vals else (None, None)
             row[f"{k}_std"] = statistics.stdev(vals) if len(vals) > 1 else None
@@ -103,9 +124,10 @@ COMMAND = "uv run python benchmarks/baseline_runs.py RUN [RUN ...]"  # docs' Reg
 NARROW_HAND_COMMAND = ("uv run mjxv train-baseline --preset cpu --task narrow_hand --rounds 7 --seed 0 --out "
                        "runs/cpu-narrow_hand-r7 && uv run python benchmarks/baseline_runs.py runs/cpu-narrow_hand-r7 "
                        "--out benchmarks/results/baseline_runs_narrow_hand.json")
-QUICK_COMMAND = ("for s in 0 1 2; do uv run mjxv train-baseline --preset quick --seed $s --out runs/quick-s$s; done && "
-                 "uv run python benchmarks/baseline_runs.py runs/quick-s0 runs/quick-s1 runs/quick-s2 --out "
-                 "benchmarks/results/baseline_runs_quick.json")
+QUICK_COMMAND = ("for s in 0 1 2; do uv run mjxv train-baseline --preset quick --seed $s --out runs/quick-s$s && "
+                 "uv run mjxv evaluate --checkpoint runs/quick-s$s --episodes 50 --control external:shuffled --control "
+                 "hand:shuffled --out runs/quick-s$s/evaluate.json; done && uv run python benchmarks/baseline_runs.py "
+                 "runs/quick-s0 runs/quick-s1 runs/quick-s2 --out benchmarks/results/baseline_runs_quick.json")
 COMMANDS = {"baseline_runs": COMMAND, "baseline_runs_narrow_hand": NARROW_HAND_COMMAND,
             "baseline_runs_quick": QUICK_COMMAND}
 
@@ -127,7 +149,9 @@ def doc_section_quick(results: pathlib.Path) -> list[str] | None:
     """The section of the quick recipe's seeds (baseline_runs_quick.json): the main job's baseline."""
     return _doc_runs(results, "baseline_runs_quick", "The quick recipe (the main job's baseline) over seeds",
                      "`mjxv train-baseline --preset quick` is the baseline that README's main job trains (seed 0), "
-                     "at three seeds: how far its closed loop moves with the seed alone.")
+                     "at three seeds: how far its closed loop moves with the seed alone, beside the view controls "
+                     "(`mjxv evaluate --control`: each camera's images shuffled across episodes, the same 50 "
+                     "configurations).")
 
 
 def _doc_runs(results: pathlib.Path, name: str, title: str, intro: str | None = None) -> list[str] | None:
@@ -145,16 +169,20 @@ def _doc_runs(results: pathlib.Path, name: str, title: str, intro: str | None = 
                  a.get("closed_loop_success_max")),
              mmm(a.get("action_accuracy_mean"), a.get("action_accuracy_min"), a.get("action_accuracy_max"), 3),
              mmm(a.get("on_policy_accuracy_mean"), a.get("on_policy_accuracy_min"),
-                 a.get("on_policy_accuracy_max"), 3)] for a in d.get("arms", [])]
+                 a.get("on_policy_accuracy_max"), 3)]
+            + [mmm(a.get(f"{k}_mean"), a.get(f"{k}_min"), a.get(f"{k}_max")) for k in CONTROLS]
+            for a in d.get("arms", [])]
     L += [table(["arm", "seeds", "closed loop", "action accuracy (held-out expert states)",
-                 "on-policy accuracy"], rows), ""]
+                 "on-policy accuracy", "external shuffled", "hand shuffled"], rows), ""]
     L += ["### Per run", "", "Final round; minutes = collection + training + evaluation over all rounds.", ""]
     rows = [[run_name(r.get("run")), r.get("arm"), r.get("seed"), r.get("episodes"),
              fx(r.get("closed_loop_success")), fx(r.get("closed_loop_lifted")), r.get("closed_loop_episodes"),
+             fx(r.get("external_shuffled")), fx(r.get("hand_shuffled")),
              fx(r.get("action_accuracy"), 3), fx(r.get("on_policy_accuracy"), 3), r.get("on_policy_source", "-"),
              fn(r.get("minutes"))] for r in d.get("runs", [])]
     L += [table(["run", "arm", "seed", "episodes", "closed loop", "lifted", "closed-loop episodes",
-                 "action accuracy", "on-policy accuracy", "on-policy from", "minutes"], rows), ""]
+                 "external shuffled", "hand shuffled", "action accuracy", "on-policy accuracy", "on-policy from",
+                 "minutes"], rows), ""]
     runs = [r for r in d.get("runs", []) if r.get("history")]
     if runs:
         rounds = sorted({h["round"] for r in runs for h in r["history"]})

@@ -222,3 +222,30 @@ def test_a_studys_time_split_is_a_subsection_of_one_line_elements_so_the_content
     page = (ROOT / "docs" / "results" / "quick-study.md").read_text()
     contents = page.split("## Contents", 1)[1].split("\n## ", 1)[0]
     assert "  - [Where the time went](#where-the-time-went)" in contents and "| total |" not in contents
+
+
+def test_baseline_runs_reads_the_view_controls_from_a_matching_evaluation_and_refuses_another(tmp_path):
+    """A run's evaluate.json that reproduces its last closed loop gives the view-control columns; one of another
+    camera is refused by name, not silently mixed in; without the file the controls are None."""
+    import pytest
+
+    import baseline_runs
+
+    run = tmp_path / "runs" / "quick-s7"
+    run.mkdir(parents=True)
+    camera = {"azimuth": 50.0}
+    train = {"camera": camera, "seed": 7, "image_size": 64, "beta": {"schedule": "linear", "rampdown_rounds": 3},
+             "policy": {"encoder": {"width": 8, "head": "spatial_softmax"}}, "lr_schedule": "cosine"}
+    (run / "config.json").write_text(json.dumps({"train": train}))
+    last = {"round": 3, "episodes": 75, "action_accuracy": 0.8, "closed_loop_success": 0.62,
+            "closed_loop_episodes": 50, "on_policy_accuracy": 0.5, "collect_s": 1.0, "train_s": 2.0, "eval_s": 3.0}
+    (run / "metrics.json").write_text(json.dumps([last]))
+    assert baseline_runs.load(run)["external_shuffled"] is None
+    result = {"round": 3, "camera": camera, "closed_loop": {"episodes": 50, "success_rate": 0.62},
+              "controls": {"external_0_shuffled": {"success_rate": 0.04}, "hand_shuffled": {"success_rate": 0.1}}}
+    (run / "evaluate.json").write_text(json.dumps({"result": result}))
+    row = baseline_runs.load(run)
+    assert (row["external_shuffled"], row["hand_shuffled"], row["on_policy_source"]) == (0.04, 0.1, "metrics.json")
+    (run / "evaluate.json").write_text(json.dumps({"result": {**result, "camera": {"azimuth": 10.0}}}))
+    with pytest.raises(SystemExit, match="evaluate.json: not an evaluation of this run's last round"):
+        baseline_runs.load(run)
