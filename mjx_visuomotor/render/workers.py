@@ -166,9 +166,9 @@ class WorkerPool:
                     proc.kill()
                     proc.wait()
         finally:
-            for proc in self._procs:
-                if proc.poll() is None:
-                    proc.kill()
+            alive = [proc for proc in self._procs if proc.poll() is None]
+            for proc in alive:
+                proc.kill()
             for conn in self._conns:
                 conn.close()
             self._procs, self._conns = [], []
@@ -179,5 +179,8 @@ class WorkerPool:
                 with contextlib.suppress(FileNotFoundError):
                     b.unlink()
             self._blocks = {}
+            for proc in alive:  # reap the killed workers last: a further Ctrl-C here leaves only a zombie
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    proc.wait(timeout=5)
 
 
