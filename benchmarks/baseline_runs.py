@@ -33,7 +33,10 @@ def _arm(train: dict) -> str:
     algo = "BC" if beta["schedule"] == "constant" and beta.get("value") == 1.0 else "DAgger"
     enc = train["policy"]["encoder"]
     lr = ", cosine lr" if train.get("lr_schedule", "constant") == "cosine" else ""
-    return f"{algo}, width {enc['width']} {enc['head']}, {train['image_size']} px{lr}"
+    views = [role for _, role in train["policy"].get("cameras", [])]
+    only = f", {views[0]} camera only" if len(views) == 1 else ""
+    randomised = ", camera-randomised" if train.get("camera_distribution") else ""
+    return f"{algo}, width {enc['width']} {enc['head']}, {train['image_size']} px{lr}{only}{randomised}"
 
 
 def evaluation(folder: pathlib.Path, cfg: dict, last: dict) -> dict | None:
@@ -128,8 +131,16 @@ QUICK_COMMAND = ("for s in 0 1 2; do uv run mjxv train-baseline --preset quick -
                  "uv run mjxv evaluate --checkpoint runs/quick-s$s --episodes 50 --control external:shuffled --control "
                  "hand:shuffled --out runs/quick-s$s/evaluate.json; done && uv run python benchmarks/baseline_runs.py "
                  "runs/quick-s0 runs/quick-s1 runs/quick-s2 --out benchmarks/results/baseline_runs_quick.json")
+UNSEEN_RUNS = {"baseline": ("external", "hand"), "baseline-randomized": ("external", "hand"),
+               "baseline-hand": ("hand",), "baseline-external": ("external",)}  # the headline's: cameras each reads
+UNSEEN_COMMAND = " && ".join(
+    [f"uv run mjxv evaluate --checkpoint runs/reproduce-unseen/{r} --episodes 100 "
+     + " ".join(f"--control {c}:shuffled" for c in cams) + f" --out runs/reproduce-unseen/{r}/evaluate.json"
+     for r, cams in UNSEEN_RUNS.items()]
+    + ["uv run python benchmarks/baseline_runs.py " + " ".join(f"runs/reproduce-unseen/{r}" for r in UNSEEN_RUNS)
+       + " --out benchmarks/results/baseline_runs_unseen.json"])
 COMMANDS = {"baseline_runs": COMMAND, "baseline_runs_narrow_hand": NARROW_HAND_COMMAND,
-            "baseline_runs_quick": QUICK_COMMAND}
+            "baseline_runs_quick": QUICK_COMMAND, "baseline_runs_unseen": UNSEEN_COMMAND}
 
 
 def doc_section(results: pathlib.Path) -> list[str] | None:
@@ -152,6 +163,15 @@ def doc_section_quick(results: pathlib.Path) -> list[str] | None:
                      "at three seeds: how far its closed loop moves with the seed alone, beside the view controls "
                      "(`mjxv evaluate --control`: each camera's images shuffled across episodes, the same 50 "
                      "configurations).")
+
+
+def doc_section_unseen(results: pathlib.Path) -> list[str] | None:
+    """The section of the headline study's four baselines (baseline_runs_unseen.json), with both view controls."""
+    return _doc_runs(results, "baseline_runs_unseen", "The headline study's baselines, and what each one looks at",
+                     "The four baselines that `mjxv reproduce --preset unseen` trains (seed 0; README's headline "
+                     "run folder), each scored again by `mjxv evaluate` on its own 100 evaluation configurations "
+                     "with each camera it reads shuffled across episodes (- where it does not read that camera): the "
+                     "hand control that the study's cells do not run.")
 
 
 def _doc_runs(results: pathlib.Path, name: str, title: str, intro: str | None = None) -> list[str] | None:

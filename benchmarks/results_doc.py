@@ -206,8 +206,9 @@ PAGES = {  # docs/results/<page>.md: (its title, what it holds, its sections: re
                     trunk_forms.doc_section, xla_flag_ab.doc_section, rollout_cell.doc_section, throughput)),
     "expert-and-parity": ("The expert and PyBullet parity", "the scripted expert's robustness, the PyBullet "
                           "reference", (expert_robustness.doc_section, pybullet)),
-    "views": ("What each policy looks at, and the tasks", "view controls, single-camera policies, what the hand "
-              "camera sees per task", (view_controls.doc_section, hand_view.doc_section)),
+    "views": ("What each policy looks at, and the tasks", "view controls, single-camera policies, the headline's "
+              "baselines under both controls, what the hand camera sees per task",
+              (view_controls.doc_section, baseline_runs.doc_section_unseen, hand_view.doc_section)),
     "other": ("Other result files", "files no section above reads", (other,)),
 }
 PAGE_LINK = "../../benchmarks/results"  # the results folder relative to docs/results/

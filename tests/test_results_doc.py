@@ -249,3 +249,19 @@ def test_baseline_runs_reads_the_view_controls_from_a_matching_evaluation_and_re
     (run / "evaluate.json").write_text(json.dumps({"result": {**result, "camera": {"azimuth": 10.0}}}))
     with pytest.raises(SystemExit, match="evaluate.json: not an evaluation of this run's last round"):
         baseline_runs.load(run)
+
+
+def test_baseline_runs_keeps_camera_randomised_and_single_camera_runs_out_of_the_fixed_baselines_arm():
+    """The headline's four baselines share every recipe field but the cameras they see or read: grouped as one arm
+    they would be averaged as if they were seeds of one recipe."""
+    import baseline_runs
+
+    train = {"image_size": 84, "beta": {"schedule": "linear", "rampdown_rounds": 4}, "lr_schedule": "cosine",
+             "policy": {"encoder": {"width": 16, "head": "spatial_softmax"},
+                        "cameras": [["hand", "hand"], ["external_0", "external"]]}}
+    box = {"around": {"azimuth": 50.0}, "ranges": {"azimuth": 60.0}}
+    arms = [baseline_runs._arm(train), baseline_runs._arm({**train, "camera_distribution": box}),
+            baseline_runs._arm({**train, "policy": {**train["policy"], "cameras": [["hand", "hand"]]}}),
+            baseline_runs._arm({**train, "camera_distribution": None})]
+    assert arms[0] == arms[3] == "DAgger, width 16 spatial_softmax, 84 px, cosine lr"
+    assert arms[1] == arms[0] + ", camera-randomised" and arms[2] == arms[0] + ", hand camera only"
