@@ -125,8 +125,10 @@ def main(argv=None) -> int:
 # --- its section of docs/results (benchmarks/results_doc.py lists the sections) --------------------
 COMMAND = "uv run python benchmarks/baseline_runs.py RUN [RUN ...]"  # docs' Regenerate line
 NARROW_HAND_COMMAND = ("uv run mjxv train-baseline --preset cpu --task narrow_hand --rounds 7 --seed 0 --out "
-                       "runs/cpu-narrow_hand-r7 && uv run python benchmarks/baseline_runs.py runs/cpu-narrow_hand-r7 "
-                       "--out benchmarks/results/baseline_runs_narrow_hand.json")
+                       "runs/cpu-narrow_hand-r7 && uv run mjxv evaluate --checkpoint runs/cpu-narrow_hand-r7 --episodes "
+                       "100 --control external:shuffled --control hand:shuffled --out "
+                       "runs/cpu-narrow_hand-r7/evaluate.json && uv run python benchmarks/baseline_runs.py "
+                       "runs/cpu-narrow_hand-r7 --out benchmarks/results/baseline_runs_narrow_hand.json")
 QUICK_COMMAND = ("for s in 0 1 2; do uv run mjxv train-baseline --preset quick --seed $s --out runs/quick-s$s && "
                  "uv run mjxv evaluate --checkpoint runs/quick-s$s --episodes 50 --control external:shuffled --control "
                  "hand:shuffled --out runs/quick-s$s/evaluate.json; done && uv run python benchmarks/baseline_runs.py "
