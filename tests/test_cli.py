@@ -594,3 +594,21 @@ def test_render_grid_records_its_invocation_in_the_png(tmp_path, run):
         rc, _, err = run("render-grid", "--config", config, "--out", tmp_path / "x.png")
         assert rc == 2 and message in err, err
     assert not (tmp_path / "x.png").exists()
+
+
+def test_adapt_prints_each_view_control_with_its_label_apart_from_its_value():
+    """`mjxv adapt --control external:shuffled` printed 'external shuffled0.000': the label was wider than its field."""
+    import re
+
+    from mjx_visuomotor.commands.text import adapt_lines
+
+    r = {"baseline_camera": {}, "arm": "maml", "episodes": 5, "steps": 3, "rule": "inner",
+         "camera": {"azimuth": 70.0, "elevation": 35.0, "distance": 0.8, "fovy": 55.0, "roll": 0.0,
+                    "target": [0.5, 0.0, 0.0]},
+         "adaptation_s": 1.0, "action_accuracy": None, "closed_loop_success": None, "checkpoint": "runs/a/checkpoint",
+         "controls": {"external_0_shuffled": {"success": 0.02, "ci95": [0.0, 0.1]},
+                      "hand_blank": {"success": 0.5, "ci95": [0.4, 0.6]}}}
+    controls = [line for line in adapt_lines(r) if line.startswith("  ")]
+    assert [re.match(r"  (\w+ \w+) +(\d\.\d{3}) ", line).groups() for line in controls] == [
+        ("external shuffled", "0.020"), ("hand blank", "0.500")]
+    assert len({line.index("0.") for line in controls}) == 1  # one column

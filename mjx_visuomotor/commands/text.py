@@ -124,6 +124,6 @@ def adapt_lines(r: dict) -> list[str]:
                      f"the states it reached){beside('on_policy_accuracy')}")
     for name, c in r.get("controls", {}).items():
         lo, hi = c["ci95"]
-        lines.append(f"  {control_label(name):<16}{c['success']:.3f} [{lo:.3f}, {hi:.3f}] (the same episodes)")
+        lines.append(f"  {control_label(name):<18}{c['success']:.3f} [{lo:.3f}, {hi:.3f}] (the same episodes)")
     lines.append(f"adapted policy    {r['checkpoint']}")
     return lines
