@@ -18,6 +18,7 @@ fails. Workers' output goes to a log file whose tail is printed if they fail.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import pathlib
@@ -178,10 +179,10 @@ def launch(args: Sequence[str], n: int, *, grace_s: float = 20.0, say=None) -> i
             if i > 0:
                 out = open(logs / f"process_{i}.log", "wb")  # noqa: SIM115 - closed below
                 files.append(out)
-            procs.append(subprocess.Popen([sys.executable, *args], env=env,
-                                          stdout=out, stderr=subprocess.STDOUT if out else None,
-                                          start_new_session=True,  # a terminal's Ctrl-C reaches only this process
-                                          preexec_fn=_pin(shares[i])))
+            with _pinned(shares[i]):  # the child inherits it: no preexec_fn (Python in a fork of JAX's threads)
+                procs.append(subprocess.Popen([sys.executable, *args], env=env,
+                                              stdout=out, stderr=subprocess.STDOUT if out else None,
+                                              start_new_session=True))  # a terminal's Ctrl-C reaches only this one
         say(f"processes: {n} on cores {shares}, coordinator {cluster}; workers' logs in {logs}")
         return _wait(procs, logs, grace_s, say)
     finally:
@@ -193,8 +194,15 @@ def launch(args: Sequence[str], n: int, *, grace_s: float = 20.0, say=None) -> i
             f.close()
 
 
-def _pin(cores: list[int]):
-    return lambda: os.sched_setaffinity(0, cores)
+@contextlib.contextmanager
+def _pinned(cores: list[int]):
+    """This thread on `cores` while a child is started: Linux gives a child its parent thread's CPU affinity."""
+    before = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, cores)
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, before)
 
 
 def _wait(procs: list[subprocess.Popen], logs: pathlib.Path, grace_s: float, say) -> int:

@@ -93,6 +93,26 @@ WORKER = textwrap.dedent("""
 """)
 
 
+def test_the_launcher_pins_each_process_to_its_cores_without_running_python_in_a_fork(tmp_path, monkeypatch):
+    """`launch` gives each child its share of the cores by setting them on its own thread while the child starts
+    (a child inherits them), not with a preexec_fn: Python code in a fork of JAX's threads may deadlock, which JAX
+    warned about on every launch. The launcher's own cores are back afterwards."""
+    import warnings
+
+    jax.devices()  # JAX's threads are up in this process, as in `mjxv meta-train --processes 2`
+    monkeypatch.setenv("AFFINITY_OUT", str(tmp_path / "cores"))
+    child = ("import os; open(os.environ['AFFINITY_OUT'] + os.environ['MJXV_PROCESS_ID'], 'w')"
+             ".write(','.join(map(str, sorted(os.sched_getaffinity(0)))))")
+    before = os.sched_getaffinity(0)
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        assert processes.launch(["-c", child], 2, say=lambda m: None) == 0
+    assert not [w for w in seen if "fork" in str(w.message)]
+    assert os.sched_getaffinity(0) == before
+    got = [[int(c) for c in (tmp_path / f"cores{i}").read_text().split(",")] for i in range(2)]
+    assert got == processes.core_shares(2)
+
+
 def test_the_meta_gradient_over_two_processes_equals_one_process(tmp_path):
     """Second order, K = 2, learned inner rates, on a convolutional loss; each process builds only its 2 tasks."""
     out = tmp_path / "grad.npz"
