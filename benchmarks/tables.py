@@ -10,6 +10,8 @@ import json
 import pathlib
 import textwrap
 
+from mjx_visuomotor import sysinfo
+
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results"
 SHOWN = "benchmarks/results"  # how source files are named in the output, wherever results_dir is
@@ -83,7 +85,7 @@ def machine_line(m: dict | None) -> str:
     """One line naming the machine a file records (its `machine` block)."""
     if not m:
         return "Machine: not recorded in the file."
-    parts = [m.get("cpu", "?")]
+    parts = [sysinfo.cpu_label(m)]
     if m.get("cores") is not None:
         parts.append(f"{m['cores']} cores")
     if m.get("memory_gib") is not None:
@@ -111,7 +113,7 @@ def machine_short(m: dict | None) -> str:
     """The machine in a few words (CPU, cores, memory), for captions."""
     if not m:
         return "machine not recorded"
-    s = f"{m.get('cpu', '?')}, {m.get('cores', '?')} cores"
+    s = f"{sysinfo.cpu_label(m)}, {m.get('cores', '?')} cores"
     if m.get("memory_gib") is not None:
         s += f", {float(m['memory_gib']):.0f} GiB"
     return s

@@ -23,6 +23,76 @@ def cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
+# The instruction-set extensions XLA's CPU compiler targets (it compiles for the host's features): two CPUs with
+# one model name ("AMD EPYC") but different vector units get different kernels, so floats round differently.
+ISA_FLAGS = ("sse4_2", "avx", "avx2", "fma", "f16c", "avx_vnni", "avx512f", "avx512dq", "avx512cd", "avx512bw",
+             "avx512vl", "avx512ifma", "avx512vbmi", "avx512_vnni", "avx512_bf16", "avx512_fp16", "amx_tile",
+             "amx_bf16", "amx_int8")
+
+
+def cpu_id(cpuinfo: str | None = None) -> dict:
+    """Which CPU this is beyond its model name: {"vendor", "family", "model", "stepping" (None when unknown), "isa":
+    the `ISA_FLAGS` it has, in that order}. A seed gives the same bytes only on one `cpu_kind`: the headline's
+    baseline after round 0 scored 0.18 on the committed run's "AMD EPYC", 0.04 on a family 26 "AMD EPYC" (AVX-512),
+    0.28 on that one with XLA limited to AVX2 (`--xla_cpu_max_isa=AVX2`), so no flag stands in for the machine."""
+    if cpuinfo is None:
+        try:
+            cpuinfo = pathlib.Path("/proc/cpuinfo").read_text()
+        except OSError:
+            cpuinfo = ""
+    fields: dict[str, str] = {}
+    for line in cpuinfo.splitlines():
+        if not line.strip():
+            break  # the first processor's block describes them all
+        key, _, value = line.partition(":")
+        fields.setdefault(key.strip(), value.strip())
+
+    def number(key):
+        try:
+            return int(fields[key])
+        except (KeyError, ValueError):
+            return None
+
+    have = set(fields.get("flags", "").split())
+    return {"vendor": fields.get("vendor_id") or platform.machine() or None, "family": number("cpu family"),
+            "model": number("model"), "stepping": number("stepping"), "isa": [f for f in ISA_FLAGS if f in have]}
+
+
+def vector_width(isa) -> str:
+    """The widest vector unit an `isa` list names: "AVX-512", "AVX2", "AVX", "SSE4.2" or "?"."""
+    isa = set(isa or ())
+    for flag, name in (("avx512f", "AVX-512"), ("avx2", "AVX2"), ("avx", "AVX"), ("sse4_2", "SSE4.2")):
+        if flag in isa:
+            return name
+    return "?"
+
+
+def cpu_label(machine: dict | None) -> str:
+    """A machine block's CPU in a few words: "AMD EPYC (family 26 model 2, AVX-512)"; the model name alone for a
+    block from before `cpu_id` was recorded."""
+    machine = machine or {}
+    name = machine.get("cpu") or "?"
+    ident = machine.get("cpu_id")
+    if not isinstance(ident, dict):
+        return name
+    family, model = ident.get("family", "?"), ident.get("model", "?")
+    return f"{name} (family {family} model {model}, {vector_width(ident.get('isa'))})"
+
+
+def cpu_kind(ident: dict | None) -> tuple | None:
+    """What of a `cpu_id` decides XLA's kernels (vendor, family, model, ISA; not the stepping): None when unknown (a
+    file from before the ID was recorded)."""
+    if not isinstance(ident, dict):
+        return None
+    return (ident.get("vendor"), ident.get("family"), ident.get("model"), tuple(ident.get("isa") or ()))
+
+
+def same_cpu(a: dict | None, b: dict | None) -> bool | None:
+    """Whether two `cpu_id`s name one `cpu_kind`: None when either is unknown."""
+    ka, kb = cpu_kind(a), cpu_kind(b)
+    return None if ka is None or kb is None else ka == kb
+
+
 def memory_gib() -> float | None:
     try:
         for line in pathlib.Path("/proc/meminfo").read_text().splitlines():
@@ -34,15 +104,16 @@ def memory_gib() -> float | None:
 
 
 def machine_info(packages=("mujoco", "mujoco-mjx", "jax", "flax", "pybullet")) -> dict:
-    """CPU model, cores, memory, load average, Python and package versions, XLA_FLAGS (which kernels XLA picks,
-    so which float rounding a run saw; no JAX backend is started)."""
+    """CPU model and `cpu_id` (family, model, vector ISA), cores, memory, load average, Python and package versions,
+    XLA_FLAGS (the ISA and the flags decide which kernels XLA picks, so which float rounding a run saw; no JAX
+    backend is started)."""
     versions = {}
     for dist in packages:
         try:
             versions[dist] = importlib.metadata.version(dist)
         except importlib.metadata.PackageNotFoundError:
             versions[dist] = None
-    return {"cpu": cpu_model(), "cores": os.cpu_count(), "memory_gib": memory_gib(),
+    return {"cpu": cpu_model(), "cpu_id": cpu_id(), "cores": os.cpu_count(), "memory_gib": memory_gib(),
             "load_avg": os.getloadavg() if hasattr(os, "getloadavg") else None,
             "python": platform.python_version(), "platform": platform.platform(), "versions": versions,
             "xla_flags": os.environ.get("XLA_FLAGS", "")}

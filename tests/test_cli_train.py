@@ -170,6 +170,34 @@ def test_resume_under_other_xla_flags_says_the_run_will_mix_two_roundings(smoke_
     assert "was started with XLA_FLAGS" not in capsys.readouterr().err
 
 
+def test_resume_on_another_kind_of_cpu_says_the_run_may_mix_two_roundings(smoke_run, tmp_path, capsys):
+    import shutil
+
+    from mjx_visuomotor import sysinfo
+
+    run = tmp_path / "run"
+    shutil.copytree(smoke_run, run)
+    config = json.loads((run / "config.json").read_text())
+    here = sysinfo.cpu_id()
+    assert config["machine"]["cpu_id"] == here  # the run recorded the CPU it trained on
+    other = {**here, "family": (here["family"] or 0) + 1, "isa": ["sse4_2", "avx", "avx2", "fma"]}
+    config["machine"]["cpu_id"] = other  # as if trained on another machine
+    (run / "config.json").write_text(json.dumps(config))
+    rc = cli.main(["train-baseline", *SMOKE_RUN_FLAGS, "--out", str(run), "--resume"])
+    err = capsys.readouterr().err
+    assert rc == 0 and f"{run} was made on {sysinfo.cpu_label(config['machine'])}, this machine is " in err
+    assert f"model {other['model']}, AVX2)" in err and "may not end as an uninterrupted one would" in err
+    # evaluate says it too, in its own words
+    assert "some closed-loop episodes may differ" in runs.cpu_note(run, "evaluate")
+    # the same CPU, or a run from before the ID was recorded: nothing to say
+    for recorded in (here, None):
+        config["machine"]["cpu_id"] = recorded
+        (run / "config.json").write_text(json.dumps(config))
+        assert runs.cpu_note(run, "evaluate") is None
+        assert cli.main(["train-baseline", *SMOKE_RUN_FLAGS, "--out", str(run), "--resume"]) == 0
+        assert "was made on" not in capsys.readouterr().err
+
+
 def test_a_run_records_the_xla_flags_it_trained_with(smoke_run):
     import os
 

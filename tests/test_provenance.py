@@ -36,6 +36,39 @@ def test_provenance_names_this_checkouts_commit_and_the_machine():
     json.dumps(p)  # it goes into result files as is
 
 
+CPUINFO = """processor\t: 0
+vendor_id\t: AuthenticAMD
+cpu family\t: 25
+model\t\t: 1
+model name\t: AMD EPYC
+stepping\t: 1
+flags\t\t: fpu sse sse2 avx2 sse4_2 fma avx f16c bmi2
+
+processor\t: 1
+vendor_id\t: AuthenticAMD
+cpu family\t: 25
+model\t\t: 1
+flags\t\t: fpu sse sse2 avx2 sse4_2 fma avx f16c bmi2 avx512f
+"""
+
+
+def test_cpu_id_names_the_family_model_and_the_vector_isa_beyond_the_model_name():
+    ident = sysinfo.cpu_id(CPUINFO)  # the first processor describes the machine
+    assert ident == {"vendor": "AuthenticAMD", "family": 25, "model": 1, "stepping": 1,
+                     "isa": ["sse4_2", "avx", "avx2", "fma", "f16c"]}
+    assert sysinfo.vector_width(ident["isa"]) == "AVX2" and sysinfo.vector_width(["avx512f", "avx2"]) == "AVX-512"
+    assert sysinfo.cpu_label({"cpu": "AMD EPYC", "cpu_id": ident}) == "AMD EPYC (family 25 model 1, AVX2)"
+    assert sysinfo.cpu_label({"cpu": "AMD EPYC"}) == "AMD EPYC"  # a file from before the ID was recorded
+    zen5 = {**ident, "family": 26, "model": 2, "isa": ident["isa"] + ["avx512f"]}
+    assert sysinfo.same_cpu(ident, dict(ident, stepping=2)) is True  # a stepping does not change XLA's kernels
+    assert sysinfo.same_cpu(ident, zen5) is False and sysinfo.same_cpu(ident, dict(ident, isa=zen5["isa"])) is False
+    assert sysinfo.same_cpu(ident, None) is None
+    # no /proc/cpuinfo (macOS) or a garbled one: unknowns, never an exception
+    assert sysinfo.cpu_id("")["family"] is None and sysinfo.cpu_id("cpu family : x\n")["family"] is None
+    machine = sysinfo.machine_info()
+    assert machine["cpu_id"] == sysinfo.cpu_id() and json.dumps(machine)
+
+
 def test_provenance_without_git_is_none_and_does_not_raise(monkeypatch):
     monkeypatch.setenv("PATH", "")  # no git to run
     p = sysinfo.provenance()

@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 
 from conftest import SMOKE, assert_wilson, study_slice
 
-from mjx_visuomotor import cli, presets, seeding
+from mjx_visuomotor import cli, presets, seeding, sysinfo
 from mjx_visuomotor.app import baseline, runs
 from mjx_visuomotor.app.study import report, reproduce
 from mjx_visuomotor.learn import dagger, policy
@@ -383,6 +383,7 @@ def test_a_saved_config_killed_midway_then_resumed_gives_the_same_csv(smoke_run,
     calls = json.loads((out / "calls.json").read_text())
     assert [c["ended"] for c in calls] == [None, "finished"]
     assert all(c["seconds"] > 0 and c["started_utc"].endswith("Z") and "commit" in c for c in calls)
+    assert all(c["cpu_id"] == sysinfo.cpu_id() for c in calls)  # which kind of CPU computed each piece
     prov = json.loads((out / "provenance.json").read_text())
     assert prov["calls"] == calls and prov["seconds_all_calls"] == pytest.approx(sum(c["seconds"] for c in calls))
     # every task each call finished, once over both calls: the 6 zero-shot cells and the 2 adaptation cells (the
@@ -394,6 +395,19 @@ def test_a_saved_config_killed_midway_then_resumed_gives_the_same_csv(smoke_run,
     assert split["zero shot"]["tasks"] == 6 and split["total"]["seconds"] == pytest.approx(prov["seconds_all_calls"])
     assert sum(r["seconds"] for k, r in split.items() if k != "total") == pytest.approx(split["total"]["seconds"])
     assert "## Where the time went" in (out / "report.md").read_text()
+
+
+def test_the_time_section_says_when_the_calls_ran_on_two_kinds_of_cpu():
+    zen4 = {"vendor": "AuthenticAMD", "family": 25, "model": 17, "stepping": 1, "isa": ["avx2", "avx512f"]}
+    call = {"started_utc": "2026-12-24T00:00:00Z", "commit": "a" * 40, "dirty": False, "cpu": "AMD EPYC",
+            "cpu_id": zen4, "cores": 2, "seconds": 10.0, "ended": "interrupted", "tasks": []}
+    one = report.time_markdown([call, dict(call, cpu_id=dict(zen4, stepping=2), ended="finished")])
+    assert "| AMD EPYC (family 25 model 17, AVX-512), 2 cores | 10 | interrupted |" in "\n".join(one)
+    assert not any("kinds of CPU" in line for line in one)
+    two = report.time_markdown([call, dict(call, cpu_id=dict(zen4, family=26, model=2), ended="finished")])
+    assert any(line.startswith("The calls ran on 2 kinds of CPU") for line in two)
+    old = report.time_markdown([dict(call, cpu_id=None), call])  # a call from before the ID was recorded
+    assert "| AMD EPYC, 2 cores |" in "\n".join(old) and not any("kinds of CPU" in line for line in old)
 
 
 # --- the command line refuses bad values before any work ----------------------------------------------------

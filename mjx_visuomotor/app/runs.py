@@ -167,6 +167,34 @@ def write_csv(path: pathlib.Path, rows: list[dict], fields: list[str]) -> None:
 XLA_FLAGS_BEFORE_RECORDING = "--xla_cpu_use_fusion_emitters=false"
 
 
+def rounding_notes(root: pathlib.Path, command: str, *, resume: bool = False) -> list[str]:
+    """The notes a command prints before it continues (`resume`) or re-scores the run in `root` when this process
+    would round floats otherwise than the run did: other XLA_FLAGS (`xla_flags_note`), another CPU (`cpu_note`)."""
+    notes = (xla_flags_note(root, command, resume=resume), cpu_note(root, command, resume=resume))
+    return [n for n in notes if n]
+
+
+def cpu_note(root: pathlib.Path, command: str, *, resume: bool = False) -> str | None:
+    """A note when the run in `root` was made on another kind of CPU than this one (None when the same, or when the
+    run did not record its `sysinfo.cpu_id`): XLA compiles for the CPU it runs on (vector width, cache-sized
+    blocking), so the same seed gives other bytes there and closed loop amplifies that."""
+    from mjx_visuomotor import sysinfo
+
+    try:
+        machine = json.loads((pathlib.Path(root) / "config.json").read_text()).get("machine") or {}
+    except (OSError, ValueError, AttributeError):
+        return None
+    here = sysinfo.machine_info(packages=())
+    if sysinfo.same_cpu(machine.get("cpu_id"), here["cpu_id"]) is not False:
+        return None
+    what = ("the work resumed now may round floats differently from the work already done, so the run may not end "
+            "as an uninterrupted one would" if resume else
+            "floats may round differently and some closed-loop episodes may differ from the figures training "
+            "measured")
+    return (f"note: {root} was made on {sysinfo.cpu_label(machine)}, this machine is {sysinfo.cpu_label(here)}: "
+            f"XLA compiles for the CPU it runs on, so {what}")
+
+
 def xla_flags_note(root: pathlib.Path, command: str, *, resume: bool = False) -> str | None:
     """A note when this process's XLA_FLAGS differ from those the run in `root` was made with (None when equal or
     unknown): other kernels round floats differently and closed loop amplifies that (a few episodes in 100 can

@@ -248,7 +248,7 @@ def train_baseline(f: flags.TrainBaselineFlags, s: Session) -> str:
         layout = baseline.prepare_run_folder(cfg, out, resume=f.resume, overwrite=f.overwrite)
     except OSError as e:
         raise datasets.OutputError(f"cannot create the run folder {out}: {e.strerror or e}") from None
-    if f.resume and (note := runs.xla_flags_note(out, "train-baseline", resume=True)):
+    for note in runs.rounding_notes(out, "train-baseline", resume=True) if f.resume else ():
         s.log(note)
     s.interrupt_hint = f"; finished rounds are kept in {out}: continue with the same command and --resume"
     s.log(f"mjxv train-baseline: preset {source}{' (plain BC: beta 1)' if f.bc else ''}, seed {cfg.seed}, "
@@ -273,7 +273,7 @@ def evaluate(f: flags.EvaluateFlags, s: Session) -> str:
         camera = cams[0]
     datasets.report_out(f.out, f.overwrite)
     base = baseline.load(f.checkpoint)  # FileNotFoundError / CheckpointError -> exit 1, naming the path
-    if base.run is not None and (note := runs.xla_flags_note(base.run, "evaluate")):
+    for note in runs.rounding_notes(base.run, "evaluate") if base.run is not None else ():
         s.log(note)
     if f.video is not None:
         datasets.output_folder(f.video / "probe")  # can we write videos there? (exit 1 before any work)
@@ -322,7 +322,7 @@ def meta_train(f: flags.MetaTrainFlags, s: Session) -> str:
     preset = f.preset or "smoke"
     baseline.checkpoint_path(f.baseline)  # FileNotFoundError / CheckpointError (exit 1) before any work
     runs.check_empty(out, resume=f.resume, overwrite=f.overwrite)
-    if f.resume and (note := runs.xla_flags_note(out, "meta-train", resume=True)):
+    for note in runs.rounding_notes(out, "meta-train", resume=True) if f.resume else ():
         s.log(note)
     s.interrupt_hint = f"; checkpoints are kept in {out}: continue with the same command and --resume"
     if f.processes > 1:
@@ -432,7 +432,7 @@ def reproduce(f: flags.ReproduceFlags, s: Session) -> str:
         if not f.baseline.is_dir():
             raise FileNotFoundError(f"--baseline {f.baseline}: no such train-baseline run folder")
         study.check_baseline(cfg, f.baseline)  # ValueError (exit 1) before any work
-    if f.resume is not None and (note := runs.xla_flags_note(out, "reproduce", resume=True)):
+    for note in runs.rounding_notes(out, "reproduce", resume=True) if f.resume is not None else ():
         s.log(note)
     s.interrupt_hint = f"; finished cells are kept in {out}: continue with mjxv reproduce --resume {out}"
     where = (f"held-out cameras {list(cfg.heldout_cameras)}" if cfg.cameras == "canonical" else

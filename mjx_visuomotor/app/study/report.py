@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from mjx_visuomotor import sysinfo
 from mjx_visuomotor.app.study.arms import ARMS, COLORS, LABELS, SPECS, WITHIN, ZERO_SHOT_ARMS, camera_label, order
 from mjx_visuomotor.observation import control_label
 
@@ -237,8 +238,12 @@ def time_markdown(calls: Sequence[dict]) -> list[str]:
          "| call | started (UTC) | commit | machine | seconds | ended |", "|---|---|---|---|---|---|"]
     for i, c in enumerate(calls):
         commit = (c.get("commit") or "?")[:7] + (" (dirty)" if c.get("dirty") else "")
-        L.append(f"| {i + 1} | {c.get('started_utc')} | {commit} | {c.get('cpu')}, {c.get('cores')} cores | "
+        L.append(f"| {i + 1} | {c.get('started_utc')} | {commit} | {sysinfo.cpu_label(c)}, {c.get('cores')} cores | "
                  f"{_fmt(c.get('seconds'), 0)} | {c.get('ended') or NOT_ENDED} |")
+    kinds = {sysinfo.cpu_kind(c.get("cpu_id")) for c in calls} - {None}
+    if len(kinds) > 1:
+        L += ["", f"The calls ran on {len(kinds)} kinds of CPU: XLA compiles for the CPU it runs on, so this folder's "
+              "figures are not the bytes one uninterrupted run on either machine would give."]
     L += ["", "| stage | tasks | seconds | median s a task | share |", "|---|---|---|---|---|"]
     for r in time_split(calls):
         share = "-" if r["share"] is None else f"{100 * r['share']:.0f}%"

@@ -559,7 +559,8 @@ def _record_call(layout: StudyLayout, done: dict | None) -> dict:
     if done is None:
         made = sysinfo.provenance()
         entry = {"started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "commit": made["commit"],
-                 "dirty": made["dirty"], "cpu": made["machine"].get("cpu"), "cores": made["machine"].get("cores"),
+                 "dirty": made["dirty"], "cpu": made["machine"].get("cpu"),
+                 "cpu_id": made["machine"].get("cpu_id"), "cores": made["machine"].get("cores"),
                  "seconds": None, "ended": None, "tasks": []}
         calls.append(entry)
     else:
