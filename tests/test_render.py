@@ -192,6 +192,22 @@ def test_workers_give_the_same_pixels(model, renderer):
                                                                       CANONICAL[:3])["external"])
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_part_of_a_call_rendered_at_its_first_state_gets_exactly_that_calls_pixels(model, workers):
+    """`first_state=k`: states k.. of a larger call, each in the tile it has there (edge pixels depend on the tile),
+    across that call's rounds of max_batch states too: how one process renders its share of a meta-batch."""
+    states = _states(model, 11)
+    with render.Renderer(model, 48, 48, depth=True, max_batch=4, max_cameras=2, workers=workers) as r:
+        whole = r.render(states, CANONICAL[:2])  # rounds of states 0-3, 4-7, 8-10
+        for k, n in [(0, 11), (2, 1), (3, 6), (5, 6), (8, 3)]:
+            part = r.render(states[k:k + n], CANONICAL[:2], first_state=k)
+            for key in whole:
+                np.testing.assert_array_equal(part[key], whole[key][k:k + n], err_msg=f"{key}, states {k}..")
+        for bad in (-1, 1.5, True):
+            with pytest.raises(ValueError, match=f"first_state must be an integer >= 0, got {bad!r}"):
+                r.render(states[:1], CANONICAL[:2], first_state=bad)
+
+
 @pytest.mark.parametrize("size, workers", [(84, 1), (84, 2), (1024, 1)])  # 1024 px: a sheet of 4 tiles, refilled
 def test_views_not_drawn_are_black_and_the_others_keep_their_pixels(model, size, workers):
     """`draw` skips views (a policy that reads one camera): those come back black and cost nothing; every drawn

@@ -211,10 +211,16 @@ def sample_rendered_tasks(rng: np.random.Generator, views: ViewSet, tg: dict, re
         picks.append((sample_indices(rng, np.concatenate([per_episode[e] for e in sup]), support),
                       sample_indices(rng, np.concatenate([per_episode[e] for e in qry]), query)))
     rows = list(range(len(task_cameras))) if rows is None else [int(r) for r in rows]
+    per_task, parts = support + query, []
+    # Each run of consecutive rows is rendered where the whole meta-batch has it (a tile's edge pixels depend on
+    # its place in the sheet), so a process's share is the whole batch's rows bit for bit.
+    for run in np.split(np.asarray(rows), np.flatnonzero(np.diff(rows) != 1) + 1):
+        idx = np.concatenate([np.concatenate(picks[r]) for r in run])
+        cams = np.repeat(cameras.stack_configs([task_cameras[r] for r in run])[:, None], per_task, axis=0)
+        parts.append(renderer.render(views.states[idx], cams, include_hand=False,
+                                     first_state=int(run[0]) * per_task)["external"][:, 0])
+    images = np.concatenate(parts)
     picks = [picks[r] for r in rows]
-    idx = np.concatenate([np.concatenate(p) for p in picks])
-    cams = np.repeat(cameras.stack_configs([task_cameras[r] for r in rows])[:, None], support + query, axis=0)
-    images = renderer.render(views.states[idx], cams, include_hand=False)["external"][:, 0]
     tasks = []
     for t, (s_idx, q_idx) in enumerate(picks):
         block = images[t * (support + query):(t + 1) * (support + query)]

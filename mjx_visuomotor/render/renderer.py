@@ -109,7 +109,7 @@ class Renderer:
         return np.ascontiguousarray(states)
 
     def render(self, state_vectors, camera_configs=(), include_hand: bool = True, *,
-               draw: Sequence[bool] | None = None) -> dict[str, np.ndarray]:
+               draw: Sequence[bool] | None = None, first_state: int = 0) -> dict[str, np.ndarray]:
         """Images of every state from every camera config.
 
         state_vectors: (B, S) float64 `env.STATE_SPEC` vectors (or one (S,) vector). camera_configs: (C, 8)
@@ -121,9 +121,13 @@ class Renderer:
         draw: per view (the C external cameras, then the hand if included), whether to render it; None: all. A
         view not drawn costs nothing and comes back black (zeros); the others are exactly the pixels of a call that
         draws every view (each keeps its tile), so a policy that reads one camera can skip the other's rendering.
+        first_state: these states are states first_state, first_state + 1, ... of a larger call; each takes the
+        tiles it has there, so its pixels are exactly that call's (one process rendering its share of a batch).
         """
         if self._local is None and self._pool is None:
             raise RuntimeError("Renderer.render called after close()")
+        if isinstance(first_state, bool) or not isinstance(first_state, (int, np.integer)) or first_state < 0:
+            raise ValueError(f"first_state must be an integer >= 0, got {first_state!r}")
         states = self._check_states(state_vectors)
         cams = per_state_cameras(camera_configs, len(states))
         n, c, h, w = len(states), cams.shape[1], self.height, self.width
@@ -141,7 +145,7 @@ class Renderer:
         if self._pool is not None and c > self.max_cameras:
             raise ValueError(f"{c} camera configs > max_cameras={self.max_cameras} of this Renderer")
         with self._lock:
-            self._render_into(states, cams, include_hand, rgb, dep, draw)
+            self._render_into(states, cams, include_hand, rgb, dep, draw, int(first_state))
         out = {"external": np.ascontiguousarray(rgb[:, :c])}
         if include_hand:
             out["hand"] = np.ascontiguousarray(rgb[:, c])
@@ -151,22 +155,26 @@ class Renderer:
                 out["hand_depth"] = np.ascontiguousarray(dep[:, c])
         return out
 
-    def _render_into(self, states, cams, include_hand, rgb, dep, draw):
+    def _render_into(self, states, cams, include_hand, rgb, dep, draw, first_state=0):
         if not rgb.shape[1] or (draw is not None and not any(draw)):
             return
         # Rounds of at most max_batch states, each starting at the sheet's first slot (the same layout with
-        # and without workers).
-        for b0 in range(0, len(states), self.max_batch):
-            b1 = min(len(states), b0 + self.max_batch)
+        # and without workers); a call's state b is state first_state + b of the whole call, whose rounds split
+        # at multiples of max_batch, so a part is split where the whole call is and keeps its slots.
+        b0, per_state = 0, rgb.shape[1]
+        while b0 < len(states):
+            offset = (first_state + b0) % self.max_batch  # the slot of states[b0] in its round
+            b1 = min(len(states), b0 + self.max_batch - offset)
             if self._local is not None:
                 self._local.render(states[b0:b1], cams[b0:b1], include_hand, rgb[b0:b1],
-                                   None if dep is None else dep[b0:b1], draw=draw)
-                continue
-            r, d = self._pool.render(states[b0:b1], cams[b0:b1], include_hand, draw)
-            views = slice(None) if draw is None else np.flatnonzero(draw)  # the shared buffer's other views are stale
-            rgb[b0:b1, views] = r[:, views]
-            if dep is not None:
-                dep[b0:b1, views] = d[:, views]
+                                   None if dep is None else dep[b0:b1], first_tile=offset * per_state, draw=draw)
+            else:
+                r, d = self._pool.render(states[b0:b1], cams[b0:b1], include_hand, draw, first_state=offset)
+                views = slice(None) if draw is None else np.flatnonzero(draw)  # the shared buffer's others are stale
+                rgb[b0:b1, views] = r[:, views]
+                if dep is not None:
+                    dep[b0:b1, views] = d[:, views]
+            b0 = b1
 
 
 def per_state_cameras(camera_configs, n_states: int) -> np.ndarray:

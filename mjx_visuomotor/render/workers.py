@@ -46,7 +46,7 @@ def _worker_main(fd: int) -> None:
         renderer = SheetRenderer(model, height, width, depth, max_tiles, platform)
         conn.send(("ready", None))
         while (msg := conn.recv()) is not None:
-            b0, b1, n_states, n_cams, include_hand, draw = msg
+            b0, b1, n_states, n_cams, include_hand, draw, first_state = msg
             try:
                 per_state = n_cams + int(include_hand)
                 states = np.ndarray(shapes["states"], np.float64, blocks["states"].buf)[b0:b1]
@@ -54,7 +54,8 @@ def _worker_main(fd: int) -> None:
                 rgb = np.ndarray((n_states, per_state, height, width, 3), np.uint8, blocks["rgb"].buf)[b0:b1]
                 dep = (np.ndarray((n_states, per_state, height, width), np.float32, blocks["depth"].buf)[b0:b1]
                        if depth else None)
-                renderer.render(states, cams, include_hand, rgb, dep, first_tile=b0 * per_state, draw=draw)
+                renderer.render(states, cams, include_hand, rgb, dep, first_tile=(first_state + b0) * per_state,
+                                draw=draw)
                 conn.send(("ok", None))
             except Exception:  # noqa: BLE001 - reported to the parent, which raises it
                 conn.send(("error", traceback.format_exc()))
@@ -133,8 +134,9 @@ class WorkerPool:
             raise RuntimeError(f"render worker {i} failed:\n{payload}")
         assert kind == expected, kind
 
-    def render(self, states, cams, include_hand, draw=None):
-        """cams: (n, C, 10) GL camera rows, state b seen from cams[b]; draw: see `SheetRenderer.render`."""
+    def render(self, states, cams, include_hand, draw=None, first_state: int = 0):
+        """cams: (n, C, 10) GL camera rows, state b seen from cams[b]; draw: see `SheetRenderer.render`;
+        first_state: the sheet position of states[0] (state b takes the tiles of state first_state + b)."""
         n, n_cams = len(states), cams.shape[1]
         per_state = n_cams + int(include_hand)
         self.states[:n] = states
@@ -143,7 +145,7 @@ class WorkerPool:
         busy = []
         for i, (b0, b1) in enumerate(zip(bounds[:-1], bounds[1:])):
             if b1 > b0:
-                self._conns[i].send((int(b0), int(b1), n, n_cams, include_hand, draw))
+                self._conns[i].send((int(b0), int(b1), n, n_cams, include_hand, draw, int(first_state)))
                 busy.append(i)
         for i in busy:
             self._receive(i, "ok")
