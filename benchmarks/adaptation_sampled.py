@@ -35,6 +35,7 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
+import shutil
 import sys
 
 import numpy as np
@@ -143,6 +144,7 @@ def measure(args) -> dict:
                     print(f"  {label:>20} seed {seed} N={n} steps {r.get('steps')}: closed loop "
                           f"{r['closed_loop_success']:.2f}, compute {r.get('compute_s') or 0:.2f} s, data "
                           f"{r.get('data_s') or 0:.1f} s", flush=True)
+    shutil.rmtree(work, ignore_errors=True)  # the episodes the arms shared: scored, so not kept
     rinfo = {"randomized_baseline_run": repo_relative(args.randomized_baseline or rbase.checkpoint) if rbase else None,
              "randomized_baseline_camera": rlevel["closed_loop_success"] if rlevel else None,
              "randomized_baseline_camera_ci95": rlevel["closed_loop_ci95"] if rlevel else None}

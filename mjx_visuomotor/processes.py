@@ -22,6 +22,7 @@ import contextlib
 import dataclasses
 import os
 import pathlib
+import shutil
 import signal
 import socket
 import subprocess
@@ -171,7 +172,7 @@ def launch(args: Sequence[str], n: int, *, grace_s: float = 20.0, say=None) -> i
     cluster = f"localhost:{free_port()}"
     shares = core_shares(n)
     logs = pathlib.Path(tempfile.mkdtemp(prefix="mjxv-processes-"))
-    procs, files = [], []
+    procs, files, kept = [], [], True
     try:
         for i in range(n):
             env = {**os.environ, **Cluster(cluster, n, i).environ()}
@@ -183,8 +184,9 @@ def launch(args: Sequence[str], n: int, *, grace_s: float = 20.0, say=None) -> i
                 procs.append(subprocess.Popen([sys.executable, *args], env=env,
                                               stdout=out, stderr=subprocess.STDOUT if out else None,
                                               start_new_session=True))  # a terminal's Ctrl-C reaches only this one
-        say(f"processes: {n} on cores {shares}, coordinator {cluster}; workers' logs in {logs}")
-        return _wait(procs, logs, grace_s, say)
+        say(f"processes: {n} on cores {shares}, coordinator {cluster}; workers' logs in {logs} (kept if one fails)")
+        code, kept = _wait(procs, logs, grace_s, say)
+        return code
     finally:
         for p in procs:
             if p.poll() is None:
@@ -192,6 +194,8 @@ def launch(args: Sequence[str], n: int, *, grace_s: float = 20.0, say=None) -> i
                 p.wait()
         for f in files:
             f.close()
+        if not kept:  # nothing in the temp folder after a run, unless a message named a failed worker's log there
+            shutil.rmtree(logs, ignore_errors=True)
 
 
 @contextlib.contextmanager
@@ -205,10 +209,11 @@ def _pinned(cores: list[int]):
         os.sched_setaffinity(0, before)
 
 
-def _wait(procs: list[subprocess.Popen], logs: pathlib.Path, grace_s: float, say) -> int:
+def _wait(procs: list[subprocess.Popen], logs: pathlib.Path, grace_s: float, say) -> tuple[int, bool]:
     """Until every process has ended: Ctrl-C goes to process 0 (a second one to all of them); a failed worker
     stops the others after `grace_s`, a failed process 0 after 3 s (they would wait for it at their next
-    collective). Ctrl-C reaches here as KeyboardInterrupt or, inside `interrupt.interruptible()`, as its flag."""
+    collective). Ctrl-C reaches here as KeyboardInterrupt or, inside `interrupt.interruptible()`, as its flag.
+    Returns (the exit code, whether a message named a worker's log: then the logs folder is kept)."""
     from mjx_visuomotor import interrupt
 
     forwarded, failed_at = 0, None
@@ -231,15 +236,16 @@ def _wait(procs: list[subprocess.Popen], logs: pathlib.Path, grace_s: float, say
             time.sleep(0.1)
         except KeyboardInterrupt:
             forwarded = _forward(procs if forwarded else procs[:1])
-    codes = [p.returncode for p in procs]
+    codes, named = [p.returncode for p in procs], False
     for i, c in enumerate(codes[1:], start=1):
         if c != 0 and (codes[0] == 0 or c not in (130, -signal.SIGTERM)):
             tail = (logs / f"process_{i}.log").read_text(errors="replace").splitlines()[-15:]
             say(f"process {i} exited with {c}; the end of its log ({logs / f'process_{i}.log'}):\n"
                 + "\n".join(f"  | {line}" for line in tail))
+            named = True
     if codes[0] != 0:
-        return codes[0] if codes[0] > 0 else 1
-    return next((c if c > 0 else 1 for c in codes[1:] if c != 0), 0)
+        return (codes[0] if codes[0] > 0 else 1), named
+    return next((c if c > 0 else 1 for c in codes[1:] if c != 0), 0), named
 
 
 def _forward(procs: list[subprocess.Popen]) -> int:

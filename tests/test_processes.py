@@ -113,6 +113,19 @@ def test_the_launcher_pins_each_process_to_its_cores_without_running_python_in_a
     assert got == processes.core_shares(2)
 
 
+def test_a_clean_launch_leaves_no_log_folder_and_a_failed_one_keeps_the_log_it_names(tmp_path, monkeypatch):
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # where `launch` makes its logs folder
+    said: list[str] = []
+    assert processes.launch(["-c", "pass"], 2, say=said.append) == 0
+    assert not list(tmp_path.glob("mjxv-processes-*"))
+    fail = "import os, sys; sys.exit(3 if os.environ['MJXV_PROCESS_ID'] == '1' else 0)"
+    assert processes.launch(["-c", fail], 2, say=said.append, grace_s=1) == 3
+    (kept,) = tmp_path.glob("mjxv-processes-*")
+    assert (kept / "process_1.log").is_file() and any(f"({kept / 'process_1.log'})" in m for m in said)
+
+
 def test_the_meta_gradient_over_two_processes_equals_one_process(tmp_path):
     """Second order, K = 2, learned inner rates, on a convolutional loss; each process builds only its 2 tasks."""
     out = tmp_path / "grad.npz"
