@@ -176,8 +176,8 @@ def rounding_notes(root: pathlib.Path, command: str, *, resume: bool = False) ->
 
 def cpu_note(root: pathlib.Path, command: str, *, resume: bool = False) -> str | None:
     """A note when the run in `root` was made on another kind of CPU than this one (None when the same, or when the
-    run did not record its `sysinfo.cpu_id`): XLA compiles for the CPU it runs on (vector width, cache-sized
-    blocking), so the same seed gives other bytes there and closed loop amplifies that."""
+    run did not record its `sysinfo.cpu_id`): XLA compiles for the CPU it runs on, so the same seed can give other
+    bytes there (measured: two "AMD EPYC" kinds) and closed loop amplifies that."""
     from mjx_visuomotor import sysinfo
 
     try:
