@@ -597,6 +597,32 @@ def realisation_heading(name: str) -> str:
     return f"### The same command run again: `{name}`"
 
 
+def cpu_kinds(d: pathlib.Path) -> set[tuple | None]:
+    """The kinds of CPU a published study's calls ran on: (vendor, family, model) per call, None for a call made
+    before `sysinfo.cpu_id` was recorded."""
+    calls = (read_result(d, "provenance.json") or {}).get("calls") or []
+    return {(c["cpu_id"].get("vendor"), c["cpu_id"].get("family"), c["cpu_id"].get("model"))
+            if isinstance(c.get("cpu_id"), dict) else None for c in calls}
+
+
+def _why_cells_differ(head: set, other: set) -> str:
+    """The caption's sentence on why two runs of one command, seed and configuration differ, from the CPU kinds
+    their provenance records (`cpu_kinds`): XLA compiles for the host's vector unit, so two kinds round apart."""
+    lead = "read an arm's lead over another as real only where it is larger. "
+    if None in head or None in other:
+        which = "this run's" if None in other else "the headline's"
+        return (f"The same seed and configuration gave different numbers; {which} CPU kind was not recorded (calls "
+                "made before `sysinfo.cpu_id`), and two kinds of CPU round one run apart (XLA compiles for the "
+                "host's vector unit), so these differences are how far another machine, or the code between the "
+                f"commits, moves each number, not a second seed: {lead}")
+    if head == other and len(head) == 1:
+        return ("Both ran on one kind of CPU, so the differences come from the code between the two commits: "
+                + lead)
+    return ("The same seed and configuration gave different numbers on different kinds of CPU (XLA compiles for "
+            "the host's vector unit, `sysinfo.cpu_id`), so these differences are how far a second machine, not a "
+            f"second seed, moves each number: {lead}")
+
+
 def realisation_section(results: pathlib.Path, d: pathlib.Path, link: str = LINK) -> list[str] | None:
     """A second run of the headline's command (folder `d`) beside the published headline, cell by cell: how far
     the same command, seed and configuration land on another machine, which an arm's lead must exceed."""
@@ -619,9 +645,7 @@ def realisation_section(results: pathlib.Path, d: pathlib.Path, link: str = LINK
          f"`{UNSEEN_CMD}` {_run_words(d)}, with {same}; the headline's run was {headline_run}. "
          f"The baseline camera scores {fx(level[1])} here and {fx(level[0])} in the headline. "
          + ("Every cell both runs have is identical. " if all(r[7].startswith("0 of") for r in rows) else
-            "The same seed and configuration gave different numbers on two kinds of CPU (XLA compiles for the "
-            "host's vector unit, `sysinfo.cpu_id`), so these differences are how far a second machine, not a "
-            "second seed, moves each number: read an arm's lead over another as real only where it is larger. ")
+            _why_cells_differ(cpu_kinds(pathlib.Path(results) / PUBLISHED), cpu_kinds(d)))
          + f"Cells are paired by camera and seed; [report]({link}/{d.name}/report.md).", "",
          table(REALISATION_COLUMNS, rows), ""]
     return L

@@ -281,7 +281,16 @@ def test_a_second_run_of_the_headline_is_shown_beside_it_cell_by_cell(tmp_path, 
     (other / "results.json").write_text(json.dumps(rows))
     text = "\n".join(studies.realisations_sections(tmp_path))
     assert "### The same command run again: `reproduce_unseen_elsewhere`" in text
-    assert "with the same study configuration" in text and "two kinds of CPU" in text
+    assert "with the same study configuration" in text and "Both ran on one kind of CPU" in text
+    prov = json.loads((other / "provenance.json").read_text())
+    for call in prov["calls"]:
+        call["cpu_id"] = {**call["cpu_id"], "model": call["cpu_id"]["model"] + 1}
+    (other / "provenance.json").write_text(json.dumps(prov))
+    assert "on different kinds of CPU" in "\n".join(studies.realisations_sections(tmp_path))
+    for call in prov["calls"]:
+        del call["cpu_id"]
+    (other / "provenance.json").write_text(json.dumps(prov))
+    assert "this run's CPU kind was not recorded" in "\n".join(studies.realisations_sections(tmp_path))
     lines = [x for x in text.splitlines() if x.startswith("| ")]
     n_cells = sum(1 for r in rows if r["arm"] == "finetune" and r["steps"] == 200 and 100 <= r["camera"] < 200)
     label = arms.LABELS["finetune"]
