@@ -563,7 +563,7 @@ class TrainBaselineFlags:
     """Train the baseline policy: expert demos, BC, DAgger rounds, both metrics per round, into a run folder."""
 
     preset: str | None = _preset("smoke (CI-sized, ~30 s), quick (a small ResNet, ~5 min on 2 cores, closed loop "
-                                 "0.60-0.86 over seeds 0-2), cpu and unseen (ResNet-18 topology at width 16, <= 35 "
+                                 "0.56-0.78 over seeds 0-2), cpu and unseen (ResNet-18 topology at width 16, <= 35 "
                                  "min on 2 cores), paper (width 64, 6 x 15 epochs, batch 250; for a GPU)")
     config: Path | None = _run_config()
     out: Path | None = flag(None, "run folder (default: runs/PRESET[-bc][-HEAD][-seedN])", rerun=False)
